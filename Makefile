@@ -1,0 +1,24 @@
+# Two commands (README): `make demo` runs the paper's scenario end to end, `make test` the tests.
+# Both create the project-local virtual environment .venv when it is missing or out of date.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+# DDS discovery stays on this machine, on a random domain, for every command here.
+ROS_ENV = ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
+	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( $$(od -An -N2 -tu2 /dev/urandom) % 100 + 1 ))}
+
+.PHONY: setup demo test
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt requirements-dev.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet -r requirements.txt -r requirements-dev.txt
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --output output/paper_circle
+
+test: $(STAMP)
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m pytest -q test

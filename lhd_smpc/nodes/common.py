@@ -1,0 +1,300 @@
+"""
+Plumbing shared by every lhd_smpc node: parameters, diagnostics, QoS, input sync, main().
+
+Nothing here computes a model: it declares and validates parameters, counts rejected input,
+publishes ``/diagnostics``, and starts and stops a node the Jazzy way.
+"""
+
+from collections import Counter
+from dataclasses import dataclass
+import math
+import sys
+from typing import Any, Callable, Dict, Iterable, Optional, Sequence
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+import rclpy
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile,
+                       ReliabilityPolicy)
+
+# reference_path: late joiners (RViz, a restarted tracking_error) get the last path.
+LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Commands, estimates, errors: the newest value is the only one that matters.
+LATEST_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+# odom and joint_states: reliable by default (the lockstep loop must not lose a step);
+# 'best_effort' matches vehicle drivers that publish with the sensor-data profile.
+RELIABLE_SENSOR_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.VOLATILE)
+SENSOR_QOS_CHOICES = ('reliable', 'best_effort')
+
+
+def sensor_qos(kind):
+    """Return the QoS for odometry and joint states: ``reliable`` or ``best_effort``."""
+    if kind == 'best_effort':
+        return qos_profile_sensor_data
+    if kind == 'reliable':
+        return RELIABLE_SENSOR_QOS
+    raise ValueError(f'sensor_qos: expected one of {SENSOR_QOS_CHOICES}, got {kind!r}')
+
+
+class ParameterError(ValueError):
+    """A parameter given to a node is missing, of the wrong type, out of range or inconsistent."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """
+    One node parameter: its default (which fixes its type), documentation and limits.
+
+    :param name: parameter name
+    :param default: default value; its type is the parameter's type (write doubles as ``1.0``)
+    :param description: what it does
+    :param unit: SI unit, or ``''``
+    :param low: inclusive lower bound for numbers (``None``: none)
+    :param high: inclusive upper bound for numbers (``None``: none)
+    :param read_only: it cannot change while the node runs
+    :param choices: the allowed values of a string parameter
+    """
+
+    name: str
+    default: Any
+    description: str
+    unit: str = ''
+    low: Optional[float] = None
+    high: Optional[float] = None
+    read_only: bool = False
+    choices: Sequence[str] = ()
+
+    def descriptor(self):
+        """Return the ``ParameterDescriptor`` this spec declares."""
+        text = self.description + (f' [{self.unit}]' if self.unit else '')
+        descriptor = ParameterDescriptor(description=text, read_only=self.read_only)
+        if self.choices:
+            descriptor.additional_constraints = 'one of: ' + ', '.join(self.choices)
+        if self.low is not None or self.high is not None:
+            if isinstance(self.default, float):
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=-math.inf if self.low is None else float(self.low),
+                    to_value=math.inf if self.high is None else float(self.high))]
+            elif isinstance(self.default, int) and not isinstance(self.default, bool):
+                descriptor.integer_range = [IntegerRange(
+                    from_value=-2 ** 63 if self.low is None else int(self.low),
+                    to_value=2 ** 63 - 1 if self.high is None else int(self.high), step=1)]
+        return descriptor
+
+    def check(self, value):
+        """
+        Check one value against the bounds and choices; raise ``ParameterError`` if off.
+
+        rclpy checks ranges itself, but not NaN, nor string choices, nor numbers in lists.
+        """
+        values = value if isinstance(value, (list, tuple)) else [value]
+        for item in values:
+            if isinstance(item, float) and not math.isfinite(item):
+                raise ParameterError(f'{self.name}: must be finite, got {item!r}')
+            if isinstance(item, (int, float)) and not isinstance(item, bool):
+                if self.low is not None and item < self.low:
+                    raise ParameterError(f'{self.name}: must be >= {self.low}, got {item!r}')
+                if self.high is not None and item > self.high:
+                    raise ParameterError(f'{self.name}: must be <= {self.high}, got {item!r}')
+        if self.choices and value not in self.choices:
+            raise ParameterError(
+                f'{self.name}: expected one of {", ".join(self.choices)}, got {value!r}')
+
+
+class NodeParameters:
+    """
+    Declare a node's parameters, validate every change as a whole, apply accepted ones.
+
+    ``validate(values)`` gets the full candidate ``{name: value}`` dict and raises
+    ``ValueError`` with a reason to refuse it (an inconsistent combination, say). ``apply(values,
+    changed)`` runs after rclpy stored an accepted change (``add_post_set_parameters_callback``).
+    At construction the initial values are validated too, and a refusal raises
+    :class:`ParameterError`, which :func:`run_node` turns into a clear message and exit code.
+    """
+
+    def __init__(self, node, specs: Iterable[ParamSpec],
+                 validate: Optional[Callable[[Dict[str, Any]], None]] = None,
+                 apply: Optional[Callable[[Dict[str, Any], set], None]] = None):
+        self._node = node
+        self._specs = {spec.name: spec for spec in specs}
+        self._validate = validate
+        self._apply = apply
+        for spec in self._specs.values():
+            try:
+                node.declare_parameter(spec.name, spec.default, spec.descriptor())
+            except (InvalidParameterTypeException, InvalidParameterValueException,
+                    ParameterException) as error:
+                raise ParameterError(f'{spec.name}: {error}') from None
+        self.values = {name: node.get_parameter(name).value for name in self._specs}
+        try:
+            self._check(self.values)
+        except ValueError as error:
+            raise ParameterError(f'invalid parameters: {error}') from None
+        node.add_on_set_parameters_callback(self._on_set)
+        node.add_post_set_parameters_callback(self._on_post_set)
+
+    def __getitem__(self, name):
+        return self.values[name]
+
+    def _check(self, values):
+        for name, value in values.items():
+            self._specs[name].check(value)
+        if self._validate is not None:
+            self._validate(values)
+
+    def _on_set(self, parameters):
+        candidate = dict(self.values)
+        candidate.update({p.name: p.value for p in parameters if p.name in self._specs})
+        try:
+            self._check(candidate)
+        except ValueError as error:
+            reason = str(error)
+            self._node.get_logger().warn(f'parameter change refused: {reason}')
+            return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    def _on_post_set(self, parameters):
+        changed = {p.name for p in parameters if p.name in self._specs}
+        if not changed:
+            return
+        self.values.update({p.name: p.value for p in parameters if p.name in self._specs})
+        if self._apply is not None:
+            self._apply(dict(self.values), changed)
+
+
+def parameter_table(specs: Iterable[ParamSpec]):
+    """Markdown rows ``| name | default | unit | description |`` for the README."""
+    rows = ['| parameter | default | unit | description |', '|---|---|---|---|']
+    for spec in specs:
+        rows.append(f'| `{spec.name}` | `{spec.default!r}` | {spec.unit or "-"} | '
+                    f'{spec.description}{" (read-only)" if spec.read_only else ""} |')
+    return '\n'.join(rows)
+
+
+LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
+          'ERROR': DiagnosticStatus.ERROR, 'STALE': DiagnosticStatus.STALE}
+
+
+class Diagnostics:
+    """
+    One ``DiagnosticStatus`` per node on ``/diagnostics``, published on the node clock.
+
+    Rejections are counted by kind with the last reason kept; the status level and message are
+    set by the node; any further key/values are shown as they are.
+    """
+
+    def __init__(self, node, period=1.0, hardware_id='lhd'):
+        self._node = node
+        self._publisher = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.rejected = Counter()
+        self.reasons = {}
+        self.values = {}
+        self.level = 'OK'
+        self.message = 'starting'
+        self._name = f'{node.get_namespace().rstrip("/")}/{node.get_name()}'.lstrip('/')
+        self._hardware_id = hardware_id
+        self._timer = node.create_timer(period, self.publish)
+
+    def set_status(self, level, message):
+        """Set the status level (``'OK'``, ``'WARN'``, ``'ERROR'``, ``'STALE'``) and message."""
+        if level not in LEVELS:
+            raise ValueError(f'level: expected one of {", ".join(LEVELS)}, got {level!r}')
+        self.level = level
+        self.message = message
+
+    def reject(self, kind, reason):
+        """Count one rejected input of ``kind`` and log the reason, throttled."""
+        self.rejected[kind] += 1
+        self.reasons[kind] = reason
+        self._node.get_logger().warn(f'rejected {kind}: {reason}', throttle_duration_sec=5.0)
+
+    def status(self):
+        """Return the current ``DiagnosticStatus``."""
+        values = [KeyValue(key=str(key), value=str(value)) for key, value in self.values.items()]
+        for kind, count in sorted(self.rejected.items()):
+            values.append(KeyValue(key=f'rejected.{kind}', value=str(count)))
+            values.append(KeyValue(key=f'rejected.{kind}.last_reason', value=self.reasons[kind]))
+        return DiagnosticStatus(level=LEVELS[self.level], name=self._name, message=self.message,
+                                hardware_id=self._hardware_id, values=values)
+
+    def publish(self):
+        """Publish the current status now."""
+        array = DiagnosticArray()
+        array.header.stamp = self._node.get_clock().now().to_msg()
+        array.status = [self.status()]
+        self._publisher.publish(array)
+
+
+class StampSync:
+    """
+    Collect the latest message of several inputs; fire once per stamp when they agree.
+
+    ``update(key, stamp, value)`` stores a value. The callback ``fire(stamp, values)`` runs when
+    the ``primary`` input holds a stamp newer than the last fired one and every other required
+    input holds a stamp within ``tolerance`` seconds of it. With ``tolerance = 0`` (the lockstep
+    simulation, where every stream carries the simulator's stamp) the loop is deterministic.
+    """
+
+    def __init__(self, primary, others, fire, tolerance=0.0):
+        self.primary = primary
+        self.required = set(others)
+        self.tolerance = tolerance
+        self._fire = fire
+        self.latest = {}
+        self.last_fired = -math.inf
+
+    def update(self, key, stamp, value):
+        """Store ``value`` of input ``key`` at ``stamp`` [s]; fire if the set is complete."""
+        self.latest[key] = (stamp, value)
+        self.try_fire()
+
+    def try_fire(self):
+        """Fire if the primary is new and the required inputs agree with it; return whether."""
+        if self.primary not in self.latest:
+            return False
+        stamp, _ = self.latest[self.primary]
+        if stamp <= self.last_fired:
+            return False
+        for key in self.required:
+            if key not in self.latest or abs(self.latest[key][0] - stamp) > self.tolerance:
+                return False
+        self.last_fired = stamp
+        self._fire(stamp, {key: value for key, (_, value) in self.latest.items()})
+        return True
+
+    def reset(self):
+        """Forget everything (after a restart of an upstream node, or a reset)."""
+        self.latest.clear()
+        self.last_fired = -math.inf
+
+
+def run_node(node_class, args=None, **kwargs):
+    """
+    Run one node the Jazzy way: init, spin, clean shutdown on Ctrl-C or external shutdown.
+
+    A :class:`ParameterError` at start is printed as one line and the process exits with 2.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = node_class(**kwargs)
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ParameterError as error:
+        print(f'[{node_class.__name__}] refusing to start: {error}', file=sys.stderr)
+        sys.exit(2)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
