@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 ROS_ENV = ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( $$(od -An -N2 -tu2 /dev/urandom) % 100 + 1 ))}
 
-.PHONY: setup demo test
+.PHONY: setup demo test bench
 
 setup: $(STAMP)
 
@@ -22,3 +22,6 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m pytest -q test
+
+bench: $(STAMP)
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.benchmarks

@@ -129,7 +129,8 @@ def rk4_step(state, speed, gamma_rate, alpha, beta, dt, params):
     One classical Runge-Kutta step of eqs. 9, 10, 14 with the inputs and slip held.
 
     The articulation rate is saturated first (:func:`saturate_rate`), so the returned ``gamma``
-    respects its bounds.
+    respects its bounds; when ``gamma`` reaches a bound inside the step, the step is split at
+    that instant (rate, then zero), which keeps the step 4th-order accurate.
 
     :param state: ``[x_f, y_f, theta_f, gamma]``
     :param dt: step [s], > 0
@@ -143,7 +144,31 @@ def rk4_step(state, speed, gamma_rate, alpha, beta, dt, params):
 
 
 def _rk4(x, y, theta, gamma, v, u, alpha, beta, dt, params):
-    u = saturate_rate(gamma, u, dt, params)
+    """
+    One RK4 step with the rate saturated; return ``(x, y, theta, gamma, mean applied rate)``.
+
+    When the articulation reaches a bound inside the step, the step is split there: the rate
+    acts until ``gamma`` meets the bound, then zero, so the heading stays 4th-order accurate
+    across the stop. The mean applied rate equals :func:`saturate_rate`'s clipped rate.
+    """
+    rate = min(max(u, -params.gamma_rate_max), params.gamma_rate_max)
+    end = gamma + dt * rate
+    if rate > 0.0 and gamma <= params.gamma_max < end:
+        bound = params.gamma_max
+    elif rate < 0.0 and end < params.gamma_min <= gamma:
+        bound = params.gamma_min
+    else:
+        rate = saturate_rate(gamma, rate, dt, params)
+        x, y, theta = _rk4_pose(x, y, theta, gamma, v, rate, alpha, beta, dt, params)
+        return x, y, theta, gamma + dt * rate, rate
+    reach = (bound - gamma) / rate
+    if reach > 0.0:
+        x, y, theta = _rk4_pose(x, y, theta, gamma, v, rate, alpha, beta, reach, params)
+    x, y, theta = _rk4_pose(x, y, theta, bound, v, 0.0, alpha, beta, dt - reach, params)
+    return x, y, theta, bound, (bound - gamma) / dt
+
+
+def _rk4_pose(x, y, theta, gamma, v, u, alpha, beta, dt, params):
     l_f, l_r = params.l_f, params.l_r
     cos_alpha = math.cos(alpha)
     half = 0.5 * dt
@@ -158,8 +183,7 @@ def _rk4(x, y, theta, gamma, v, u, alpha, beta, dt, params):
     x += sixth * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
     y += sixth * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
     theta += sixth * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
-    gamma += dt * u
-    return x, y, theta, gamma, u
+    return x, y, theta
 
 
 def integrate(state, speed, gamma_rate, alpha, beta, duration, params, dt=0.01):
@@ -235,3 +259,154 @@ def steady_articulation(curvature, alpha, beta, params, iterations=4):
         residual = steady_state_curvature(gamma, alpha, beta, params) - curvature
         gamma = gamma - residual / curvature_sensitivity(gamma, alpha, beta, params)
     return gamma
+
+
+def _zero_slip(t, x, y, distance):
+    return 0.0, 0.0
+
+
+class Simulator:
+    """
+    The simulated vehicle: true state, time, travelled distance and slip, advanced by RK4.
+
+    The kinematics are those of eqs. 9, 10 and 14 (eq. 7 at zero slip) with the articulation
+    rate saturated (:func:`saturate_rate`). The slip comes from a profile ``slip(t, x, y,
+    distance) -> (alpha, beta)`` (see :mod:`lhd_smpc.slip`), held over every integration step
+    at its value at the step's middle instant and travelled distance and the step's starting
+    position: a switch in time or distance on a step boundary (the paper's switches every few
+    tens of seconds) is exact, any other within one step ``dt``. :attr:`alpha`,
+    :attr:`beta` hold the slip acting now (the one the next step will use).
+
+    :param params: vehicle geometry and limits (:class:`VehicleParams`; default the paper's)
+    :param state: initial ``[x_f, y_f, theta_f, gamma]``; ``gamma`` inside its bounds
+    :param speed: front speed ``v`` [m/s] (default ``params.speed``); may be changed later
+    :param slip: slip profile callable, or ``None`` for zero slip
+    :param dt: largest integration step [s]
+    :param time: initial time [s]
+    :param distance: initial travelled distance [m]
+    :raises ValueError: naming the argument, for a non-finite value, a state of the wrong
+        shape, ``gamma`` out of bounds, ``dt <= 0`` or a ``slip`` that is not callable
+    """
+
+    def __init__(self, params=None, state=(0.0, 0.0, 0.0, 0.0), speed=None, slip=None,
+                 dt=0.01, time=0.0, distance=0.0):
+        self.params = VehicleParams() if params is None else params
+        self.speed = self.params.speed if speed is None else speed
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f'dt: must be finite and > 0, got {dt!r}')
+        self.dt = float(dt)
+        self.slip = slip
+        self.reset(state, time, distance)
+
+    @property
+    def speed(self):
+        """Return the front speed ``v`` [m/s]."""
+        return self._speed
+
+    @speed.setter
+    def speed(self, value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value):
+            raise ValueError(f'speed: must be a finite number, got {value!r}')
+        self._speed = float(value)
+
+    @property
+    def slip(self):
+        """Return the slip profile: a callable of time, position and distance."""
+        return self._slip
+
+    @slip.setter
+    def slip(self, profile):
+        if profile is None:
+            profile = _zero_slip
+        if not callable(profile):
+            raise ValueError(f'slip: expected a callable profile(t, x, y, distance), got '
+                             f'{profile!r}')
+        self._slip = profile
+        if hasattr(self, '_x'):
+            self._update_slip()
+
+    def reset(self, state=None, time=0.0, distance=0.0):
+        """Put the vehicle at ``state`` (default: where it is) at ``time``, ``distance``."""
+        if state is None:
+            state = self.state
+        state = np.asarray(state, dtype=float)
+        if state.shape != (STATE_SIZE,):
+            raise ValueError(f'state: expected shape ({STATE_SIZE},), got {state.shape}')
+        if not np.all(np.isfinite(state)):
+            raise ValueError(f'state: must be finite, got {state.tolist()}')
+        if not self.params.gamma_min <= state[GAMMA] <= self.params.gamma_max:
+            raise ValueError(f'state: gamma {state[GAMMA]!r} outside [{self.params.gamma_min}, '
+                             f'{self.params.gamma_max}]')
+        for name, value in (('time', time), ('distance', distance)):
+            if not math.isfinite(value):
+                raise ValueError(f'{name}: must be finite, got {value!r}')
+        self._x, self._y, self._theta, self._gamma = (float(v) for v in state)
+        self.time = float(time)
+        self.distance = float(distance)
+        self.gamma_rate = 0.0
+        self._update_slip()
+
+    def _update_slip(self):
+        # The slip acting now: the one the next integration step will use.
+        half = 0.5 * self.dt
+        alpha, beta = self._slip(self.time + half, self._x, self._y,
+                                 self.distance + abs(self._speed) * half)
+        self.alpha, self.beta = float(alpha), float(beta)
+
+    @property
+    def state(self):
+        """Return the true ``[x_f, y_f, theta_f, gamma]`` (a copy)."""
+        return np.array((self._x, self._y, self._theta, self._gamma))
+
+    def advance(self, gamma_rate, duration):
+        """
+        Drive for ``duration`` seconds with the articulation rate command held.
+
+        :param gamma_rate: commanded ``u`` [rad/s]; saturated, never integrated when
+            non-finite
+        :param duration: [s], >= 0; integrated in equal RK4 steps of at most ``dt``
+        :return: the mean articulation rate actually applied [rad/s]; the rate of the last
+            step is kept in :attr:`gamma_rate`, the slip now acting in :attr:`alpha`,
+            :attr:`beta`
+        :raises ValueError: non-finite ``gamma_rate``, or ``duration`` negative or non-finite
+        """
+        u = float(gamma_rate)
+        duration = float(duration)
+        if not math.isfinite(u):
+            raise ValueError(f'gamma_rate: must be finite, got {gamma_rate!r}')
+        if not (math.isfinite(duration) and duration >= 0.0):
+            raise ValueError(f'duration: must be finite and >= 0, got {duration!r}')
+        if duration == 0.0:
+            return 0.0
+        steps = max(1, math.ceil(duration / self.dt - 1e-9))
+        step = duration / steps
+        travel = abs(self._speed) * step
+        x, y, theta, gamma = self._x, self._y, self._theta, self._gamma
+        v, params, profile = self._speed, self.params, self._slip
+        start_time, start_distance = self.time, self.distance
+        time, distance = start_time, start_distance
+        applied = 0.0
+        u_step = 0.0
+        for k in range(steps):
+            alpha, beta = profile(time + 0.5 * step, x, y, distance + 0.5 * travel)
+            x, y, theta, gamma, u_step = _rk4(x, y, theta, gamma, v, u, float(alpha),
+                                              float(beta), step, params)
+            applied += u_step
+            time = start_time + (k + 1) * step
+            distance = start_distance + (k + 1) * travel
+        self._x, self._y, self._theta, self._gamma = x, y, theta, gamma
+        self.time, self.distance = time, distance
+        self.gamma_rate = u_step
+        self._update_slip()
+        return applied / steps
+
+    def yaw_rate(self):
+        """Yaw rate now [rad/s]: eq. 14 with the current slip and the last applied rate."""
+        return float(yaw_rate(self._gamma, self._speed, self.gamma_rate, self.alpha, self.beta,
+                              self.params))
+
+    def rear_pose(self):
+        """Rear axle pose ``(x_r, y_r, theta_r)`` now (eqs. 3, 4)."""
+        x_r, y_r, theta_r = rear_pose(self.state, self.params)
+        return float(x_r), float(y_r), float(theta_r)

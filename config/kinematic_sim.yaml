@@ -1,0 +1,46 @@
+# kinematic_sim defaults (README "kinematic_sim"): the paper plant (l_f 0.6 m, l_r 0.8 m,
+# v 2 m/s) in lockstep, with the Fig. 7 "harsh switching" slip (alpha = beta) and no noise.
+kinematic_sim:
+  ros__parameters:
+    mode: lockstep
+    control_period: 0.2
+    integration_step: 0.01
+    publish_rate: 50.0
+    command_timeout: 0.5
+    resend_period: 1.0
+    publish_clock: false
+    start_time: -1.0
+    odom_frame: odom
+    base_frame: base_link
+    joint_name: articulation_joint
+    sensor_qos: reliable
+    speed: 2.0
+    l_f: 0.6
+    l_r: 0.8
+    gamma_min: -0.785
+    gamma_max: 0.785
+    gamma_rate_max: 0.5
+    initial:
+      x: 0.0
+      y: 0.0
+      yaw: 0.0
+      articulation: 0.0
+    slip:
+      type: piecewise_time
+      beta: [0.01, 0.03, 0.07, 0.03, 0.01, 0.07, 0.01, 0.03]
+      alpha_equal: true
+      alpha: [0.0]
+      times: [0.0, 50.0, 100.0, 150.0, 200.0, 250.0, 300.0, 350.0]
+      distances: [0.0]
+      boxes: [0.0, 0.0, 0.0, 0.0]
+      background_beta: 0.0
+      background_alpha: 0.0
+      sigma: 0.005
+      time_constant: 0.0
+      step: 1.0
+      limits: [-0.09, 0.09]
+    noise:
+      position_std: 0.0
+      heading_std: 0.0
+      articulation_std: 0.0
+    seed: 0

@@ -1,0 +1,8 @@
+"""Run benchmarks: ``python -m lhd_smpc.benchmarks [vehicle projection mpc ekf loop]``."""
+
+import sys
+
+from lhd_smpc.benchmarks import NAMES, run
+
+if __name__ == '__main__':
+    run(sys.argv[1:] or NAMES)

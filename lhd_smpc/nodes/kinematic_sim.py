@@ -1,0 +1,352 @@
+"""
+kinematic_sim: the articulated vehicle with slip, simulated, on ROS topics.
+
+Subscribes ``cmd_articulation_rate`` (std_msgs/Float64, u [rad/s]); publishes ``odom``
+(nav_msgs/Odometry of the front axle), ``joint_states`` (``articulation_joint``: gamma, gamma_dot),
+``true_slip`` (geometry_msgs/Vector3Stamped, x = beta, y = alpha) and, with ``publish_clock``,
+``/clock``. The model and the slip profiles live in :mod:`lhd_smpc.vehicle` and
+:mod:`lhd_smpc.slip`; this node only converts.
+
+Two modes (``mode``):
+
+- ``lockstep``: every accepted command advances the vehicle exactly ``control_period`` seconds,
+  then odom, joint_states and true_slip go out with the one stamp ``t0 + t_sim``. At start, and
+  whenever ``resend_period`` wall seconds pass without a command, the current state is
+  published again with the same stamp, so a loop started in any order gets going.
+- ``realtime``: a timer at ``publish_rate`` on the node clock integrates the time elapsed with
+  the newest command held and publishes. No command for ``command_timeout`` seconds: the
+  watchdog applies gamma_dot = 0 and reports WARN until commands come back.
+
+A non-finite command is rejected, counted in diagnostics and never integrated.
+"""
+
+import math
+
+from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
+                                   run_node, sensor_qos, SENSOR_QOS_CHOICES)
+from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp
+from lhd_smpc.slip import (MeasurementNoise, paper_harsh_switching, slip_profile,
+                           spec_from_flat)
+from lhd_smpc.vehicle import GAMMA, Simulator, THETA, VehicleParams, X, Y
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+MODES = ('lockstep', 'realtime')
+# Longest interval a realtime tick integrates [s]; a longer one is a clock jump.
+MAX_TICK = 1.0
+_PAPER = paper_harsh_switching()
+
+SPECS = (
+    ParamSpec('mode', 'lockstep', 'lockstep: one control_period per command; realtime: '
+              'integrate on a timer at publish_rate', choices=MODES, read_only=True),
+    ParamSpec('control_period', 0.2, 'time advanced per command in lockstep (T_s)', 's',
+              low=1e-4, high=10.0),
+    ParamSpec('integration_step', 0.01, 'largest RK4 step', 's', low=1e-5, high=1.0),
+    ParamSpec('publish_rate', 50.0, 'integration and publication rate in realtime', 'Hz',
+              low=0.1, high=1000.0),
+    ParamSpec('command_timeout', 0.5, 'realtime watchdog: no command for this long means '
+              'gamma_dot = 0 and a WARN diagnostic', 's', low=1e-3),
+    ParamSpec('resend_period', 1.0, 'lockstep: re-publish the current state after this long '
+              'without a command (wall time)', 's', low=1e-3),
+    ParamSpec('publish_clock', False, 'publish /clock with the simulation stamps',
+              read_only=True),
+    ParamSpec('start_time', -1.0, 'lockstep stamp t0 of t_sim = 0; negative: the node clock '
+              'at start (realtime always uses the node clock)', 's', read_only=True),
+    ParamSpec('odom_frame', 'odom', 'fixed frame of the odometry pose (header.frame_id)'),
+    ParamSpec('base_frame', 'base_link', 'front body frame (odom child_frame_id, true_slip '
+              'frame_id)'),
+    ParamSpec('joint_name', 'articulation_joint', 'JointState name of the articulation'),
+    ParamSpec('sensor_qos', 'reliable', 'QoS of odom and joint_states',
+              choices=SENSOR_QOS_CHOICES, read_only=True),
+    ParamSpec('speed', 2.0, 'front speed v', 'm/s', low=-20.0, high=20.0),
+    ParamSpec('l_f', 0.6, 'front body length, front axle to hinge', 'm', low=1e-3,
+              read_only=True),
+    ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle', 'm', low=1e-3,
+              read_only=True),
+    ParamSpec('gamma_min', -0.785, 'lower articulation bound', 'rad', read_only=True),
+    ParamSpec('gamma_max', 0.785, 'upper articulation bound', 'rad', read_only=True),
+    ParamSpec('gamma_rate_max', 0.5, 'articulation rate bound |u|', 'rad/s', low=1e-6,
+              read_only=True),
+    ParamSpec('initial.x', 0.0, 'initial front axle x in odom', 'm', read_only=True),
+    ParamSpec('initial.y', 0.0, 'initial front axle y in odom', 'm', read_only=True),
+    ParamSpec('initial.yaw', 0.0, 'initial front body heading theta_f', 'rad',
+              read_only=True),
+    ParamSpec('initial.articulation', 0.0, 'initial articulation gamma', 'rad',
+              read_only=True),
+    ParamSpec('slip.type', _PAPER['type'], 'slip profile: constant, piecewise_time, '
+              'piecewise_distance, regions or random_walk',
+              choices=('constant', 'piecewise_time', 'piecewise_distance', 'regions',
+                       'random_walk')),
+    ParamSpec('slip.beta', [float(b) for b in _PAPER['beta']], 'front slip beta: constant '
+              'and random_walk one value (the mean), piecewise one per piece, regions one '
+              'per box', 'rad'),
+    ParamSpec('slip.alpha_equal', True, 'rear slip alpha = beta (the paper assumption); '
+              'false: alpha from slip.alpha and slip.background_alpha'),
+    ParamSpec('slip.alpha', [0.0], 'rear slip alpha, as slip.beta (used when '
+              'slip.alpha_equal is false)', 'rad'),
+    ParamSpec('slip.times', [float(t) for t in _PAPER['times']], 'piecewise_time: start '
+              'time of each piece, increasing', 's'),
+    ParamSpec('slip.distances', [0.0], 'piecewise_distance: start of each piece in '
+              'travelled distance, increasing', 'm'),
+    ParamSpec('slip.boxes', [0.0, 0.0, 0.0, 0.0], 'regions: x_min, y_min, x_max, y_max of '
+              'each box in odom, flat; the first box holding the front axle wins', 'm'),
+    ParamSpec('slip.background_beta', 0.0, 'regions: beta outside every box', 'rad'),
+    ParamSpec('slip.background_alpha', 0.0, 'regions: alpha outside every box', 'rad'),
+    ParamSpec('slip.sigma', 0.005, 'random_walk: diffusion of the slip', 'rad/sqrt(s)',
+              low=0.0),
+    ParamSpec('slip.time_constant', 0.0, 'random_walk: mean reversion time constant; 0: '
+              'plain random walk', 's', low=0.0),
+    ParamSpec('slip.step', 1.0, 'random_walk: sample interval, slip held in between', 's',
+              low=1e-3),
+    ParamSpec('slip.limits', [-0.09, 0.09], 'random_walk: [low, high] clip', 'rad'),
+    ParamSpec('noise.position_std', 0.0, 'std of the published x, y', 'm', low=0.0),
+    ParamSpec('noise.heading_std', 0.0, 'std of the published heading', 'rad', low=0.0),
+    ParamSpec('noise.articulation_std', 0.0, 'std of the published articulation', 'rad',
+              low=0.0),
+    ParamSpec('seed', 0, 'seed of the measurement noise and of a random_walk slip', low=0,
+              read_only=True),
+)
+
+
+def build_vehicle(values):
+    """Return the :class:`VehicleParams` of a parameter dict (``ValueError`` naming a field)."""
+    return VehicleParams(l_f=values['l_f'], l_r=values['l_r'], gamma_min=values['gamma_min'],
+                         gamma_max=values['gamma_max'],
+                         gamma_rate_max=values['gamma_rate_max'], speed=values['speed'])
+
+
+def build_profile(values):
+    """Return the slip profile of a parameter dict (``ValueError`` naming the key)."""
+    return slip_profile(spec_from_flat(values, seed=values['seed']))
+
+
+def build_noise(values):
+    """Return the :class:`MeasurementNoise` of a parameter dict."""
+    return MeasurementNoise(position_std=values['noise.position_std'],
+                            heading_std=values['noise.heading_std'],
+                            articulation_std=values['noise.articulation_std'],
+                            seed=values['seed'])
+
+
+def validate(values):
+    """Refuse an inconsistent parameter set with a ``ValueError`` naming the problem."""
+    vehicle = build_vehicle(values)
+    gamma = values['initial.articulation']
+    if not vehicle.gamma_min <= gamma <= vehicle.gamma_max:
+        raise ValueError(f'initial.articulation: {gamma!r} outside [gamma_min, gamma_max] = '
+                         f'[{vehicle.gamma_min}, {vehicle.gamma_max}]')
+    build_profile(values)
+    build_noise(values)
+
+
+class KinematicSim(Node):
+    """Simulate the articulated vehicle; lockstep or real time; see the module docstring."""
+
+    def __init__(self, **kwargs):
+        super().__init__('kinematic_sim', **kwargs)
+        self.parameters = NodeParameters(self, SPECS, validate=validate, apply=self._apply)
+        values = self.parameters.values
+        self.lockstep = values['mode'] == 'lockstep'
+        initial = (values['initial.x'], values['initial.y'], values['initial.yaw'],
+                   values['initial.articulation'])
+        self.sim = Simulator(build_vehicle(values), state=initial, speed=values['speed'],
+                             slip=build_profile(values), dt=values['integration_step'])
+        self.noise = build_noise(values)
+        qos = sensor_qos(values['sensor_qos'])
+        self._odom_pub = self.create_publisher(Odometry, 'odom', qos)
+        self._joint_pub = self.create_publisher(JointState, 'joint_states', qos)
+        self._slip_pub = self.create_publisher(Vector3Stamped, 'true_slip', LATEST_QOS)
+        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', 10)
+                           if values['publish_clock'] else None)
+        self.diagnostics = Diagnostics(self)
+        self._wall = Clock(clock_type=ClockType.STEADY_TIME)
+        now = self._now()
+        start = values['start_time']
+        self.t0 = start if (self.lockstep and start >= 0.0) else now
+        self.command = 0.0
+        self.steps = 0
+        self.saturated = 0
+        self.watchdog = False
+        self._last_command = now
+        self._last_tick = now
+        self._last_publish_wall = self._wall_now()
+        self._messages = None
+        self._timer = None
+        self._resend_timer = None
+        self._create_timers(values)
+        self._cmd_sub = self.create_subscription(Float64, 'cmd_articulation_rate',
+                                                 self._on_command, LATEST_QOS)
+        self.diagnostics.set_status('OK', f'{values["mode"]}: ready')
+        self._publish_state()
+
+    # -- time -----------------------------------------------------------------------------
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _wall_now(self):
+        return self._wall.now().nanoseconds * 1e-9
+
+    @property
+    def stamp(self):
+        """Stamp of the current state [s]: ``t0 + t_sim``."""
+        return self.t0 + self.sim.time
+
+    # -- parameters -----------------------------------------------------------------------
+    def _create_timers(self, values):
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+        if self._resend_timer is not None:
+            self.destroy_timer(self._resend_timer)
+            self._resend_timer = None
+        if self.lockstep:
+            # Polled on the steady clock: the resend works whatever the node clock does.
+            self._resend_timer = self.create_timer(0.25 * values['resend_period'],
+                                                   self._on_resend, clock=self._wall)
+        else:
+            self._timer = self.create_timer(1.0 / values['publish_rate'], self._on_tick)
+
+    def _apply(self, values, changed):
+        if 'speed' in changed:
+            self.sim.speed = values['speed']
+        if 'integration_step' in changed:
+            self.sim.dt = values['integration_step']
+        if any(name.startswith('slip.') for name in changed):
+            self.sim.slip = build_profile(values)
+        if any(name.startswith('noise.') for name in changed):
+            self.noise.position_std = values['noise.position_std']
+            self.noise.heading_std = values['noise.heading_std']
+            self.noise.articulation_std = values['noise.articulation_std']
+        if changed & {'publish_rate', 'resend_period'}:
+            self._create_timers(values)
+        self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}')
+
+    # -- input ----------------------------------------------------------------------------
+    def _on_command(self, msg):
+        u = msg.data
+        if not math.isfinite(u):
+            self.diagnostics.reject('command', f'non-finite cmd_articulation_rate {u!r}: '
+                                    'ignored, state unchanged')
+            return
+        if abs(u) > self.sim.params.gamma_rate_max:
+            self.saturated += 1
+        self.command = float(u)
+        self._last_command = self._now()
+        if self.watchdog:
+            self.watchdog = False
+            self.get_logger().info('commands are back: watchdog released')
+        if self.lockstep:
+            self.sim.advance(self.command, self.parameters['control_period'])
+            self.steps += 1
+            self._publish_state()
+
+    def _on_resend(self):
+        if self._wall_now() - self._last_publish_wall >= self.parameters['resend_period']:
+            self._publish(self._messages)
+            self._set_status()
+
+    def _on_tick(self):
+        now = self._now()
+        elapsed = now - self._last_tick
+        self._last_tick = now
+        silent = now - self._last_command
+        if silent > self.parameters['command_timeout'] and not self.watchdog:
+            self.watchdog = True
+            self.get_logger().warn(f'no command for {silent:.2f} s: gamma_dot = 0')
+        rate = 0.0 if self.watchdog else self.command
+        if 0.0 < elapsed <= MAX_TICK:
+            self.sim.advance(rate, elapsed)
+            self.steps += 1
+        elif elapsed != 0.0:
+            # A clock jump (sim time reset, a paused process): keep the stamps on the clock.
+            self.t0 += elapsed
+            self.get_logger().warn(f'node clock jumped by {elapsed:.3f} s: not integrated',
+                                   throttle_duration_sec=5.0)
+        self._publish_state()
+
+    # -- output ---------------------------------------------------------------------------
+    def _set_status(self):
+        values = self.diagnostics.values
+        values['mode'] = 'lockstep' if self.lockstep else 'realtime'
+        values['t_sim'] = f'{self.sim.time:.3f}'
+        values['steps'] = self.steps
+        values['distance'] = f'{self.sim.distance:.3f}'
+        values['command'] = f'{self.command:.6g}'
+        values['applied_rate'] = f'{self.sim.gamma_rate:.6g}'
+        values['beta'] = f'{self.sim.beta:.6g}'
+        values['alpha'] = f'{self.sim.alpha:.6g}'
+        values['saturated_commands'] = self.saturated
+        values['watchdog'] = self.watchdog
+        if self.watchdog:
+            self.diagnostics.set_status(
+                'WARN', f'no command for more than {self.parameters["command_timeout"]} s: '
+                'gamma_dot = 0')
+        elif self.lockstep and self.steps == 0:
+            self.diagnostics.set_status('OK', 'lockstep: waiting for the first command')
+        else:
+            self.diagnostics.set_status('OK', f'{values["mode"]}: t_sim = {values["t_sim"]} s')
+
+    def _publish_state(self):
+        self._messages = self._messages_now()
+        self._publish(self._messages)
+        self._set_status()
+
+    def _messages_now(self):
+        values = self.parameters.values
+        stamp = seconds_to_stamp(self.stamp)
+        measured = self.noise.apply(self.sim.state)
+        variance = self.noise.variance
+
+        odom = Odometry()
+        odom.header.stamp = stamp
+        odom.header.frame_id = values['odom_frame']
+        odom.child_frame_id = values['base_frame']
+        fill_pose(odom.pose.pose, measured[X], measured[Y], measured[THETA])
+        covariance = [0.0] * 36
+        covariance[0], covariance[7], covariance[35] = variance[X], variance[Y], variance[THETA]
+        odom.pose.covariance = covariance
+        # What wheel odometry reports: the wheel speed along the body, and the yaw rate.
+        odom.twist.twist.linear.x = self.sim.speed
+        odom.twist.twist.angular.z = self.sim.yaw_rate()
+
+        joints = JointState()
+        joints.header.stamp = stamp
+        joints.header.frame_id = values['base_frame']
+        joints.name = [values['joint_name']]
+        joints.position = [float(measured[GAMMA])]
+        joints.velocity = [float(self.sim.gamma_rate)]
+
+        slip = Vector3Stamped()
+        slip.header.stamp = stamp
+        slip.header.frame_id = values['base_frame']
+        slip.vector.x = self.sim.beta
+        slip.vector.y = self.sim.alpha
+
+        clock = None
+        if self._clock_pub is not None:
+            clock = ClockMsg()
+            clock.clock = stamp
+        return clock, odom, joints, slip
+
+    def _publish(self, messages):
+        clock, odom, joints, slip = messages
+        if clock is not None:
+            self._clock_pub.publish(clock)
+        self._odom_pub.publish(odom)
+        self._joint_pub.publish(joints)
+        self._slip_pub.publish(slip)
+        self._last_publish_wall = self._wall_now()
+
+
+def main(args=None):
+    """Run the kinematic_sim node (console script ``kinematic_sim``)."""
+    run_node(KinematicSim, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,334 @@
+"""
+The tracking_error node: the pose in error coordinates, and the reference preview for the MPC.
+
+Translates the planar pose into the displacement, heading and curvature errors of the paper
+(§II.C, via :class:`lhd_smpc.tracking.Tracker`) and samples the reference at the MPC's
+prediction instants (:meth:`lhd_smpc.path.ReferencePath.preview`).
+
+It fires once per new odometry stamp (``StampSync``) when ``joint_states`` of the same stamp
+(within ``sync_tolerance``) is there, and also the ``slip_estimate`` of that stamp when
+``wait_for_slip`` is true; otherwise the newest slip estimate is used (zero before any). It
+publishes nothing until it has a path and a pose, and never mixes frames: a path in another frame
+than the odometry is an error in its diagnostics. Non-finite, malformed or out-of-order input is
+dropped and counted.
+"""
+
+import math
+import time
+
+from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodeParameters,
+                                   ParamSpec, run_node, sensor_qos, SENSOR_QOS_CHOICES,
+                                   StampSync)
+from lhd_smpc.nodes.conversions import msg_to_path, path_to_msg, pose_yaw, stamp_to_seconds
+from lhd_smpc.path import ProjectionSettings, ReferencePath
+from lhd_smpc.tracking import DEFINITIONS, Tracker
+from lhd_smpc.vehicle import VehicleParams
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+PARAMETERS = (
+    ParamSpec('definition', 'slip_aware',
+              'error definition: slip_aware (course heading theta_f + beta_hat) or paper '
+              '(body heading theta_f)', choices=DEFINITIONS),
+    ParamSpec('horizon', 10, 'preview length N_p: tracking_reference has N_p + 1 poses',
+              low=1, high=1000),
+    ParamSpec('control_period', 0.2, 'MPC period T_s: preview poses are v T_s apart in time',
+              's', low=1e-3),
+    ParamSpec('preview_speed', 2.0, 'speed for the preview while the vehicle is stopped',
+              'm/s', low=1e-3),
+    ParamSpec('min_speed', 0.05, 'the vehicle counts as stopped while the magnitude of odom '
+              'twist linear.x is below this', 'm/s', low=0.0),
+    ParamSpec('l_f', 0.6, 'front body length, front axle to hinge (for kappa_ss)', 'm',
+              low=1e-3),
+    ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle (for kappa_ss)', 'm', low=1e-3),
+    ParamSpec('wait_for_slip', False,
+              'fire only when a slip_estimate of the odometry stamp is there (lockstep)'),
+    ParamSpec('sync_tolerance', 0.05,
+              'largest stamp difference between odom, joint_states (and slip_estimate)', 's',
+              low=0.0),
+    ParamSpec('input_timeout', 1.0, 'odom or joint_states older than this: ERROR diagnostic',
+              's', low=1e-3),
+    ParamSpec('slip_timeout', 1.0,
+              'slip_estimate older than this behind the odometry: WARN diagnostic (still used)',
+              's', low=1e-3),
+    ParamSpec('window_behind', 2.0, 'projection search window behind the last progress', 'm',
+              low=1e-3),
+    ParamSpec('window_ahead', 6.0, 'projection search window ahead of the last progress', 'm',
+              low=1e-3),
+    ParamSpec('lost_distance', 3.0, 'farther from the path than this: full search, and WARN',
+              'm', low=1e-3),
+    ParamSpec('joint_name', 'articulation_joint', 'articulation joint in joint_states'),
+    ParamSpec('sensor_qos', 'reliable',
+              'QoS of the odom and joint_states subscriptions: reliable or best_effort',
+              choices=SENSOR_QOS_CHOICES, read_only=True),
+)
+
+
+def _finite(*values):
+    return all(math.isfinite(value) for value in values)
+
+
+class TrackingError(Node):
+    """Publish ``tracking_error`` and ``tracking_reference`` from the pose and the path."""
+
+    def __init__(self, **kwargs):
+        super().__init__('tracking_error', **kwargs)
+        self.diagnostics = Diagnostics(self)
+        self._params = NodeParameters(self, PARAMETERS, validate=self._validate,
+                                      apply=self._apply)
+        values = self._params.values
+        self._vehicle, self._settings = self._models(values)
+        self.path = None
+        self.path_frame = None
+        self.tracker = None
+        self.fired = 0  # synchronised input sets handled
+        self.published = 0
+        self._frame_error = None
+        self._slip = None  # (stamp [s], beta, alpha)
+        self._last_stamp = {}
+        self._last_accept = {}  # monotonic time of the last accepted message, per input
+        self._received = {}  # node clock time [s] of the last accepted message, per input
+        self._sync = StampSync('odom', self._sync_inputs(values), self._fire,
+                               values['sync_tolerance'])
+        self._error_pub = self.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
+        self._reference_pub = self.create_publisher(Path, 'tracking_reference', LATEST_QOS)
+        qos = sensor_qos(values['sensor_qos'])
+        self.create_subscription(Path, 'reference_path', self._on_path, LATCHED_QOS)
+        self.create_subscription(Odometry, 'odom', self._on_odom, qos)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, qos)
+        self.create_subscription(Vector3Stamped, 'slip_estimate', self._on_slip, LATEST_QOS)
+        self.create_timer(0.25, self._update_status)
+        self._update_status()
+
+    # ------------------------------------------------------------------------------ parameters
+    @staticmethod
+    def _models(values):
+        vehicle = VehicleParams(l_f=float(values['l_f']), l_r=float(values['l_r']))
+        settings = ProjectionSettings(window_behind=float(values['window_behind']),
+                                      window_ahead=float(values['window_ahead']),
+                                      lost_distance=float(values['lost_distance']))
+        return vehicle, settings
+
+    @staticmethod
+    def _sync_inputs(values):
+        return ['joint_states'] + (['slip_estimate'] if values['wait_for_slip'] else [])
+
+    def _validate(self, values):
+        self._models(values)
+        if not str(values['joint_name']):
+            raise ValueError('joint_name: must not be empty')
+
+    def _apply(self, values, changed):
+        self._vehicle, self._settings = self._models(values)
+        if self.tracker is not None:
+            self.tracker.params = self._vehicle
+            self.tracker.settings = self._settings
+            self.tracker.definition = values['definition']
+        self._sync.required = set(self._sync_inputs(values))
+        self._sync.tolerance = float(values['sync_tolerance'])
+        self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}')
+
+    # ---------------------------------------------------------------------------------- inputs
+    def _accept_stamp(self, kind, stamp):
+        """Refuse a stamp older than the last of its stream; allow a restart after a timeout."""
+        last = self._last_stamp.get(kind)
+        now = time.monotonic()
+        if last is not None and stamp < last:
+            quiet = now - self._last_accept.get(kind, now)
+            if quiet <= self._params['input_timeout']:
+                self.diagnostics.reject(kind, f'stamp {stamp:.9f} s is older than the last '
+                                              f'{last:.9f} s (out of order)')
+                return False
+            # Only old stamps for a whole timeout: the source restarted with a new timeline.
+            self.get_logger().warn(f'{kind}: time went back from {last:.3f} s to {stamp:.3f} s '
+                                   'for longer than input_timeout; starting over')
+            self._last_stamp.clear()
+            self._sync.reset()
+            if self.tracker is not None:
+                self.tracker.reset()
+        self._last_stamp[kind] = stamp
+        self._last_accept[kind] = now
+        self._received[kind] = self.get_clock().now().nanoseconds * 1e-9
+        return True
+
+    def _on_path(self, msg):
+        frame = msg.header.frame_id.strip()
+        try:
+            if not frame:
+                raise ValueError('header.frame_id is empty')
+            if not msg.poses:
+                raise ValueError('empty path (no poses)')
+            xy, yaw = msg_to_path(msg)
+        except ValueError as error:
+            self.diagnostics.reject('reference_path', str(error))
+            return
+        note = 'from poses'
+        try:
+            path = ReferencePath.from_poses(xy, yaw)
+        except ValueError as error:
+            # Orientations that do not follow the positions (e.g. all identity quaternions):
+            # smooth the positions instead, and say so.
+            try:
+                closed = len(xy) >= 4 and math.hypot(*(xy[-1] - xy[0])) < 1e-6
+                path = ReferencePath.from_waypoints(xy, closed=closed)
+            except ValueError:
+                self.diagnostics.reject('reference_path', str(error))
+                return
+            note = f'orientations ignored ({error}); positions smoothed by a spline'
+            self.get_logger().warn(f'reference_path: {note}')
+        self.path = path
+        self.path_frame = frame
+        self.tracker = Tracker(path, self._vehicle, self._params['definition'], self._settings)
+        self.diagnostics.values.update({'path_length_m': f'{path.length:.3f}',
+                                        'path_closed': path.closed, 'path_frame': frame,
+                                        'path_source': note})
+        self.get_logger().info(f'reference path: {path.length:.2f} m, '
+                               f'{"closed" if path.closed else "open"}, frame {frame}')
+        self._update_status()
+
+    def _on_odom(self, msg):
+        stamp = stamp_to_seconds(msg.header.stamp)
+        pose = msg.pose.pose
+        x, y = pose.position.x, pose.position.y
+        speed = msg.twist.twist.linear.x
+        if not _finite(x, y, speed):
+            self.diagnostics.reject('odom', f'non-finite value: x={x}, y={y}, '
+                                            f'twist.linear.x={speed}')
+            return
+        try:
+            theta = pose_yaw(pose)
+        except ValueError as error:
+            self.diagnostics.reject('odom', f'orientation: {error}')
+            return
+        if not self._accept_stamp('odom', stamp):
+            return
+        value = (x, y, theta, speed, msg.header.frame_id.strip(), msg.header.stamp)
+        self._sync.update('odom', stamp, value)
+
+    def _on_joint_states(self, msg):
+        stamp = stamp_to_seconds(msg.header.stamp)
+        name = self._params['joint_name']
+        if name not in msg.name:
+            self.diagnostics.reject('joint_states', f'no {name!r} in name {list(msg.name)}')
+            return
+        if len(msg.position) != len(msg.name):
+            self.diagnostics.reject('joint_states', f'{len(msg.name)} names but '
+                                                    f'{len(msg.position)} positions')
+            return
+        gamma = msg.position[list(msg.name).index(name)]
+        if not math.isfinite(gamma):
+            self.diagnostics.reject('joint_states', f'non-finite position of {name}: {gamma}')
+            return
+        if not self._accept_stamp('joint_states', stamp):
+            return
+        self._sync.update('joint_states', stamp, float(gamma))
+
+    def _on_slip(self, msg):
+        stamp = stamp_to_seconds(msg.header.stamp)
+        beta, alpha = msg.vector.x, msg.vector.y
+        if not _finite(beta, alpha):
+            self.diagnostics.reject('slip_estimate', f'non-finite value: x={beta}, y={alpha}')
+            return
+        if not self._accept_stamp('slip_estimate', stamp):
+            return
+        self._slip = (stamp, beta, alpha)
+        if self._params['wait_for_slip']:
+            self._sync.update('slip_estimate', stamp, (beta, alpha))
+
+    # ----------------------------------------------------------------------------------- output
+    def _fire(self, stamp, values):
+        x, y, theta, speed, odom_frame, stamp_msg = values['odom']
+        gamma = values['joint_states']
+        self.fired += 1
+        if self.path is None:
+            self._update_status()
+            return
+        if odom_frame != self.path_frame:
+            reason = (f'frame mismatch: reference_path is in {self.path_frame!r} but odom in '
+                      f'{odom_frame!r}; no output (no transform is applied)')
+            if self._frame_error != reason:
+                self.get_logger().error(reason)
+            self._frame_error = reason
+            self.diagnostics.reject('frame', reason)
+            self._update_status()
+            return
+        self._frame_error = None
+        if self._params['wait_for_slip']:
+            beta, alpha = values['slip_estimate']
+        elif self._slip is not None:
+            _, beta, alpha = self._slip
+        else:
+            beta = alpha = 0.0
+        try:
+            errors = self.tracker.update(x, y, theta, gamma, alpha, beta)
+        except ValueError as error:
+            self.diagnostics.reject('odom', str(error))
+            return
+        if abs(speed) < self._params['min_speed']:
+            speed = self._params['preview_speed']
+        step = speed * self._params['control_period']
+        _, xy, heading, _ = self.path.preview(errors.s, step, self._params['horizon'])
+        output = Vector3Stamped()
+        output.header.stamp = stamp_msg
+        output.header.frame_id = self.path_frame
+        output.vector.x, output.vector.y, output.vector.z = errors.e_d, errors.e_h, errors.e_c
+        if not _finite(errors.e_d, errors.e_h, errors.e_c):
+            self.diagnostics.reject('output', 'non-finite tracking error, not published')
+            return
+        self._error_pub.publish(output)
+        self._reference_pub.publish(path_to_msg(xy, heading, self.path_frame, stamp_msg))
+        self.published += 1
+        self.diagnostics.values.update({
+            'progress_m': f'{errors.s:.3f}', 'e_d_m': f'{errors.e_d:.4f}',
+            'e_h_rad': f'{errors.e_h:.4f}', 'e_c_per_m': f'{errors.e_c:.4f}',
+            'distance_m': f'{errors.distance:.3f}', 'lost': errors.lost,
+            'definition': errors.definition, 'published': self.published})
+        if errors.full_search:
+            self.diagnostics.values['full_searches'] = \
+                int(self.diagnostics.values.get('full_searches', 0)) + 1
+        self._update_status()
+
+    def _update_status(self):
+        """Set the diagnostic level and message from the node's state (worst first)."""
+        diagnostics = self.diagnostics
+        if self._frame_error is not None:
+            diagnostics.set_status('ERROR', self._frame_error)
+            return
+        now = self.get_clock().now().nanoseconds * 1e-9
+        timeout = self._params['input_timeout']
+        for kind in ('odom', 'joint_states'):
+            if kind in self._received and now - self._received[kind] > timeout:
+                diagnostics.set_status('ERROR', f'{kind}: nothing for '
+                                                f'{now - self._received[kind]:.1f} s '
+                                                f'(input_timeout {timeout:g} s)')
+                return
+        waiting = [name for name, missing in (
+            ('reference_path', self.path is None), ('odom', 'odom' not in self._received),
+            ('joint_states', 'joint_states' not in self._received),
+            ('slip_estimate', self._params['wait_for_slip'] and self._slip is None))
+            if missing]
+        if waiting:
+            diagnostics.set_status('WARN', 'waiting for ' + ', '.join(waiting)
+                                   + '; publishing nothing')
+            return
+        if self.published == 0:
+            diagnostics.set_status('WARN', 'waiting for odom and joint_states of the same stamp')
+            return
+        last = self.tracker.last if self.tracker is not None else None
+        if last is not None and last.lost:
+            diagnostics.set_status('WARN', f'lost: {last.distance:.2f} m from the path')
+            return
+        odom_stamp = self._last_stamp.get('odom')
+        if self._slip is not None and odom_stamp is not None and \
+                odom_stamp - self._slip[0] > self._params['slip_timeout']:
+            diagnostics.set_status('WARN', f'slip_estimate {odom_stamp - self._slip[0]:.1f} s '
+                                           'behind the odometry (still used)')
+            return
+        diagnostics.set_status('OK', 'tracking')
+
+
+def main(args=None):
+    """Run the tracking_error node."""
+    run_node(TrackingError, args)

@@ -1,0 +1,240 @@
+"""kinematic_sim in process: lockstep answers, watchdog, NaN commands, parameters."""
+
+import math
+import os
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos
+from lhd_smpc.nodes.conversions import pose_yaw, stamp_to_seconds
+from lhd_smpc.nodes.kinematic_sim import KinematicSim, SPECS
+from lhd_smpc.vehicle import GAMMA, integrate, THETA, VehicleParams, X, Y, yaw_rate
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+import yaml
+
+CONFIG = os.path.join(os.path.dirname(__file__), '..', 'config', 'kinematic_sim.yaml')
+
+LOCKSTEP = [Parameter('mode', value='lockstep'), Parameter('resend_period', value=0.05),
+            Parameter('start_time', value=5.0), Parameter('slip.type', value='constant'),
+            Parameter('slip.beta', value=[0.03]), Parameter('slip.alpha_equal', value=False),
+            Parameter('slip.alpha', value=[0.01]), Parameter('initial.x', value=1.0),
+            Parameter('initial.y', value=2.0), Parameter('initial.yaw', value=0.3),
+            Parameter('initial.articulation', value=0.1)]
+
+
+class Probe:
+    """A test node: publishes commands, records what the simulator publishes."""
+
+    def __init__(self, context, executor):
+        from rclpy.node import Node
+        self.node = Node('probe', context=context)
+        self.cmd = self.node.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
+        self.odom, self.joints, self.slip, self.clock, self.diagnostics = [], [], [], [], []
+        qos = sensor_qos('reliable')
+        self.node.create_subscription(Odometry, 'odom', self.odom.append, qos)
+        self.node.create_subscription(JointState, 'joint_states', self.joints.append, qos)
+        self.node.create_subscription(Vector3Stamped, 'true_slip', self.slip.append,
+                                      LATEST_QOS)
+        self.node.create_subscription(Clock, '/clock', self.clock.append, 10)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
+                                      10)
+        executor.add_node(self.node)
+
+    def send(self, value):
+        self.cmd.publish(Float64(data=float(value)))
+
+    def stamps(self):
+        return [stamp_to_seconds(m.header.stamp) for m in self.odom]
+
+    def at(self, stamp, messages):
+        return [m for m in messages if abs(stamp_to_seconds(m.header.stamp) - stamp) < 1e-9]
+
+
+@pytest.fixture
+def make(context, executor):
+    nodes = []
+
+    def build(overrides, **kwargs):
+        sim = KinematicSim(context=context, parameter_overrides=overrides, **kwargs)
+        nodes.append(sim)
+        executor.add_node(sim)
+        probe = Probe(context, executor)
+        nodes.append(probe.node)
+        return sim, probe
+    try:
+        yield build
+    finally:
+        for node in nodes:
+            executor.remove_node(node)
+            node.destroy_node()
+
+
+def test_lockstep_answers_a_command_with_the_core_next_state(make, spin_until):
+    sim, probe = make(LOCKSTEP)
+    assert spin_until(lambda: 5.0 in probe.stamps() and probe.at(5.0, probe.joints)
+                      and probe.at(5.0, probe.slip))
+    first = probe.at(5.0, probe.odom)[0]
+    assert (first.pose.pose.position.x, first.pose.pose.position.y) == (1.0, 2.0)
+    assert pose_yaw(first.pose.pose) == pytest.approx(0.3)
+    probe.send(0.3)
+    assert spin_until(lambda: probe.at(5.2, probe.odom) and probe.at(5.2, probe.joints)
+                      and probe.at(5.2, probe.slip))
+    expected, _ = integrate((1.0, 2.0, 0.3, 0.1), 2.0, 0.3, 0.01, 0.03, 0.2, VehicleParams())
+    odom = probe.at(5.2, probe.odom)[0]
+    joints = probe.at(5.2, probe.joints)[0]
+    slip = probe.at(5.2, probe.slip)[0]
+    assert odom.header.frame_id == 'odom' and odom.child_frame_id == 'base_link'
+    assert odom.pose.pose.position.x == pytest.approx(expected[X], abs=1e-12)
+    assert odom.pose.pose.position.y == pytest.approx(expected[Y], abs=1e-12)
+    assert pose_yaw(odom.pose.pose) == pytest.approx(expected[THETA], abs=1e-9)
+    assert joints.name == ['articulation_joint']
+    assert joints.position[0] == pytest.approx(expected[GAMMA], abs=1e-12)
+    assert joints.velocity[0] == pytest.approx(0.3)
+    assert (slip.vector.x, slip.vector.y) == (0.03, 0.01)
+    # Twist as wheel odometry: v along the body, no lateral part, eq. 14 yaw rate.
+    assert odom.twist.twist.linear.x == 2.0 and odom.twist.twist.linear.y == 0.0
+    assert odom.twist.twist.angular.z == pytest.approx(
+        float(yaw_rate(expected[GAMMA], 2.0, 0.3, 0.01, 0.03, VehicleParams())))
+    # Two more commands: exactly one control period each, in order.
+    probe.send(-0.1)
+    assert spin_until(lambda: probe.at(5.4, probe.odom))
+    probe.send(0.0)
+    assert spin_until(lambda: probe.at(5.6, probe.odom))
+    new = sorted({s for s in probe.stamps() if s > 5.0})
+    assert new == pytest.approx([5.2, 5.4, 5.6])
+    assert sim.steps == 3 and sim.sim.time == pytest.approx(0.6)
+
+
+def test_lockstep_resends_the_same_state_and_publishes_clock(make, spin_until):
+    sim, probe = make(LOCKSTEP + [Parameter('publish_clock', value=True)])
+    assert spin_until(lambda: len(probe.at(5.0, probe.odom)) >= 3 and probe.clock)
+    repeats = probe.at(5.0, probe.odom)
+    assert all(m.pose.pose.position.x == repeats[0].pose.pose.position.x for m in repeats)
+    assert stamp_to_seconds(probe.clock[-1].clock) == 5.0
+    probe.send(0.1)
+    assert spin_until(lambda: probe.clock and stamp_to_seconds(probe.clock[-1].clock) > 5.1)
+    assert stamp_to_seconds(probe.clock[-1].clock) == pytest.approx(5.2)
+    assert sim.sim.time == pytest.approx(0.2)
+
+
+def test_nan_command_changes_nothing_and_is_counted(make, spin_until):
+    sim, probe = make(LOCKSTEP)
+    assert spin_until(lambda: probe.odom)
+    before = sim.sim.state
+    probe.send(math.nan)
+    assert spin_until(lambda: sim.diagnostics.rejected['command'] == 1)
+    probe.send(math.inf)
+    assert spin_until(lambda: sim.diagnostics.rejected['command'] == 2)
+    np.testing.assert_array_equal(sim.sim.state, before)
+    assert sim.sim.time == 0.0 and sim.steps == 0
+    assert all(stamp_to_seconds(m.header.stamp) == 5.0 for m in probe.odom)
+    probe.send(0.2)
+    assert spin_until(lambda: probe.at(5.2, probe.odom))
+    assert 'non-finite' in sim.diagnostics.reasons['command']
+
+
+def test_realtime_watchdog_engages_and_releases(make, spin_until):
+    sim, probe = make([Parameter('mode', value='realtime'), Parameter('publish_rate', value=50.0),
+                       Parameter('command_timeout', value=0.3),
+                       Parameter('slip.type', value='constant'),
+                       Parameter('slip.beta', value=[0.0])])
+
+    def rate():
+        return probe.joints[-1].velocity[0] if probe.joints else None
+
+    probe.send(0.2)
+    assert spin_until(lambda: rate() == pytest.approx(0.2) and not sim.watchdog)
+    assert sim.diagnostics.level == 'OK'
+    # No more commands: after command_timeout the rate drops to 0 and diagnostics warn.
+    assert spin_until(lambda: sim.watchdog and rate() == 0.0, timeout=3.0)
+    assert sim.diagnostics.level == 'WARN'
+    assert spin_until(lambda: any(s.level == DiagnosticStatus.WARN and 'no command' in s.message
+                                  for m in probe.diagnostics for s in m.status), timeout=3.0)
+    gamma = sim.sim.state[GAMMA]
+    assert spin_until(lambda: len(probe.joints) > 10)
+    assert sim.sim.state[GAMMA] == gamma
+    # Commands come back: released.
+    probe.send(-0.2)
+    assert spin_until(lambda: rate() == pytest.approx(-0.2) and not sim.watchdog)
+    assert sim.diagnostics.level == 'OK'
+    stamps = probe.stamps()
+    assert np.all(np.diff(stamps) > 0.0)
+    assert sim.sim.distance == pytest.approx(2.0 * sim.sim.time)
+
+
+def test_noise_goes_to_the_published_state_only(make, spin_until):
+    sim, probe = make(LOCKSTEP + [Parameter('noise.position_std', value=0.05),
+                                  Parameter('noise.heading_std', value=0.01),
+                                  Parameter('noise.articulation_std', value=0.01),
+                                  Parameter('seed', value=3)])
+    assert spin_until(lambda: probe.odom and probe.joints)
+    odom = probe.odom[0]
+    assert odom.pose.pose.position.x != 1.0 and odom.pose.pose.position.y != 2.0
+    assert probe.joints[0].position[0] != 0.1
+    assert abs(odom.pose.pose.position.x - 1.0) < 0.5
+    assert odom.pose.covariance[0] == pytest.approx(0.0025)
+    assert odom.pose.covariance[35] == pytest.approx(1e-4)
+    np.testing.assert_array_equal(sim.sim.state, [1.0, 2.0, 0.3, 0.1])
+
+
+@pytest.mark.parametrize('overrides, reason', [
+    ([Parameter('l_f', value=-1.0)], 'l_f'),
+    ([Parameter('gamma_min', value=0.5), Parameter('gamma_max', value=0.2)], 'gamma_min'),
+    ([Parameter('initial.articulation', value=1.0)], 'initial.articulation'),
+    ([Parameter('slip.beta', value=[0.01, 0.02])], 'slip.beta'),
+    ([Parameter('slip.type', value='mud')], 'slip.type'),
+    ([Parameter('noise.position_std', value=math.nan)], 'noise.position_std'),
+    ([Parameter('mode', value='fast')], 'mode'),
+])
+def test_invalid_parameters_are_refused_at_start(context, overrides, reason):
+    with pytest.raises(ParameterError, match=reason.replace('.', r'\.')):
+        KinematicSim(context=context, parameter_overrides=overrides)
+
+
+def test_invalid_live_parameters_are_refused_valid_ones_applied(make, spin_until):
+    sim, probe = make(LOCKSTEP)
+    for parameter, reason in ((Parameter('slip.beta', value=[0.01, 0.02]), 'slip.beta'),
+                              (Parameter('speed', value=math.nan), 'speed'),
+                              (Parameter('slip.beta', value=[0.9]), 'slip.beta'),
+                              (Parameter('noise.heading_std', value=-1.0), 'noise.heading_std'),
+                              (Parameter('l_f', value=2.0), 'l_f')):
+        result = sim.set_parameters([parameter])[0]
+        assert not result.successful, parameter.name
+        assert reason in result.reason
+    assert list(sim.get_parameter('slip.beta').value) == [0.03]
+    assert (sim.sim.alpha, sim.sim.beta, sim.sim.speed) == (0.01, 0.03, 2.0)
+    assert sim.set_parameters([Parameter('speed', value=1.0)])[0].successful
+    assert sim.set_parameters([Parameter('slip.beta', value=[0.05])])[0].successful
+    assert sim.sim.speed == 1.0 and sim.sim.beta == 0.05
+    probe.send(0.0)
+    assert spin_until(lambda: probe.at(5.2, probe.slip))
+    assert probe.at(5.2, probe.slip)[0].vector.x == 0.05
+    assert probe.at(5.2, probe.odom)[0].twist.twist.linear.x == 1.0
+
+
+def test_config_file_holds_the_defaults_and_loads(context):
+    with open(CONFIG) as stream:
+        tree = yaml.safe_load(stream)['kinematic_sim']['ros__parameters']
+
+    def flatten(prefix, node):
+        for key, value in node.items():
+            if isinstance(value, dict):
+                yield from flatten(f'{prefix}{key}.', value)
+            else:
+                yield f'{prefix}{key}', value
+    flat = dict(flatten('', tree))
+    assert flat == {spec.name: spec.default for spec in SPECS}
+    for spec in SPECS:
+        assert type(flat[spec.name]) is type(spec.default), spec.name
+    sim = KinematicSim(context=context, cli_args=['--ros-args', '--params-file', CONFIG])
+    try:
+        assert list(sim.get_parameter('slip.times').value) == flat['slip.times']
+        assert sim.sim.beta == 0.01
+    finally:
+        sim.destroy_node()

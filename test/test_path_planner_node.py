@@ -1,0 +1,119 @@
+"""In-process tests of the path_planner node: latched path, live changes, refusals."""
+
+import math
+
+from lhd_smpc.nodes.common import LATCHED_QOS, ParameterError
+from lhd_smpc.nodes.conversions import msg_to_path
+from lhd_smpc.nodes.path_planner import PathPlanner
+from nav_msgs.msg import Path
+import numpy as np
+import pytest
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+
+def listen(context, executor, received):
+    """Create a late-joining subscriber node collecting reference_path messages."""
+    node = Node('path_listener', context=context)
+    node.create_subscription(Path, 'reference_path', received.append, LATCHED_QOS)
+    executor.add_node(node)
+    return node
+
+
+def test_latched_path_reaches_a_late_subscriber(context, executor, spin_until):
+    planner = PathPlanner(context=context)
+    executor.add_node(planner)
+    received = []
+    listener = None
+    try:
+        assert planner.published == 1  # published at start, before anyone listened
+        listener = listen(context, executor, received)
+        assert spin_until(lambda: received, 5.0)
+        msg = received[0]
+        assert msg.header.frame_id == 'odom'
+        xy, yaw = msg_to_path(msg)
+        # The paper's circle: center (11, -3), radius 10, from the bottom, counter-clockwise.
+        np.testing.assert_allclose(np.hypot(xy[:, 0] - 11.0, xy[:, 1] + 3.0), 10.0, atol=1e-9)
+        np.testing.assert_allclose(xy[0], [11.0, -13.0], atol=1e-9)
+        np.testing.assert_allclose(xy[-1], xy[0])  # closed: the last pose repeats the first
+        assert yaw[0] == pytest.approx(0.0, abs=1e-9)
+        assert len(xy) == math.ceil(2 * math.pi * 10.0 / 0.1) + 1
+    finally:
+        for node in (planner, listener):
+            if node is not None:
+                executor.remove_node(node)
+                node.destroy_node()
+
+
+def test_parameter_change_republishes_and_bad_change_keeps_the_path(context, executor,
+                                                                    spin_until):
+    planner = PathPlanner(context=context, parameter_overrides=[
+        Parameter('path.type', value='line'), Parameter('path.start', value=[0.0, 0.0]),
+        Parameter('path.end', value=[10.0, 0.0]), Parameter('sample_spacing', value=0.5)])
+    executor.add_node(planner)
+    received = []
+    listeners = []
+    try:
+        listeners.append(listen(context, executor, received))
+        assert spin_until(lambda: received, 5.0)
+        assert len(received[0].poses) == 21
+        result = planner.set_parameters([Parameter('path.end', value=[0.0, 8.0])])[0]
+        assert result.successful
+        assert spin_until(lambda: len(received) == 2, 5.0)
+        xy, yaw = msg_to_path(received[1])
+        np.testing.assert_allclose(xy[-1], [0.0, 8.0], atol=1e-12)
+        np.testing.assert_allclose(yaw, math.pi / 2, atol=1e-12)
+        # Refused: a waypoint path with a single distinct point, and a bad sample spacing.
+        refused = planner.set_parameters_atomically([
+            Parameter('path.type', value='waypoints'),
+            Parameter('path.waypoints', value=[1.0, 1.0, 1.0, 1.0])])
+        assert not refused.successful
+        assert 'waypoints' in refused.reason and 'distinct' in refused.reason
+        assert planner.get_parameter('path.type').value == 'line'
+        assert planner.diagnostics.rejected['parameters'] == 1
+        refused = planner.set_parameters([Parameter('sample_spacing', value=-1.0)])[0]
+        assert not refused.successful
+        refused = planner.set_parameters([Parameter('frame_id', value='  ')])[0]
+        assert not refused.successful and 'frame_id' in refused.reason
+        assert planner.published == 2
+        # A new late subscriber still gets the last good path.
+        late = []
+        listeners.append(listen(context, executor, late))
+        assert spin_until(lambda: late, 5.0)
+        np.testing.assert_allclose(msg_to_path(late[0])[0][-1], [0.0, 8.0], atol=1e-12)
+    finally:
+        for node in [planner] + listeners:
+            executor.remove_node(node)
+            node.destroy_node()
+
+
+def test_every_path_type_from_parameters(context, tmp_path):
+    csv_file = tmp_path / 'loop.csv'
+    csv_file.write_text('x,y\n0.0,0.0\n10.0,0.0\n10.0,10.0\n0.0,10.0\n')
+    cases = {
+        'circle': [Parameter('path.radius', value=4.0), Parameter('path.direction', value='cw')],
+        'line': [],
+        'figure_eight': [Parameter('path.half_length', value=6.0)],
+        's_curve': [Parameter('path.offset', value=-2.0)],
+        'waypoints': [Parameter('path.waypoints', value=[0.0, 0.0, 5.0, 1.0, 9.0, 4.0])],
+        'csv': [Parameter('path.csv_file', value=str(csv_file)),
+                Parameter('path.closed', value=True)],
+    }
+    for kind, extra in cases.items():
+        planner = PathPlanner(context=context,
+                              parameter_overrides=[Parameter('path.type', value=kind)] + extra)
+        try:
+            assert planner.published == 1, kind
+            assert planner.path.closed == (kind in ('circle', 'figure_eight', 'csv')), kind
+            assert planner.diagnostics.level == 'OK'
+        finally:
+            planner.destroy_node()
+
+
+def test_bad_parameters_at_start_refuse_to_start(context):
+    with pytest.raises(ParameterError, match='radius'):
+        PathPlanner(context=context, parameter_overrides=[Parameter('path.radius', value=-2.0)])
+    with pytest.raises(ParameterError, match='csv_file'):
+        PathPlanner(context=context, parameter_overrides=[
+            Parameter('path.type', value='csv'),
+            Parameter('path.csv_file', value='/nonexistent/path.csv')])
