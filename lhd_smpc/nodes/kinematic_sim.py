@@ -3,9 +3,10 @@ kinematic_sim: the articulated vehicle with slip, simulated, on ROS topics.
 
 Subscribes ``cmd_articulation_rate`` (std_msgs/Float64, u [rad/s]); publishes ``odom``
 (nav_msgs/Odometry of the front axle), ``joint_states`` (``articulation_joint``: gamma, gamma_dot),
-``true_slip`` (geometry_msgs/Vector3Stamped, x = beta, y = alpha) and, with ``publish_clock``,
-``/clock``. The model and the slip profiles live in :mod:`lhd_smpc.vehicle` and
-:mod:`lhd_smpc.slip`; this node only converts.
+``true_slip`` (geometry_msgs/Vector3Stamped, x = beta, y = alpha), the noise-free
+``ground_truth/odom`` and ``ground_truth/joint_states`` (for evaluation only: a real vehicle has
+neither), and, with ``publish_clock``, ``/clock``. The model and the slip profiles live in
+:mod:`lhd_smpc.vehicle` and :mod:`lhd_smpc.slip`; this node only converts.
 
 Two modes (``mode``):
 
@@ -161,6 +162,9 @@ class KinematicSim(Node):
         self._odom_pub = self.create_publisher(Odometry, 'odom', qos)
         self._joint_pub = self.create_publisher(JointState, 'joint_states', qos)
         self._slip_pub = self.create_publisher(Vector3Stamped, 'true_slip', LATEST_QOS)
+        self._truth_odom_pub = self.create_publisher(Odometry, 'ground_truth/odom', qos)
+        self._truth_joint_pub = self.create_publisher(JointState, 'ground_truth/joint_states',
+                                                      qos)
         self._clock_pub = (self.create_publisher(ClockMsg, '/clock', 10)
                            if values['publish_clock'] else None)
         self.diagnostics = Diagnostics(self)
@@ -327,19 +331,38 @@ class KinematicSim(Node):
         slip.vector.x = self.sim.beta
         slip.vector.y = self.sim.alpha
 
+        # Evaluation only: the true pose, the true velocity in base_link (slip included) and
+        # the true articulation.
+        state = self.sim.state
+        truth = Odometry()
+        truth.header = odom.header
+        truth.child_frame_id = odom.child_frame_id
+        fill_pose(truth.pose.pose, state[X], state[Y], state[THETA])
+        truth.twist.twist.linear.x = self.sim.speed * math.cos(self.sim.beta)
+        truth.twist.twist.linear.y = self.sim.speed * math.sin(self.sim.beta)
+        truth.twist.twist.angular.z = odom.twist.twist.angular.z
+        truth_joints = JointState()
+        truth_joints.header = joints.header
+        truth_joints.name = joints.name
+        truth_joints.position = [float(state[GAMMA])]
+        truth_joints.velocity = joints.velocity
+
         clock = None
         if self._clock_pub is not None:
             clock = ClockMsg()
             clock.clock = stamp
-        return clock, odom, joints, slip
+        return clock, odom, joints, slip, truth, truth_joints
 
     def _publish(self, messages):
-        clock, odom, joints, slip = messages
+        clock, odom, joints, slip, truth, truth_joints = messages
         if clock is not None:
             self._clock_pub.publish(clock)
+        # Evaluation topics first: a consumer answering odom at once finds the truth recorded.
+        self._slip_pub.publish(slip)
+        self._truth_odom_pub.publish(truth)
+        self._truth_joint_pub.publish(truth_joints)
         self._odom_pub.publish(odom)
         self._joint_pub.publish(joints)
-        self._slip_pub.publish(slip)
         self._last_publish_wall = self._wall_now()
 
 

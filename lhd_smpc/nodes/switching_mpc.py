@@ -1,0 +1,406 @@
+"""
+The switching_mpc node: the articulation-rate command from the tracking errors (paper §III).
+
+Glue only: the switching MPC is :class:`lhd_smpc.switching.SwitchingController`, the geometric
+baseline :class:`lhd_smpc.pure_pursuit.PurePursuit` (``controller: pure_pursuit``).
+
+Inputs: ``tracking_error`` (x = e_d, y = e_h, z = e_c), ``tracking_reference`` (N_p + 1 poses;
+the curvature preview by :func:`lhd_smpc.path.curvature_from_poses`), ``slip_estimate``
+(x = beta_hat, y = alpha_hat), ``joint_states`` (gamma) and ``odom`` (speed twist.linear.x; the
+pose for pure pursuit). Outputs: ``cmd_articulation_rate``, ``switching_mode`` (1-based),
+``predicted_path`` (the predicted errors laid along the reference preview, in its frame) and
+``/diagnostics``.
+
+``trigger: input`` (lockstep) fires once per new ``tracking_error`` stamp when the
+``tracking_reference``, ``joint_states`` and ``odom`` of that stamp (within ``sync_tolerance``)
+are there, and the ``slip_estimate`` too when ``wait_for_slip``. ``trigger: timer`` (real time)
+runs every ``control_period`` on the node clock with the newest inputs; any input older than its
+timeout gives the command 0.0 and an ERROR diagnostic until fresh data returns. No slip estimate
+yet: zero slip, mode 1 and a WARN. A non-finite command is never published.
+"""
+
+import math
+import re
+
+from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.mpc import MpcSettings
+from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
+                                   run_node, sensor_qos, SENSOR_QOS_CHOICES, StampSync)
+from lhd_smpc.nodes.conversions import (msg_to_path, path_to_msg, pose_yaw,
+                                        seconds_to_stamp, stamp_to_seconds)
+from lhd_smpc.path import curvature_from_poses
+from lhd_smpc.prediction import ERROR_DEFINITIONS, MODELS, predicted_poses
+from lhd_smpc.pure_pursuit import PurePursuit, PurePursuitSettings
+from lhd_smpc.switching import SwitchingController, SwitchingSettings
+from lhd_smpc.vehicle import VehicleParams
+from nav_msgs.msg import Odometry, Path
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, UInt8
+
+CONTROLLERS = ('mpc', 'pure_pursuit')
+TRIGGERS = ('timer', 'input')
+REQUIRED = ('tracking_error', 'tracking_reference', 'joint_states', 'odom')
+
+PARAMETERS = (
+    ParamSpec('controller', 'mpc', 'mpc (the switching MPC) or pure_pursuit (the baseline)',
+              choices=CONTROLLERS),
+    ParamSpec('model', 'slip_aware', 'prediction model: slip_aware or paper (eqs. 20-21)',
+              choices=MODELS),
+    ParamSpec('error_definition', 'slip_aware', 'heading error of tracking_error: slip_aware '
+              '(course theta_f + beta_hat - theta_p) or paper (body); as tracking_error '
+              'definition', choices=ERROR_DEFINITIONS),
+    ParamSpec('trigger', 'timer', 'timer (every control_period on the node clock, newest '
+              'inputs) or input (once per new tracking_error stamp: lockstep)',
+              choices=TRIGGERS),
+    ParamSpec('control_period', 0.2, 'T_s: control and discretisation period', 's',
+              low=1e-3),
+    ParamSpec('prediction_horizon', 10, 'N_p: prediction steps (tracking_reference needs '
+              'N_p + 1 poses)', low=1, high=200),
+    ParamSpec('control_horizon', 5, 'N_c: free moves, held to N_p; <= N_p', low=1, high=200),
+    ParamSpec('q_weights', [10.0, 10.0, 1.0], 'Q of eq. 22 on [e_d, e_h, e_c]',
+              '1/m^2, 1/rad^2, m^2', low=0.0),
+    ParamSpec('r_weight', 1.0, 'R of eq. 22 on the input change du', 's^2/rad^2', low=0.0),
+    ParamSpec('n_weight', 0.1, 'N of eq. 22 on u minus its set-point', 's^2/rad^2', low=0.0),
+    ParamSpec('error_bounds', [0.2, 0.2, 0.2], 'soft bounds on |e_d|, |e_h|, |e_c|',
+              'm, rad, 1/m', low=1e-9),
+    ParamSpec('slack_weight', 1000.0, 'quadratic penalty on the error-bound slack', '',
+              low=1e-9),
+    ParamSpec('slack_linear_weight', 100.0, 'linear penalty on the error-bound slack', '',
+              low=0.0),
+    ParamSpec('linearization_curvature', 0.0, 'curvature of the slip-aware linearisation '
+              '(the -v kappa^2 e_d term)', '1/m'),
+    ParamSpec('speed_tolerance', 0.1, 'speed change that rebuilds the QP matrices', 'm/s',
+              low=0.0),
+    ParamSpec('solver_tolerance', 1e-6, 'OSQP eps_abs and eps_rel', '', low=1e-12, high=1.0),
+    ParamSpec('max_iterations', 4000, 'OSQP iteration limit', low=1, high=1000000),
+    ParamSpec('l_f', 0.6, 'front body length, front axle to hinge', 'm', low=1e-3),
+    ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle', 'm', low=1e-3),
+    ParamSpec('gamma_min', -0.785, 'lower articulation bound (hard)', 'rad'),
+    ParamSpec('gamma_max', 0.785, 'upper articulation bound (hard)', 'rad'),
+    ParamSpec('gamma_rate_max', 0.5, 'articulation rate bound |u|', 'rad/s', low=1e-6),
+    ParamSpec('speed', 2.0, 'nominal speed the QPs are first built for', 'm/s'),
+    ParamSpec('switching', True, 'switch between the slip sets; false: mode 1 only'),
+    ParamSpec('slip_set_bounds', [0.02, 0.04, 0.09],
+              'increasing upper bounds of |beta_hat| of the slip sets', 'rad', low=1e-9),
+    ParamSpec('mode_alpha', [0.01, 0.03, 0.065], 'nominal rear slip of each mode', 'rad'),
+    ParamSpec('mode_beta', [0.01, 0.03, 0.065], 'nominal front slip of each mode', 'rad'),
+    ParamSpec('hysteresis', 0.005, 'band past a set boundary before the mode changes', 'rad',
+              low=0.0),
+    ParamSpec('dwell_time', 1.0, 'minimum time in a mode', 's', low=0.0),
+    ParamSpec('lookahead', 2.0, 'pure pursuit: lookahead distance', 'm', low=1e-3),
+    ParamSpec('pursuit_gain', 2.0, 'pure pursuit: u = gain (gamma* - gamma)', '1/s',
+              low=1e-6),
+    ParamSpec('wait_for_slip', False, 'input trigger: also wait for the slip_estimate of the '
+              'tracking_error stamp'),
+    ParamSpec('sync_tolerance', 0.05, 'largest stamp difference of the synchronised inputs',
+              's', low=0.0),
+    ParamSpec('input_timeout', 1.0, 'tracking_error, tracking_reference, joint_states or '
+              'odom older than this: command 0.0 and ERROR', 's', low=1e-3),
+    ParamSpec('slip_timeout', 1.0, 'slip_estimate older than this (once received): command '
+              '0.0 and ERROR', 's', low=1e-3),
+    ParamSpec('joint_name', 'articulation_joint', 'articulation joint in joint_states'),
+    ParamSpec('sensor_qos', 'reliable', 'QoS of odom and joint_states subscriptions',
+              choices=SENSOR_QOS_CHOICES, read_only=True),
+)
+
+
+# Core settings fields -> the node parameters that set them (for refusal messages).
+FIELD_NAMES = {'set_bounds': 'slip_set_bounds', 'nominal_alpha': 'mode_alpha',
+               'nominal_beta': 'mode_beta', 'period': 'control_period',
+               'eps_abs': 'solver_tolerance', 'eps_rel': 'solver_tolerance',
+               'max_iter': 'max_iterations', 'enabled': 'switching', 'gain': 'pursuit_gain'}
+_FIELD_PATTERN = re.compile(r'(?<![\w.])(' + '|'.join(FIELD_NAMES) + r')\b')
+
+
+def build_core(values):
+    """
+    Build the controllers from a parameter dict; ``ValueError`` names a bad combination.
+
+    :return: ``(SwitchingController, PurePursuit)``
+    :raises ValueError: with the node parameter names in the message
+    """
+    try:
+        return _build_core(values)
+    except ValueError as error:
+        raise ValueError(_FIELD_PATTERN.sub(lambda m: FIELD_NAMES[m.group(1)],
+                                            str(error))) from None
+
+
+def _build_core(values):
+    params = VehicleParams(l_f=float(values['l_f']), l_r=float(values['l_r']),
+                           gamma_min=float(values['gamma_min']),
+                           gamma_max=float(values['gamma_max']),
+                           gamma_rate_max=float(values['gamma_rate_max']),
+                           speed=float(values['speed']))
+    tolerance = float(values['solver_tolerance'])
+    mpc = MpcSettings(model=values['model'], error_definition=values['error_definition'],
+                      prediction_horizon=int(values['prediction_horizon']),
+                      control_horizon=int(values['control_horizon']),
+                      period=float(values['control_period']),
+                      q_weights=tuple(values['q_weights']), r_weight=float(values['r_weight']),
+                      n_weight=float(values['n_weight']),
+                      error_bounds=tuple(values['error_bounds']),
+                      slack_weight=float(values['slack_weight']),
+                      slack_linear_weight=float(values['slack_linear_weight']),
+                      linearization_curvature=float(values['linearization_curvature']),
+                      speed_tolerance=float(values['speed_tolerance']), eps_abs=tolerance,
+                      eps_rel=tolerance, max_iter=int(values['max_iterations']))
+    switching = SwitchingSettings(set_bounds=tuple(values['slip_set_bounds']),
+                                  nominal_alpha=tuple(values['mode_alpha']),
+                                  nominal_beta=tuple(values['mode_beta']),
+                                  hysteresis=float(values['hysteresis']),
+                                  dwell_time=float(values['dwell_time']),
+                                  enabled=bool(values['switching']))
+    pursuit = PurePursuitSettings(lookahead=float(values['lookahead']),
+                                  gain=float(values['pursuit_gain']),
+                                  period=float(values['control_period']))
+    return SwitchingController(mpc, switching, params), PurePursuit(pursuit, params)
+
+
+def _finite(*values):
+    return all(math.isfinite(value) for value in values)
+
+
+class SwitchingMpc(Node):
+    """Publish ``cmd_articulation_rate``, ``switching_mode`` and ``predicted_path``."""
+
+    def __init__(self, **kwargs):
+        super().__init__('switching_mpc', **kwargs)
+        self.diagnostics = Diagnostics(self)
+        self._params = NodeParameters(self, PARAMETERS, validate=self._validate,
+                                      apply=self._apply)
+        values = self._params.values
+        self.controller, self.pursuit = build_core(values)
+        self.latest = {}           # kind -> (stamp [s], value)
+        self._received = {}        # kind -> node clock time [s] of the last accepted message
+        self.commands = 0
+        self.last_result = None
+        self.last_command = None
+        self.stale = []
+        self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
+                               float(values['sync_tolerance']))
+        self._cmd_pub = self.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
+        self._mode_pub = self.create_publisher(UInt8, 'switching_mode', LATEST_QOS)
+        self._path_pub = self.create_publisher(Path, 'predicted_path', LATEST_QOS)
+        qos = sensor_qos(values['sensor_qos'])
+        self.create_subscription(Vector3Stamped, 'tracking_error', self._on_error, LATEST_QOS)
+        self.create_subscription(Path, 'tracking_reference', self._on_reference, LATEST_QOS)
+        self.create_subscription(Vector3Stamped, 'slip_estimate', self._on_slip, LATEST_QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, qos)
+        self.create_subscription(Odometry, 'odom', self._on_odom, qos)
+        self._timer = None
+        self._configure_timer(values)
+        self.create_timer(0.25, self._update_status)
+        self._update_status()
+
+    # ------------------------------------------------------------------------------ parameters
+    @staticmethod
+    def _sync_inputs(values):
+        return ['tracking_reference', 'joint_states', 'odom'] + (
+            ['slip_estimate'] if values['wait_for_slip'] else [])
+
+    def _validate(self, values):
+        if not str(values['joint_name']).strip():
+            raise ValueError('joint_name: must not be empty')
+        build_core(values)
+
+    def _apply(self, values, changed):
+        controller, pursuit = build_core(values)
+        controller.carry_over(self.controller)
+        self.controller, self.pursuit = controller, pursuit
+        self._sync.required = set(self._sync_inputs(values))
+        self._sync.tolerance = float(values['sync_tolerance'])
+        if changed & {'trigger', 'control_period'}:
+            self._configure_timer(values)
+        self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}; QPs rebuilt')
+
+    def _configure_timer(self, values):
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+        if values['trigger'] == 'timer':
+            self._timer = self.create_timer(float(values['control_period']), self._on_timer)
+
+    # ---------------------------------------------------------------------------------- inputs
+    def _store(self, kind, stamp, value):
+        self._received[kind] = self._now()
+        self.latest[kind] = (stamp, value)
+        if self._params['trigger'] == 'input':
+            self._sync.update(kind, stamp, value)
+
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_error(self, msg):
+        errors = np.array([msg.vector.x, msg.vector.y, msg.vector.z])
+        if not np.all(np.isfinite(errors)):
+            self.diagnostics.reject('tracking_error', f'non-finite value: {errors.tolist()}')
+            return
+        self._store('tracking_error', stamp_to_seconds(msg.header.stamp),
+                    (errors, msg.header.stamp))
+
+    def _on_reference(self, msg):
+        needed = self._params['prediction_horizon'] + 1
+        try:
+            if len(msg.poses) < needed:
+                raise ValueError(f'{len(msg.poses)} poses, need N_p + 1 = {needed}')
+            xy, yaw = msg_to_path(msg)
+            xy, yaw = xy[:needed], yaw[:needed]
+            curvature = curvature_from_poses(xy, yaw)
+        except ValueError as error:
+            self.diagnostics.reject('tracking_reference', str(error))
+            return
+        if not np.all(np.isfinite(curvature)):
+            self.diagnostics.reject('tracking_reference', 'non-finite curvature preview')
+            return
+        self._store('tracking_reference', stamp_to_seconds(msg.header.stamp),
+                    (xy, yaw, curvature, msg.header.frame_id.strip()))
+
+    def _on_slip(self, msg):
+        beta, alpha = msg.vector.x, msg.vector.y
+        if not _finite(beta, alpha):
+            self.diagnostics.reject('slip_estimate', f'non-finite value: x={beta}, y={alpha}')
+            return
+        self._store('slip_estimate', stamp_to_seconds(msg.header.stamp), (beta, alpha))
+
+    def _on_joint_states(self, msg):
+        name = self._params['joint_name']
+        if name not in msg.name or len(msg.position) != len(msg.name):
+            self.diagnostics.reject('joint_states', f'no position of {name!r} in '
+                                                    f'{list(msg.name)}')
+            return
+        gamma = msg.position[list(msg.name).index(name)]
+        if not math.isfinite(gamma):
+            self.diagnostics.reject('joint_states', f'non-finite position of {name}: {gamma}')
+            return
+        self._store('joint_states', stamp_to_seconds(msg.header.stamp), float(gamma))
+
+    def _on_odom(self, msg):
+        pose = msg.pose.pose
+        x, y, speed = pose.position.x, pose.position.y, msg.twist.twist.linear.x
+        if not _finite(x, y, speed):
+            self.diagnostics.reject('odom', f'non-finite value: x={x}, y={y}, '
+                                            f'twist.linear.x={speed}')
+            return
+        try:
+            theta = pose_yaw(pose)
+        except ValueError as error:
+            self.diagnostics.reject('odom', f'orientation: {error}')
+            return
+        self._store('odom', stamp_to_seconds(msg.header.stamp),
+                    (x, y, theta, speed, msg.header.frame_id.strip()))
+
+    # ---------------------------------------------------------------------------------- control
+    def _on_sync(self, stamp, values):
+        self._control(values, values['tracking_error'][1], stamp)
+
+    def _on_timer(self):
+        self.stale = self._stale_inputs()
+        if self.stale or any(kind not in self.latest for kind in REQUIRED):
+            self._publish_command(0.0)
+            self._update_status()
+            return
+        values = {kind: value for kind, (_, value) in self.latest.items()}
+        now = self._now()
+        self._control(values, seconds_to_stamp(now), now)
+
+    def _stale_inputs(self):
+        now = self._now()
+        timeout = self._params['input_timeout']
+        stale = [kind for kind in REQUIRED
+                 if kind in self._received and now - self._received[kind] > timeout]
+        if 'slip_estimate' in self._received and \
+                now - self._received['slip_estimate'] > self._params['slip_timeout']:
+            stale.append('slip_estimate')
+        return stale
+
+    def _control(self, values, stamp_msg, now):
+        errors, _ = values['tracking_error']
+        xy, yaw, curvature, frame = values['tracking_reference']
+        gamma = values['joint_states']
+        x, y, theta, speed, odom_frame = values['odom']
+        slip = values.get('slip_estimate')
+        beta, alpha = slip if slip is not None else (0.0, 0.0)
+        try:
+            if self._params['controller'] == 'pure_pursuit':
+                if odom_frame != frame:
+                    raise ValueError(f'frame mismatch: tracking_reference in {frame!r}, odom in '
+                                     f'{odom_frame!r}')
+                result = self.pursuit.step((x, y, theta), gamma, xy, alpha, beta)
+                self._publish_command(result.u)
+                self.last_result = result
+                self.diagnostics.values.update({
+                    'controller': 'pure_pursuit', 'curvature_per_m': f'{result.curvature:.4f}',
+                    'gamma_target_rad': f'{result.gamma_target:.4f}',
+                    'saturated': result.saturated})
+            else:
+                result = self.controller.step(errors, gamma, speed, curvature, alpha, beta,
+                                              now=now)
+                self._publish_command(result.u)
+                self._mode_pub.publish(UInt8(data=int(result.mode)))
+                poses, headings = predicted_poses(xy, yaw, result.predicted, beta,
+                                                  self._params['error_definition'])
+                self._path_pub.publish(path_to_msg(poses, headings, frame, stamp_msg))
+                self.last_result = result
+                self.diagnostics.values.update({
+                    'controller': 'mpc', 'model': self._params['model'], 'mode': result.mode,
+                    'solver_status': result.status, 'iterations': result.iterations,
+                    'solve_time_us': f'{result.solve_time * 1e6:.0f}',
+                    'slack_used': ' '.join(f'{v:.4g}' for v in result.slack),
+                    'fallback': result.fallback or 'none', 'saturated': result.saturated,
+                    'beyond_last_set': result.beyond_last_set})
+                if result.fallback:
+                    self.get_logger().warn(f'solver {result.status}: {result.fallback} used',
+                                           throttle_duration_sec=5.0)
+        except ValueError as error:
+            self.diagnostics.reject('control', str(error))
+            self._publish_command(0.0)
+        self._update_status()
+
+    def _publish_command(self, u):
+        u = float(u)
+        if not math.isfinite(u):
+            self.diagnostics.reject('command', f'non-finite command {u}; 0.0 published')
+            u = 0.0
+        self._cmd_pub.publish(Float64(data=u))
+        self.last_command = u
+        self.commands += 1
+        self.diagnostics.values['commands'] = self.commands
+        self.diagnostics.values['last_command_rad_s'] = f'{u:.5f}'
+
+    # ----------------------------------------------------------------------------------- status
+    def _update_status(self):
+        now = self._now()
+        for kind in REQUIRED + ('slip_estimate',):
+            if kind in self._received:
+                self.diagnostics.values[f'age.{kind}_s'] = f'{now - self._received[kind]:.3f}'
+        stale = self._stale_inputs()
+        diagnostics = self.diagnostics
+        if stale:
+            timer = self._params['trigger'] == 'timer'
+            diagnostics.set_status('ERROR', 'stale input: ' + ', '.join(stale)
+                                   + ('; commanding 0.0' if timer else '; waiting'))
+            return
+        missing = [kind for kind in REQUIRED if kind not in self.latest]
+        if missing:
+            diagnostics.set_status('WARN', 'waiting for ' + ', '.join(missing))
+            return
+        result = self.last_result
+        if 'slip_estimate' not in self.latest:
+            diagnostics.set_status('WARN', 'no slip estimate yet: zero slip, mode 1')
+            return
+        if result is not None and getattr(result, 'fallback', ''):
+            diagnostics.set_status('WARN', f'solver {result.status}: {result.fallback} used')
+            return
+        if result is not None and getattr(result, 'beyond_last_set', False):
+            diagnostics.set_status('WARN', 'slip beyond the last set: last mode')
+            return
+        diagnostics.set_status('OK', f'{self._params["controller"]} running'
+                               + (f', mode {result.mode}' if hasattr(result, 'mode') else ''))
+
+
+def main(args=None):
+    """Run the switching_mpc node."""
+    run_node(SwitchingMpc, args)

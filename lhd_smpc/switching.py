@@ -1,0 +1,270 @@
+"""
+Switching MPC: one MPC per slip set, the mode chosen by the estimated front slip (paper §III).
+
+The slip sets partition ``|beta_hat|`` by their upper bounds ``b_1 < b_2 < ... < b_s``: set 1 is
+``[0, b_1]``, set ``i`` is ``(b_{i-1}, b_i]`` (the paper's ``0 <= |beta_1| <= 0.02``,
+``0.02 < |beta_2| <= 0.04``, ``0.04 < |beta_3| <= 0.09``). Mode ``i`` runs the MPC built on
+the model of eq. 21 at the set's nominal slip ``(alpha_i, beta_i)``.
+
+Against chattering, a mode is left only when ``|beta_hat|`` passes the boundary of its set by
+more than the hysteresis band, and not before the minimum dwell time in the mode has passed.
+Transfer is bumpless: all modes share the last applied input (the ``du_0`` of eq. 22) and the
+new mode is warm-started from the previous mode's plan. Slip beyond the last set selects the
+last mode and raises ``beyond_last_set``. One set, or ``enabled=False`` (mode 1 always), is the
+non-switching controller.
+"""
+
+from dataclasses import dataclass, field
+import math
+from typing import Optional, Tuple
+
+from lhd_smpc import vehicle
+from lhd_smpc.mpc import Mpc, MpcSettings
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SwitchingSettings:
+    """
+    Slip sets, nominal slip per mode and the switching rule.
+
+    :param set_bounds: increasing upper bounds of ``|beta_hat|`` per set [rad]
+    :param nominal_alpha: nominal rear slip of each mode [rad]
+    :param nominal_beta: nominal front slip of each mode [rad]
+    :param hysteresis: band beyond a set's boundary before its mode is left [rad]
+    :param dwell_time: minimum time in a mode before the next switch [s]
+    :param enabled: ``False``: always mode 1 (the non-switching controller)
+    :raises ValueError: naming the field
+    """
+
+    set_bounds: Tuple[float, ...] = (0.02, 0.04, 0.09)
+    nominal_alpha: Tuple[float, ...] = (0.01, 0.03, 0.065)
+    nominal_beta: Tuple[float, ...] = (0.01, 0.03, 0.065)
+    hysteresis: float = 0.005
+    dwell_time: float = 1.0
+    enabled: bool = True
+
+    def __post_init__(self):
+        for name in ('set_bounds', 'nominal_alpha', 'nominal_beta'):
+            values = tuple(getattr(self, name))
+            for index, value in enumerate(values):
+                if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                        or not math.isfinite(value):
+                    raise ValueError(f'{name}[{index}]: expected a finite number, got {value!r}')
+            object.__setattr__(self, name, tuple(float(v) for v in values))
+        bounds = self.set_bounds
+        if not bounds:
+            raise ValueError('set_bounds: at least one set is needed')
+        if bounds[0] <= 0.0:
+            raise ValueError(f'set_bounds: must be > 0, got {bounds[0]!r}')
+        if any(b <= a for a, b in zip(bounds, bounds[1:])):
+            raise ValueError(f'set_bounds: must be strictly increasing, got {list(bounds)}')
+        for name in ('nominal_alpha', 'nominal_beta'):
+            if len(getattr(self, name)) != len(bounds):
+                raise ValueError(f'{name}: expected one value per set ({len(bounds)}), got '
+                                 f'{len(getattr(self, name))}')
+        for name in ('hysteresis', 'dwell_time'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value) or value < 0.0:
+                raise ValueError(f'{name}: expected a finite number >= 0, got {value!r}')
+        gaps = np.diff((0.0,) + bounds)
+        if 2.0 * self.hysteresis >= gaps.min():
+            raise ValueError(f'hysteresis: must be below half the narrowest set '
+                             f'({gaps.min() / 2.0:g}), got {self.hysteresis!r}')
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f'enabled: expected a bool, got {self.enabled!r}')
+
+    @property
+    def modes(self):
+        """Return the number of modes that are built: the sets, or 1 when disabled."""
+        return len(self.set_bounds) if self.enabled else 1
+
+
+def slip_set(beta_abs, bounds):
+    """
+    Return ``(index, beyond)``: the 0-based set holding ``|beta|`` and whether it is past all.
+
+    Set ``i`` is ``(b_{i-1}, b_i]``; past the last bound the last set is returned.
+    """
+    for index, bound in enumerate(bounds):
+        if beta_abs <= bound:
+            return index, False
+    return len(bounds) - 1, True
+
+
+class ModeSelector:
+    """
+    Choose the mode from ``|beta_hat|`` with a hysteresis band and a minimum dwell time.
+
+    :param settings: :class:`SwitchingSettings`
+    """
+
+    def __init__(self, settings):
+        self.settings = settings
+        self.mode = None             # 0-based
+        self.entered = -math.inf
+
+    def select(self, beta_hat, now):
+        """
+        Return ``(mode 0-based, switched, beyond_last_set)`` for the slip ``beta_hat`` at ``now``.
+
+        :param now: time [s] (any monotonic clock)
+        """
+        s = self.settings
+        beta_abs = abs(beta_hat)
+        candidate, beyond = slip_set(beta_abs, s.set_bounds)
+        if not s.enabled:
+            self.mode = 0
+            return 0, False, beta_abs > s.set_bounds[-1]
+        if self.mode is None:
+            self.mode, self.entered = candidate, now
+            return candidate, False, beyond
+        current = self.mode
+        if candidate == current or now - self.entered < s.dwell_time - 1e-9:
+            return current, False, beyond
+        if candidate > current:
+            leave = beta_abs > s.set_bounds[current] + s.hysteresis
+        else:
+            leave = beta_abs < s.set_bounds[current - 1] - s.hysteresis
+        if not leave:
+            return current, False, beyond
+        self.mode, self.entered = candidate, now
+        return candidate, True, beyond
+
+    def reset(self):
+        """Forget the mode (the next call picks the set holding the slip directly)."""
+        self.mode = None
+        self.entered = -math.inf
+
+
+@dataclass
+class ControlResult:
+    """
+    One step of the switching controller.
+
+    :param u: articulation rate to apply [rad/s], always finite
+    :param mode: active mode, 1-based
+    :param switched: the mode changed at this step
+    :param plan: the active mode's ``u_0..u_{Nc-1}`` [rad/s]
+    :param predicted: predicted ``[e_d, e_h, e_c]`` at ``k = 0..N_p`` (N_p + 1, 3)
+    :param predicted_gamma: predicted ``gamma`` at ``k = 0..N_p`` [rad]
+    :param status: OSQP status text
+    :param iterations: OSQP iterations
+    :param solve_time: time of update, solve and extraction [s]
+    :param slack: slack used per error bound
+    :param saturated: the input is limited by the rate or articulation bound
+    :param beyond_last_set: ``|beta_hat|`` lies past the last slip set
+    :param fallback: ``''``, ``'shifted_plan'`` or ``'zero'``
+    """
+
+    u: float
+    mode: int
+    switched: bool
+    plan: np.ndarray
+    predicted: np.ndarray
+    predicted_gamma: np.ndarray
+    status: str
+    iterations: int
+    solve_time: float
+    slack: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    saturated: bool = False
+    beyond_last_set: bool = False
+    fallback: str = ''
+
+
+def _finite(name, value):
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f'{name}: must be finite, got {value!r}')
+    return value
+
+
+class SwitchingController:
+    """
+    The switching MPC: a bank of :class:`lhd_smpc.mpc.Mpc`, one per slip set.
+
+    :param mpc_settings: :class:`lhd_smpc.mpc.MpcSettings` shared by all modes
+    :param switching: :class:`SwitchingSettings`
+    :param params: :class:`lhd_smpc.vehicle.VehicleParams`
+    """
+
+    def __init__(self, mpc_settings=None, switching=None, params=None):
+        self.mpc_settings = mpc_settings if mpc_settings is not None else MpcSettings()
+        self.switching = switching if switching is not None else SwitchingSettings()
+        self.params = params if params is not None else vehicle.VehicleParams()
+        self.controllers = [
+            Mpc(self.mpc_settings, self.params, alpha, beta)
+            for alpha, beta in list(zip(self.switching.nominal_alpha,
+                                        self.switching.nominal_beta))[:self.switching.modes]]
+        self.selector = ModeSelector(self.switching)
+        self.u_prev = 0.0
+        self.steps = 0
+
+    @property
+    def mode(self):
+        """Return the active mode, 1-based (1 before the first step)."""
+        return 1 if self.selector.mode is None else self.selector.mode + 1
+
+    def step(self, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat,
+             now: Optional[float] = None):
+        """
+        Select the mode and solve its MPC.
+
+        :param errors: ``[e_d, e_h, e_c]`` [m, rad, 1/m] from the tracking_error node
+        :param gamma: measured articulation [rad]
+        :param speed: front speed [m/s]
+        :param curvature_preview: curvature of the ``N_p`` prediction intervals [1/m]
+        :param alpha_hat: estimated rear slip [rad]
+        :param beta_hat: estimated front slip [rad]
+        :param now: time [s] for the dwell time; default: steps times ``T_s``
+        :return: :class:`ControlResult`
+        :raises ValueError: naming a non-finite or wrongly shaped argument
+        """
+        errors = np.asarray(errors, dtype=float)
+        if errors.shape != (3,) or not np.all(np.isfinite(errors)):
+            raise ValueError(f'errors: expected 3 finite values [e_d, e_h, e_c], got {errors!r}')
+        preview = np.asarray(curvature_preview, dtype=float)
+        n_p = self.mpc_settings.prediction_horizon
+        if preview.shape != (n_p,) or not np.all(np.isfinite(preview)):
+            raise ValueError(f'curvature_preview: expected {n_p} finite values, got shape '
+                             f'{preview.shape}')
+        gamma = _finite('gamma', gamma)
+        speed = _finite('speed', speed)
+        alpha_hat = _finite('alpha_hat', alpha_hat)
+        beta_hat = _finite('beta_hat', beta_hat)
+        if now is None:
+            now = self.steps * self.mpc_settings.period
+        previous = self.selector.mode
+        index, switched, beyond = self.selector.select(beta_hat, now)
+        controller = self.controllers[index]
+        if switched and previous is not None:
+            controller.warm_start_from(self.controllers[previous].plan)
+        solution = controller.solve(errors, gamma, speed, preview, alpha_hat, beta_hat,
+                                    self.u_prev)
+        self.u_prev = solution.u
+        self.steps += 1
+        return ControlResult(
+            u=solution.u, mode=index + 1, switched=switched, plan=solution.plan,
+            predicted=solution.predicted, predicted_gamma=solution.predicted_gamma,
+            status=solution.status, iterations=solution.iterations,
+            solve_time=solution.solve_time, slack=solution.slack,
+            saturated=solution.saturated, beyond_last_set=beyond, fallback=solution.fallback)
+
+    def carry_over(self, other):
+        """Take the last input, mode and plan of another controller (after a rebuild)."""
+        self.u_prev = other.u_prev
+        self.steps = other.steps
+        if other.selector.mode is not None:
+            mode = min(other.selector.mode, len(self.controllers) - 1)
+            self.selector.mode = mode
+            self.selector.entered = other.selector.entered
+            self.controllers[mode].warm_start_from(other.controllers[other.selector.mode].plan)
+
+    def reset(self):
+        """Forget the mode, the last input and every plan."""
+        self.selector.reset()
+        self.u_prev = 0.0
+        self.steps = 0
+        for controller in self.controllers:
+            controller.reset()

@@ -1,0 +1,228 @@
+"""Tests of the condensed MPC on OSQP against an independent solve of eq. 22."""
+
+from lhd_smpc import prediction, vehicle
+from lhd_smpc.mpc import Mpc, MpcSettings
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+PARAMS = vehicle.VehicleParams()
+PREVIEW = 0.1 + 0.02 * np.sin(np.arange(10))
+
+CASES = {
+    'interior': {'errors': [0.03, 0.02, 0.01], 'gamma': 0.1, 'u_prev': 0.05, 'beta': 0.03},
+    'rate_bound': {'errors': [0.15, 0.15, 0.1], 'gamma': 0.0, 'u_prev': 0.0, 'beta': 0.01},
+    'soft_bound': {'errors': [0.6, 0.1, 0.05], 'gamma': 0.2, 'u_prev': 0.2, 'beta': 0.05},
+    'articulation_bound': {'errors': [-0.15, -0.1, -0.05], 'gamma': 0.7, 'u_prev': 0.3,
+                           'beta': 0.06},
+}
+
+
+def _independent_solve(mpc, errors, gamma, speed, preview, alpha, beta, u_prev):
+    """
+    Minimise eq. 22 by SLSQP on a step-by-step simulation: no condensed matrix is used.
+
+    The simulation is linear in the decision, so its exact Jacobian is read off by probing it
+    with unit inputs; cost and constraints get exact gradients from it.
+    """
+    s, m = mpc.settings, mpc.model
+    n_c, n_p = s.control_horizon, s.prediction_horizon
+    n_z = n_c + 3
+    x0 = m.initial_state(errors, gamma)
+    affine = m.affine_terms(preview, alpha, beta, speed)
+    reference = m.reference(beta)
+    setpoint = m.input_setpoint(preview, alpha, beta)
+    weights = np.tile(s.q_weights, n_p)
+
+    def held(z):
+        return np.concatenate((z[:n_c], np.full(n_p - n_c, z[n_c - 1])))
+
+    def states(z):
+        return prediction.simulate(m.a_d, m.b_d, x0, held(z), affine).ravel()
+
+    base = states(np.zeros(n_z))
+    jacobian = np.column_stack([states(e) - base for e in np.eye(n_z)])
+    outputs = np.array([k * 4 + j for k in range(n_p) for j in range(3)])
+    gammas = np.arange(n_p) * 4 + 3
+    inputs = np.column_stack([held(e) for e in np.eye(n_z)])
+    diff = np.column_stack([np.diff(np.concatenate(([0.0], e[:n_c]))) for e in np.eye(n_z)])
+    du0 = np.zeros(n_c)
+    du0[0] = -u_prev
+
+    def residuals(z):
+        y = (base + jacobian @ z)[outputs] - np.tile(reference, n_p)
+        return y, diff @ z + du0, inputs @ z - setpoint, z[n_c:]
+
+    def cost(z):
+        y, du, u, eps = residuals(z)
+        return (y @ (weights * y) + s.r_weight * du @ du + s.n_weight * u @ u
+                + s.slack_weight * eps @ eps + s.slack_linear_weight * eps.sum())
+
+    def gradient(z):
+        y, du, u, eps = residuals(z)
+        g = (2.0 * jacobian[outputs].T @ (weights * y) + 2.0 * s.r_weight * diff.T @ du
+             + 2.0 * s.n_weight * inputs.T @ u)
+        g[n_c:] += 2.0 * s.slack_weight * eps + s.slack_linear_weight
+        return g
+
+    bounds = np.tile(s.error_bounds, n_p)
+    slack = np.zeros((3 * n_p, n_z))
+    slack[:, n_c:] = np.tile(np.eye(3), (n_p, 1))
+    rows = np.vstack((slack - jacobian[outputs], slack + jacobian[outputs],
+                      -jacobian[gammas], jacobian[gammas]))
+
+    def inequalities(z):
+        x = base + jacobian @ z
+        y, eps = x[outputs], np.tile(z[n_c:], n_p)
+        return np.concatenate((bounds + eps - y, bounds + eps + y,
+                               PARAMS.gamma_max - x[gammas], x[gammas] - PARAMS.gamma_min))
+
+    u_max = PARAMS.gamma_rate_max
+    result = minimize(cost, np.zeros(n_z), jac=gradient, method='SLSQP',
+                      bounds=[(-u_max, u_max)] * n_c + [(0.0, None)] * 3,
+                      constraints=[{'type': 'ineq', 'fun': inequalities,
+                                    'jac': lambda z: rows}],
+                      options={'ftol': 1e-11, 'maxiter': 1000})
+    # Status 8 ('positive directional derivative in line search') is SLSQP stopping at the
+    # limit of its precision; the point must still be feasible, and is compared to 1e-4.
+    assert result.status in (0, 8), result.message
+    assert inequalities(result.x).min() > -1e-8
+    return result.x
+
+
+@pytest.mark.parametrize('model', prediction.MODELS)
+@pytest.mark.parametrize('case', sorted(CASES))
+def test_qp_solution_matches_an_independent_solve_to_1e_4(model, case):
+    c = CASES[case]
+    mpc = Mpc(MpcSettings(model=model, error_definition='paper'), PARAMS, 0.03, 0.03)
+    args = (np.array(c['errors']), c['gamma'], 2.0, PREVIEW, 0.02, c['beta'])
+    solution = mpc.solve(*args, c['u_prev'])
+    expected = _independent_solve(mpc, *args, c['u_prev'])
+    assert solution.status == 'solved'
+    np.testing.assert_allclose(solution.plan, expected[:5], atol=1e-4)
+    np.testing.assert_allclose(solution.slack, expected[5:], atol=1e-4)
+    if case == 'soft_bound':
+        assert solution.slack[0] > 0.1
+    if case == 'rate_bound':
+        assert solution.saturated and abs(solution.u) == pytest.approx(0.5, abs=1e-6)
+    if case == 'articulation_bound':
+        assert solution.predicted_gamma.max() == pytest.approx(PARAMS.gamma_max, abs=1e-4)
+
+
+def test_qp_cost_is_eq_22_up_to_a_constant():
+    """The condensed (P, q) equals the summed cost of eq. 22 for any plan, less a constant."""
+    mpc = Mpc(MpcSettings(error_definition='paper'), PARAMS, 0.02, 0.02)
+    s, m = mpc.settings, mpc.model
+    errors, gamma, alpha, beta, u_prev = np.array([0.1, -0.05, 0.02]), 0.2, 0.02, 0.04, 0.1
+    p, q, _, _, _ = mpc.qp(errors, gamma, 2.0, PREVIEW, alpha, beta, u_prev)
+    x0 = m.initial_state(errors, gamma)
+    affine = m.affine_terms(PREVIEW, alpha, beta, 2.0)
+    rng = np.random.default_rng(5)
+    differences = []
+    for _ in range(5):
+        z = np.concatenate((rng.normal(size=5) * 0.3, np.abs(rng.normal(size=3))))
+        held = np.concatenate((z[:5], np.full(5, z[4])))
+        y = prediction.simulate(m.a_d, m.b_d, x0, held, affine)[:, :3] - m.reference(beta)
+        du = np.diff(np.concatenate(([u_prev], z[:5])))
+        cost = (np.sum(y ** 2 * np.array(s.q_weights)) + s.r_weight * du @ du
+                + s.n_weight * np.sum((held - m.input_setpoint(PREVIEW, alpha, beta)) ** 2)
+                + s.slack_weight * z[5:] @ z[5:] + s.slack_linear_weight * z[5:].sum())
+        differences.append(cost - (0.5 * z @ p @ z + q @ z))
+    np.testing.assert_allclose(differences, differences[0], atol=1e-9)
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_constraints_hold_on_the_returned_plan(seed):
+    rng = np.random.default_rng(seed)
+    mpc = Mpc(MpcSettings(), PARAMS, 0.01, 0.01)
+    tol = 1e-5
+    for _ in range(10):
+        errors = rng.normal(size=3) * np.array([0.3, 0.2, 0.1])
+        gamma = rng.uniform(-0.78, 0.78)
+        solution = mpc.solve(errors, gamma, 2.0, rng.uniform(-0.2, 0.2, size=10), 0.01,
+                             rng.uniform(-0.09, 0.09), rng.uniform(-0.5, 0.5))
+        assert solution.status == 'solved'
+        assert np.all(np.abs(solution.plan) <= PARAMS.gamma_rate_max + 1e-12)
+        assert np.all(solution.predicted_gamma[1:] <= PARAMS.gamma_max + tol)
+        assert np.all(solution.predicted_gamma[1:] >= PARAMS.gamma_min - tol)
+        excess = np.abs(solution.predicted[1:]) - np.array(mpc.settings.error_bounds)
+        assert np.all(excess <= solution.slack + tol)
+        assert np.all(solution.slack >= 0.0)
+
+
+def test_infeasible_hard_bounds_still_give_a_finite_command_via_the_slack():
+    """A 1 m lateral error with a 0.2 m hard bound has no solution; the slack makes one."""
+    mpc = Mpc(MpcSettings(), PARAMS)
+    solution = mpc.solve(np.array([1.0, 0.4, 0.3]), 0.0, 2.0, np.zeros(10), 0.0, 0.0, 0.0)
+    assert solution.status == 'solved' and solution.fallback == ''
+    assert np.isfinite(solution.u) and abs(solution.u) <= PARAMS.gamma_rate_max
+    assert solution.slack[0] > 0.5 and solution.slack[1] > 0.1
+
+
+def test_articulation_beyond_its_bound_is_steered_back_at_the_full_rate():
+    mpc = Mpc(MpcSettings(), PARAMS)
+    solution = mpc.solve(np.zeros(3), 0.9, 2.0, np.zeros(10), 0.0, 0.0, 0.0)
+    assert solution.status == 'solved'
+    assert solution.u == pytest.approx(-PARAMS.gamma_rate_max, abs=1e-6)
+
+
+def test_a_failed_solve_falls_back_to_the_shifted_plan_then_to_zero():
+    mpc = Mpc(MpcSettings(max_iter=1), PARAMS)
+    plan = np.array([0.1, 0.2, 0.3, 0.4, 0.45])
+    mpc.warm_start_from(plan)
+    args = (np.array([0.1, 0.0, 0.0]), 0.0, 2.0, np.zeros(10), 0.0, 0.0, 0.0)
+    outputs = []
+    for _ in range(6):
+        solution = mpc.solve(*args)
+        assert solution.status != 'solved' and np.isfinite(solution.u)
+        assert solution.iterations == 1
+        outputs.append((solution.fallback, round(solution.u, 9)))
+    assert outputs == [('shifted_plan', 0.2), ('shifted_plan', 0.3), ('shifted_plan', 0.4),
+                       ('shifted_plan', 0.45), ('zero', 0.0), ('zero', 0.0)]
+
+
+def test_warm_start_cuts_the_iterations_of_a_repeated_solve():
+    mpc = Mpc(MpcSettings(), PARAMS)
+    args = (np.array([0.1, 0.05, 0.02]), 0.1, 2.0, np.full(10, 0.1), 0.0, 0.02, 0.0)
+    cold = mpc.solve(*args)
+    warm = mpc.solve(*args[:-1], cold.u)
+    assert warm.iterations <= cold.iterations
+    assert warm.solve_time > 0.0
+
+
+def test_speed_change_rebuilds_the_matrices():
+    mpc = Mpc(MpcSettings(speed_tolerance=0.1), PARAMS)
+    mpc.solve(np.zeros(3), 0.0, 2.0, np.zeros(10), 0.0, 0.0, 0.0)
+    assert mpc.model.a[0, 1] == pytest.approx(2.0)
+    mpc.solve(np.zeros(3), 0.0, 1.0, np.zeros(10), 0.0, 0.0, 0.0)
+    assert mpc.model.a[0, 1] == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize('field, value, match', [
+    ('control_horizon', 11, 'control_horizon'),
+    ('period', 0.0, 'period'),
+    ('period', -0.2, 'period'),
+    ('r_weight', -1.0, 'r_weight'),
+    ('q_weights', (1.0, -1.0, 1.0), r'q_weights\[1\]'),
+    ('q_weights', (1.0, 1.0), 'q_weights'),
+    ('error_bounds', (0.2, 0.0, 0.2), r'error_bounds\[1\]'),
+    ('model', 'linear', 'model'),
+    ('prediction_horizon', 0, 'prediction_horizon'),
+    ('slack_weight', 0.0, 'slack_weight'),
+    ('n_weight', float('nan'), 'n_weight'),
+])
+def test_settings_refuse_bad_values_naming_the_field(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        MpcSettings(**{field: value})
+
+
+def test_the_fast_path_and_the_public_osqp_api_give_the_same_plans():
+    fast, public = Mpc(MpcSettings(), PARAMS), Mpc(MpcSettings(), PARAMS, fast=False)
+    assert fast._raw is not None and public._raw is None
+    u_fast = u_public = 0.0
+    for k in range(5):
+        args = (np.array([0.2 - 0.04 * k, 0.05, 0.01]), 0.05 * k, 2.0, PREVIEW, 0.01, 0.03)
+        a, b = fast.solve(*args, u_fast), public.solve(*args, u_public)
+        np.testing.assert_allclose(a.plan, b.plan, atol=1e-9)
+        assert a.iterations == b.iterations and a.status == b.status
+        u_fast, u_public = a.u, b.u

@@ -1,0 +1,178 @@
+"""Tests of the mode selection and of the switching controller in closed loop."""
+
+import math
+
+from lhd_smpc import vehicle
+from lhd_smpc.geometry import wrap_angle
+from lhd_smpc.mpc import MpcSettings
+from lhd_smpc.switching import (ModeSelector, slip_set, SwitchingController,
+                                SwitchingSettings)
+import numpy as np
+import pytest
+
+PARAMS = vehicle.VehicleParams()
+
+
+def test_slip_set_holds_the_paper_sets():
+    bounds = (0.02, 0.04, 0.09)
+    assert slip_set(0.0, bounds) == (0, False)
+    assert slip_set(0.02, bounds) == (0, False)
+    assert slip_set(0.0201, bounds) == (1, False)
+    assert slip_set(0.09, bounds) == (2, False)
+    assert slip_set(0.1, bounds) == (2, True)
+
+
+def _count_switches(settings, betas, period=0.2):
+    selector = ModeSelector(settings)
+    modes = []
+    switches = 0
+    for k, beta in enumerate(betas):
+        mode, switched, _ = selector.select(beta, k * period)
+        switches += switched
+        modes.append(mode)
+    return switches, modes
+
+
+def test_hysteresis_prevents_chattering_when_beta_oscillates_across_a_boundary():
+    betas = 0.02 + 0.003 * np.sin(np.arange(200) * 1.3)      # crosses 0.02 again and again
+    plain, _ = _count_switches(SwitchingSettings(hysteresis=0.0, dwell_time=0.0), betas)
+    banded, modes = _count_switches(SwitchingSettings(hysteresis=0.005, dwell_time=0.0), betas)
+    assert plain > 50, f'without hysteresis the mode chatters ({plain} switches)'
+    assert banded == 0, f'{banded} switches with a 0.005 rad band'
+    # A real change beyond the band still switches, at once.
+    switches, modes = _count_switches(SwitchingSettings(hysteresis=0.005, dwell_time=0.0),
+                                      [0.01, 0.01, 0.026, 0.026])
+    assert modes == [0, 0, 1, 1] and switches == 1
+
+
+def test_dwell_time_spaces_the_switches():
+    betas = [0.01, 0.05] * 20                                  # would switch every step
+    switches, modes = _count_switches(SwitchingSettings(hysteresis=0.0, dwell_time=1.0), betas)
+    changes = [k for k in range(1, len(modes)) if modes[k] != modes[k - 1]]
+    assert switches == len(changes) and switches > 0
+    assert min(np.diff(changes)) * 0.2 >= 1.0 - 1e-9
+
+
+def test_slip_beyond_the_last_set_selects_the_last_mode_and_raises_the_flag():
+    selector = ModeSelector(SwitchingSettings(dwell_time=0.0))
+    assert selector.select(0.12, 0.0) == (2, False, True)
+    assert selector.select(-0.05, 0.2)[2] is False
+
+
+def test_one_mode_is_the_non_switching_controller():
+    controller = SwitchingController(MpcSettings(), SwitchingSettings(enabled=False), PARAMS)
+    assert len(controller.controllers) == 1
+    result = controller.step(np.zeros(3), 0.0, 2.0, np.zeros(10), 0.0, 0.08)
+    assert result.mode == 1 and not result.switched and not result.beyond_last_set
+    single = SwitchingController(MpcSettings(), SwitchingSettings(
+        set_bounds=(0.09,), nominal_alpha=(0.0,), nominal_beta=(0.0,)), PARAMS)
+    assert single.step(np.zeros(3), 0.0, 2.0, np.zeros(10), 0.0, 0.1).beyond_last_set
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'set_bounds': (0.04, 0.02, 0.09)}, 'increasing'),
+    ({'set_bounds': ()}, 'set_bounds'),
+    ({'set_bounds': (0.0, 0.04, 0.09)}, 'set_bounds'),
+    ({'nominal_beta': (0.01, 0.03)}, 'nominal_beta'),
+    ({'nominal_alpha': (0.01, float('nan'), 0.05)}, r'nominal_alpha\[1\]'),
+    ({'hysteresis': -0.001}, 'hysteresis'),
+    ({'hysteresis': 0.015}, 'hysteresis'),
+    ({'dwell_time': -1.0}, 'dwell_time'),
+])
+def test_switching_settings_refuse_bad_values(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SwitchingSettings(**kwargs)
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'errors': [0.0, math.nan, 0.0]}, 'errors'),
+    ({'errors': [0.0, 0.0]}, 'errors'),
+    ({'curvature_preview': np.zeros(9)}, 'curvature_preview'),
+    ({'gamma': math.inf}, 'gamma'),
+    ({'beta_hat': math.nan}, 'beta_hat'),
+    ({'speed': math.nan}, 'speed'),
+])
+def test_step_refuses_non_finite_or_misshaped_input(kwargs, match):
+    controller = SwitchingController()
+    args = {'errors': np.zeros(3), 'gamma': 0.0, 'speed': 2.0,
+            'curvature_preview': np.zeros(10), 'alpha_hat': 0.0, 'beta_hat': 0.0}
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        controller.step(**args)
+
+
+def test_switch_is_bumpless_the_new_mode_starts_from_the_last_input():
+    """Across a switch the input moves no more than between two steps of one mode."""
+    settings = MpcSettings(r_weight=100.0)
+    controller = SwitchingController(settings, SwitchingSettings(dwell_time=0.0), PARAMS)
+    errors = np.array([-0.1, -0.05, 0.0])
+    inputs = [controller.step(errors, 0.0, 2.0, np.zeros(10), 0.0, 0.01).u for _ in range(8)]
+    assert controller.mode == 1 and abs(inputs[-1]) > 0.05
+    result = controller.step(errors, 0.0, 2.0, np.zeros(10), 0.0, 0.06)
+    assert result.switched and result.mode == 3
+    step_in_mode = abs(inputs[-1] - inputs[-2])
+    assert abs(result.u - inputs[-1]) <= 1.5 * step_in_mode + 1e-6
+    # A fresh controller in mode 3 starts from u = 0 instead: far from the last input.
+    fresh = SwitchingController(settings, SwitchingSettings(dwell_time=0.0), PARAMS)
+    jump = abs(fresh.step(errors, 0.0, 2.0, np.zeros(10), 0.0, 0.06).u - inputs[-1])
+    assert jump > 5.0 * step_in_mode
+
+
+def _circle_errors(state, radius, alpha, beta, definition):
+    """Return the errors on the circle of center ``(0, radius)``, run counter-clockwise."""
+    x, y, theta, gamma = state
+    e_d = radius - math.hypot(x, y - radius)
+    theta_p = math.atan2(y - radius, x) + math.pi / 2
+    e_h = wrap_angle(theta + (beta if definition == 'slip_aware' else 0.0) - theta_p)
+    e_c = float(vehicle.steady_state_curvature(gamma, alpha, beta, PARAMS)) - 1.0 / radius
+    return np.array([e_d, e_h, e_c])
+
+
+def _circle_run(model, slip, steps, radius=10.0):
+    """Close the loop on the circle with vehicle.integrate; the slip is known exactly."""
+    definition = 'slip_aware' if model == 'slip_aware' else 'paper'
+    controller = SwitchingController(MpcSettings(model=model, error_definition=definition),
+                                     SwitchingSettings(), PARAMS)
+    state = np.zeros(4)
+    lateral, modes = [], []
+    for k in range(steps):
+        alpha, beta = slip(k * 0.2)
+        errors = _circle_errors(state, radius, alpha, beta, definition)
+        result = controller.step(errors, state[3], 2.0, np.full(10, 1.0 / radius), alpha,
+                                 beta)
+        assert np.isfinite(result.u) and result.status == 'solved'
+        state, _ = vehicle.integrate(state, 2.0, result.u, alpha, beta, 0.2, PARAMS)
+        lateral.append(errors[0])
+        modes.append(result.mode)
+    return np.array(lateral), modes
+
+
+def test_slip_aware_has_no_steady_offset_on_a_circle_paper_keeps_13cm():
+    """Constant known slip beta 0.06, alpha 0.03 on the paper circle (R 10 m, v 2 m/s)."""
+    offsets = {}
+    for model in ('slip_aware', 'paper'):
+        lateral, modes = _circle_run(model, lambda t: (0.03, 0.06), 250)
+        offsets[model] = abs(lateral[-50:].mean())
+        assert np.ptp(lateral[-50:]) < 1e-3, f'{model}: not settled'
+        assert modes[-1] == 3
+    assert offsets['slip_aware'] < 0.001, \
+        f'slip-aware steady offset {offsets["slip_aware"]:.4f} m, expected < 0.001 m'
+    assert offsets['paper'] > 0.1, \
+        f'paper model steady offset {offsets["paper"]:.4f} m, expected > 0.1 m (about 0.13)'
+
+
+def test_slip_steps_rms_lateral_error_slip_aware_under_1cm_paper_over_5cm():
+    """Slip steps 0.01-0.07 every 10 s (alpha = beta), switching through the three modes."""
+    levels = [0.01, 0.03, 0.05, 0.07, 0.03, 0.01]
+
+    def slip(t):
+        beta = levels[min(int(t // 10.0), len(levels) - 1)]
+        return beta, beta
+
+    rms = {}
+    for model in ('slip_aware', 'paper'):
+        lateral, modes = _circle_run(model, slip, 300)
+        rms[model] = math.sqrt(np.mean(lateral[25:] ** 2))
+        assert set(modes) == {1, 2, 3}
+    assert rms['slip_aware'] < 0.01, f'slip-aware RMS e_d {rms["slip_aware"]:.4f} m'
+    assert rms['paper'] > 0.05, f'paper RMS e_d {rms["paper"]:.4f} m'

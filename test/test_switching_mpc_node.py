@@ -1,0 +1,227 @@
+"""In-process tests of the switching_mpc node: command, mode, watchdog, rejects, parameters."""
+
+import math
+
+from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos
+from lhd_smpc.nodes.conversions import (fill_pose, msg_to_path, path_to_msg,
+                                        seconds_to_stamp)
+from lhd_smpc.nodes.switching_mpc import SwitchingMpc
+from nav_msgs.msg import Odometry, Path
+import numpy as np
+import pytest
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, UInt8
+
+
+class Driver:
+    """Publish synthetic inputs of the node and collect its outputs."""
+
+    def __init__(self, context, executor):
+        self.node = Node('switching_mpc_driver', context=context)
+        node = self.node
+        self.error_pub = node.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
+        self.reference_pub = node.create_publisher(Path, 'tracking_reference', LATEST_QOS)
+        self.slip_pub = node.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
+        self.joint_pub = node.create_publisher(JointState, 'joint_states',
+                                               sensor_qos('reliable'))
+        self.odom_pub = node.create_publisher(Odometry, 'odom', sensor_qos('reliable'))
+        self.commands, self.modes, self.paths = [], [], []
+        node.create_subscription(Float64, 'cmd_articulation_rate',
+                                 lambda m: self.commands.append(m.data), LATEST_QOS)
+        node.create_subscription(UInt8, 'switching_mode', lambda m: self.modes.append(m.data),
+                                 LATEST_QOS)
+        node.create_subscription(Path, 'predicted_path', self.paths.append, LATEST_QOS)
+        executor.add_node(node)
+
+    def publish(self, t, errors=(0.1, 0.0, 0.0), gamma=0.0, slip=(0.01, 0.01), x=0.0,
+                y=0.1, poses=11):
+        """Publish one complete input set at stamp ``t`` for a straight path along x."""
+        stamp = seconds_to_stamp(t)
+        joint = JointState(name=['articulation_joint'], position=[gamma])
+        joint.header.stamp = stamp
+        self.joint_pub.publish(joint)
+        odom = Odometry()
+        odom.header.stamp = stamp
+        odom.header.frame_id = 'odom'
+        fill_pose(odom.pose.pose, x, y, 0.0)
+        odom.twist.twist.linear.x = 2.0
+        self.odom_pub.publish(odom)
+        if slip is not None:
+            estimate = Vector3Stamped()
+            estimate.header.stamp = stamp
+            estimate.vector.x, estimate.vector.y = slip
+            self.slip_pub.publish(estimate)
+        xy = np.column_stack((x + 0.4 * np.arange(poses), np.zeros(poses)))
+        self.reference_pub.publish(path_to_msg(xy, np.zeros(poses), 'odom', stamp))
+        error = Vector3Stamped()
+        error.header.stamp = stamp
+        error.header.frame_id = 'odom'
+        error.vector.x, error.vector.y, error.vector.z = errors
+        self.error_pub.publish(error)
+
+    def destroy(self, executor):
+        executor.remove_node(self.node)
+        self.node.destroy_node()
+
+
+def _start(context, executor, **overrides):
+    params = [Parameter(name, value=value) for name, value in overrides.items()]
+    node = SwitchingMpc(context=context, parameter_overrides=params)
+    executor.add_node(node)
+    return node
+
+
+def _stop(executor, *nodes):
+    for node in nodes:
+        if node is not None:
+            executor.remove_node(node)
+            node.destroy_node()
+
+
+def test_input_trigger_answers_each_stamp_once_with_command_mode_and_path(context, executor,
+                                                                          spin_until):
+    node = _start(context, executor, trigger='input', dwell_time=0.0, sync_tolerance=0.0)
+    driver = Driver(context, executor)
+    try:
+        driver.publish(1.0)
+        assert spin_until(lambda: driver.commands and driver.modes and driver.paths)
+        u = driver.commands[0]
+        assert math.isfinite(u) and u < -0.01, f'left of the path must steer right, got {u}'
+        assert driver.modes[0] == 1
+        xy, _ = msg_to_path(driver.paths[0])
+        assert driver.paths[0].header.frame_id == 'odom' and len(xy) == 11
+        np.testing.assert_allclose(xy[0], [0.0, 0.1], atol=1e-12)
+        assert abs(xy[-1, 1]) < 0.1, 'the prediction approaches the path'
+        # The same stamp again: ignored (lockstep answers once per stamp).
+        driver.publish(1.0)
+        executor.spin_once(timeout_sec=0.05)
+        assert not spin_until(lambda: len(driver.commands) > 1, 0.3)
+        # Slip 0.06 selects mode 3.
+        driver.publish(1.2, slip=(0.06, 0.06))
+        assert spin_until(lambda: len(driver.modes) >= 2)
+        assert driver.modes[-1] == 3 and node.diagnostics.values['mode'] == 3
+        assert node.diagnostics.values['solver_status'] == 'solved'
+        assert node.diagnostics.level == 'OK'
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
+def test_wait_for_slip_holds_the_step_until_the_slip_of_that_stamp(context, executor,
+                                                                   spin_until):
+    node = _start(context, executor, trigger='input', wait_for_slip=True, sync_tolerance=0.0)
+    driver = Driver(context, executor)
+    try:
+        driver.publish(2.0, slip=None)
+        assert not spin_until(lambda: driver.commands, 0.3)
+        estimate = Vector3Stamped()
+        estimate.header.stamp = seconds_to_stamp(2.0)
+        estimate.vector.x = estimate.vector.y = 0.03
+        driver.slip_pub.publish(estimate)
+        assert spin_until(lambda: driver.commands and driver.modes)
+        assert driver.modes[-1] == 2
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
+def test_nan_input_is_rejected_and_counted_nothing_published(context, executor, spin_until):
+    node = _start(context, executor, trigger='input')
+    driver = Driver(context, executor)
+    try:
+        driver.publish(1.0, errors=(math.nan, 0.0, 0.0))
+        assert spin_until(lambda: node.diagnostics.rejected['tracking_error'] == 1)
+        assert 'non-finite' in node.diagnostics.reasons['tracking_error']
+        driver.publish(1.2, gamma=math.inf)
+        assert spin_until(lambda: node.diagnostics.rejected['joint_states'] == 1)
+        driver.publish(1.4, poses=5)
+        assert spin_until(lambda: node.diagnostics.rejected['tracking_reference'] == 1)
+        assert 'N_p + 1 = 11' in node.diagnostics.reasons['tracking_reference']
+        assert not driver.commands
+        driver.publish(1.6)
+        assert spin_until(lambda: driver.commands)
+        assert all(math.isfinite(u) for u in driver.commands)
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
+def test_timer_watchdog_commands_zero_on_stale_input_and_recovers(context, executor,
+                                                                  spin_until):
+    node = _start(context, executor, trigger='timer', control_period=0.05, input_timeout=0.5,
+                  slip_timeout=0.5, dwell_time=0.0)
+    driver = Driver(context, executor)
+    try:
+        driver.publish(1.0, slip=None)
+        assert spin_until(lambda: driver.modes and driver.commands
+                          and driver.commands[-1] < -0.01)
+        # No slip estimate yet: zero slip, mode 1, WARN.
+        assert driver.modes[-1] == 1 and node.diagnostics.level == 'WARN'
+        assert 'no slip estimate' in node.diagnostics.message
+        # Silence: after input_timeout the command is 0.0 and the status ERROR.
+        assert spin_until(lambda: driver.commands[-1] == 0.0 and node.stale, 3.0)
+        assert spin_until(lambda: node.diagnostics.level == 'ERROR')
+        assert 'tracking_error' in node.diagnostics.message
+        # Fresh data (now with a slip estimate): the loop runs again by itself.
+        count = len(driver.commands)
+        driver.publish(2.0, slip=(0.05, 0.05))
+        assert spin_until(lambda: len(driver.commands) > count and driver.commands[-1] < -0.01
+                          and driver.modes[-1] == 3)
+        assert spin_until(lambda: node.diagnostics.level == 'OK')
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
+@pytest.mark.parametrize('name, value', [
+    ('control_horizon', 11), ('control_period', 0.0), ('r_weight', -1.0),
+    ('slip_set_bounds', [0.04, 0.02, 0.09]), ('mode_beta', [0.01, 0.02]),
+])
+def test_bad_parameters_refuse_to_start(context, name, value):
+    with pytest.raises(ParameterError, match=name):
+        SwitchingMpc(context=context, parameter_overrides=[Parameter(name, value=value)])
+
+
+def test_live_parameter_changes_are_validated_and_take_effect(context, executor, spin_until):
+    node = _start(context, executor, trigger='input')
+    driver = Driver(context, executor)
+    try:
+        for name, value, reason in (('control_horizon', 20, 'control_horizon'),
+                                    ('slip_set_bounds', [0.05, 0.04, 0.09], 'increasing'),
+                                    ('q_weights', [1.0, -1.0, 1.0], 'q_weights'),
+                                    ('control_period', -0.2, 'control_period'),
+                                    ('model', 'linear', 'model')):
+            result = node.set_parameters([Parameter(name, value=value)])[0]
+            assert not result.successful and reason in result.reason, result.reason
+        assert node.controller.mpc_settings.control_horizon == 5
+        driver.publish(1.0)
+        assert spin_until(lambda: driver.commands)
+        before = driver.commands[-1]
+        result = node.set_parameters([Parameter('model', value='paper'),
+                                      Parameter('prediction_horizon', value=8)])
+        assert all(r.successful for r in result)
+        assert node.controller.mpc_settings.model == 'paper'
+        assert node.controller.u_prev == pytest.approx(before)     # carried over
+        driver.publish(1.2)
+        assert spin_until(lambda: len(driver.commands) >= 2 and len(driver.paths) >= 2)
+        assert len(driver.paths[-1].poses) == 9
+        assert driver.commands[-1] != pytest.approx(before, abs=1e-9)
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
+def test_pure_pursuit_controller_steers_back_to_the_path(context, executor, spin_until):
+    node = _start(context, executor, trigger='input', controller='pure_pursuit')
+    driver = Driver(context, executor)
+    try:
+        driver.publish(1.0, y=0.5)
+        assert spin_until(lambda: driver.commands)
+        assert driver.commands[-1] < -0.1 and node.diagnostics.values['controller'] == \
+            'pure_pursuit'
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
