@@ -142,10 +142,13 @@ def test_nothing_without_a_path_and_nan_odometry_is_dropped(context, executor, s
         assert node.published == 0 and node.diagnostics.level == 'WARN'
         driver.path_pub.publish(circle_path_msg())
         assert spin_until(lambda: node.path is not None, 5.0)
+        # The pose that waited for the path is answered once the path is there, at its stamp.
+        assert spin_until(lambda: len(driver.errors) == 1, 5.0)
+        assert driver.errors[0].header.stamp.sec == 1 and node.published == 1
         # NaN odometry: dropped, counted, nothing published, reported on /diagnostics.
         driver.send(2.0, math.nan, -13.0, 0.0, 0.0)
         assert spin_until(lambda: node.diagnostics.rejected['odom'] == 1, 5.0)
-        assert node.published == 0
+        assert node.published == 1
 
         def reported():
             for array in driver.diagnostics:
@@ -158,15 +161,15 @@ def test_nothing_without_a_path_and_nan_odometry_is_dropped(context, executor, s
         assert spin_until(reported, 5.0)
         # The next good message is answered, at its own stamp.
         driver.send(2.2, 11.0, -12.8, 0.0, 0.0)
-        assert spin_until(lambda: driver.errors, 5.0)
+        assert spin_until(lambda: len(driver.errors) == 2, 5.0)
         assert [e.header.stamp.sec + 1e-9 * e.header.stamp.nanosec for e in driver.errors] == \
-            [pytest.approx(2.2)]
-        assert driver.errors[0].vector.x == pytest.approx(0.2, abs=1e-6)  # inside: left
+            [pytest.approx(1.0), pytest.approx(2.2)]
+        assert driver.errors[1].vector.x == pytest.approx(0.2, abs=1e-6)  # inside: left
         # Out of order: an older stamp is dropped and counted.
         driver.send(2.0, 11.0, -12.8, 0.0, 0.0)
         assert spin_until(lambda: node.diagnostics.rejected['odom'] == 2, 5.0)
         assert 'out of order' in node.diagnostics.reasons['odom']
-        assert node.published == 1
+        assert node.published == 2
     finally:
         destroy(executor, driver.node, node)
 

@@ -243,6 +243,9 @@ class StampSync:
     the ``primary`` input holds a stamp newer than the last fired one and every other required
     input holds a stamp within ``tolerance`` seconds of it. With ``tolerance = 0`` (the lockstep
     simulation, where every stream carries the simulator's stamp) the loop is deterministic.
+    A callback that returns ``False`` could not use the set (no path yet, say): the stamp is not
+    consumed, and the same stamp fires again when an input arrives anew (the simulator
+    re-publishes a state nobody answered).
     """
 
     def __init__(self, primary, others, fire, tolerance=0.0):
@@ -268,8 +271,9 @@ class StampSync:
         for key in self.required:
             if key not in self.latest or abs(self.latest[key][0] - stamp) > self.tolerance:
                 return False
+        if self._fire(stamp, {key: value for key, (_, value) in self.latest.items()}) is False:
+            return False
         self.last_fired = stamp
-        self._fire(stamp, {key: value for key, (_, value) in self.latest.items()})
         return True
 
     def reset(self):

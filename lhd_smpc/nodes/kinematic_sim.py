@@ -27,9 +27,9 @@ from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, sensor_qos, SENSOR_QOS_CHOICES)
 from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp
-from lhd_smpc.slip import (MeasurementNoise, paper_harsh_switching, slip_profile,
-                           spec_from_flat)
-from lhd_smpc.vehicle import GAMMA, Simulator, THETA, VehicleParams, X, Y
+from lhd_smpc.settings import measurement_noise, slip_profile_of, vehicle_params
+from lhd_smpc.slip import paper_harsh_switching
+from lhd_smpc.vehicle import GAMMA, Simulator, THETA, X, Y
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -114,35 +114,15 @@ SPECS = (
 )
 
 
-def build_vehicle(values):
-    """Return the :class:`VehicleParams` of a parameter dict (``ValueError`` naming a field)."""
-    return VehicleParams(l_f=values['l_f'], l_r=values['l_r'], gamma_min=values['gamma_min'],
-                         gamma_max=values['gamma_max'],
-                         gamma_rate_max=values['gamma_rate_max'], speed=values['speed'])
-
-
-def build_profile(values):
-    """Return the slip profile of a parameter dict (``ValueError`` naming the key)."""
-    return slip_profile(spec_from_flat(values, seed=values['seed']))
-
-
-def build_noise(values):
-    """Return the :class:`MeasurementNoise` of a parameter dict."""
-    return MeasurementNoise(position_std=values['noise.position_std'],
-                            heading_std=values['noise.heading_std'],
-                            articulation_std=values['noise.articulation_std'],
-                            seed=values['seed'])
-
-
 def validate(values):
     """Refuse an inconsistent parameter set with a ``ValueError`` naming the problem."""
-    vehicle = build_vehicle(values)
+    vehicle = vehicle_params(values)
     gamma = values['initial.articulation']
     if not vehicle.gamma_min <= gamma <= vehicle.gamma_max:
         raise ValueError(f'initial.articulation: {gamma!r} outside [gamma_min, gamma_max] = '
                          f'[{vehicle.gamma_min}, {vehicle.gamma_max}]')
-    build_profile(values)
-    build_noise(values)
+    slip_profile_of(values)
+    measurement_noise(values)
 
 
 class KinematicSim(Node):
@@ -155,9 +135,9 @@ class KinematicSim(Node):
         self.lockstep = values['mode'] == 'lockstep'
         initial = (values['initial.x'], values['initial.y'], values['initial.yaw'],
                    values['initial.articulation'])
-        self.sim = Simulator(build_vehicle(values), state=initial, speed=values['speed'],
-                             slip=build_profile(values), dt=values['integration_step'])
-        self.noise = build_noise(values)
+        self.sim = Simulator(vehicle_params(values), state=initial, speed=values['speed'],
+                             slip=slip_profile_of(values), dt=values['integration_step'])
+        self.noise = measurement_noise(values)
         qos = sensor_qos(values['sensor_qos'])
         self._odom_pub = self.create_publisher(Odometry, 'odom', qos)
         self._joint_pub = self.create_publisher(JointState, 'joint_states', qos)
@@ -221,7 +201,7 @@ class KinematicSim(Node):
         if 'integration_step' in changed:
             self.sim.dt = values['integration_step']
         if any(name.startswith('slip.') for name in changed):
-            self.sim.slip = build_profile(values)
+            self.sim.slip = slip_profile_of(values)
         if any(name.startswith('noise.') for name in changed):
             self.noise.position_std = values['noise.position_std']
             self.noise.heading_std = values['noise.heading_std']

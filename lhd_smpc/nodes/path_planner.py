@@ -15,6 +15,7 @@ from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, NodeParameters, Par
                                    run_node)
 from lhd_smpc.nodes.conversions import path_to_msg
 from lhd_smpc.path import build_path, DIRECTIONS, PATH_TYPES
+from lhd_smpc.settings import path_spec
 from nav_msgs.msg import Path
 from rclpy.node import Node
 
@@ -46,25 +47,6 @@ PARAMETERS = (
     ParamSpec('frame_id', 'odom', 'frame of the published path (the odometry frame)'),
     ParamSpec('sample_spacing', 0.1, 'largest spacing of the published poses', 'm', low=1e-3),
 )
-
-_SHAPE_KEYS = {
-    'circle': ('center', 'radius', 'direction', 'start_angle'),
-    'line': ('start', 'end'),
-    'figure_eight': ('center', 'half_length', 'half_width'),
-    's_curve': ('start', 'heading', 'length', 'offset', 'lead'),
-    'waypoints': ('waypoints', 'closed'),
-    'csv': ('csv_file', 'closed'),
-}
-
-
-def path_spec(values):
-    """Return the :func:`lhd_smpc.path.build_path` dict of the ``path.*`` parameter values."""
-    kind = values['path.type']
-    spec = {'type': kind, 'spacing': values['path.knot_spacing']}
-    for key in _SHAPE_KEYS.get(kind, ()):
-        value = values[f'path.{key}']
-        spec[key] = list(value) if isinstance(value, (list, tuple)) else value
-    return spec
 
 
 class PathPlanner(Node):

@@ -20,19 +20,15 @@ yet: zero slip, mode 1 and a WARN. A non-finite command is never published.
 """
 
 import math
-import re
 
 from geometry_msgs.msg import Vector3Stamped
-from lhd_smpc.mpc import MpcSettings
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, sensor_qos, SENSOR_QOS_CHOICES, StampSync)
 from lhd_smpc.nodes.conversions import (msg_to_path, path_to_msg, pose_yaw,
                                         seconds_to_stamp, stamp_to_seconds)
 from lhd_smpc.path import curvature_from_poses
 from lhd_smpc.prediction import ERROR_DEFINITIONS, MODELS, predicted_poses
-from lhd_smpc.pure_pursuit import PurePursuit, PurePursuitSettings
-from lhd_smpc.switching import SwitchingController, SwitchingSettings
-from lhd_smpc.vehicle import VehicleParams
+from lhd_smpc.settings import controllers
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 from rclpy.node import Node
@@ -106,59 +102,6 @@ PARAMETERS = (
 )
 
 
-# Core settings fields -> the node parameters that set them (for refusal messages).
-FIELD_NAMES = {'set_bounds': 'slip_set_bounds', 'nominal_alpha': 'mode_alpha',
-               'nominal_beta': 'mode_beta', 'period': 'control_period',
-               'eps_abs': 'solver_tolerance', 'eps_rel': 'solver_tolerance',
-               'max_iter': 'max_iterations', 'enabled': 'switching', 'gain': 'pursuit_gain'}
-_FIELD_PATTERN = re.compile(r'(?<![\w.])(' + '|'.join(FIELD_NAMES) + r')\b')
-
-
-def build_core(values):
-    """
-    Build the controllers from a parameter dict; ``ValueError`` names a bad combination.
-
-    :return: ``(SwitchingController, PurePursuit)``
-    :raises ValueError: with the node parameter names in the message
-    """
-    try:
-        return _build_core(values)
-    except ValueError as error:
-        raise ValueError(_FIELD_PATTERN.sub(lambda m: FIELD_NAMES[m.group(1)],
-                                            str(error))) from None
-
-
-def _build_core(values):
-    params = VehicleParams(l_f=float(values['l_f']), l_r=float(values['l_r']),
-                           gamma_min=float(values['gamma_min']),
-                           gamma_max=float(values['gamma_max']),
-                           gamma_rate_max=float(values['gamma_rate_max']),
-                           speed=float(values['speed']))
-    tolerance = float(values['solver_tolerance'])
-    mpc = MpcSettings(model=values['model'], error_definition=values['error_definition'],
-                      prediction_horizon=int(values['prediction_horizon']),
-                      control_horizon=int(values['control_horizon']),
-                      period=float(values['control_period']),
-                      q_weights=tuple(values['q_weights']), r_weight=float(values['r_weight']),
-                      n_weight=float(values['n_weight']),
-                      error_bounds=tuple(values['error_bounds']),
-                      slack_weight=float(values['slack_weight']),
-                      slack_linear_weight=float(values['slack_linear_weight']),
-                      linearization_curvature=float(values['linearization_curvature']),
-                      speed_tolerance=float(values['speed_tolerance']), eps_abs=tolerance,
-                      eps_rel=tolerance, max_iter=int(values['max_iterations']))
-    switching = SwitchingSettings(set_bounds=tuple(values['slip_set_bounds']),
-                                  nominal_alpha=tuple(values['mode_alpha']),
-                                  nominal_beta=tuple(values['mode_beta']),
-                                  hysteresis=float(values['hysteresis']),
-                                  dwell_time=float(values['dwell_time']),
-                                  enabled=bool(values['switching']))
-    pursuit = PurePursuitSettings(lookahead=float(values['lookahead']),
-                                  gain=float(values['pursuit_gain']),
-                                  period=float(values['control_period']))
-    return SwitchingController(mpc, switching, params), PurePursuit(pursuit, params)
-
-
 def _finite(*values):
     return all(math.isfinite(value) for value in values)
 
@@ -172,7 +115,7 @@ class SwitchingMpc(Node):
         self._params = NodeParameters(self, PARAMETERS, validate=self._validate,
                                       apply=self._apply)
         values = self._params.values
-        self.controller, self.pursuit = build_core(values)
+        self.controller, self.pursuit = controllers(values)
         self.latest = {}           # kind -> (stamp [s], value)
         self._received = {}        # kind -> node clock time [s] of the last accepted message
         self.commands = 0
@@ -204,10 +147,10 @@ class SwitchingMpc(Node):
     def _validate(self, values):
         if not str(values['joint_name']).strip():
             raise ValueError('joint_name: must not be empty')
-        build_core(values)
+        controllers(values)
 
     def _apply(self, values, changed):
-        controller, pursuit = build_core(values)
+        controller, pursuit = controllers(values)
         controller.carry_over(self.controller)
         self.controller, self.pursuit = controller, pursuit
         self._sync.required = set(self._sync_inputs(values))

@@ -187,6 +187,7 @@ class TrackingError(Node):
         self.get_logger().info(f'reference path: {path.length:.2f} m, '
                                f'{"closed" if path.closed else "open"}, frame {frame}')
         self._update_status()
+        self._sync.try_fire()  # a pose that waited for the path is answered now
 
     def _on_odom(self, msg):
         stamp = stamp_to_seconds(msg.header.stamp)
@@ -244,7 +245,7 @@ class TrackingError(Node):
         self.fired += 1
         if self.path is None:
             self._update_status()
-            return
+            return False
         if odom_frame != self.path_frame:
             reason = (f'frame mismatch: reference_path is in {self.path_frame!r} but odom in '
                       f'{odom_frame!r}; no output (no transform is applied)')
@@ -253,7 +254,7 @@ class TrackingError(Node):
             self._frame_error = reason
             self.diagnostics.reject('frame', reason)
             self._update_status()
-            return
+            return False
         self._frame_error = None
         if self._params['wait_for_slip']:
             beta, alpha = values['slip_estimate']

@@ -1,0 +1,192 @@
+"""
+bringup: the five nodes of the loop in one process on one executor.
+
+``bringup [--realtime] [--duration S] [--laps N] [--ros-args --params-file FILE ...]``
+
+Without a ``--params-file`` it loads the installed ``config/paper_circle.yaml`` (the paper's
+scenario). Lockstep by default: the simulator advances one control period per command, so the
+run is deterministic and as fast as the controller answers; ``--realtime`` adds
+``config/realtime.yaml`` (the simulator on a timer, the MPC on its own timer). The scenario ends
+after ``duration`` seconds of simulated time or ``laps`` laps of the path, whichever comes first
+(parameters of the node ``bringup``; the flags override them), and every node shuts down cleanly.
+"""
+
+import argparse
+import math
+from pathlib import Path
+import sys
+import time
+
+from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
+from lhd_smpc.nodes.common import NodeParameters, ParameterError, ParamSpec
+from lhd_smpc.nodes.kinematic_sim import KinematicSim
+from lhd_smpc.nodes.path_planner import PathPlanner
+from lhd_smpc.nodes.slip_estimator import SlipEstimator
+from lhd_smpc.nodes.switching_mpc import SwitchingMpc
+from lhd_smpc.nodes.tracking_error import TrackingError
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.utilities import remove_ros_args
+
+# Creation order: the path is latched before anyone needs it; the simulator last, so its
+# first state finds every consumer listening.
+NODE_TYPES = (('path_planner', PathPlanner), ('slip_estimator', SlipEstimator),
+              ('tracking_error', TrackingError), ('switching_mpc', SwitchingMpc),
+              ('kinematic_sim', KinematicSim))
+
+SPECS = (
+    ParamSpec('duration', 400.0, 'end of the scenario in simulated time; 0: no limit', 's',
+              low=0.0),
+    ParamSpec('laps', 0.0, 'end of the scenario in laps of the path; 0: no limit', low=0.0),
+    ParamSpec('progress_period', 50.0, 'print progress every this much simulated time; 0: '
+              'never', 's', low=0.0),
+)
+
+
+def config_path(name):
+    """Return the path of ``config/<name>``: installed (ament index) or in the source tree."""
+    try:
+        installed = Path(get_package_share_directory('lhd_smpc')) / 'config' / name
+        if installed.is_file():
+            return installed
+    except (PackageNotFoundError, OSError):  # not installed, or no ament prefix at all
+        pass
+    source = Path(__file__).resolve().parents[2] / 'config' / name
+    if not source.is_file():
+        raise FileNotFoundError(f'config: no {name} installed or in {source.parent}')
+    return source
+
+
+class Bringup(Node):
+    """Hold the end condition of a scenario (node ``bringup``) beside the five loop nodes."""
+
+    def __init__(self, **kwargs):
+        super().__init__('bringup', **kwargs)
+        self.parameters = NodeParameters(self, SPECS)
+
+
+class Loop:
+    """
+    The five nodes of one closed loop, created in ``context`` and spun on one executor.
+
+    :param overrides: ``{node_name: [rclpy.parameter.Parameter, ...]}`` applied over the
+        parameter files of the context
+    :param extra_nodes: more nodes to spin on the same executor (a recorder, say)
+    """
+
+    def __init__(self, context, overrides=None, extra_nodes=()):
+        overrides = overrides or {}
+        self.context = context
+        self.nodes = {}
+        try:
+            self.bringup = Bringup(context=context,
+                                   parameter_overrides=overrides.get('bringup', []))
+            for name, node_type in NODE_TYPES:
+                self.nodes[name] = node_type(context=context,
+                                             parameter_overrides=overrides.get(name, []))
+        except Exception:
+            self.destroy()
+            raise
+        self.executor = SingleThreadedExecutor(context=context)
+        for node in (self.bringup, *self.nodes.values(), *extra_nodes):
+            self.executor.add_node(node)
+
+    @property
+    def sim_time(self):
+        """Return the simulated time since the start [s]."""
+        return self.nodes['kinematic_sim'].sim.time
+
+    @property
+    def laps(self):
+        """Laps of the reference path driven so far."""
+        path = self.nodes['path_planner'].path
+        return self.nodes['kinematic_sim'].sim.distance / path.length if path else 0.0
+
+    def run(self, duration=None, laps=None, progress=None, wall_timeout=math.inf):
+        """
+        Spin until ``duration`` [s] of simulated time or ``laps`` laps (0: no limit) have passed.
+
+        Both default to the ``bringup`` node's parameters. ``progress(loop)`` is called every
+        ``progress_period`` simulated seconds. Return the wall time spent [s].
+        """
+        values = self.bringup.parameters.values
+        duration = values['duration'] if duration is None else duration
+        laps = values['laps'] if laps is None else laps
+        period = values['progress_period']
+        next_report = period
+        start = time.perf_counter()
+        while self.context.ok():
+            if duration and self.sim_time >= duration - 1e-9:
+                break
+            if laps and self.laps >= laps:
+                break
+            if time.perf_counter() - start > wall_timeout:
+                raise TimeoutError(f'wall_timeout: {wall_timeout} s passed at t_sim = '
+                                   f'{self.sim_time:.1f} s')
+            self.executor.spin_once(timeout_sec=0.1)
+            if progress is not None and period and self.sim_time >= next_report:
+                progress(self)
+                next_report += period
+        return time.perf_counter() - start
+
+    def destroy(self):
+        """Destroy every node of the loop (idempotent)."""
+        executor = getattr(self, 'executor', None)
+        if executor is not None:
+            executor.shutdown()
+            self.executor = None
+        for node in list(self.nodes.values()) + [getattr(self, 'bringup', None)]:
+            if node is not None:
+                node.destroy_node()
+        self.nodes = {}
+        self.bringup = None
+
+
+def ros_arguments(args, realtime=False):
+    """Return ``args`` with the default parameter file(s) added where none is given."""
+    args = list(args)
+    if '--params-file' not in args:
+        if '--ros-args' not in args:
+            args.append('--ros-args')
+        args += ['--params-file', str(config_path('paper_circle.yaml'))]
+    if realtime:
+        if '--ros-args' not in args:
+            args.append('--ros-args')
+        args += ['--params-file', str(config_path('realtime.yaml'))]
+    return args
+
+
+def main(args=None):
+    """Run the closed loop in one process (console script ``bringup``)."""
+    args = sys.argv[1:] if args is None else list(args)
+    parser = argparse.ArgumentParser(prog='bringup', description=__doc__.split('\n\n')[1])
+    parser.add_argument('--realtime', action='store_true',
+                        help='simulator and MPC on timers instead of lockstep')
+    parser.add_argument('--duration', type=float, help='simulated seconds (overrides the YAML)')
+    parser.add_argument('--laps', type=float, help='laps of the path (overrides the YAML)')
+    options = parser.parse_args(remove_ros_args(['bringup'] + args)[1:])
+    rclpy.init(args=ros_arguments(args, options.realtime))
+    loop = None
+    try:
+        loop = Loop(rclpy.get_default_context())
+        logger = loop.bringup.get_logger()
+        logger.info('loop up: ' + ', '.join(loop.nodes))
+        wall = loop.run(options.duration, options.laps,
+                        progress=lambda lp: logger.info(
+                            f't_sim = {lp.sim_time:.0f} s, laps = {lp.laps:.2f}'))
+        logger.info(f'scenario done: t_sim = {loop.sim_time:.1f} s in {wall:.1f} s wall '
+                    f'({loop.sim_time / max(wall, 1e-9):.1f}x real time)')
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ParameterError as error:
+        print(f'[bringup] refusing to start: {error}', file=sys.stderr)
+        sys.exit(2)
+    finally:
+        if loop is not None:
+            loop.destroy()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,282 @@
+"""
+The slip_estimator node: the tyre slip angles from odometry and the articulation encoder.
+
+Runs the slip EKF of :mod:`lhd_smpc.ekf` (state ``[x_f, y_f, theta_f, gamma, alpha, beta]``,
+measurements pose and articulation, known inputs wheel speed and articulation rate) once per new
+``odom`` stamp when ``joint_states`` of the same stamp (within ``sync_tolerance``) is there
+(``StampSync``), and publishes ``slip_estimate`` (geometry_msgs/Vector3Stamped, x = beta_hat,
+y = alpha_hat [rad]) stamped with the measurement's stamp, for every stamp it fires on: a
+measurement the filter rejects (gate) still gets the predicted estimate, so a lockstep loop that
+waits for the estimate never stalls. The inputs: the speed is ``odom`` twist ``linear.x`` (the
+wheel speed), the articulation rate the ``joint_states`` velocity of ``joint_name`` (the rate
+applied over the interval that ends at the stamp, as kinematic_sim reports it; see the
+``input_timing`` parameter), not ``cmd_articulation_rate``.
+
+A ``std_msgs/Empty`` on ``~/reset`` re-initialises the filter (the next measurement sets the
+pose; the slip restarts from ``initial_alpha``/``initial_beta``). Tuning is validated as a whole
+(at start: the node refuses to start; live: the change is refused with the reason). Malformed,
+non-finite or out-of-order input is dropped and counted in ``/diagnostics``.
+"""
+
+from dataclasses import fields
+import math
+import time
+
+from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.ekf import EkfSettings, INPUT_TIMINGS, SLIP_MODELS, SlipEKF
+from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
+                                   run_node, sensor_qos, SENSOR_QOS_CHOICES, StampSync)
+from lhd_smpc.nodes.conversions import pose_yaw, stamp_to_seconds
+from lhd_smpc.vehicle import VehicleParams
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Empty
+
+_DEFAULT = EkfSettings()
+
+# The filter's tuning: one parameter per EkfSettings field, same name.
+FILTER_PARAMETERS = (
+    ParamSpec('position_std', _DEFAULT.position_std, 'measurement noise of x_f and y_f', 'm',
+              low=1e-9),
+    ParamSpec('heading_std', _DEFAULT.heading_std, 'measurement noise of theta_f', 'rad',
+              low=1e-9),
+    ParamSpec('articulation_std', _DEFAULT.articulation_std,
+              'measurement noise of the articulation gamma', 'rad', low=1e-9),
+    ParamSpec('position_process_noise', _DEFAULT.position_process_noise,
+              'process noise density of x_f and y_f (unmodelled motion)', 'm/sqrt(s)',
+              low=0.0),
+    ParamSpec('heading_process_noise', _DEFAULT.heading_process_noise,
+              'process noise density of theta_f (unmodelled yaw)', 'rad/sqrt(s)', low=0.0),
+    ParamSpec('articulation_process_noise', _DEFAULT.articulation_process_noise,
+              'process noise density of gamma (articulation rate error)', 'rad/sqrt(s)',
+              low=0.0),
+    ParamSpec('slip_process_noise', _DEFAULT.slip_process_noise,
+              'random walk density of each slip angle (its slow drift)', 'rad/sqrt(s)',
+              low=0.0),
+    ParamSpec('slip_jump_std', _DEFAULT.slip_jump_std,
+              'standard deviation of a slip step (added by a change hypothesis)', 'rad',
+              low=1e-9),
+    ParamSpec('change_rate', _DEFAULT.change_rate,
+              'prior rate of slip steps; 0: no step detection', '1/s', low=0.0),
+    ParamSpec('change_interval', _DEFAULT.change_interval,
+              'time between two change hypotheses', 's', low=1e-3),
+    ParamSpec('change_window', _DEFAULT.change_window,
+              'age at which a change hypothesis is dropped', 's', low=1e-3),
+    ParamSpec('change_probability', _DEFAULT.change_probability,
+              'posterior probability of a step at which the filter takes it over', '',
+              low=1e-6, high=1.0),
+    ParamSpec('initial_alpha', _DEFAULT.initial_alpha,
+              'rear slip alpha at (re-)initialisation', 'rad', low=-1.5, high=1.5),
+    ParamSpec('initial_beta', _DEFAULT.initial_beta,
+              'front slip beta at (re-)initialisation', 'rad', low=-1.5, high=1.5),
+    ParamSpec('initial_slip_std', _DEFAULT.initial_slip_std,
+              'standard deviation of the initial slip', 'rad', low=1e-9),
+    ParamSpec('min_speed', _DEFAULT.min_speed,
+              'below this speed magnitude the slip is unobservable and frozen', 'm/s', low=0.0),
+    ParamSpec('gate_probability', _DEFAULT.gate_probability,
+              'chi-square gate (4 dof) on the innovation; 1.0: no gate', '', low=1e-6,
+              high=1.0),
+    ParamSpec('gate_timeout', _DEFAULT.gate_timeout,
+              'every measurement gated out for this long: the pose is re-initialised', 's',
+              low=1e-3),
+    ParamSpec('max_interval', _DEFAULT.max_interval,
+              'a gap longer than this between measurements re-initialises the pose', 's',
+              low=1e-3),
+    ParamSpec('max_substep', _DEFAULT.max_substep, 'longest Runge-Kutta step of the '
+              'prediction', 's', low=1e-4),
+    ParamSpec('slip_model', _DEFAULT.slip_model,
+              'independent: alpha and beta estimated apart; tied: alpha = beta (paper)',
+              choices=SLIP_MODELS),
+    ParamSpec('input_timing', _DEFAULT.input_timing,
+              'interval_end: the inputs of a measurement were held over the interval ending at '
+              'it; interval_start: those of the previous measurement', choices=INPUT_TIMINGS),
+)
+NODE_PARAMETERS = (
+    ParamSpec('l_f', 0.6, 'front body length, front axle to hinge', 'm', low=1e-3,
+              read_only=True),
+    ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle', 'm', low=1e-3,
+              read_only=True),
+    ParamSpec('sync_tolerance', 0.05,
+              'largest stamp difference between odom and joint_states', 's', low=0.0),
+    ParamSpec('restart_timeout', 1.0, 'only stamps older than the last for this long (wall '
+              'time): the source restarted, start over', 's', low=1e-3),
+    ParamSpec('joint_name', 'articulation_joint', 'articulation joint in joint_states',
+              read_only=True),
+    ParamSpec('sensor_qos', 'reliable',
+              'QoS of the odom and joint_states subscriptions: reliable or best_effort',
+              choices=SENSOR_QOS_CHOICES, read_only=True),
+)
+PARAMETERS = FILTER_PARAMETERS + NODE_PARAMETERS
+SETTINGS_FIELDS = tuple(item.name for item in fields(EkfSettings))
+
+
+def build_settings(values):
+    """Return the :class:`EkfSettings` of a parameter dict (``ValueError`` naming a field)."""
+    return EkfSettings(**{name: values[name] for name in SETTINGS_FIELDS})
+
+
+def build_vehicle(values):
+    """Return the :class:`VehicleParams` of a parameter dict (``ValueError`` naming a field)."""
+    return VehicleParams(l_f=values['l_f'], l_r=values['l_r'])
+
+
+def _validate(values):
+    build_settings(values)
+    build_vehicle(values)
+
+
+class SlipEstimator(Node):
+    """Publish ``slip_estimate`` from ``odom`` and ``joint_states``; see the module docstring."""
+
+    def __init__(self, **kwargs):
+        super().__init__('slip_estimator', **kwargs)
+        self.diagnostics = Diagnostics(self)
+        self._params = NodeParameters(self, PARAMETERS, validate=_validate, apply=self._apply)
+        values = self._params.values
+        self.ekf = SlipEKF(build_vehicle(values), build_settings(values))
+        self._sync = StampSync('odom', ['joint_states'], self._fire,
+                               tolerance=values['sync_tolerance'])
+        self.last_estimate = None
+        self.published = 0
+        self._last_stamp = {}
+        self._last_accept = {}
+        qos = sensor_qos(values['sensor_qos'])
+        self._estimate_pub = self.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
+        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, qos)
+        self._joint_sub = self.create_subscription(JointState, 'joint_states',
+                                                   self._on_joint_states, qos)
+        self._reset_sub = self.create_subscription(Empty, '~/reset', self._on_reset, 10)
+        self.diagnostics.set_status('WARN', 'waiting for odom and joint_states')
+
+    # -- parameters -----------------------------------------------------------------------
+    def _apply(self, values, changed):
+        if changed & set(SETTINGS_FIELDS):
+            self.ekf.update_settings(build_settings(values))
+        self._sync.tolerance = values['sync_tolerance']
+        self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}')
+
+    # -- input ----------------------------------------------------------------------------
+    def _accept_stamp(self, kind, stamp):
+        """Refuse a stamp older than the last of its stream; start over after a restart."""
+        last = self._last_stamp.get(kind)
+        now = time.monotonic()
+        if last is not None and stamp < last:
+            quiet = now - self._last_accept.get(kind, now)
+            if quiet <= self._params['restart_timeout']:
+                self.diagnostics.reject('out_of_order', f'{kind}: stamp {stamp:.9f} s is '
+                                        f'older than the last {last:.9f} s')
+                return False
+            self.get_logger().warn(f'{kind}: time went back from {last:.3f} s to {stamp:.3f} s '
+                                   'for longer than restart_timeout; re-initialising')
+            self._restart()
+        self._last_stamp[kind] = stamp
+        self._last_accept[kind] = now
+        return True
+
+    def _on_odom(self, msg):
+        stamp = stamp_to_seconds(msg.header.stamp)
+        position = msg.pose.pose.position
+        speed = msg.twist.twist.linear.x
+        if not all(math.isfinite(value) for value in (stamp, position.x, position.y, speed)):
+            self.diagnostics.reject('odom', f'non-finite value: x={position.x}, y={position.y}, '
+                                    f'twist.linear.x={speed}')
+            return
+        try:
+            theta = pose_yaw(msg.pose.pose)
+        except ValueError as error:
+            self.diagnostics.reject('odom', f'orientation: {error}')
+            return
+        if not self._accept_stamp('odom', stamp):
+            return
+        frame = msg.child_frame_id.strip() or 'base_link'
+        self._sync.update('odom', stamp, (position.x, position.y, theta, speed, frame,
+                                          msg.header.stamp))
+
+    def _on_joint_states(self, msg):
+        stamp = stamp_to_seconds(msg.header.stamp)
+        name = self._params['joint_name']
+        names = list(msg.name)
+        if name not in names:
+            self.diagnostics.reject('joint_states', f'no {name!r} in name {names}')
+            return
+        index = names.index(name)
+        if len(msg.position) <= index or len(msg.velocity) <= index:
+            self.diagnostics.reject('joint_states', f'{name!r} needs a position and a velocity '
+                                    f'(the articulation rate); got {len(msg.position)} '
+                                    f'positions, {len(msg.velocity)} velocities')
+            return
+        gamma, rate = msg.position[index], msg.velocity[index]
+        if not (math.isfinite(stamp) and math.isfinite(gamma) and math.isfinite(rate)):
+            self.diagnostics.reject('joint_states', f'non-finite {name}: position={gamma}, '
+                                    f'velocity={rate}')
+            return
+        if not self._accept_stamp('joint_states', stamp):
+            return
+        self._sync.update('joint_states', stamp, (gamma, rate))
+
+    def _on_reset(self, _msg):
+        self.ekf.reset()
+        self.last_estimate = None
+        self.get_logger().info('reset: the filter starts over with the next measurement')
+        self.diagnostics.set_status('WARN', 'reset: waiting for the next measurement')
+
+    def _restart(self):
+        self.ekf.reset()
+        self.last_estimate = None
+        self._sync.reset()
+        self._last_stamp.clear()
+
+    # -- output ---------------------------------------------------------------------------
+    def _fire(self, stamp, values):
+        x, y, theta, speed, frame, stamp_msg = values['odom']
+        gamma, rate = values['joint_states']
+        estimate = self.ekf.step(stamp, (x, y, theta, gamma), speed, rate)
+        if estimate is None:
+            return
+        if not estimate.accepted:
+            kind, _, reason = estimate.reason.partition(': ')
+            self.diagnostics.reject(kind, reason)
+        self.last_estimate = estimate
+        output = Vector3Stamped()
+        output.header.stamp = stamp_msg
+        output.header.frame_id = frame
+        output.vector.x = estimate.beta
+        output.vector.y = estimate.alpha
+        self._estimate_pub.publish(output)
+        self.published += 1
+        self._set_status(estimate)
+
+    def _set_status(self, estimate):
+        values = self.diagnostics.values
+        sigma_alpha, sigma_beta = estimate.std
+        values['beta'] = f'{estimate.beta:.6g}'
+        values['alpha'] = f'{estimate.alpha:.6g}'
+        values['std_beta'] = f'{sigma_beta:.3g}'
+        values['std_alpha'] = f'{sigma_alpha:.3g}'
+        values['cov_alpha_beta'] = f'{estimate.covariance[0, 1]:.3g}'
+        values['frozen'] = estimate.frozen
+        values['change_probability'] = f'{estimate.change_probability:.3f}'
+        values['slip_steps'] = estimate.changes
+        values['pose_reinitialised'] = estimate.reinitialised
+        values['nis'] = f'{estimate.nis:.3g}'
+        values['published'] = self.published
+        if estimate.frozen:
+            self.diagnostics.set_status(
+                'WARN', f'slip frozen: |v| below min_speed {self.ekf.settings.min_speed} m/s '
+                '(unobservable)')
+        elif not estimate.accepted:
+            self.diagnostics.set_status('WARN', f'measurement rejected: {estimate.reason}')
+        else:
+            self.diagnostics.set_status('OK', f'beta {estimate.beta:.4f} +- {sigma_beta:.4f} '
+                                        f'rad, alpha {estimate.alpha:.4f} +- '
+                                        f'{sigma_alpha:.4f} rad')
+
+
+def main(args=None):
+    """Run the slip_estimator node (console script ``slip_estimator``)."""
+    run_node(SlipEstimator, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,251 @@
+"""
+The main job: the paper's experiment end to end over ROS, and the report of it.
+
+``python -m lhd_smpc.report [--config FILE] [--output DIR] [--duration S]`` runs the same
+scenario (``config/paper_circle.yaml`` by default) with four controllers, each through the
+five real nodes in lockstep over DDS in this process:
+
+- the paper's switching MPC (the ``paper`` model of eqs. 20-21 and the paper's errors),
+- the non-switching MPC (the ``paper`` model, one mode tuned for zero slip),
+- the slip-aware switching MPC (the package default),
+- pure pursuit with the articulated inverse kinematics (a geometric baseline).
+
+It writes into the output folder the figures after the paper's Figs. 5-7 (PNG), the metrics as
+``metrics.md`` and ``metrics.json``, and one rosbag2 per run in MCAP (``bags/<run>``) with every
+topic, which ``ros2 bag`` and Foxglove open. The errors are measured against the simulator's
+ground truth, the same ruler for every controller.
+"""
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.bag import write_mcap
+from lhd_smpc.metrics import markdown_table, summarize, Trace
+from lhd_smpc.nodes.bringup import config_path, Loop
+from lhd_smpc.nodes.conversions import pose_yaw, stamp_to_seconds
+from lhd_smpc.nodes.recorder import TopicRecorder
+from lhd_smpc.path import build_path, ProjectionSettings
+from lhd_smpc.plots import plot_errors, plot_inputs, plot_paths
+from lhd_smpc.settings import load_parameters, path_spec, vehicle_params
+from lhd_smpc.tracking import Tracker
+from nav_msgs.msg import Odometry, Path as PathMsg
+import numpy as np
+import rclpy
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, UInt8
+
+PAPER_ERRORS = {'tracking_error': {'definition': 'paper'},
+                'switching_mpc': {'model': 'paper', 'error_definition': 'paper'}}
+
+# label, file-system name, parameter overrides per node
+RUNS = (
+    ('paper switching MPC', 'paper_switching', PAPER_ERRORS),
+    ('non-switching MPC', 'non_switching',
+     {'tracking_error': {'definition': 'paper'},
+      'switching_mpc': {'model': 'paper', 'error_definition': 'paper', 'switching': False,
+                        'mode_alpha': [0.0, 0.03, 0.065], 'mode_beta': [0.0, 0.03, 0.065]}}),
+    ('slip-aware switching MPC', 'slip_aware_switching', {}),
+    ('pure pursuit', 'pure_pursuit', {'switching_mpc': {'controller': 'pure_pursuit'}}),
+)
+
+TOPICS = {
+    'reference_path': PathMsg, 'odom': Odometry, 'joint_states': JointState,
+    'true_slip': Vector3Stamped, 'ground_truth/odom': Odometry,
+    'ground_truth/joint_states': JointState, 'slip_estimate': Vector3Stamped,
+    'tracking_error': Vector3Stamped, 'tracking_reference': PathMsg,
+    'cmd_articulation_rate': Float64, 'switching_mode': UInt8, 'predicted_path': PathMsg,
+    '/diagnostics': DiagnosticArray, '/clock': Clock,
+}
+DECODED = ('odom', 'true_slip', 'ground_truth/odom', 'ground_truth/joint_states',
+           'slip_estimate', 'cmd_articulation_rate', 'switching_mode')
+
+
+def _overrides(table):
+    return {node: [Parameter(name, value=value) for name, value in values.items()]
+            for node, values in table.items()}
+
+
+def run_once(config, overrides, duration, progress=None):
+    """
+    Run one closed loop over ROS in a context of its own.
+
+    :return: ``(recorder, wall_time)``; the recorder holds every message
+    """
+    context = rclpy.Context()
+    rclpy.init(args=['--ros-args', '--params-file', str(config)], context=context)
+    recorder = loop = None
+    try:
+        recorder = TopicRecorder(TOPICS, latched=('reference_path',), decode=DECODED,
+                                 context=context,
+                                 parameter_overrides=[Parameter('use_sim_time', value=True)])
+        loop = Loop(context, _overrides(overrides), extra_nodes=(recorder,))
+        wall = loop.run(duration, progress=progress)
+        # Let the command answering the last state reach the recorder (bounded).
+        states = len(_stamps(recorder.messages['ground_truth/odom'], duration))
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and \
+                len(recorder.messages['cmd_articulation_rate']) < states:
+            loop.executor.spin_once(timeout_sec=0.05)
+        return recorder, wall
+    finally:
+        if loop is not None:
+            loop.destroy()
+        if recorder is not None:
+            recorder.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def _by_stamp(messages, value):
+    return {stamp_to_seconds(msg.header.stamp): value(msg) for _, msg in messages}
+
+
+def _stamps(messages, duration):
+    """Return the distinct stamps up to ``duration`` (the simulator repeats a waiting state)."""
+    stamps = []
+    for _, msg in messages:
+        stamp = stamp_to_seconds(msg.header.stamp)
+        if stamps and (stamp <= stamps[-1] or stamp > stamps[0] + duration + 1e-6):
+            continue
+        stamps.append(stamp)
+    return stamps
+
+
+def trace_of(recorder, parameters, duration):
+    """
+    Build the :class:`Trace` of a recorded run, one sample per simulator stamp.
+
+    The true errors come from the ground-truth pose and slip on the scenario's path; the
+    command, mode and estimate are matched to the state they answered.
+    """
+    messages = recorder.messages
+    truth = messages['ground_truth/odom']
+    stamps = _stamps(truth, duration)
+    count = min(len(stamps), len(messages['cmd_articulation_rate']))
+    stamps = stamps[:count]
+    pose = _by_stamp(truth, lambda m: (m.pose.pose.position.x, m.pose.pose.position.y,
+                                       pose_yaw(m.pose.pose)))
+    gamma = _by_stamp(messages['ground_truth/joint_states'], lambda m: m.position[0])
+    slip = _by_stamp(messages['true_slip'], lambda m: (m.vector.y, m.vector.x))
+    estimate = _by_stamp(messages['slip_estimate'], lambda m: (m.vector.y, m.vector.x))
+    odom_wall = {}
+    for wall, msg in messages['odom']:
+        odom_wall.setdefault(stamp_to_seconds(msg.header.stamp), wall)
+    commands = messages['cmd_articulation_rate'][:count]
+    modes = [msg.data for _, msg in messages['switching_mode']]
+
+    path = build_path(path_spec(parameters['path_planner']))
+    tracking = parameters['tracking_error']
+    tracker = Tracker(path, vehicle_params(parameters['kinematic_sim']), 'paper',
+                      ProjectionSettings(window_behind=tracking['window_behind'],
+                                         window_ahead=tracking['window_ahead'],
+                                         lost_distance=tracking['lost_distance']))
+    rows = []
+    for index, stamp in enumerate(stamps):
+        x, y, theta = pose[stamp]
+        alpha, beta = slip.get(stamp, (math.nan, math.nan))
+        errors = tracker.update(x, y, theta, gamma[stamp], alpha, beta)
+        alpha_hat, beta_hat = estimate.get(stamp, (math.nan, math.nan))
+        wall, command = commands[index]
+        latency = wall - odom_wall[stamp] if stamp in odom_wall else math.nan
+        # No mode for pure pursuit; a mode still in flight at the end holds the last one.
+        mode = modes[min(index, len(modes) - 1)] if modes else math.nan
+        rows.append((stamp, x, y, theta, gamma[stamp], command.data, mode, alpha, beta,
+                     alpha_hat, beta_hat, errors.e_d, errors.e_h, errors.e_c, latency))
+    columns = np.array(rows, dtype=float).T
+    names = ('t', 'x', 'y', 'theta', 'gamma', 'u', 'mode', 'alpha', 'beta', 'alpha_hat',
+             'beta_hat', 'e_d', 'e_h', 'e_c', 'latency')
+    trace = Trace(**dict(zip(names, columns)))
+    trace.t = trace.t - trace.t[0]
+    return trace, path
+
+
+def verdict(results):
+    """Return the plain sentences of the README: does the paper's claim reproduce, by how much."""
+    paper = results['paper switching MPC']['rms_e_d_m']
+    fixed = results['non-switching MPC']['rms_e_d_m']
+    aware = results['slip-aware switching MPC']['rms_e_d_m']
+    change = 100.0 * (fixed - paper) / fixed
+    lines = [
+        f'Switching vs non-switching with the paper model: RMS e_d {paper:.4f} m vs '
+        f'{fixed:.4f} m ({change:+.1f} % in favour of switching). '
+        + ("The paper's claim reproduces only as a marginal difference." if abs(change) < 10.0
+           else ("The paper's claim reproduces." if change > 0
+                 else "The paper's claim does not reproduce.")),
+        f'Slip-aware switching MPC: RMS e_d {aware:.4f} m, {paper / aware:.1f}x lower than the '
+        f"paper's switching MPC.",
+    ]
+    return lines
+
+
+def main(argv=None):
+    """Run the four controllers on one scenario and write the report."""
+    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.report', description=__doc__)
+    parser.add_argument('--config', default=None, help='scenario parameter file '
+                        '(default: config/paper_circle.yaml)')
+    parser.add_argument('--output', default='output/paper_circle', help='output folder')
+    parser.add_argument('--duration', type=float, default=None,
+                        help="simulated seconds (default: the scenario's bringup.duration)")
+    parser.add_argument('--runs', nargs='*', default=None,
+                        help='subset of runs by name: ' + ', '.join(r[1] for r in RUNS))
+    options = parser.parse_args(argv)
+    if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') not in ('LOCALHOST', 'OFF'):
+        sys.exit('report: set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (or OFF) and a random '
+                 'ROS_DOMAIN_ID first: DDS discovery must stay on this machine (make demo does)')
+    config = Path(options.config) if options.config else config_path('paper_circle.yaml')
+    output = Path(options.output)
+    (output / 'bags').mkdir(parents=True, exist_ok=True)
+    defaults = [config_path(f'{name}.yaml') for name in
+                ('path_planner', 'kinematic_sim', 'slip_estimator', 'tracking_error',
+                 'switching_mpc')]
+    base = load_parameters(*defaults, config, nodes=('bringup',))
+    duration = options.duration or float(base['bringup'].get('duration', 400.0))
+    runs = [run for run in RUNS if options.runs is None or run[1] in options.runs]
+
+    print(f'report: {config.name}, {duration:.0f} s simulated, {len(runs)} controllers, '
+          f'output in {output}/', flush=True)
+    traces, results = {}, {}
+    path = None
+    for label, name, table in runs:
+        print(f'[{label}] running ...', flush=True)
+        parameters = {node: {**values, **table.get(node, {})} for node, values in base.items()}
+        recorder, wall = run_once(config, table, duration, progress=lambda loop, lb=label: print(
+            f'[{lb}]   t_sim = {loop.sim_time:5.0f} s', flush=True))
+        trace, path = trace_of(recorder, parameters, duration)
+        gamma_max = float(parameters['kinematic_sim']['gamma_max'])
+        metrics = summarize(trace, gamma_max=gamma_max, wall_time=wall)
+        count = write_mcap(output / 'bags' / name, recorder.records, recorder.topic_types)
+        print(f'[{label}] done in {wall:.1f} s wall ({metrics["real_time_factor"]:.0f}x real '
+              f'time): RMS e_d {metrics["rms_e_d_m"]:.4f} m, max {metrics["max_e_d_m"]:.3f} m; '
+              f'{count} messages in bags/{name}', flush=True)
+        traces[label], results[label] = trace, metrics
+
+    path_xy, _ = path.sample(0.1)
+    title = f'{config.stem}: {duration:.0f} s'
+    plot_paths(path_xy, traces, output / 'path.png', title)
+    plot_errors(traces, output / 'errors.png', title)
+    plot_inputs(traces, output / 'inputs.png', title)
+    table = markdown_table(results)
+    lines = verdict(results) if len(results) == len(RUNS) else []
+    (output / 'metrics.md').write_text(
+        f'# {title}\n\nErrors after the first 10 s, against the ground truth.\n\n{table}\n\n'
+        + '\n'.join(f'- {line}' for line in lines) + '\n')
+    (output / 'metrics.json').write_text(json.dumps(
+        {'scenario': str(config), 'duration_s': duration, 'results': results,
+         'verdict': lines}, indent=2))
+    print('\n' + table + '\n')
+    for line in lines:
+        print(line)
+    print(f'\nreport: figures, metrics.md, metrics.json and bags/ in {output}/')
+
+
+if __name__ == '__main__':
+    main()

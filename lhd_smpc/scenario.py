@@ -1,0 +1,118 @@
+"""
+The closed loop without ROS: the same core objects and the same order of work as the nodes.
+
+One control period ``T_s`` per step, as the lockstep loop over ROS does it:
+
+1. the simulator's state is measured (with its seeded noise) at ``t_k``;
+2. the slip EKF fuses the measurement (``slip_estimator``);
+3. the error coordinates and the reference preview are computed (``tracking_error``);
+4. the controller answers (``switching_mpc``: switching MPC or pure pursuit);
+5. the simulator advances ``T_s`` with that articulation rate held (``kinematic_sim``).
+
+Every object is built by :mod:`lhd_smpc.settings` from the parameter files the nodes read, so
+``run(load_parameters(...))`` is the ROS scenario without the transport: the tests and the
+benchmarks use it, and the report checks the ROS loop against it.
+"""
+
+from dataclasses import dataclass
+import math
+import time
+
+from lhd_smpc.ekf import SlipEKF
+from lhd_smpc.metrics import Trace
+from lhd_smpc.path import build_path, curvature_from_poses, ProjectionSettings
+from lhd_smpc.settings import (controllers, ekf_settings, load_parameters, measurement_noise,
+                               path_spec, slip_profile_of, vehicle_params)
+from lhd_smpc.tracking import Tracker
+from lhd_smpc.vehicle import GAMMA, Simulator, THETA, X, Y
+import numpy as np
+
+NODE_NAMES = ('path_planner', 'kinematic_sim', 'slip_estimator', 'tracking_error',
+              'switching_mpc', 'bringup')
+
+
+def scenario_parameters(config_dir, *scenario_files):
+    """Return the node parameters of a scenario: each node's defaults, then the files given."""
+    defaults = [f'{config_dir}/{name}.yaml' for name in NODE_NAMES if name != 'bringup']
+    return load_parameters(*defaults, *scenario_files, nodes=NODE_NAMES)
+
+
+@dataclass
+class ScenarioResult:
+    """A run of :func:`run`: its trace, the path, and the wall time it took [s]."""
+
+    trace: Trace
+    path: object
+    wall_time: float
+
+    @property
+    def real_time_factor(self):
+        """Return the simulated time over the wall time."""
+        return (self.trace.t[-1] - self.trace.t[0]) / max(self.wall_time, 1e-12)
+
+
+def run(parameters, duration=None):
+    """
+    Run the closed loop of ``parameters`` (``{node_name: {parameter: value}}``).
+
+    :param duration: simulated seconds; default the ``bringup`` node's ``duration``
+    :return: :class:`ScenarioResult` with one sample per control period
+    """
+    sim_values = parameters['kinematic_sim']
+    tracking_values = parameters['tracking_error']
+    mpc_values = parameters['switching_mpc']
+    if duration is None:
+        duration = float(parameters['bringup'].get('duration', 400.0))
+    period = float(sim_values['control_period'])
+    steps = int(round(duration / period))
+
+    plant = vehicle_params(sim_values)
+    sim = Simulator(plant, state=(sim_values['initial.x'], sim_values['initial.y'],
+                                  sim_values['initial.yaw'], sim_values['initial.articulation']),
+                    speed=sim_values['speed'], slip=slip_profile_of(sim_values),
+                    dt=sim_values['integration_step'])
+    noise = measurement_noise(sim_values)
+    path = build_path(path_spec(parameters['path_planner']))
+    estimator = SlipEKF(plant, ekf_settings(parameters['slip_estimator']))
+    projection = ProjectionSettings(window_behind=tracking_values['window_behind'],
+                                    window_ahead=tracking_values['window_ahead'],
+                                    lost_distance=tracking_values['lost_distance'])
+    model = vehicle_params(tracking_values)
+    tracker = Tracker(path, model, tracking_values['definition'], projection)
+    truth = Tracker(path, plant, 'paper', projection)
+    controller, pursuit = controllers(mpc_values)
+    use_pursuit = mpc_values['controller'] == 'pure_pursuit'
+    horizon = int(tracking_values['horizon'])
+
+    rows = np.full((steps + 1, 14), math.nan)
+    start = time.perf_counter()
+    for k in range(steps + 1):
+        t = sim.time
+        state = sim.state
+        measured = noise.apply(state)
+        estimate = estimator.step(t, measured, sim.speed, sim.gamma_rate)
+        beta_hat, alpha_hat = estimate.beta, estimate.alpha
+        errors = tracker.update(measured[X], measured[Y], measured[THETA], measured[GAMMA],
+                                alpha_hat, beta_hat)
+        speed = sim.speed if abs(sim.speed) >= tracking_values['min_speed'] \
+            else tracking_values['preview_speed']
+        _, xy, heading, _ = tracker.preview(speed, period, horizon)
+        if use_pursuit:
+            result = pursuit.step(measured[:3], measured[GAMMA], xy, alpha_hat, beta_hat)
+            mode = math.nan
+        else:
+            result = controller.step(errors.as_array(), measured[GAMMA], sim.speed,
+                                     curvature_from_poses(xy, heading), alpha_hat, beta_hat,
+                                     now=t)
+            mode = result.mode
+        true_errors = truth.update(state[X], state[Y], state[THETA], state[GAMMA], sim.alpha,
+                                   sim.beta)
+        rows[k] = (t, *state, result.u, mode, sim.alpha, sim.beta, alpha_hat, beta_hat,
+                   true_errors.e_d, true_errors.e_h, true_errors.e_c)
+        if k < steps:
+            sim.advance(result.u, period)
+    wall = time.perf_counter() - start
+    names = ('t', 'x', 'y', 'theta', 'gamma', 'u', 'mode', 'alpha', 'beta', 'alpha_hat',
+             'beta_hat', 'e_d', 'e_h', 'e_c')
+    trace = Trace(**{name: rows[:, index] for index, name in enumerate(names)})
+    return ScenarioResult(trace=trace, path=path, wall_time=wall)

@@ -1,0 +1,155 @@
+"""
+Core objects from flat parameter dicts: one mapping shared by the nodes and the ROS-free loop.
+
+Each node declares its parameters (``lhd_smpc.nodes.*``) and hands the values, as a flat
+``{name: value}`` dict, to a builder here; :mod:`lhd_smpc.scenario` reads the same YAML files
+(:func:`load_parameters`) and calls the same builders, so a scenario means one thing with or
+without ROS.
+"""
+
+from dataclasses import fields
+import re
+
+from lhd_smpc.ekf import EkfSettings
+from lhd_smpc.mpc import MpcSettings
+from lhd_smpc.pure_pursuit import PurePursuit, PurePursuitSettings
+from lhd_smpc.slip import MeasurementNoise, slip_profile, spec_from_flat
+from lhd_smpc.switching import SwitchingController, SwitchingSettings
+from lhd_smpc.vehicle import VehicleParams
+import yaml
+
+_VEHICLE_FIELDS = ('l_f', 'l_r', 'gamma_min', 'gamma_max', 'gamma_rate_max', 'speed')
+
+
+def vehicle_params(values):
+    """Return the :class:`VehicleParams` of the vehicle keys present in ``values``."""
+    return VehicleParams(**{name: float(values[name]) for name in _VEHICLE_FIELDS
+                            if name in values})
+
+
+def slip_profile_of(values):
+    """Return the simulator's slip profile of the ``slip.*`` and ``seed`` values."""
+    return slip_profile(spec_from_flat(values, seed=values['seed']))
+
+
+def measurement_noise(values):
+    """Return the simulator's :class:`MeasurementNoise` of the ``noise.*`` and ``seed`` values."""
+    return MeasurementNoise(position_std=values['noise.position_std'],
+                            heading_std=values['noise.heading_std'],
+                            articulation_std=values['noise.articulation_std'],
+                            seed=values['seed'])
+
+
+_SHAPE_KEYS = {
+    'circle': ('center', 'radius', 'direction', 'start_angle'),
+    'line': ('start', 'end'),
+    'figure_eight': ('center', 'half_length', 'half_width'),
+    's_curve': ('start', 'heading', 'length', 'offset', 'lead'),
+    'waypoints': ('waypoints', 'closed'),
+    'csv': ('csv_file', 'closed'),
+}
+
+
+def path_spec(values):
+    """Return the :func:`lhd_smpc.path.build_path` dict of the ``path.*`` parameter values."""
+    kind = values['path.type']
+    spec = {'type': kind, 'spacing': values['path.knot_spacing']}
+    for key in _SHAPE_KEYS.get(kind, ()):
+        value = values[f'path.{key}']
+        spec[key] = list(value) if isinstance(value, (list, tuple)) else value
+    return spec
+
+
+def ekf_settings(values):
+    """Return the slip EKF's :class:`EkfSettings`: its fields are the slip_estimator's names."""
+    return EkfSettings(**{item.name: values[item.name] for item in fields(EkfSettings)
+                          if item.name in values})
+
+
+# Core settings fields -> the switching_mpc parameters that set them (for refusal messages).
+_MPC_FIELD_NAMES = {'set_bounds': 'slip_set_bounds', 'nominal_alpha': 'mode_alpha',
+                    'nominal_beta': 'mode_beta', 'period': 'control_period',
+                    'eps_abs': 'solver_tolerance', 'eps_rel': 'solver_tolerance',
+                    'max_iter': 'max_iterations', 'enabled': 'switching',
+                    'gain': 'pursuit_gain'}
+_MPC_FIELD_PATTERN = re.compile(r'(?<![\w.])(' + '|'.join(_MPC_FIELD_NAMES) + r')\b')
+
+
+def controllers(values):
+    """
+    Build the switching_mpc controllers from its parameter values.
+
+    :return: ``(SwitchingController, PurePursuit)``
+    :raises ValueError: naming the node parameter of a bad value or combination
+    """
+    try:
+        return _controllers(values)
+    except ValueError as error:
+        raise ValueError(_MPC_FIELD_PATTERN.sub(lambda m: _MPC_FIELD_NAMES[m.group(1)],
+                                                str(error))) from None
+
+
+def _controllers(values):
+    params = vehicle_params(values)
+    tolerance = float(values['solver_tolerance'])
+    mpc = MpcSettings(model=values['model'], error_definition=values['error_definition'],
+                      prediction_horizon=int(values['prediction_horizon']),
+                      control_horizon=int(values['control_horizon']),
+                      period=float(values['control_period']),
+                      q_weights=tuple(values['q_weights']), r_weight=float(values['r_weight']),
+                      n_weight=float(values['n_weight']),
+                      error_bounds=tuple(values['error_bounds']),
+                      slack_weight=float(values['slack_weight']),
+                      slack_linear_weight=float(values['slack_linear_weight']),
+                      linearization_curvature=float(values['linearization_curvature']),
+                      speed_tolerance=float(values['speed_tolerance']), eps_abs=tolerance,
+                      eps_rel=tolerance, max_iter=int(values['max_iterations']))
+    switching = SwitchingSettings(set_bounds=tuple(values['slip_set_bounds']),
+                                  nominal_alpha=tuple(values['mode_alpha']),
+                                  nominal_beta=tuple(values['mode_beta']),
+                                  hysteresis=float(values['hysteresis']),
+                                  dwell_time=float(values['dwell_time']),
+                                  enabled=bool(values['switching']))
+    pursuit = PurePursuitSettings(lookahead=float(values['lookahead']),
+                                  gain=float(values['pursuit_gain']),
+                                  period=float(values['control_period']))
+    return SwitchingController(mpc, switching, params), PurePursuit(pursuit, params)
+
+
+def _flatten(tree, prefix=''):
+    flat = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            flat.update(_flatten(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat
+
+
+def load_parameters(*files, nodes=()):
+    """
+    Read ROS 2 parameter files into ``{node_name: {flat_name: value}}``.
+
+    As ``--params-file`` does: nested keys are joined with dots, a ``/**`` section applies to
+    every node, and where sections set the same parameter the later one (in file order, then
+    section order) wins. ``nodes`` names nodes to include even if no file names them.
+    """
+    sections = []
+    names = list(nodes)
+    for filename in files:
+        with open(filename) as stream:
+            document = yaml.safe_load(stream) or {}
+        for selector, section in document.items():
+            selector = selector.lstrip('/') if selector != '/**' else selector
+            sections.append((selector, _flatten((section or {}).get('ros__parameters', {}))))
+            if selector != '/**' and selector not in names:
+                names.append(selector)
+    result = {}
+    for name in names:
+        values = {}
+        for selector, section in sections:
+            if selector in ('/**', name):
+                values.update(section)
+        result[name] = values
+    return result

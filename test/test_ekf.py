@@ -1,0 +1,387 @@
+"""Tests of the slip EKF core (lhd_smpc.ekf), without ROS."""
+
+import math
+
+from lhd_smpc.benchmarks.ekf import circle_run, metrics, Noise
+from lhd_smpc.ekf import (ALPHA, BETA, derivative_and_jacobian, EkfSettings, residual,
+                          SLIP, SlipEKF, transition)
+from lhd_smpc.geometry import wrap_angle
+from lhd_smpc.vehicle import integrate, state_derivative, VehicleParams
+import numpy as np
+import pytest
+
+PARAMS = VehicleParams()
+# Wide limits: the plant must not saturate where the filter's model does not.
+FREE = VehicleParams(gamma_min=-1.5, gamma_max=1.5, gamma_rate_max=10.0)
+
+
+def random_states(rng, count):
+    """Random states [x, y, theta, gamma, alpha, beta] and inputs (v, u)."""
+    for _ in range(count):
+        state = np.array((rng.normal(0.0, 5.0), rng.normal(0.0, 5.0), rng.uniform(-3.0, 3.0),
+                          rng.uniform(-0.7, 0.7), rng.uniform(-0.1, 0.1),
+                          rng.uniform(-0.1, 0.1)))
+        yield state, rng.uniform(-2.5, 2.5), rng.uniform(-0.5, 0.5)
+
+
+def straight_run(ekf, beta, duration, period=0.2, speed=2.0, alpha=None, seed=0,
+                 noise=Noise(), start=0.0, state=None, heading=0.0):
+    """
+    Drive straight (gamma = 0) under constant slip; feed noisy measurements to ``ekf``.
+
+    Without ``state`` the first measurement is at ``start`` of the initial state; with it, the
+    run continues from ``state`` (the state one ``period`` before ``start``).
+    """
+    rng = np.random.default_rng(seed)
+    alpha = beta if alpha is None else alpha
+    fresh = state is None
+    state = np.array((0.0, 0.0, heading, 0.0)) if fresh else state
+    estimates = []
+    scale = np.array((noise.position, noise.position, noise.heading, noise.articulation))
+    for k in range(int(round(duration / period)) + 1):
+        if k or not fresh:
+            state, _ = integrate(state, speed, 0.0, alpha, beta, period, PARAMS)
+        z = state + rng.normal(0.0, 1.0, 4) * scale
+        z[2] = wrap_angle(float(z[2]))
+        estimates.append(ekf.step(start + k * period, z, speed, 0.0))
+    return state, estimates
+
+
+# -- settings -------------------------------------------------------------------------------
+@pytest.mark.parametrize('changes, name', [
+    ({'position_std': 0.0}, 'position_std'),
+    ({'heading_std': -1.0}, 'heading_std'),
+    ({'articulation_std': math.inf}, 'articulation_std'),
+    ({'slip_process_noise': math.nan}, 'slip_process_noise'),
+    ({'slip_process_noise': -0.1}, 'slip_process_noise'),
+    ({'position_std': 'a'}, 'position_std'),
+    ({'min_speed': True}, 'min_speed'),
+    ({'gate_probability': 0.0}, 'gate_probability'),
+    ({'gate_probability': 1.5}, 'gate_probability'),
+    ({'change_probability': 0.0}, 'change_probability'),
+    ({'change_rate': 10.0}, 'change_rate'),
+    ({'max_substep': 0.0}, 'max_substep'),
+    ({'initial_beta': 2.0}, 'initial_beta'),
+    ({'slip_model': 'equal'}, 'slip_model'),
+    ({'input_timing': 'later'}, 'input_timing'),
+    ({'slip_model': 'tied', 'initial_alpha': 0.01}, 'initial_alpha'),
+])
+def test_settings_refuse_bad_values_naming_the_field(changes, name):
+    with pytest.raises(ValueError, match=name):
+        EkfSettings(**changes)
+
+
+def test_filter_refuses_wrong_argument_types():
+    with pytest.raises(ValueError, match='params'):
+        SlipEKF(params={'l_f': 0.6})
+    with pytest.raises(ValueError, match='settings'):
+        SlipEKF(PARAMS, settings={'position_std': 0.02})
+
+
+def test_gate_threshold_is_the_chi_square_quantile():
+    # chi-square with 4 dof: P(X > x) = exp(-x / 2) (1 + x / 2)
+    threshold = EkfSettings(gate_probability=0.999).gate_threshold
+    assert math.exp(-threshold / 2.0) * (1.0 + threshold / 2.0) == pytest.approx(1e-3)
+    assert EkfSettings(gate_probability=1.0).gate_threshold == math.inf
+
+
+# -- model ----------------------------------------------------------------------------------
+def test_process_model_is_the_simulator_model():
+    rng = np.random.default_rng(1)
+    for state, speed, rate in random_states(rng, 50):
+        derivative, _ = derivative_and_jacobian(state, speed, rate, PARAMS)
+        expected = state_derivative(state[:4], speed, rate, state[ALPHA], state[BETA], PARAMS)
+        np.testing.assert_allclose(derivative[:4], expected, rtol=1e-12, atol=1e-12)
+        assert derivative[ALPHA] == derivative[BETA] == 0.0
+
+
+def test_analytic_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(2)
+    step = 1e-6
+    for state, speed, rate in random_states(rng, 50):
+        _, jacobian = derivative_and_jacobian(state, speed, rate, PARAMS)
+        numeric = np.empty((6, 6))
+        for j in range(6):
+            delta = np.zeros(6)
+            delta[j] = step
+            numeric[:, j] = (derivative_and_jacobian(state + delta, speed, rate, PARAMS)[0]
+                             - derivative_and_jacobian(state - delta, speed, rate, PARAMS)[0]
+                             ) / (2.0 * step)
+        np.testing.assert_allclose(jacobian, numeric, atol=1e-7)
+
+
+def test_transition_follows_the_simulator_and_its_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(3)
+    step = 1e-6
+    for state, speed, rate in random_states(rng, 20):
+        duration = rng.uniform(0.01, 0.5)
+        predicted, jacobian = transition(state, duration, speed, rate, PARAMS)
+        plant, _ = integrate(state[:4], speed, rate, state[ALPHA], state[BETA], duration, FREE,
+                             dt=0.001)
+        np.testing.assert_allclose(predicted[:4], plant, atol=1e-7)
+        np.testing.assert_array_equal(predicted[4:], state[4:])
+        numeric = np.empty((6, 6))
+        for j in range(6):
+            delta = np.zeros(6)
+            delta[j] = step
+            numeric[:, j] = (transition(state + delta, duration, speed, rate, PARAMS)[0]
+                             - transition(state - delta, duration, speed, rate, PARAMS)[0]
+                             ) / (2.0 * step)
+        np.testing.assert_allclose(jacobian, numeric, atol=1e-7)
+
+
+def test_transition_over_zero_time_is_the_identity():
+    state = np.array((1.0, 2.0, 0.3, 0.2, 0.01, 0.02))
+    predicted, jacobian = transition(state, 0.0, 2.0, 0.3, PARAMS)
+    np.testing.assert_array_equal(predicted, state)
+    np.testing.assert_array_equal(jacobian, np.eye(6))
+
+
+def test_residual_wraps_the_heading_only():
+    z = np.array((1.0, 2.0, math.pi - 0.01, 0.1))
+    predicted = np.array((0.5, 2.5, -math.pi + 0.01, 0.3))
+    np.testing.assert_allclose(residual(z, predicted), (0.5, -0.5, -0.02, -0.2), atol=1e-12)
+
+
+# -- bad input ------------------------------------------------------------------------------
+def test_non_finite_input_is_rejected_counted_and_changes_nothing():
+    ekf = SlipEKF(PARAMS, EkfSettings())
+    assert ekf.step(0.0, [math.nan, 0.0, 0.0, 0.0], 2.0, 0.0) is None
+    assert ekf.rejected['non_finite'] == 1 and not ekf.initialised
+    first = ekf.step(0.0, [0.0, 0.0, 0.0, 0.0], 2.0, 0.0)
+    assert first.accepted
+    before = ekf.x, ekf.P
+    for z, speed, rate, name in (([0.4, 0.0, math.nan, 0.0], 2.0, 0.0, 'theta'),
+                                 ([0.4, 0.0, 0.0, 0.0], math.inf, 0.0, 'speed'),
+                                 ([0.4, 0.0, 0.0, 0.0], 2.0, math.nan, 'gamma_rate')):
+        estimate = ekf.step(0.2, z, speed, rate)
+        assert not estimate.accepted
+        assert name in estimate.reason and estimate.reason.startswith('non_finite')
+        assert estimate.stamp == 0.0
+    assert ekf.rejected['non_finite'] == 4
+    estimate = ekf.step(0.2, [0.4, 0.0], 2.0, 0.0)
+    assert not estimate.accepted and 'shape' in estimate.reason
+    np.testing.assert_array_equal(ekf.x, before[0])
+    np.testing.assert_array_equal(ekf.P, before[1])
+    assert ekf.stamp == 0.0
+    assert ekf.step(0.2, [0.4, 0.0, 0.0, 0.0], 2.0, 0.0).accepted
+
+
+def test_out_of_order_and_repeated_stamps_are_dropped_and_counted():
+    ekf = SlipEKF(PARAMS, EkfSettings())
+    straight_run(ekf, 0.02, 2.0)
+    before = ekf.x, ekf.P, ekf.stamp
+    for stamp in (1.0, before[2]):
+        estimate = ekf.step(stamp, before[0][:4], 2.0, 0.0)
+        assert not estimate.accepted and estimate.reason.startswith('out_of_order')
+    assert ekf.rejected['out_of_order'] == 2
+    np.testing.assert_array_equal(ekf.x, before[0])
+    np.testing.assert_array_equal(ekf.P, before[1])
+    assert ekf.stamp == before[2]
+
+
+def test_gate_rejects_an_outlier_without_moving_the_slip():
+    ekf = SlipEKF(PARAMS, EkfSettings())
+    state, estimates = straight_run(ekf, 0.03, 10.0)
+    beta = estimates[-1].beta
+    outlier = integrate(state, 2.0, 0.0, 0.03, 0.03, 0.2, PARAMS)[0] + (0.0, 1.0, 0.0, 0.0)
+    estimate = ekf.step(10.2, outlier, 2.0, 0.0)
+    assert not estimate.accepted and estimate.reason.startswith('gate')
+    assert estimate.nis > ekf.settings.gate_threshold
+    assert ekf.rejected['gate'] == 1
+    assert abs(estimate.beta - beta) < 1e-3
+    _, after = straight_run(ekf, 0.03, 4.0, start=10.4,
+                            state=integrate(state, 2.0, 0.0, 0.03, 0.03, 0.2, PARAMS)[0], seed=5)
+    assert all(item.accepted for item in after)
+    assert abs(after[-1].beta - 0.03) < 0.005
+
+
+def test_persistent_gate_failures_reinitialise_the_pose():
+    ekf = SlipEKF(PARAMS, EkfSettings(gate_timeout=1.0))
+    state, estimates = straight_run(ekf, 0.03, 6.0)
+    jump = np.array((3.0, -2.0, 0.0, 0.0))  # a relocalisation: the pose jumps 3.6 m
+    results = []
+    for k in range(1, 11):
+        state, _ = integrate(state, 2.0, 0.0, 0.03, 0.03, 0.2, PARAMS)
+        results.append(ekf.step(6.0 + 0.2 * k, state + jump, 2.0, 0.0))
+    assert not results[0].accepted and ekf.rejected['gate'] >= 5
+    assert ekf.reinitialised == 1
+    assert results[-1].accepted
+    np.testing.assert_allclose(ekf.x[:2], (state + jump)[:2], atol=0.05)
+    assert abs(results[-1].beta - 0.03) < 0.01
+
+
+def test_a_long_gap_reinitialises_the_pose_and_keeps_the_slip():
+    ekf = SlipEKF(PARAMS, EkfSettings(max_interval=1.0))
+    state, _ = straight_run(ekf, 0.03, 6.0)
+    beta = ekf.x[BETA]
+    state, _ = integrate(state, 2.0, 0.0, 0.03, 0.03, 5.0, PARAMS)
+    estimate = ekf.step(11.0, state, 2.0, 0.0)
+    assert estimate.accepted and estimate.reinitialised == 1
+    assert estimate.beta == beta
+    np.testing.assert_allclose(ekf.x[:4], state)
+
+
+# -- observability --------------------------------------------------------------------------
+def test_slip_is_frozen_below_min_speed_without_drift_or_covariance_collapse():
+    ekf = SlipEKF(PARAMS, EkfSettings(min_speed=0.1))
+    state, estimates = straight_run(ekf, 0.03, 6.0)
+    _, stopped = straight_run(ekf, 0.03, 20.0, speed=0.0, start=6.2, state=state, seed=9)
+    assert all(item.frozen and item.accepted for item in stopped)
+    for item in stopped[1:]:
+        assert item.alpha == stopped[0].alpha and item.beta == stopped[0].beta
+        np.testing.assert_allclose(item.covariance, stopped[0].covariance, rtol=1e-9,
+                                   atol=1e-15)
+    # The pose is still tracked while stopped.
+    np.testing.assert_allclose(ekf.x[:2], state[:2], atol=0.03)
+    assert abs(stopped[-1].beta - 0.03) < 0.005
+    _, moving = straight_run(ekf, 0.03, 4.0, start=26.4, state=state, seed=10)
+    assert not moving[-1].frozen and abs(moving[-1].beta - 0.03) < 0.005
+
+
+def test_beta_needs_the_heading_on_a_straight_line():
+    measured = SlipEKF(PARAMS, EkfSettings(change_rate=0.0))
+    blind = SlipEKF(PARAMS, EkfSettings(change_rate=0.0, heading_std=10.0))
+    _, with_heading = straight_run(measured, 0.03, 10.0)
+    _, without = straight_run(blind, 0.03, 10.0, noise=Noise(heading=10.0))
+    initial = EkfSettings().initial_slip_std
+    print(f'\nstraight line, 10 s: sigma_beta {with_heading[-1].std[1]:.4f} rad with the '
+          f'heading measured, {without[-1].std[1]:.4f} rad without (initial {initial} rad)')
+    assert with_heading[-1].std[1] < 0.005
+    assert abs(with_heading[-1].beta - 0.03) < 0.005
+    assert without[-1].std[1] > 0.5 * initial
+
+
+def test_heading_crossing_pi_does_not_upset_the_filter():
+    ekf = SlipEKF(PARAMS, EkfSettings())
+    # Heading pi - 0.02 with beta = 0.03: the course crosses pi, measurements wrap.
+    _, estimates = straight_run(ekf, 0.03, 10.0, heading=math.pi - 0.02)
+    assert all(item.accepted for item in estimates)
+    late = np.array([item.beta for item in estimates if item.stamp >= 5.0])
+    assert np.max(np.abs(late - 0.03)) < 0.005
+
+
+# -- timing ---------------------------------------------------------------------------------
+@pytest.mark.parametrize('timing', ['interval_end', 'interval_start'])
+def test_predicts_to_each_irregular_stamp_with_the_held_inputs(timing):
+    rng = np.random.default_rng(4)
+    settings = EkfSettings(input_timing=timing, initial_alpha=0.02, initial_beta=0.02,
+                           change_rate=0.0)
+    ekf = SlipEKF(PARAMS, settings)
+    wrong = SlipEKF(PARAMS, settings)
+    state = np.array((0.0, 0.0, 0.0, 0.0))
+    stamps = np.cumsum(rng.uniform(0.01, 0.3, 60))
+    rates = rng.uniform(-0.4, 0.4, stamps.size + 1)
+    ekf.step(0.0, state, 2.0, rates[0])
+    wrong.step(0.0, state, 2.0, rates[1] if timing == 'interval_end' else rates[0])
+    nis, nis_wrong, previous = [], [], 0.0
+    for k, stamp in enumerate(stamps):
+        # rates[k] is held over (previous, stamp].
+        state, _ = integrate(state, 2.0, rates[k], 0.02, 0.02, stamp - previous, FREE)
+        reported = rates[k] if timing == 'interval_end' else rates[k + 1]
+        mismatched = rates[k + 1] if timing == 'interval_end' else rates[k]
+        nis.append(ekf.step(stamp, state, 2.0, reported).nis)
+        nis_wrong.append(wrong.step(stamp, state, 2.0, mismatched).nis)
+        previous = stamp
+    print(f'\n{timing}: mean NIS {np.mean(nis):.2e} with the inputs of the interval, '
+          f'{np.mean(nis_wrong):.2e} with those of the neighbouring one')
+    assert np.max(nis) < 1e-2
+    assert np.mean(nis_wrong) > 100.0 * np.mean(nis)
+
+
+# -- slip models ----------------------------------------------------------------------------
+def test_tied_model_keeps_alpha_equal_to_beta():
+    ekf = SlipEKF(PARAMS, EkfSettings(slip_model='tied'))
+    run = circle_run(duration=30.0, settings=ekf.settings, seed=3)
+    np.testing.assert_array_equal(run.alpha_hat, run.beta_hat)
+    np.testing.assert_allclose(run.alpha_std, run.beta_std)
+
+
+def test_independent_model_separates_alpha_from_beta():
+    run = circle_run(duration=60.0, alpha_ratio=0.5, seed=2)
+    found = metrics(run)
+    print(f'\nalpha = beta / 2, 5 Hz: RMS steady beta {found.rms_beta_steady:.4f}, alpha '
+          f'{found.rms_alpha_steady:.4f} rad')
+    assert found.rms_beta_steady <= 0.005 and found.rms_alpha_steady <= 0.005
+
+
+def test_reset_and_new_settings():
+    ekf = SlipEKF(PARAMS, EkfSettings())
+    state, estimates = straight_run(ekf, 0.03, 4.0)
+    x, covariance = ekf.x, ekf.P
+    ekf.update_settings(EkfSettings(position_std=0.05))
+    np.testing.assert_array_equal(ekf.x, x)
+    np.testing.assert_array_equal(ekf.P, covariance)
+    ekf.step(5.0, [math.nan] * 4, 2.0, 0.0)
+    ekf.reset()
+    assert not ekf.initialised and ekf.rejected['non_finite'] == 0
+    assert ekf.estimate() is None
+    first = ekf.step(10.0, state, 2.0, 0.0)
+    assert first.accepted and first.beta == 0.0 and first.alpha == 0.0
+    assert first.std == pytest.approx((0.05, 0.05))
+    ekf.reset(z=state, stamp=20.0, alpha=0.01, beta=0.02)
+    assert ekf.stamp == 20.0 and (ekf.x[ALPHA], ekf.x[BETA]) == (0.01, 0.02)
+    np.testing.assert_allclose(ekf.P[SLIP, SLIP], np.eye(2) * 0.05 ** 2)
+    with pytest.raises(ValueError, match='stamp'):
+        ekf.reset(z=state)
+
+
+# -- accuracy on the paper's scenario -------------------------------------------------------
+def _report(label, found):
+    settle = [round(s, 2) for s in found.settle]
+    print(f'\n{label}: RMS beta t >= 5 s {found.rms_beta:.4f} rad, steady '
+          f'{found.rms_beta_steady:.4f} rad; settle per step {settle} s; 3 sigma coverage '
+          f'{found.coverage:.3f} (steady {found.coverage_steady:.3f}), alpha '
+          f'{found.coverage_alpha:.3f}; fused {found.accepted:.3f}')
+
+
+@pytest.mark.parametrize('period', [0.2, 0.02])
+def test_constant_slip_accuracy_and_consistency(period):
+    run = circle_run(measurement_period=period, duration=30.0, schedule=([0.0], [0.03]),
+                     jitter=0.2 if period < 0.2 else 0.0, seed=11)
+    found = metrics(run)
+    _report(f'constant slip 0.03 rad, {1.0 / period:.0f} Hz', found)
+    assert found.rms_beta <= 0.005
+    assert found.coverage >= 0.95 and found.coverage_alpha >= 0.95
+    assert found.accepted >= 0.99
+
+
+def test_slip_steps_at_the_real_time_rate_meet_every_target():
+    run = circle_run(measurement_period=0.02, jitter=0.2, seed=1)
+    found = metrics(run)
+    _report('slip steps every 20 s, 50 Hz (20 % jitter), seed 1', found)
+    assert len(found.settle) == 4
+    assert found.rms_beta_steady <= 0.005
+    assert max(found.settle) <= 2.0
+    assert found.coverage >= 0.95
+
+
+def test_slip_steps_at_the_lockstep_rate_steady_accuracy():
+    run = circle_run(measurement_period=0.2, seed=1)
+    found = metrics(run)
+    _report('slip steps every 20 s, 5 Hz (lockstep), seed 1', found)
+    assert found.rms_beta_steady <= 0.005
+    # Regression bound, not the target (see the xfail test below): every step is found.
+    assert max(found.settle) <= 8.0
+    assert found.coverage_steady >= 0.95
+
+
+@pytest.mark.xfail(strict=True, reason='not met at 5 Hz with 0.02 m position noise: the '
+                   'position track carries too little information in 2 s (even a filter '
+                   'told the true step instants settles only about half the steps in 2 s; '
+                   'see the ekf benchmark); met at 50 Hz')
+def test_slip_steps_at_the_lockstep_rate_meet_the_recovery_targets():
+    found = metrics(circle_run(measurement_period=0.2, seed=1))
+    assert max(found.settle) <= 2.0 and found.coverage >= 0.95
+
+
+def test_notify_change_widens_the_slip_covariance_now():
+    ekf = SlipEKF(PARAMS, EkfSettings())
+    ekf.notify_change()  # before the first measurement: nothing to widen
+    assert not ekf.initialised
+    straight_run(ekf, 0.03, 6.0)
+    before = ekf.P
+    ekf.notify_change()
+    np.testing.assert_allclose(ekf.P[SLIP, SLIP] - before[SLIP, SLIP], np.eye(2) * 0.05 ** 2)
+    np.testing.assert_array_equal(ekf.P[:4, :4], before[:4, :4])
+    assert ekf.hypotheses == 0

@@ -1,0 +1,306 @@
+"""slip_estimator in process: convergence behind kinematic_sim, bad input, reset, parameters."""
+
+import math
+import os
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.ekf import EkfSettings
+from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos
+from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp, stamp_to_seconds
+from lhd_smpc.nodes.kinematic_sim import KinematicSim
+from lhd_smpc.nodes.slip_estimator import (FILTER_PARAMETERS, PARAMETERS, SETTINGS_FIELDS,
+                                           SlipEstimator)
+from lhd_smpc.vehicle import integrate, steady_articulation, VehicleParams
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Empty, Float64
+import yaml
+
+CONFIG = os.path.join(os.path.dirname(__file__), '..', 'config', 'slip_estimator.yaml')
+PARAMS = VehicleParams()
+LOCKSTEP = [Parameter('sync_tolerance', value=0.0)]
+
+
+class Probe:
+    """Test-side publishers and subscribers around one slip_estimator node."""
+
+    def __init__(self, context, executor):
+        self.node = Node('slip_probe', context=context)
+        qos = sensor_qos('reliable')
+        self.odom_pub = self.node.create_publisher(Odometry, 'odom', qos)
+        self.joint_pub = self.node.create_publisher(JointState, 'joint_states', qos)
+        self.cmd_pub = self.node.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
+        self.reset_pub = self.node.create_publisher(Empty, 'slip_estimator/reset', 10)
+        self.estimates, self.joints, self.diagnostics = [], [], []
+        self.node.create_subscription(Vector3Stamped, 'slip_estimate', self.estimates.append,
+                                      LATEST_QOS)
+        self.node.create_subscription(JointState, 'joint_states', self.joints.append, qos)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
+                                      10)
+        executor.add_node(self.node)
+
+    def connected(self):
+        return (self.odom_pub.get_subscription_count() > 0
+                and self.joint_pub.get_subscription_count() > 0
+                and self.reset_pub.get_subscription_count() > 0)
+
+    def send(self, stamp, z, speed=2.0, rate=0.0, joint='articulation_joint'):
+        """Publish odom and joint_states with one stamp [s]; return the odom message."""
+        odom = Odometry()
+        odom.header.stamp = seconds_to_stamp(stamp)
+        odom.header.frame_id = 'odom'
+        odom.child_frame_id = 'base_link'
+        fill_pose(odom.pose.pose, z[0], z[1], z[2])
+        odom.twist.twist.linear.x = float(speed)
+        joints = JointState()
+        joints.header.stamp = odom.header.stamp
+        joints.name = [joint]
+        joints.position = [float(z[3])]
+        joints.velocity = [float(rate)]
+        self.joint_pub.publish(joints)
+        self.odom_pub.publish(odom)
+        return odom
+
+    def status(self, name='slip_estimator'):
+        """Return the newest DiagnosticStatus of ``name`` as (level, message, values)."""
+        for array in reversed(self.diagnostics):
+            for status in array.status:
+                if status.name == name:
+                    return status.level, status.message, {v.key: v.value for v in status.values}
+        return None
+
+
+@pytest.fixture
+def make(context, executor):
+    nodes = []
+
+    def build(node_class, overrides=(), **kwargs):
+        node = node_class(context=context, parameter_overrides=list(overrides), **kwargs)
+        nodes.append(node)
+        executor.add_node(node)
+        return node
+
+    def probe():
+        made = Probe(context, executor)
+        nodes.append(made.node)
+        return made
+    build.probe = probe
+    try:
+        yield build
+    finally:
+        for node in nodes:
+            executor.remove_node(node)
+            node.destroy_node()
+
+
+class Vehicle:
+    """The core plant with seeded measurement noise, driven straight or on a steady turn."""
+
+    def __init__(self, beta, alpha, seed=0, gamma=0.0):
+        self.state = np.array((0.0, 0.0, 0.0, gamma))
+        self.alpha, self.beta = alpha, beta
+        self.rng = np.random.default_rng(seed)
+        self.scale = np.array((0.02, 0.02, 0.005, 0.002))
+
+    def advance(self, duration, speed=2.0, rate=0.0):
+        self.state, _ = integrate(self.state, speed, rate, self.alpha, self.beta, duration,
+                                  PARAMS)
+
+    def measure(self):
+        return self.state + self.rng.normal(0.0, 1.0, 4) * self.scale
+
+
+def test_converges_to_the_constant_slip_of_kinematic_sim(make, spin_until):
+    beta, alpha = 0.03, 0.01
+    estimator = make(SlipEstimator, LOCKSTEP)
+    probe = make.probe()
+    sim = make(KinematicSim, [
+        Parameter('mode', value='lockstep'), Parameter('start_time', value=100.0),
+        Parameter('resend_period', value=0.1), Parameter('slip.type', value='constant'),
+        Parameter('slip.beta', value=[beta]), Parameter('slip.alpha_equal', value=False),
+        Parameter('slip.alpha', value=[alpha]), Parameter('noise.position_std', value=0.02),
+        Parameter('noise.heading_std', value=0.005),
+        Parameter('noise.articulation_std', value=0.002), Parameter('seed', value=4)])
+    # Steer onto the paper's circle (radius 10 m): one command per estimate, the loop of
+    # the lockstep chain with the MPC replaced by a proportional articulation servo.
+    target = float(steady_articulation(0.1, alpha, beta, PARAMS))
+    answered = set()
+
+    def answer():
+        if not probe.estimates or not probe.joints:
+            return
+        stamp = stamp_to_seconds(probe.estimates[-1].header.stamp)
+        if stamp in answered:
+            return
+        joints = [m for m in probe.joints if stamp_to_seconds(m.header.stamp) == stamp]
+        if not joints:
+            return
+        answered.add(stamp)
+        gamma = joints[-1].position[0]
+        probe.cmd_pub.publish(Float64(data=float(np.clip((target - gamma) / 0.4, -0.5, 0.5))))
+
+    steps = 100  # 20 s of driving
+    assert spin_until(lambda: answer() or len(answered) >= steps, 60.0)
+    stamps = [stamp_to_seconds(m.header.stamp) for m in probe.estimates]
+    assert stamps == sorted(set(stamps)), 'one estimate per simulator stamp, in order'
+    assert stamps[0] == pytest.approx(100.0)
+    late = np.array([(m.vector.x, m.vector.y) for m in probe.estimates[-25:]])  # last 5 s
+    print(f'\nbehind kinematic_sim, constant beta {beta}, alpha {alpha}: last 5 s '
+          f'beta_hat {late[:, 0].mean():.4f} (max error {np.abs(late[:, 0] - beta).max():.4f}),'
+          f' alpha_hat {late[:, 1].mean():.4f} (max error '
+          f'{np.abs(late[:, 1] - alpha).max():.4f}) rad')
+    assert np.max(np.abs(late[:, 0] - beta)) < 0.005
+    assert np.max(np.abs(late[:, 1] - alpha)) < 0.005
+    assert estimator.ekf.rejected['gate'] == 0
+    assert sim.steps >= steps - 1
+
+
+def test_converges_on_messages_from_the_core_plant(make, spin_until):
+    make(SlipEstimator, LOCKSTEP)
+    probe = make.probe()
+    assert spin_until(probe.connected, 5.0)
+    vehicle = Vehicle(beta=0.04, alpha=0.04, seed=1)
+    for k in range(75):  # 15 s at 5 Hz, one message pair after the other
+        if k:
+            vehicle.advance(0.2)
+        sent = probe.send(10.0 + 0.2 * k, vehicle.measure())
+        assert spin_until(lambda: len(probe.estimates) > k, 5.0)
+        assert probe.estimates[-1].header.stamp == sent.header.stamp
+        assert probe.estimates[-1].header.frame_id == 'base_link'
+    late = np.array([(m.vector.x, m.vector.y) for m in probe.estimates[-15:]])
+    assert np.max(np.abs(late - 0.04)) < 0.005
+    assert spin_until(lambda: (probe.status() or (0, '', {}))[2].get('published') == '75', 3.0)
+    level, message, values = probe.status()
+    assert level == DiagnosticStatus.OK and 'beta' in message
+    assert float(values['beta']) == pytest.approx(probe.estimates[-1].vector.x, abs=1e-5)
+    assert 0.0 < float(values['std_beta']) < 0.005
+    assert values['frozen'] == 'False'
+    assert {'std_alpha', 'cov_alpha_beta', 'change_probability', 'nis'} <= set(values)
+
+
+def test_bad_input_is_dropped_and_counted(make, spin_until):
+    estimator = make(SlipEstimator, LOCKSTEP)
+    probe = make.probe()
+    assert spin_until(probe.connected, 5.0)
+    vehicle = Vehicle(beta=0.02, alpha=0.02)
+    probe.send(1.0, vehicle.measure())
+    assert spin_until(lambda: len(probe.estimates) == 1, 5.0)
+    # Each with its own stamp, so no complete pair is left for the sync to fire on.
+    bad = [(1.2, 'odom', (math.nan, 0.0, 0.0, 0.0), {}),
+           (1.25, 'joint_states', (0.4, 0.0, 0.0, 0.0), {'joint': 'steering'}),
+           (1.3, 'joint_states', (0.4, 0.0, 0.0, 0.0), {'rate': math.inf})]
+    for stamp, kind, z, kwargs in bad:
+        before = estimator.diagnostics.rejected[kind]
+        probe.send(stamp, z, **kwargs)
+        assert spin_until(lambda: estimator.diagnostics.rejected[kind] > before, 5.0), kind
+    vehicle.advance(0.4)
+    probe.send(1.4, vehicle.measure())
+    assert spin_until(lambda: len(probe.estimates) == 2, 5.0)
+    probe.send(0.6, vehicle.measure())  # older than the last stamp
+    assert spin_until(lambda: estimator.diagnostics.rejected['out_of_order'] >= 2, 5.0)
+    # An outlier of 2 m is gated: rejected and counted, the predicted estimate still published.
+    vehicle.advance(0.2)
+    probe.send(1.6, vehicle.measure() + (0.0, 2.0, 0.0, 0.0))
+    assert spin_until(lambda: len(probe.estimates) == 3, 5.0)
+    assert estimator.diagnostics.rejected['gate'] == 1
+    assert spin_until(lambda: 'rejected.gate' in (probe.status() or (0, '', {}))[2], 3.0)
+    level, message, values = probe.status()
+    assert level == DiagnosticStatus.WARN and 'gate' in message
+    assert {'rejected.odom', 'rejected.joint_states', 'rejected.out_of_order'} <= set(values)
+    assert all(math.isfinite(m.vector.x) and math.isfinite(m.vector.y)
+               for m in probe.estimates)
+
+
+def test_frozen_at_standstill_is_reported(make, spin_until):
+    make(SlipEstimator, LOCKSTEP)
+    probe = make.probe()
+    assert spin_until(probe.connected, 5.0)
+    vehicle = Vehicle(beta=0.02, alpha=0.02)
+    for k in range(3):
+        probe.send(0.2 * k, vehicle.measure(), speed=0.0)
+        assert spin_until(lambda: len(probe.estimates) > k, 5.0)
+    assert len({(m.vector.x, m.vector.y) for m in probe.estimates[1:]}) == 1
+    assert spin_until(lambda: (probe.status() or (0, '', {}))[2].get('frozen') == 'True', 3.0)
+    level, message, _ = probe.status()
+    assert level == DiagnosticStatus.WARN and 'frozen' in message
+
+
+def test_reset_topic_reinitialises_the_filter(make, spin_until):
+    estimator = make(SlipEstimator, LOCKSTEP)
+    probe = make.probe()
+    assert spin_until(probe.connected, 5.0)
+    vehicle = Vehicle(beta=0.05, alpha=0.05, seed=2)
+    for k in range(40):
+        if k:
+            vehicle.advance(0.2)
+        probe.send(0.2 * k, vehicle.measure())
+        assert spin_until(lambda: len(probe.estimates) > k, 5.0)
+    assert abs(probe.estimates[-1].vector.x - 0.05) < 0.01
+    probe.reset_pub.publish(Empty())
+    assert spin_until(lambda: not estimator.ekf.initialised, 5.0)
+    vehicle.advance(0.2)
+    probe.send(8.0, vehicle.measure())
+    assert spin_until(lambda: len(probe.estimates) == 41, 5.0)
+    assert probe.estimates[-1].vector.x == 0.0 and probe.estimates[-1].vector.y == 0.0
+
+
+@pytest.mark.parametrize('overrides, reason', [
+    ([Parameter('position_std', value=-1.0)], 'position_std'),
+    ([Parameter('gate_probability', value=2.0)], 'gate_probability'),
+    ([Parameter('slip_model', value='equal')], 'slip_model'),
+    ([Parameter('slip_model', value='tied'), Parameter('initial_alpha', value=0.01)],
+     'initial_alpha'),
+    ([Parameter('change_rate', value=10.0)], 'change_rate'),
+    ([Parameter('heading_std', value='small')], 'heading_std'),
+])
+def test_invalid_parameters_are_refused_at_start(context, overrides, reason):
+    with pytest.raises(ParameterError, match=reason):
+        SlipEstimator(context=context, parameter_overrides=overrides)
+
+
+def test_invalid_live_parameters_are_refused_valid_ones_applied(make):
+    estimator = make(SlipEstimator)
+    for parameter, reason in ((Parameter('slip_process_noise', value=-0.1),
+                               'slip_process_noise'),
+                              (Parameter('initial_alpha', value=0.02), None),
+                              (Parameter('change_probability', value=math.nan),
+                               'change_probability')):
+        result = estimator.set_parameters([parameter])[0]
+        if reason is None:
+            assert result.successful
+        else:
+            assert not result.successful and reason in result.reason
+    tied = estimator.set_parameters([Parameter('slip_model', value='tied')])[0]
+    assert not tied.successful and 'initial_alpha' in tied.reason
+    assert estimator.set_parameters_atomically([
+        Parameter('slip_model', value='tied'),
+        Parameter('initial_beta', value=0.02)]).successful
+    assert estimator.ekf.settings.slip_model == 'tied'
+    assert estimator.ekf.settings.initial_beta == 0.02
+    assert estimator.set_parameters([Parameter('position_std', value=0.05)])[0].successful
+    assert estimator.ekf.settings.position_std == 0.05
+    assert estimator.set_parameters([Parameter('sync_tolerance', value=0.0)])[0].successful
+    assert estimator._sync.tolerance == 0.0
+    assert not estimator.set_parameters([Parameter('l_f', value=1.0)])[0].successful
+
+
+def test_parameters_mirror_the_filter_settings_and_the_config_file(context):
+    assert set(SETTINGS_FIELDS) == {spec.name for spec in FILTER_PARAMETERS}
+    default = EkfSettings()
+    for spec in FILTER_PARAMETERS:
+        assert spec.default == getattr(default, spec.name), spec.name
+    with open(CONFIG) as stream:
+        tree = yaml.safe_load(stream)['slip_estimator']['ros__parameters']
+    assert tree == {spec.name: spec.default for spec in PARAMETERS}
+    for spec in PARAMETERS:
+        assert type(tree[spec.name]) is type(spec.default), spec.name
+    node = SlipEstimator(context=context, cli_args=['--ros-args', '--params-file', CONFIG])
+    try:
+        assert node.ekf.settings == default
+    finally:
+        node.destroy_node()
