@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 ROS_ENV = ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
 	ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-$$(( $$(od -An -N2 -tu2 /dev/urandom) % 100 + 1 ))}
 
-.PHONY: setup demo test bench
+.PHONY: setup demo test bench soak
 
 setup: $(STAMP)
 
@@ -19,9 +19,14 @@ $(STAMP): requirements.txt requirements-dev.txt
 
 demo: $(STAMP)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --output output/paper_circle
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --config config/figure_eight.yaml \
+		--output output/figure_eight
 
 test: $(STAMP)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m pytest -q test
 
 bench: $(STAMP)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.benchmarks
+
+soak: $(STAMP)
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.soak --hours 1.0

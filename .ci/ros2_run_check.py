@@ -7,6 +7,7 @@ one process each with the installed parameter files, waits until the loop is see
 then stops every process with SIGINT and requires a clean exit.
 """
 
+import math
 import os
 import signal
 import subprocess
@@ -22,6 +23,8 @@ EXECUTABLES = ['path_planner', 'tracking_error', 'slip_estimator', 'switching_mp
 NODES = EXECUTABLES[:-1]
 PARAMS = ['paper_circle.yaml', 'realtime.yaml']
 TOPICS = ['odom', 'reference_path', 'slip_estimate', 'tracking_error', 'cmd_articulation_rate']
+COMMANDS = 25  # 5 s of the MPC's timer at T_s = 0.2 s
+TRACKING = 0.2  # [m]: the paper's error bound
 
 
 def resolve(executable):
@@ -41,16 +44,29 @@ def main():
     processes = {exe: subprocess.Popen([paths[exe], '--ros-args', *param_args])
                  for exe in NODES}
     try:
-        seen = observe(TOPICS, timeout=60.0)
+        seen = observe(TOPICS, timeout=90.0)
     finally:
         codes = stop(processes)
     missing = [topic for topic in TOPICS if topic not in seen]
     if missing:
-        sys.exit(f'ros2_run_check: no message on {missing} within 60 s')
+        sys.exit(f'ros2_run_check: no message on {missing} within 90 s')
+    commands = seen['cmd_articulation_rate']
+    errors = seen['tracking_error']
+    if len(commands) < COMMANDS or not all(math.isfinite(u) for u in commands):
+        sys.exit(f'ros2_run_check: expected {COMMANDS} finite commands, got {commands}')
+    if abs(errors[-1]) > TRACKING:
+        sys.exit(f'ros2_run_check: the loop does not track: e_d = {errors[-1]:.3f} m')
     bad = {exe: code for exe, code in codes.items() if code != 0}
     if bad:
         sys.exit(f'ros2_run_check: unclean exit on SIGINT: {bad}')
-    print(f'ros2_run_check: loop seen on {TOPICS}; all {len(NODES)} nodes exited cleanly')
+    print(f'ros2_run_check: five processes formed the loop ({len(commands)} finite commands, '
+          f'last e_d {errors[-1]:+.3f} m); all {len(NODES)} exited cleanly on SIGINT')
+
+    # The all-in-one executable: the paper scenario in lockstep, ended by its duration.
+    result = subprocess.run([paths['bringup'], '--duration', '20'], timeout=120)
+    if result.returncode != 0:
+        sys.exit(f'ros2_run_check: bringup --duration 20 exited with {result.returncode}')
+    print('ros2_run_check: bringup ran 20 s of the paper scenario and exited cleanly')
 
 
 def observe(topics, timeout):
@@ -64,15 +80,22 @@ def observe(topics, timeout):
              'slip_estimate': (Vector3Stamped, LATEST_QOS),
              'tracking_error': (Vector3Stamped, LATEST_QOS),
              'cmd_articulation_rate': (Float64, LATEST_QOS)}
-    seen = set()
+    values = {'cmd_articulation_rate': lambda m: m.data, 'tracking_error': lambda m: m.vector.x}
+    seen = {}
     rclpy.init()
     node = rclpy.create_node('ros2_run_check')
     try:
         for topic in topics:
             msg_type, qos = types[topic]
-            node.create_subscription(msg_type, topic, lambda _, t=topic: seen.add(t), qos)
+            node.create_subscription(
+                msg_type, topic,
+                lambda m, t=topic: seen.setdefault(t, []).append(values.get(t, id)(m)), qos)
         deadline = time.monotonic() + timeout
-        while len(seen) < len(topics) and time.monotonic() < deadline:
+        # Until every topic is seen, COMMANDS commands came, and the vehicle is on the path
+        # (it may have drifted while the processes discovered each other).
+        while time.monotonic() < deadline and (
+                len(seen) < len(topics) or len(seen['cmd_articulation_rate']) < COMMANDS
+                or abs(seen['tracking_error'][-1]) > TRACKING):
             rclpy.spin_once(node, timeout_sec=0.1)
     finally:
         node.destroy_node()

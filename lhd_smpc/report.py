@@ -89,11 +89,13 @@ def run_once(config, overrides, duration, progress=None):
                                  parameter_overrides=[Parameter('use_sim_time', value=True)])
         loop = Loop(context, _overrides(overrides), extra_nodes=(recorder,))
         wall = loop.run(duration, progress=progress)
-        # Let the command answering the last state reach the recorder (bounded).
-        states = len(_stamps(recorder.messages['ground_truth/odom'], duration))
+        # Let the last state, and the command answering it, reach the recorder (bounded).
+        expected = int(round(duration / loop.nodes['kinematic_sim'].parameters[
+            'control_period'])) + 1
         deadline = time.monotonic() + 2.0
-        while time.monotonic() < deadline and \
-                len(recorder.messages['cmd_articulation_rate']) < states:
+        while time.monotonic() < deadline and min(
+                len(_stamps(recorder.messages['ground_truth/odom'], duration)),
+                len(recorder.messages['cmd_articulation_rate'])) < expected:
             loop.executor.spin_once(timeout_sec=0.05)
         return recorder, wall
     finally:

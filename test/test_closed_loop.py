@@ -1,0 +1,79 @@
+"""
+The closed loop: all five nodes over real topics in lockstep, and the same loop without ROS.
+
+Issue 7's tests: the ROS loop is exactly the core loop (so the core's numbers are the ROS
+numbers), the slip-aware controller holds the tracking bound where the paper's keeps an offset,
+and the paper scenario meets its targets.
+"""
+
+import numpy as np
+from lhd_smpc.metrics import summarize
+from lhd_smpc.nodes.bringup import config_path
+from lhd_smpc.report import PAPER_ERRORS, run_once, trace_of
+from lhd_smpc.scenario import run, scenario_parameters
+import pytest
+
+CONFIG = config_path('paper_circle.yaml')
+CONSTANT_SLIP = {'kinematic_sim': {'slip.type': 'constant', 'slip.beta': [0.06]}}
+
+
+def _merge(*tables):
+    merged = {}
+    for table in tables:
+        for node, values in table.items():
+            merged.setdefault(node, {}).update(values)
+    return merged
+
+
+def _parameters(overrides):
+    base = scenario_parameters(str(CONFIG.parent), str(CONFIG))
+    return {node: {**values, **overrides.get(node, {})} for node, values in base.items()}
+
+
+def _ros_trace(overrides, duration):
+    recorder, _ = run_once(CONFIG, overrides, duration)
+    trace, _ = trace_of(recorder, _parameters(overrides), duration)
+    return trace
+
+
+def test_ros_lockstep_loop_equals_the_core_loop():
+    duration = 20.0
+    ros = _ros_trace({}, duration)
+    core = run(_parameters({}), duration=duration).trace
+    assert ros.t.size == core.t.size == 101
+    for name in ('x', 'y', 'gamma', 'u', 'beta_hat', 'alpha_hat', 'e_d', 'e_h', 'e_c'):
+        np.testing.assert_allclose(getattr(ros, name), getattr(core, name), rtol=0, atol=1e-9,
+                                   err_msg=name)
+
+
+def test_over_ros_slip_aware_holds_the_bound_where_the_paper_mpc_keeps_an_offset():
+    duration = 30.0
+    aware = summarize(_ros_trace(CONSTANT_SLIP, duration), settle_time=15.0)
+    paper = summarize(_ros_trace(_merge(CONSTANT_SLIP, PAPER_ERRORS), duration),
+                      settle_time=15.0)
+    for metrics in (aware, paper):
+        assert metrics['non_finite_commands'] == 0
+        assert metrics['gamma_violations'] == 0
+    assert aware['max_e_d_m'] < 0.1, f'slip-aware max |e_d| {aware["max_e_d_m"]:.3f} m'
+    assert aware['rms_e_d_m'] < 0.03, f'slip-aware RMS e_d {aware["rms_e_d_m"]:.4f} m'
+    assert paper['rms_e_d_m'] > 2.0 * aware['rms_e_d_m'], (
+        f'paper RMS e_d {paper["rms_e_d_m"]:.4f} m, slip-aware {aware["rms_e_d_m"]:.4f} m')
+
+
+@pytest.mark.parametrize('controller', ['slip_aware', 'pure_pursuit'])
+def test_paper_scenario_meets_the_issue_targets_without_ros(controller):
+    overrides = {'switching_mpc': {'controller': 'pure_pursuit'}} \
+        if controller == 'pure_pursuit' else {}
+    result = summarize(run(_parameters(overrides)).trace)
+    paper = summarize(run(_parameters(PAPER_ERRORS)).trace)
+    assert result['duration_s'] == pytest.approx(400.0)
+    assert result['non_finite_commands'] == 0 and result['gamma_violations'] == 0
+    if controller == 'slip_aware':
+        assert result['rms_e_d_m'] <= 0.02, f'RMS e_d {result["rms_e_d_m"]:.4f} m'
+        assert result['max_e_d_m'] <= 0.1, f'max |e_d| {result["max_e_d_m"]:.3f} m'
+        assert paper['rms_e_d_m'] >= 4.0 * result['rms_e_d_m'], (
+            f'paper RMS e_d {paper["rms_e_d_m"]:.4f} m vs {result["rms_e_d_m"]:.4f} m')
+    else:
+        # The geometric baseline: as good as the slip-aware MPC on this circle, and better than
+        # the paper's MPC (the reason the README reports it beside the paper's).
+        assert result['rms_e_d_m'] < paper['rms_e_d_m']
