@@ -33,5 +33,6 @@ slip_estimator:
     l_r: 0.8                          # [m]
     sync_tolerance: 0.05              # [s] 0.0 in lockstep configs
     restart_timeout: 1.0              # [s]
+    input_timeout: 1.0                # [s] odom / joint_states silence -> ERROR
     joint_name: articulation_joint
     sensor_qos: reliable              # reliable | best_effort

@@ -12,7 +12,7 @@ tracking_error:
     wait_for_slip: false         # fire only with a slip_estimate of the odometry stamp
     sync_tolerance: 0.05         # [s]
     input_timeout: 1.0           # odom / joint_states silence -> ERROR [s]
-    slip_timeout: 1.0            # slip_estimate this far behind the odometry -> WARN [s]
+    slip_timeout: 1.0            # slip_estimate this far behind the odometry -> ERROR [s]
     window_behind: 2.0           # projection window behind the progress [m]
     window_ahead: 6.0            # projection window ahead of the progress [m]
     lost_distance: 3.0           # beyond this from the path: full search and WARN [m]

@@ -28,10 +28,18 @@ copies, weighted by their posterior probabilities (prior: ``change_rate`` change
 when a change is more probable than ``change_probability`` the main filter takes over the
 mixture and the bank starts again. A step is thus followed with the measurements since its
 onset, and while its onset is uncertain the covariance says so.
+
+Cost: the main filter is filterpy's; the hypotheses are the same filter on other states, so
+they are predicted and updated together in one pass of numpy array operations
+(:func:`transition_batch`: all states at once, the main filter's prediction in the same batch;
+batched gate and update): a step with ten hypotheses costs about a third of one with a filterpy
+filter per hypothesis (``SlipEKF(bank='filters')``, kept as the reference the vectorised bank is
+tested against; ``python -m lhd_smpc.benchmarks ekf`` times both).
 """
 
 from collections import Counter
 from dataclasses import dataclass, field, fields
+import functools
 import math
 from typing import Dict, Optional
 
@@ -280,32 +288,10 @@ def derivative_and_jacobian(state, speed, gamma_rate, params):
     return derivative, jacobian
 
 
-def _rates(theta, gamma, alpha, beta, speed, gamma_rate, l_f, l_r, sensitivities):
-    """
-    Right-hand side of the pose and its sensitivities, for :func:`transition`.
-
-    ``sensitivities = (th_g, th_a, th_b, x_t, x_g, x_a, x_b, y_t, y_g, y_a, y_b)``: the
-    derivatives of ``theta``, ``x``, ``y`` with respect to the initial ``theta`` (``t``),
-    ``gamma`` (``g``) and the slip ``alpha`` (``a``), ``beta`` (``b``); the other entries of the
-    Jacobian are constant (``gamma(t) = gamma_0 + u t``, the slip is held).
-    """
-    th_g, th_a, th_b = sensitivities[0], sensitivities[1], sensitivities[2]
-    course = theta + beta
-    v_cos, v_sin = speed * math.cos(course), speed * math.sin(course)
-    turn = gamma + beta - alpha
-    v_cos_turn = speed * math.cos(turn)
-    cos_alpha, sin_alpha = math.cos(alpha), math.sin(alpha)
-    hinge = gamma - alpha
-    l_f_sin_hinge = l_f * math.sin(hinge)
-    denominator = l_f * math.cos(hinge) + l_r * cos_alpha
-    omega = (speed * math.sin(turn) + l_r * gamma_rate * cos_alpha) / denominator
-    omega_g = (v_cos_turn + omega * l_f_sin_hinge) / denominator
-    omega_a = (-v_cos_turn - l_r * gamma_rate * sin_alpha
-               - omega * (l_f_sin_hinge - l_r * sin_alpha)) / denominator
-    omega_b = v_cos_turn / denominator
-    return (v_cos, v_sin, omega, omega_g, omega_a, omega_b,
-            -v_sin, -v_sin * th_g, -v_sin * th_a, -v_sin * (th_b + 1.0),
-            v_cos, v_cos * th_g, v_cos * th_a, v_cos * (th_b + 1.0))
+def _substeps(duration, max_substep):
+    """Return ``(count, length)`` of the equal Runge-Kutta steps over ``duration``."""
+    steps = max(1, math.ceil(duration / max_substep - 1e-9))
+    return steps, duration / steps
 
 
 def transition(state, duration, speed, gamma_rate, params, max_substep=0.1):
@@ -313,34 +299,84 @@ def transition(state, duration, speed, gamma_rate, params, max_substep=0.1):
     Propagate the state over ``duration`` with the inputs held; return it and its Jacobian.
 
     Classical Runge-Kutta on the state together with its sensitivity ``dF/dt = A F``
-    (:func:`derivative_and_jacobian`, written out for the entries that are not constant);
-    the returned ``F`` is then the exact Jacobian of the returned discrete map (Runge-Kutta
-    methods commute with linearisation), so the covariance propagates with the map the state
-    uses.
+    (:func:`derivative_and_jacobian`); the returned ``F`` is then the exact Jacobian of the
+    returned discrete map (Runge-Kutta methods commute with linearisation), so the covariance
+    propagates with the map the state uses.
+
+    Written out for this model: the yaw rate of eq. 14 depends on neither the position nor the
+    heading, and ``gamma(t) = gamma_0 + u t``, so within a step its four stages need the yaw rate
+    (and its derivatives by ``gamma``, ``alpha``, ``beta``) at three instants only, the start,
+    middle and end, the middle one shared by stages 2 and 3 and the end one by the next step's
+    first stage; the heading, its sensitivities and then the position follow as sums over the
+    stages. The arithmetic is that of the Runge-Kutta stages, in another order.
+    :func:`transition_batch` does the same for many states at once.
 
     :param duration: [s], >= 0
     :param max_substep: longest Runge-Kutta step [s]
     :return: ``(next_state (6,), F (6, 6))``
     """
     x, y, theta, gamma, alpha, beta = (float(value) for value in state)
-    values = [x, y, theta] + [0.0] * 11
-    if duration > 0.0:
-        steps = max(1, math.ceil(duration / max_substep - 1e-9))
-        h = duration / steps
-        v, u, l_f, l_r = float(speed), float(gamma_rate), params.l_f, params.l_r
-        for _ in range(steps):
-            k1 = _rates(values[2], gamma, alpha, beta, v, u, l_f, l_r, values[3:])
-            mid = [a + 0.5 * h * b for a, b in zip(values, k1)]
-            k2 = _rates(mid[2], gamma + 0.5 * h * u, alpha, beta, v, u, l_f, l_r, mid[3:])
-            mid = [a + 0.5 * h * b for a, b in zip(values, k2)]
-            k3 = _rates(mid[2], gamma + 0.5 * h * u, alpha, beta, v, u, l_f, l_r, mid[3:])
-            end = [a + h * b for a, b in zip(values, k3)]
-            k4 = _rates(end[2], gamma + h * u, alpha, beta, v, u, l_f, l_r, end[3:])
-            sixth = h / 6.0
-            values = [a + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-                      for a, b1, b2, b3, b4 in zip(values, k1, k2, k3, k4)]
-            gamma += h * u
-    x, y, theta, th_g, th_a, th_b, x_t, x_g, x_a, x_b, y_t, y_g, y_a, y_b = values
+    if not duration > 0.0:
+        return np.array((x, y, theta, gamma, alpha, beta)), np.eye(STATE_SIZE)
+    steps, h = _substeps(duration, max_substep)
+    v, u, l_f, l_r = float(speed), float(gamma_rate), params.l_f, params.l_r
+    cos_alpha, sin_alpha = math.cos(alpha), math.sin(alpha)
+    push, pull, l_r_sin_alpha = l_r * u * cos_alpha, l_r * u * sin_alpha, l_r * sin_alpha
+    l_r_cos_alpha = l_r * cos_alpha
+    slip = beta - alpha
+    half_turn = 0.5 * h * u
+    # Yaw rate and its derivatives at gamma_0 + u h j / 2, j = 0..2 steps.
+    omega, omega_g, omega_a, omega_b = [], [], [], []
+    for j in range(2 * steps + 1):
+        articulation = gamma + j * half_turn
+        turn = articulation + slip
+        hinge = articulation - alpha
+        v_cos_turn = v * math.cos(turn)
+        l_f_sin_hinge = l_f * math.sin(hinge)
+        inverse = 1.0 / (l_f * math.cos(hinge) + l_r_cos_alpha)
+        rate = (v * math.sin(turn) + push) * inverse
+        omega.append(rate)
+        omega_g.append((v_cos_turn + rate * l_f_sin_hinge) * inverse)
+        omega_a.append((-v_cos_turn - pull - rate * (l_f_sin_hinge - l_r_sin_alpha)) * inverse)
+        omega_b.append(v_cos_turn * inverse)
+    th_g = th_a = th_b = 0.0
+    x_t = y_t = x_g = y_g = x_a = y_a = x_b = y_b = 0.0
+    half, sixth = 0.5 * h, h / 6.0
+    scale = sixth * v
+    for i in range(steps):
+        a, m, e = 2 * i, 2 * i + 1, 2 * i + 2
+        # Stage k: heading theta + d_k, weight w_k (1, 2, 2, 1); sensitivities likewise.
+        c_sum = s_sum = c_g = s_g = c_a = s_a = c_b = s_b = 0.0
+        for weight, d_t, d_g, d_a, d_b in (
+                (1.0, 0.0, 0.0, 0.0, 0.0),
+                (2.0, half * omega[a], half * omega_g[a], half * omega_a[a], half * omega_b[a]),
+                (2.0, half * omega[m], half * omega_g[m], half * omega_a[m], half * omega_b[m]),
+                (1.0, h * omega[m], h * omega_g[m], h * omega_a[m], h * omega_b[m])):
+            course = theta + d_t + beta
+            c, s = weight * math.cos(course), weight * math.sin(course)
+            c_sum += c
+            s_sum += s
+            sens_g, sens_a, sens_b = th_g + d_g, th_a + d_a, th_b + d_b
+            c_g += c * sens_g
+            s_g += s * sens_g
+            c_a += c * sens_a
+            s_a += s * sens_a
+            c_b += c * sens_b
+            s_b += s * sens_b
+        x += scale * c_sum
+        y += scale * s_sum
+        x_t -= scale * s_sum
+        y_t += scale * c_sum
+        x_g -= scale * s_g
+        y_g += scale * c_g
+        x_a -= scale * s_a
+        y_a += scale * c_a
+        x_b -= scale * (s_b + s_sum)
+        y_b += scale * (c_b + c_sum)
+        theta += sixth * (omega[a] + 4.0 * omega[m] + omega[e])
+        th_g += sixth * (omega_g[a] + 4.0 * omega_g[m] + omega_g[e])
+        th_a += sixth * (omega_a[a] + 4.0 * omega_a[m] + omega_a[e])
+        th_b += sixth * (omega_b[a] + 4.0 * omega_b[m] + omega_b[e])
     jacobian = np.array((
         (1.0, 0.0, x_t, x_g, x_a, x_b),
         (0.0, 1.0, y_t, y_g, y_a, y_b),
@@ -348,7 +384,119 @@ def transition(state, duration, speed, gamma_rate, params, max_substep=0.1):
         (0.0, 0.0, 0.0, 1.0, 0.0, 0.0),
         (0.0, 0.0, 0.0, 0.0, 1.0, 0.0),
         (0.0, 0.0, 0.0, 0.0, 0.0, 1.0)))
-    return np.array((x, y, theta, gamma, alpha, beta)), jacobian
+    return np.array((x, y, theta, gamma + steps * (h * u), alpha, beta)), jacobian
+
+
+@functools.lru_cache(maxsize=16)
+def _stage_maps(steps):
+    """
+    Return the constant maps of :func:`transition_batch` for ``steps`` Runge-Kutta steps.
+
+    - ``angles`` (4, 2 M + 2), ``M = 2 S + 1``: from ``[theta, gamma, alpha, beta]`` to the
+      turn ``gamma + beta - alpha`` and the hinge angle ``gamma - alpha`` at the ``M`` half
+      steps (before the articulation travelled since the start is added), then
+      ``theta + beta`` and ``alpha``;
+    - ``stages`` (M, 4 S + 1): from the rates ``r_j`` at ``gamma_0 + u h j / 2`` (times ``h``)
+      to the heading (or a sensitivity) at stage ``k`` of step ``i`` (column ``4 i + k``)
+      relative to its initial value, and after the ``S`` steps (last column): step ``i``
+      adds ``(r_2i + 4 r_2i+1 + r_2i+2) / 6``, its stages sit at ``0``, ``r_2i / 2``,
+      ``r_2i+1 / 2`` and ``r_2i+1`` beyond its start;
+    - ``weights`` (4 S,): the Runge-Kutta weights ``(1, 2, 2, 1) / 6`` of the stages;
+    - ``travel`` (2 M + 2,): ``j / 2`` for the turn and hinge columns, 0 for the others (times
+      ``h u`` the articulation travelled).
+    """
+    points = 2 * steps + 1
+    angles = np.zeros((4, 2 * points + 2))
+    angles[1, :2 * points] = 1.0              # gamma
+    angles[2, :2 * points] = -1.0             # - alpha
+    angles[3, :points] = 1.0                  # + beta in the turn
+    angles[0, -2] = angles[3, -2] = 1.0       # theta + beta
+    angles[2, -1] = 1.0                       # alpha
+    stages = np.zeros((points, 4 * steps + 1))
+    simpson = np.zeros(points)
+    for i in range(steps):
+        stages[:, 4 * i:4 * i + 4] += simpson[:, None]
+        stages[2 * i, 4 * i + 1] += 0.5
+        stages[2 * i + 1, 4 * i + 2] += 0.5
+        stages[2 * i + 1, 4 * i + 3] += 1.0
+        simpson[2 * i:2 * i + 3] += (1.0 / 6.0, 4.0 / 6.0, 1.0 / 6.0)
+    stages[:, -1] = simpson
+    weights = np.tile((1.0 / 6.0, 2.0 / 6.0, 2.0 / 6.0, 1.0 / 6.0), steps)
+    travel = np.zeros(2 * points + 2)
+    travel[:points] = travel[points:2 * points] = 0.5 * np.arange(points)
+    for array in (angles, stages, weights, travel):
+        array.setflags(write=False)
+    return angles, stages, weights, travel
+
+
+def transition_batch(states, duration, speed, gamma_rate, params, max_substep=0.1):
+    """
+    Propagate many states with the same inputs at once: :func:`transition` on each row.
+
+    The same Runge-Kutta stages, vectorised over the rows, the steps and the stages, so that
+    the bank of change hypotheses costs a few numpy calls instead of a Python loop per
+    hypothesis: the angles by one product with a constant matrix, the yaw rate and its
+    derivatives at the half steps from them, the stage headings and sensitivities by another
+    constant product (:func:`_stage_maps`), and the position and its sensitivities by one
+    more; the results agree with :func:`transition` to rounding. Headings are not wrapped.
+
+    :param states: ``(N, 6)``
+    :return: ``(next_states (N, 6), F (N, 6, 6))``
+    """
+    states = np.asarray(states, dtype=float)
+    count = states.shape[0]
+    jacobians = np.empty((count, STATE_SIZE, STATE_SIZE))
+    jacobians[:] = _IDENTITY
+    if not duration > 0.0:
+        return states.copy(), jacobians
+    steps, h = _substeps(duration, max_substep)
+    angle_map, stage_map, weights, travel = _stage_maps(steps)
+    points = 2 * steps + 1
+    v, u, l_f, l_r = float(speed), float(gamma_rate), params.l_f, params.l_r
+    angles = states[:, THETA:] @ angle_map + (h * u) * travel
+    cosines, sines = np.cos(angles), np.sin(angles)
+    cos_turn, sin_turn = cosines[:, :points], sines[:, :points]
+    cos_hinge, sin_hinge = cosines[:, points:-2], sines[:, points:-2]
+    cos_alpha, sin_alpha = cosines[:, -1:], sines[:, -1:]
+    # h times the yaw rate and its derivatives by gamma, alpha, beta: rates (N, 4, M).
+    inverse = h / (l_f * cos_hinge + l_r * cos_alpha)
+    rates = np.empty((count, 4, points))
+    omega, omega_g, omega_a, omega_b = rates[:, 0], rates[:, 1], rates[:, 2], rates[:, 3]
+    np.multiply(v * sin_turn + (u * l_r) * cos_alpha, inverse, out=omega)
+    np.multiply(v * cos_turn, inverse, out=omega_b)
+    np.multiply((l_f / h) * sin_hinge * inverse, omega, out=omega_g)
+    omega_g += omega_b
+    np.multiply(((l_r / h) * sin_alpha) * (omega - h * u), inverse, out=omega_a)
+    omega_a -= omega_g
+    # Stage headings and sensitivities relative to the start (N, 4, 4 S) and at the end.
+    staged = rates @ stage_map
+    course = staged[:, 0, :-1] + angles[:, -2:-1]
+    trig = np.empty((count, 2, 4 * steps))
+    np.cos(course, out=trig[:, 0])
+    np.sin(course, out=trig[:, 1])
+    predicted = states.copy()
+    predicted[:, THETA] += staged[:, 0, -1]
+    predicted[:, GAMMA] += steps * (h * u)
+    # The stage values [1, theta_g, theta_a, theta_b + 1] times the weights w v h.
+    sensitivities = staged[:, :, :-1]
+    sensitivities[:, 0] = 1.0
+    sensitivities[:, 3] += 1.0
+    sensitivities *= (v * h) * weights
+    # sums[:, 0 or 1] = sum over the stages of w v h cos or sin(course) times [1, theta_g,
+    # theta_a, theta_b + 1].
+    sums = trig @ sensitivities.transpose(0, 2, 1)
+    c_sums, s_sums = sums[:, 0], sums[:, 1]
+    predicted[:, X] += c_sums[:, 0]
+    predicted[:, Y] += s_sums[:, 0]
+    np.negative(s_sums, out=jacobians[:, X, THETA:])
+    jacobians[:, Y, THETA:] = c_sums
+    jacobians[:, THETA, GAMMA:] = staged[:, 1:, -1]
+    return predicted, jacobians
+
+
+_IDENTITY = np.eye(STATE_SIZE)
+_DIAGONAL = np.arange(STATE_SIZE)
+_TWO_PI = 2.0 * math.pi
 
 
 def residual(z, predicted):
@@ -359,8 +507,45 @@ def residual(z, predicted):
 
 
 def _wrap(angle):
-    wrapped = math.remainder(angle, 2.0 * math.pi)
+    wrapped = math.remainder(angle, _TWO_PI)
     return math.pi if wrapped == -math.pi else wrapped
+
+
+def _wrap_array(angles):
+    """Wrap an array of angles to (-pi, pi]: the remainder by -2 pi lies in (-2 pi, 0]."""
+    return np.remainder(angles - math.pi, -_TWO_PI) + math.pi
+
+
+def _gate_terms(covariance, noise, innovation):
+    """
+    Return ``(y' S^-1 y, log det S)`` for ``S = covariance[:4, :4] + diag(noise)``.
+
+    The 4 x 4 Cholesky factor ``S = L L'`` written out on Python floats (at this size a numpy
+    call costs more than the arithmetic): ``y' S^-1 y = |L^-1 y|^2``, ``log det S = 2 sum log
+    L_ii``. Falls back to numpy if ``S`` is not numerically positive definite.
+    """
+    (s00, s01, s02, s03), (_, s11, s12, s13), (_, _, s22, s23), (_, _, _, s33) = \
+        covariance[:MEASUREMENT_SIZE, :MEASUREMENT_SIZE].tolist()
+    r0, r1, r2, r3 = noise.tolist()
+    y0, y1, y2, y3 = innovation.tolist()
+    try:
+        l00 = math.sqrt(s00 + r0)
+        l10, l20, l30 = s01 / l00, s02 / l00, s03 / l00
+        l11 = math.sqrt(s11 + r1 - l10 * l10)
+        l21, l31 = (s12 - l20 * l10) / l11, (s13 - l30 * l10) / l11
+        l22 = math.sqrt(s22 + r2 - l20 * l20 - l21 * l21)
+        l32 = (s23 - l30 * l20 - l31 * l21) / l22
+        l33 = math.sqrt(s33 + r3 - l30 * l30 - l31 * l31 - l32 * l32)
+        w0 = y0 / l00
+        w1 = (y1 - l10 * w0) / l11
+        w2 = (y2 - l20 * w0 - l21 * w1) / l22
+        w3 = (y3 - l30 * w0 - l31 * w1 - l32 * w2) / l33
+        return (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3,
+                2.0 * (math.log(l00) + math.log(l11) + math.log(l22) + math.log(l33)))
+    except (ValueError, ZeroDivisionError):
+        matrix = covariance[:MEASUREMENT_SIZE, :MEASUREMENT_SIZE] + np.diag(noise)
+        return (float(innovation @ np.linalg.solve(matrix, innovation)),
+                math.log(np.linalg.det(matrix)))
 
 
 def discrete_process_noise(density, jac, duration):
@@ -381,35 +566,33 @@ class _Filter(ExtendedKalmanFilter):
 
     def predict_x(self, u=0):
         """
-        Propagate ``x`` over ``u = (duration, speed, gamma_rate, max_substep, density)``.
+        Propagate ``x`` over ``u = (duration, speed, gamma_rate, max_substep, density, given)``.
 
         Sets ``F`` and the discrete ``Q`` (which depends on ``F``), both of which filterpy's
-        ``predict`` then uses for ``P = F P F' + Q``.
+        ``predict`` then uses for ``P = F P F' + Q``. ``given``: ``None``, or the ``(state,
+        F)`` of :func:`transition` computed already (a row of :func:`transition_batch`).
         """
-        duration, speed, gamma_rate, max_substep, density = u
-        state, self.F = transition(self.x[:, 0], duration, speed, gamma_rate, self.params,
-                                   max_substep)
+        duration, speed, gamma_rate, max_substep, density, given = u
+        if given is None:
+            state, self.F = transition(self.x[:, 0], duration, speed, gamma_rate, self.params,
+                                       max_substep)
+        else:
+            state, self.F = given[0].copy(), given[1]
         self.Q = discrete_process_noise(density, self.F, duration)
         state[THETA] = _wrap(float(state[THETA]))
         self.x = state.reshape(STATE_SIZE, 1)
 
 
 def _column_residual(z, predicted):
-    return residual(z[:, 0], predicted[:, 0]).reshape(-1, 1)
-
-
-@dataclass
-class _Hypothesis:
-    """A copy of the filter that assumes the slip stepped at ``start``."""
-
-    start: float
-    x: np.ndarray
-    P: np.ndarray
-    log_odds: float = 0.0
+    """Column innovation ``z - h(s)`` (4, 1), the heading wrapped: :func:`residual`."""
+    difference = z - predicted
+    difference[THETA, 0] = _wrap(float(difference[THETA, 0]))
+    return difference
 
 
 def _measurement_column(state):
-    return (H @ state[:, 0]).reshape(-1, 1)
+    """Column ``h(s) = H s`` (4, 1): the first four states."""
+    return state[:MEASUREMENT_SIZE]
 
 
 def mixture(weights, states, covariances):
@@ -417,17 +600,99 @@ def mixture(weights, states, covariances):
     Moment-match a Gaussian mixture: return its mean and covariance.
 
     The heading components are unwrapped around the heaviest component's before averaging.
+
+    :param weights: ``(K,)``, summing to 1
+    :param states: ``(K, 6)``
+    :param covariances: ``(K, 6, 6)``
     """
-    weights = np.asarray(weights, dtype=float)
-    states = np.array(states, dtype=float)
+    return _mixture(np.asarray(weights, dtype=float), np.array(states, dtype=float),
+                    np.asarray(covariances, dtype=float))
+
+
+def _mixture(weights, states, covariances):
+    """:func:`mixture` on arrays; ``states`` is changed (its headings unwrapped)."""
     reference = states[int(np.argmax(weights)), THETA]
-    states[:, THETA] = reference + wrap_angle(states[:, THETA] - reference)
+    states[:, THETA] = reference + _wrap_array(states[:, THETA] - reference)
     mean = weights @ states
     spread = states - mean
-    covariance = np.einsum('k,kij->ij', weights, np.asarray(covariances)) + (
+    count = len(weights)
+    covariance = (weights @ covariances.reshape(count, -1)).reshape(STATE_SIZE, STATE_SIZE) + (
         (weights[:, None] * spread).T @ spread)
-    mean[THETA] = wrap_angle(float(mean[THETA]))
+    mean[THETA] = _wrap(float(mean[THETA]))
     return mean, 0.5 * (covariance + covariance.T)
+
+
+BANKS = ('vectorised', 'filters')
+
+
+class _Bank:
+    """
+    The change hypotheses: rows ``first .. last - 1`` of arrays kept between steps.
+
+    Row ``i`` is the hypothesis "the slip stepped at ``starts[i]``": its filter state,
+    covariance and log posterior odds against the main filter (no change), oldest first. Row
+    ``first - 1`` is kept free for the main filter, so that the main filter and the hypotheses
+    form one stack without copying (:meth:`with_main`).
+    """
+
+    def __init__(self, capacity=16):
+        self._allocate(capacity)
+
+    def _allocate(self, capacity):
+        self.starts = np.zeros(capacity + 1)
+        self.states = np.zeros((capacity + 1, STATE_SIZE))
+        self.covariances = np.zeros((capacity + 1, STATE_SIZE, STATE_SIZE))
+        self.log_odds = np.zeros(capacity + 1)
+        self.first = self.last = 1
+
+    def __len__(self):
+        return self.last - self.first
+
+    def rows(self):
+        """Return the slice of the hypotheses."""
+        return slice(self.first, self.last)
+
+    def clear(self):
+        """Drop every hypothesis."""
+        self.first = self.last = 1
+
+    def drop_older(self, stamp, window):
+        """Drop the hypotheses that started more than ``window`` before ``stamp``."""
+        first, last = self.first, self.last
+        while first < last and stamp - self.starts[first] > window + 1e-9:
+            first += 1
+        self.first = first
+        if first == last:
+            self.clear()
+
+    def with_main(self, state, covariance=None):
+        """Put the main filter in the row before the hypotheses; return the rows of both."""
+        self.states[self.first - 1] = state
+        if covariance is not None:
+            self.covariances[self.first - 1] = covariance
+        return slice(self.first - 1, self.last)
+
+    def append(self, start, state, covariance, jump):
+        """Start a hypothesis: ``state``, ``covariance`` with ``jump`` added to the slip block."""
+        if self.last == len(self.starts):
+            count, first = len(self), self.first
+            if first > 1:
+                for array in (self.starts, self.states, self.covariances, self.log_odds):
+                    array[1:1 + count] = array[first:self.last]
+            else:
+                old = (self.starts, self.states, self.covariances, self.log_odds)
+                self._allocate(2 * len(self.starts))
+                for array, values in zip((self.starts, self.states, self.covariances,
+                                          self.log_odds), old):
+                    array[1:1 + count] = values[first:first + count]
+            self.first, self.last = 1, 1 + count
+        row = self.last
+        self.starts[row] = start
+        self.states[row] = state
+        self.covariances[row] = covariance
+        self.covariances[row, SLIP, SLIP] += jump
+        self.log_odds[row] = 0.0
+        self.last = row + 1
 
 
 class SlipEKF:
@@ -442,18 +707,30 @@ class SlipEKF:
     and innovations beyond the chi-square gate (``gate``; the state is still predicted). Slip
     steps are caught by the bank of change hypotheses described in the module docstring.
 
+    The main filter is a filterpy ``ExtendedKalmanFilter``. The change hypotheses are the same
+    filter on other states: ``bank='vectorised'`` (default) predicts and updates all of them in
+    one pass of numpy array operations (:func:`transition_batch`, batched gate and Kalman
+    update); ``bank='filters'`` runs each through a filterpy filter in turn, the reference the
+    vectorised bank is tested against (the same results to rounding, about three times slower
+    per step).
+
     :param params: vehicle geometry (``l_f``, ``l_r`` are used)
     :param settings: tuning
+    :param bank: ``'vectorised'`` or ``'filters'``
+    :raises ValueError: naming the argument of a wrong type or an unknown ``bank``
     """
 
     def __init__(self, params: VehicleParams = VehicleParams(),
-                 settings: EkfSettings = EkfSettings()):
+                 settings: EkfSettings = EkfSettings(), bank: str = 'vectorised'):
         if not isinstance(params, VehicleParams):
             raise ValueError(f'params: expected VehicleParams, got {type(params).__name__}')
+        if bank not in BANKS:
+            raise ValueError(f'bank: expected one of {", ".join(BANKS)}, got {bank!r}')
         self.params = params
+        self.bank = bank
         self._filter = _Filter(params)
         self._engine = _Filter(params)
-        self._hypotheses = []
+        self._bank = _Bank()
         self.update_settings(settings)
         self.reset()
 
@@ -465,6 +742,10 @@ class SlipEKF:
         self._gate = settings.gate_threshold
         self._density = {frozen: settings.process_density(frozen) for frozen in (False, True)}
         self._filter.R = self._engine.R = settings.measurement_covariance
+        self._noise = np.diag(settings.measurement_covariance).copy()
+        self._jump = settings.jump_covariance()
+        self._log_prior = math.log(settings.change_rate * settings.change_interval) \
+            if settings.change_rate > 0.0 else -math.inf
 
     def reset(self, z=None, stamp=None, alpha=None, beta=None):
         """
@@ -481,7 +762,7 @@ class SlipEKF:
         self.stamp = None
         self._last_accepted = None
         self._previous_inputs = None
-        self._hypotheses = []
+        self._clear_bank()
         self._change_probability = 0.0
         self._initial_slip = (
             self.settings.initial_alpha if alpha is None else float(alpha),
@@ -513,7 +794,7 @@ class SlipEKF:
     @property
     def hypotheses(self):
         """Return the number of change hypotheses running."""
-        return len(self._hypotheses)
+        return len(self._bank)
 
     def notify_change(self):
         """
@@ -524,8 +805,8 @@ class SlipEKF:
         """
         if not self.initialised:
             return
-        self._filter.P[SLIP, SLIP] += self.settings.jump_covariance()
-        self._hypotheses = []
+        self._filter.P[SLIP, SLIP] += self._jump
+        self._clear_bank()
         self._change_probability = 0.0
 
     def estimate(self):
@@ -554,13 +835,14 @@ class SlipEKF:
         if z.shape != (MEASUREMENT_SIZE,):
             return self._reject(
                 'non_finite', f'z: expected 4 values [x, y, theta, gamma], got shape {z.shape}')
-        if not (np.all(np.isfinite(z)) and all(math.isfinite(v) for v in values)):
+        stamp, speed, gamma_rate = values
+        if not (math.isfinite(stamp) and math.isfinite(speed) and math.isfinite(gamma_rate)
+                and np.isfinite(z).all()):
             names = [name for name, value in zip(('x', 'y', 'theta', 'gamma'), z)
                      if not math.isfinite(value)]
             names += [name for name, value in zip(('stamp', 'speed', 'gamma_rate'), values)
                       if not math.isfinite(value)]
             return self._reject('non_finite', 'non-finite ' + ', '.join(names))
-        stamp, speed, gamma_rate = values
         minimum = self.settings.min_speed
         if not self.initialised:
             self._initialise(stamp, z)
@@ -579,8 +861,10 @@ class SlipEKF:
             self._reinitialise_pose(stamp, z)
             return self._estimate(True, frozen)
         self.stamp = stamp
-        accepted, nis, log_likelihood = self._advance(self._filter, duration, z, held, frozen)
-        self._update_hypotheses(duration, z, held, frozen, log_likelihood)
+        propagated = self._propagate_bank(duration, held, frozen)
+        accepted, nis, log_likelihood = self._advance(self._filter, duration, z, held, frozen,
+                                                      propagated)
+        self._update_hypotheses(duration, z, held, frozen, log_likelihood, propagated)
         if accepted:
             self._last_accepted = stamp
             return self._estimate(True, frozen, nis=nis)
@@ -591,27 +875,28 @@ class SlipEKF:
         return self._reject('gate', f'normalised innovation squared {nis:.3g} exceeds '
                             f'{self._gate:.3g}', frozen, nis)
 
-    def _advance(self, filt, duration, z, held, frozen):
+    def _advance(self, filt, duration, z, held, frozen, propagated=None):
         """
         Predict one filter over ``duration`` and fuse ``z`` unless it fails the gate.
 
+        :param propagated: ``(states, F)`` of :func:`transition_batch` whose first row is this
+            filter's prediction, or ``None`` to compute it
         :return: ``(accepted, nis, log_likelihood)``: the normalised innovation squared and
             the Gaussian log-likelihood of the innovation (without the constant), with the
             innovation capped at the gate so that one outlier weighs a bounded amount
         """
         speed, gamma_rate = held
+        given = None if propagated is None else (propagated[0][0], propagated[1][0])
         filt.predict(u=(duration, speed, gamma_rate, self.settings.max_substep,
-                        self._density[frozen]))
+                        self._density[frozen], given))
         innovation = residual(z, filt.x[:4, 0])
-        covariance = filt.P[:4, :4] + filt.R
-        inverse = np.linalg.inv(covariance)
-        nis = float(innovation @ inverse @ innovation)
-        log_likelihood = -0.5 * (min(nis, self._gate) + math.log(np.linalg.det(covariance)))
+        nis, log_determinant = _gate_terms(filt.P, self._noise, innovation)
+        log_likelihood = -0.5 * (min(nis, self._gate) + log_determinant)
         if not nis <= self._gate:
             filt.P = 0.5 * (filt.P + filt.P.T)
             return False, nis, log_likelihood
         if frozen:
-            self._schmidt_update(filt, innovation, inverse)
+            self._schmidt_update(filt, innovation, np.linalg.inv(filt.P[:4, :4] + filt.R))
         else:
             filt.update(z.reshape(-1, 1), _measurement_jacobian, _measurement_column,
                         residual=_column_residual)
@@ -620,55 +905,136 @@ class SlipEKF:
         filt.P = 0.5 * (filt.P + filt.P.T)
         return True, nis, log_likelihood
 
-    def _update_hypotheses(self, duration, z, held, frozen, main_log_likelihood):
+    # -- the bank of change hypotheses ---------------------------------------------------------
+
+    def _clear_bank(self):
+        self._bank.clear()
+
+    def _propagate_bank(self, duration, held, frozen):
+        """
+        Drop the expired hypotheses; predict the main filter and the rest in one batch.
+
+        :return: ``(states, F)`` of :func:`transition_batch` for ``[main, hypothesis 1, ...]``,
+            or ``None`` when no vectorised bank is running (the main filter then predicts
+            alone)
+        """
+        settings = self.settings
+        bank = self._bank
+        if frozen or settings.change_rate <= 0.0:
+            bank.clear()
+            return None
+        bank.drop_older(self.stamp, settings.change_window)
+        if not len(bank) or self.bank != 'vectorised':
+            return None
+        rows = bank.with_main(self._filter.x[:, 0])
+        speed, gamma_rate = held
+        return transition_batch(bank.states[rows], duration, speed, gamma_rate, self.params,
+                                settings.max_substep)
+
+    def _update_hypotheses(self, duration, z, held, frozen, main_log_likelihood, propagated):
         """Advance the change hypotheses, weigh them, take a change over when probable."""
         settings = self.settings
+        bank = self._bank
         if frozen or settings.change_rate <= 0.0:
-            self._hypotheses = []
             self._change_probability = 0.0
             return
-        engine = self._engine
-        kept = []
-        for hypothesis in self._hypotheses:
-            if self.stamp - hypothesis.start > settings.change_window + 1e-9:
-                continue
-            engine.x = hypothesis.x.reshape(-1, 1)
-            engine.P = hypothesis.P
-            _, _, log_likelihood = self._advance(engine, duration, z, held, frozen)
-            hypothesis.x = engine.x[:, 0].copy()
-            hypothesis.P = engine.P.copy()
-            hypothesis.log_odds += log_likelihood - main_log_likelihood
-            kept.append(hypothesis)
-        self._hypotheses = kept
+        if len(bank):
+            if propagated is None:
+                log_likelihoods = self._advance_filters(duration, z, held)
+            else:
+                log_likelihoods = self._update_bank(duration, z, propagated[0][1:],
+                                                    propagated[1][1:])
+            log_likelihoods -= main_log_likelihood
+            bank.log_odds[bank.rows()] += log_likelihoods
         weights = self._weights()
         self._change_probability = float(1.0 - weights[0])
-        if self._hypotheses and self._change_probability >= settings.change_probability:
+        if len(bank) and self._change_probability >= settings.change_probability:
             state, covariance = self._mixture(weights)
             self._filter.x = state.reshape(-1, 1)
             self._filter.P = covariance
             self._tie(self._filter)
-            self._hypotheses = []
+            bank.clear()
             self._change_probability = 0.0
             self.changes += 1
-        if not self._hypotheses or (
-                self.stamp - self._hypotheses[-1].start >= settings.change_interval - 1e-9):
-            covariance = self._filter.P.copy()
-            covariance[SLIP, SLIP] += settings.jump_covariance()
-            self._hypotheses.append(_Hypothesis(self.stamp, self._filter.x[:, 0].copy(),
-                                                covariance))
+        if not len(bank) or (
+                self.stamp - bank.starts[bank.last - 1] >= settings.change_interval - 1e-9):
+            bank.append(self.stamp, self._filter.x[:, 0], self._filter.P, self._jump)
+
+    def _advance_filters(self, duration, z, held):
+        """Advance each hypothesis through the filterpy engine (the reference bank)."""
+        engine = self._engine
+        bank = self._bank
+        log_likelihoods = np.empty(len(bank))
+        for index, row in enumerate(range(bank.first, bank.last)):
+            engine.x = bank.states[row].reshape(-1, 1).copy()
+            engine.P = bank.covariances[row].copy()
+            _, _, log_likelihoods[index] = self._advance(engine, duration, z, held, False)
+            bank.states[row] = engine.x[:, 0]
+            bank.covariances[row] = engine.P
+        return log_likelihoods
+
+    def _update_bank(self, duration, z, states, jacobians):
+        """
+        Finish the prediction of every hypothesis and fuse ``z``: :meth:`_advance`, batched.
+
+        ``P = F (P + Q_c dt / 2) F' + Q_c dt / 2`` (the trapezoidal ``Q_d``), then with
+        ``S = H P H' + R`` the normalised innovation squared, the gate and the log-likelihood,
+        and for the accepted hypotheses ``K = P H' S^-1``, ``x += K y``, ``P -= K H P``
+        (symmetrised). The headings are not wrapped (only the innovations are): the mixture
+        unwraps them.
+
+        :param states: the predicted states ``(K, 6)`` (:func:`transition_batch`)
+        :param jacobians: their ``F`` ``(K, 6, 6)``
+        :return: the log-likelihood of each hypothesis's innovation, as :meth:`_advance`'s
+        """
+        bank = self._bank
+        rows = bank.rows()
+        noise = (0.5 * duration) * self._density[False]
+        covariances = jacobians @ (bank.covariances[rows] + noise) @ jacobians.transpose(0, 2, 1)
+        covariances += noise
+        innovations = z - states[:, :MEASUREMENT_SIZE]
+        innovations[:, THETA] = _wrap_array(innovations[:, THETA])
+        innovation_covariances = covariances[:, :MEASUREMENT_SIZE, :MEASUREMENT_SIZE] + \
+            self._filter.R
+        inverses = np.linalg.inv(innovation_covariances)
+        projected = covariances[:, :MEASUREMENT_SIZE, :]                  # H P
+        transposed_gains = inverses @ projected                           # K' (K, 4, 6)
+        rows_of_innovations = innovations[:, None, :]
+        nis = (rows_of_innovations @ inverses @ innovations[:, :, None])[:, 0, 0]
+        log_likelihoods = -0.5 * (np.minimum(nis, self._gate)
+                                  + np.log(np.linalg.det(innovation_covariances)))
+        accepted = nis <= self._gate
+        if accepted.all():
+            states += (rows_of_innovations @ transposed_gains)[:, 0]
+            covariances -= transposed_gains.transpose(0, 2, 1) @ projected
+        elif accepted.any():
+            states = np.where(accepted[:, None],
+                              states + (rows_of_innovations @ transposed_gains)[:, 0], states)
+            covariances = np.where(accepted[:, None, None], covariances - transposed_gains.
+                                   transpose(0, 2, 1) @ projected, covariances)
+        if self.settings.slip_model == 'tied':
+            _tie_rows(states, covariances, accepted)
+        bank.states[rows] = states
+        target = bank.covariances[rows]
+        np.add(covariances, covariances.transpose(0, 2, 1), out=target)
+        target *= 0.5
+        return log_likelihoods
 
     def _weights(self):
         """Posterior weights of [no change, hypothesis 1, ...]."""
-        prior = self.settings.change_rate * self.settings.change_interval
-        log_weights = np.array([0.0] + [math.log(prior) + hypothesis.log_odds
-                                        for hypothesis in self._hypotheses])
-        weights = np.exp(log_weights - log_weights.max())
-        return weights / weights.sum()
+        bank = self._bank
+        weights = np.empty(len(bank) + 1)
+        weights[0] = 0.0
+        np.add(bank.log_odds[bank.rows()], self._log_prior, out=weights[1:])
+        weights -= weights.max()
+        np.exp(weights, out=weights)
+        weights /= weights.sum()
+        return weights
 
     def _mixture(self, weights):
-        states = [self._filter.x[:, 0]] + [hypothesis.x for hypothesis in self._hypotheses]
-        covariances = [self._filter.P] + [hypothesis.P for hypothesis in self._hypotheses]
-        return mixture(weights, states, covariances)
+        bank = self._bank
+        rows = bank.with_main(self._filter.x[:, 0], self._filter.P)
+        return _mixture(weights, bank.states[rows].copy(), bank.covariances[rows])
 
     def _schmidt_update(self, filt, innovation, inverse):
         """Fuse into the pose only: slip gain zero, covariance by the Joseph form (any gain)."""
@@ -682,13 +1048,7 @@ class SlipEKF:
         """In the tied model keep ``alpha = beta`` and their covariance rows equal."""
         if self.settings.slip_model != 'tied':
             return
-        mean = 0.5 * (filt.x[ALPHA, 0] + filt.x[BETA, 0])
-        filt.x[ALPHA, 0] = filt.x[BETA, 0] = mean
-        row = 0.5 * (filt.P[ALPHA, :] + filt.P[BETA, :])
-        variance = 0.5 * (row[ALPHA] + row[BETA])
-        row[ALPHA] = row[BETA] = variance
-        filt.P[ALPHA, :] = filt.P[BETA, :] = row
-        filt.P[:, ALPHA] = filt.P[:, BETA] = row
+        _tie_rows(filt.x.T, filt.P[None], np.ones(1, dtype=bool))
 
     def _initialise(self, stamp, z):
         state = np.empty(STATE_SIZE)
@@ -718,11 +1078,11 @@ class SlipEKF:
         self._filter.P = covariance
         self.stamp = stamp
         self._last_accepted = stamp
-        self._hypotheses = []
+        self._clear_bank()
         self._change_probability = 0.0
 
     def _estimate(self, accepted, frozen, reason='', nis=math.nan):
-        if self._hypotheses:
+        if len(self._bank):
             state, covariance = self._mixture(self._weights())
         else:
             state, covariance = self.x, self.P
@@ -739,3 +1099,22 @@ class SlipEKF:
         if not self.initialised:
             return None
         return self._estimate(False, frozen, f'{kind}: {reason}', nis)
+
+
+def _tie_rows(states, covariances, rows):
+    """
+    Keep ``alpha = beta`` and their covariance rows equal in the selected rows (in place).
+
+    :param states: ``(K, 6)``
+    :param covariances: ``(K, 6, 6)``
+    :param rows: ``(K,)`` booleans
+    """
+    for index in np.flatnonzero(rows):
+        state, covariance = states[index], covariances[index]
+        mean = 0.5 * (state[ALPHA] + state[BETA])
+        state[ALPHA] = state[BETA] = mean
+        row = 0.5 * (covariance[ALPHA, :] + covariance[BETA, :])
+        variance = 0.5 * (row[ALPHA] + row[BETA])
+        row[ALPHA] = row[BETA] = variance
+        covariance[ALPHA, :] = covariance[BETA, :] = row
+        covariance[:, ALPHA] = covariance[:, BETA] = row

@@ -342,7 +342,7 @@ class Mpc:
                         and info.dual_res <= self.settings.inaccurate_tolerance))
         if accepted and z is not None and np.isfinite(z).all():
             u_max = self.params.gamma_rate_max
-            plan = np.clip(z[:n_c], -u_max, u_max)
+            plan = np.minimum(np.maximum(z[:n_c], -u_max), u_max)
             slack = np.maximum(z[n_c:], 0.0)
             fallback = ''
             self._failures = 0

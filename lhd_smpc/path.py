@@ -98,7 +98,7 @@ def _as_points(points, name):
     array = np.asarray(points, dtype=float)
     if array.ndim != 2 or array.shape[1] != 2:
         raise ValueError(f'{name}: expected an array of shape (N, 2), got shape {array.shape}')
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         bad = int(np.flatnonzero(~np.all(np.isfinite(array), axis=1))[0])
         raise ValueError(f'{name}: non-finite coordinate at index {bad}')
     return array
@@ -277,6 +277,10 @@ class ReferencePath:
         self._seg_len = np.tile(np.sqrt(chord2), repeat)
         self._s_list = s.tolist()
         self._xy_list = xy.tolist()
+        # Knot table of the vectorised evaluation, one row per knot: x, y, the tangent's
+        # direction cosines, heading, curvature; and the inner knots for the segment search.
+        self._table = np.column_stack((xy, np.cos(heading), np.sin(heading), heading, curvature))
+        self._inner_knots = s[1:-1].copy()
         self._heading_list = heading.tolist()
         self._curvature_list = curvature.tolist()
 
@@ -506,21 +510,31 @@ class ReferencePath:
 
     def _evaluate(self, s):
         """Return position (..., 2), unwrapped heading and curvature at wrapped ``s``."""
+        # The segment i with s_i <= s < s_i+1, clamped to the first and the last.
+        index = np.searchsorted(self._inner_knots, s, side='right')
         knots = self._s
-        index = np.clip(np.searchsorted(knots, s, side='right') - 1, 0, self._segments - 1)
-        h = knots[index + 1] - knots[index]
-        t = (s - knots[index]) / h
-        t2, t3 = t * t, t * t * t
-        h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2
-        d00, d10, d01, d11 = 6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t
-        th0, th1 = self._heading[index], self._heading[index + 1]
-        k0, k1 = self._curvature[index], self._curvature[index + 1]
-        p0, p1 = self._xy[index], self._xy[index + 1]
-        tangent0 = np.stack((np.cos(th0), np.sin(th0)), axis=-1)
-        tangent1 = np.stack((np.cos(th1), np.sin(th1)), axis=-1)
-        position = (h00[..., None] * p0 + (h10 * h)[..., None] * tangent0
-                    + h01[..., None] * p1 + (h11 * h)[..., None] * tangent1)
-        heading = h00 * th0 + h10 * h * k0 + h01 * th1 + h11 * h * k1
+        start = knots[index]
+        h = knots[index + 1] - start
+        t = (s - start) / h
+        t2 = t * t
+        t3 = t2 * t
+        # Hermite basis h00 = 2t^3 - 3t^2 + 1, h10 = t^3 - 2t^2 + t, h01 = -2t^3 + 3t^2,
+        # h11 = t^3 - t^2 and its derivatives, sharing their common terms.
+        three_t2 = 3 * t2
+        cubic = 2 * t3 - three_t2
+        h00, h10, h01, h11 = cubic + 1, t3 - 2 * t2 + t, 0.0 - cubic, t3 - t2
+        d00 = 6 * t2 - 6 * t
+        d10, d01, d11 = three_t2 - 4 * t + 1, 0.0 - d00, three_t2 - 2 * t
+        first, second = self._table[index], self._table[index + 1]
+        th0, th1 = first[..., 4], second[..., 4]
+        k0, k1 = first[..., 5], second[..., 5]
+        a, b = h10 * h, h11 * h
+        position = np.empty(np.shape(s) + (2,))
+        position[..., 0] = h00 * first[..., 0] + a * first[..., 2] + h01 * second[..., 0] + \
+            b * second[..., 2]
+        position[..., 1] = h00 * first[..., 1] + a * first[..., 3] + h01 * second[..., 1] + \
+            b * second[..., 3]
+        heading = h00 * th0 + a * k0 + h01 * th1 + b * k1
         curvature = (d00 * th0 + d01 * th1) / h + d10 * k0 + d11 * k1
         return position, heading, curvature
 
@@ -653,7 +667,8 @@ class ReferencePath:
         x, y = self._seg_x[:count], self._seg_y[:count]
         dx, dy = self._seg_dx[:count], self._seg_dy[:count]
         t = ((px - x) * dx + (py - y) * dy) * self._seg_inv2[:count]
-        np.clip(t, 0.0, 1.0, out=t)
+        np.maximum(t, 0.0, out=t)
+        np.minimum(t, 1.0, out=t)
         d2 = (x + t * dx - px) ** 2 + (y + t * dy - py) ** 2
         best = int(np.argmin(d2))
         return best, float(t[best])
@@ -678,7 +693,8 @@ class ReferencePath:
         x, y = self._seg_x[window], self._seg_y[window]
         dx, dy = self._seg_dx[window], self._seg_dy[window]
         t = ((px - x) * dx + (py - y) * dy) * self._seg_inv2[window]
-        np.clip(t, 0.0, 1.0, out=t)
+        np.maximum(t, 0.0, out=t)
+        np.minimum(t, 1.0, out=t)
         d2 = (x + t * dx - px) ** 2 + (y + t * dy - py) ** 2
         count = last - first + 1
         if count == 1:
@@ -747,8 +763,7 @@ def _arc_from_chord(chord, turn):
     """Arc length of the circular arcs with chords ``chord`` turning by ``turn`` [m]."""
     half = 0.5 * np.abs(turn)
     factor = np.ones_like(half)
-    big = half > 1e-8
-    factor[big] = half[big] / np.sin(half[big])
+    np.divide(half, np.sin(half), out=factor, where=half > 1e-8)
     return chord * factor
 
 
@@ -772,11 +787,14 @@ def curvature_from_poses(xy, yaw):
         raise ValueError(f'yaw: expected {len(xy)} headings, got {len(yaw)}')
     if len(xy) < 2:
         raise ValueError(f'xy: need at least two poses, got {len(xy)}')
-    if not np.all(np.isfinite(yaw)):
+    if not np.isfinite(yaw).all():
         raise ValueError('yaw: non-finite heading')
-    chord = np.hypot(*np.diff(xy, axis=0).T)
-    turn = wrap_angle(np.diff(yaw))
+    chord_vector = xy[1:] - xy[:-1]
+    chord = np.hypot(chord_vector[:, 0], chord_vector[:, 1])
+    turn = wrap_angle(yaw[1:] - yaw[:-1])
     arc = _arc_from_chord(chord, turn)
+    if (arc > DUPLICATE_DISTANCE).all():
+        return turn / arc
     result = np.zeros(len(chord))
     previous = 0.0
     for index, (length, angle) in enumerate(zip(arc, turn)):

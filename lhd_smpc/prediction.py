@@ -289,7 +289,7 @@ class ErrorModel:
         if drift:
             terms += self.e_d[:, E_D] * (speed * beta_hat)
         if varies:
-            terms[:-1, E_C] -= np.diff(curvature)
+            terms[:-1, E_C] -= curvature[1:] - curvature[:-1]
         return terms
 
     def reference(self, beta_hat, none_if_zero=False):
@@ -318,8 +318,9 @@ class ErrorModel:
         if self.model == 'paper' or curvature.size < 2 or (curvature == curvature[0]).all():
             return None if none_if_zero else np.zeros(self.prediction_horizon)
         setpoint = np.zeros(self.prediction_horizon)
-        gamma_star = vehicle.steady_articulation(curvature, alpha_hat, beta_hat, self.params)
-        setpoint[:-1] = np.diff(gamma_star) / self.period
+        gamma_star = vehicle.steady_articulation_closed_form(curvature, alpha_hat, beta_hat,
+                                                             self.params)
+        setpoint[:-1] = (gamma_star[1:] - gamma_star[:-1]) / self.period
         return setpoint
 
 

@@ -222,11 +222,11 @@ class SwitchingController:
         :raises ValueError: naming a non-finite or wrongly shaped argument
         """
         errors = np.asarray(errors, dtype=float)
-        if errors.shape != (3,) or not np.all(np.isfinite(errors)):
+        if errors.shape != (3,) or not np.isfinite(errors).all():
             raise ValueError(f'errors: expected 3 finite values [e_d, e_h, e_c], got {errors!r}')
         preview = np.asarray(curvature_preview, dtype=float)
         n_p = self.mpc_settings.prediction_horizon
-        if preview.shape != (n_p,) or not np.all(np.isfinite(preview)):
+        if preview.shape != (n_p,) or not np.isfinite(preview).all():
             raise ValueError(f'curvature_preview: expected {n_p} finite values, got shape '
                              f'{preview.shape}')
         gamma = _finite('gamma', gamma)

@@ -73,14 +73,18 @@ def _check_definition(definition):
                          f'got {definition!r}')
 
 
+_NUMBERS = (int, float, np.floating, np.integer)
+
+
 def _finite_inputs(**values):
+    result = {}
     for name, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating,
-                                                             np.integer)):
+        if isinstance(value, bool) or not isinstance(value, _NUMBERS):
             raise ValueError(f'{name}: expected a number, got {value!r}')
         if not math.isfinite(value):
             raise ValueError(f'{name}: must be finite, got {value!r}')
-    return {name: float(value) for name, value in values.items()}
+        result[name] = float(value)
+    return result
 
 
 def tracking_errors(path, x, y, theta, gamma, params, alpha_hat=0.0, beta_hat=0.0,

@@ -169,16 +169,29 @@ def _rk4(x, y, theta, gamma, v, u, alpha, beta, dt, params):
 
 
 def _rk4_pose(x, y, theta, gamma, v, u, alpha, beta, dt, params):
+    # The four stages of _derivative_scalar written out (the same operations in the same
+    # order, without the calls): course theta + beta, D = l_f cos(gamma - alpha) + l_r cos
+    # alpha, omega = (v sin(gamma + beta - alpha) + l_r u cos alpha) / D.
     l_f, l_r = params.l_f, params.l_r
     cos_alpha = math.cos(alpha)
     half = 0.5 * dt
-    k1x, k1y, k1t = _derivative_scalar(theta, gamma, v, u, alpha, beta, l_f, l_r, cos_alpha)
-    k2x, k2y, k2t = _derivative_scalar(theta + half * k1t, gamma + half * u, v, u, alpha, beta,
-                                       l_f, l_r, cos_alpha)
-    k3x, k3y, k3t = _derivative_scalar(theta + half * k2t, gamma + half * u, v, u, alpha, beta,
-                                       l_f, l_r, cos_alpha)
-    k4x, k4y, k4t = _derivative_scalar(theta + dt * k3t, gamma + dt * u, v, u, alpha, beta,
-                                       l_f, l_r, cos_alpha)
+    l_r_cos_alpha = l_r * cos_alpha
+    push = l_r * u * cos_alpha
+    cos, sin = math.cos, math.sin
+    course = theta + beta
+    k1x, k1y = v * cos(course), v * sin(course)
+    k1t = (v * sin(gamma + beta - alpha) + push) / (l_f * cos(gamma - alpha) + l_r_cos_alpha)
+    middle = gamma + half * u
+    course = theta + half * k1t + beta
+    k2x, k2y = v * cos(course), v * sin(course)
+    k2t = (v * sin(middle + beta - alpha) + push) / (l_f * cos(middle - alpha) + l_r_cos_alpha)
+    course = theta + half * k2t + beta
+    k3x, k3y = v * cos(course), v * sin(course)
+    k3t = k2t
+    end = gamma + dt * u
+    course = theta + dt * k3t + beta
+    k4x, k4y = v * cos(course), v * sin(course)
+    k4t = (v * sin(end + beta - alpha) + push) / (l_f * cos(end - alpha) + l_r_cos_alpha)
     sixth = dt / 6.0
     x += sixth * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
     y += sixth * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
@@ -231,6 +244,10 @@ def steady_state_curvature(gamma, alpha, beta, params):
     ``kappa_ss = sin(gamma + beta - alpha) / D`` [1/m]; the path is that of the course
     ``theta_f + beta``, which turns at the yaw rate when the slip is constant.
     """
+    if type(gamma) is float and type(alpha) is float and type(beta) is float:
+        # Python floats: the same arithmetic without numpy's per-call cost.
+        return math.sin(gamma + beta - alpha) / (params.l_f * math.cos(gamma - alpha)
+                                                 + params.l_r * math.cos(alpha))
     return np.sin(gamma + beta - alpha) / hinge_denominator(gamma, alpha, params)
 
 
@@ -251,14 +268,47 @@ def steady_articulation(curvature, alpha, beta, params, iterations=4):
     Articulation ``gamma*`` whose steady turn has the given curvature: ``kappa_ss = kappa``.
 
     Newton's method from ``(l_f + l_r) kappa - (beta - alpha)``; accepts arrays. The result is
-    not clipped to the articulation bounds.
+    not clipped to the articulation bounds. :func:`steady_articulation_closed_form` gives the
+    same root to rounding, faster.
     """
     curvature = np.asarray(curvature, dtype=float)
     gamma = params.wheelbase * curvature - (beta - alpha)
+    # steady_state_curvature and curvature_sensitivity written out with their common terms
+    # computed once per iteration (the same operations in the same order).
+    l_f = params.l_f
+    l_r_cos_alpha = params.l_r * np.cos(alpha)
     for _ in range(iterations):
-        residual = steady_state_curvature(gamma, alpha, beta, params) - curvature
-        gamma = gamma - residual / curvature_sensitivity(gamma, alpha, beta, params)
+        turn = gamma + beta - alpha
+        hinge = gamma - alpha
+        sin_turn = np.sin(turn)
+        denominator = l_f * np.cos(hinge) + l_r_cos_alpha
+        residual = sin_turn / denominator - curvature
+        sensitivity = (np.cos(turn) * denominator
+                       + sin_turn * l_f * np.sin(hinge)) / denominator ** 2
+        gamma = gamma - residual / sensitivity
     return gamma
+
+
+def steady_articulation_closed_form(curvature, alpha, beta, params):
+    """
+    :func:`steady_articulation` in closed form (the same root; they agree to rounding).
+
+    With ``phi = gamma + beta - alpha``, ``kappa_ss = kappa`` (eq. 14 with ``u = 0``) reads
+    ``A sin(phi) - B cos(phi) = C`` with ``A = 1 - kappa l_f sin(beta)``, ``B = kappa l_f
+    cos(beta)``, ``C = kappa l_r cos(alpha)``, so ``phi = atan2(B, A) + asin(C / hypot(A, B))``,
+    the branch through ``gamma = alpha - beta`` at ``kappa = 0``. Where no articulation reaches
+    the curvature (``|C| > hypot(A, B)``) it returns what :func:`steady_articulation` does.
+    Accepts arrays; not clipped to the articulation bounds.
+    """
+    kappa = np.asarray(curvature, dtype=float)
+    reach = kappa * params.l_f
+    trig = math if type(alpha) is float and type(beta) is float else np
+    a = 1.0 - reach * trig.sin(beta)
+    b = reach * trig.cos(beta)
+    ratio = kappa * (params.l_r * trig.cos(alpha)) / np.hypot(a, b)
+    if not (np.abs(ratio) <= 1.0).all():
+        return steady_articulation(curvature, alpha, beta, params)
+    return np.arctan2(b, a) + np.arcsin(ratio) - (beta - alpha)
 
 
 def _zero_slip(t, x, y, distance):
@@ -388,10 +438,25 @@ class Simulator:
         time, distance = start_time, start_distance
         applied = 0.0
         u_step = 0.0
+        # _rk4 with saturate_rate written out for the usual step (no bound reached inside it);
+        # the rate clipped to its bound is the same in every step.
+        rate_max, gamma_min, gamma_max = params.gamma_rate_max, params.gamma_min, \
+            params.gamma_max
+        clipped = min(max(u, -rate_max), rate_max)
         for k in range(steps):
             alpha, beta = profile(time + 0.5 * step, x, y, distance + 0.5 * travel)
-            x, y, theta, gamma, u_step = _rk4(x, y, theta, gamma, v, u, float(alpha),
-                                              float(beta), step, params)
+            alpha, beta = float(alpha), float(beta)
+            end = gamma + step * clipped
+            if (clipped > 0.0 and gamma <= gamma_max < end) or (
+                    clipped < 0.0 and end < gamma_min <= gamma):
+                x, y, theta, gamma, u_step = _rk4(x, y, theta, gamma, v, u, alpha, beta, step,
+                                                  params)
+            else:
+                u_step = min(max(clipped, min((gamma_min - gamma) / step, 0.0)),
+                             max((gamma_max - gamma) / step, 0.0))
+                x, y, theta = _rk4_pose(x, y, theta, gamma, v, u_step, alpha, beta, step,
+                                        params)
+                gamma = gamma + step * u_step
             applied += u_step
             time = start_time + (k + 1) * step
             distance = start_distance + (k + 1) * travel

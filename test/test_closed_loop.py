@@ -6,11 +6,11 @@ numbers), the slip-aware controller holds the tracking bound where the paper's k
 and the paper scenario meets its targets.
 """
 
-import numpy as np
 from lhd_smpc.metrics import summarize
 from lhd_smpc.nodes.bringup import config_path
 from lhd_smpc.report import PAPER_ERRORS, run_once, trace_of
 from lhd_smpc.scenario import run, scenario_parameters
+import numpy as np
 import pytest
 
 CONFIG = config_path('paper_circle.yaml')

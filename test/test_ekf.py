@@ -4,9 +4,9 @@ import math
 
 from lhd_smpc.benchmarks.ekf import circle_run, metrics, Noise
 from lhd_smpc.ekf import (ALPHA, BETA, derivative_and_jacobian, EkfSettings, residual,
-                          SLIP, SlipEKF, transition)
+                          SLIP, SlipEKF, transition, transition_batch)
 from lhd_smpc.geometry import wrap_angle
-from lhd_smpc.vehicle import integrate, state_derivative, VehicleParams
+from lhd_smpc.vehicle import integrate, state_derivative, steady_articulation, VehicleParams
 import numpy as np
 import pytest
 
@@ -385,3 +385,88 @@ def test_notify_change_widens_the_slip_covariance_now():
     np.testing.assert_allclose(ekf.P[SLIP, SLIP] - before[SLIP, SLIP], np.eye(2) * 0.05 ** 2)
     np.testing.assert_array_equal(ekf.P[:4, :4], before[:4, :4])
     assert ekf.hypotheses == 0
+
+
+# -- the vectorised bank of change hypotheses -----------------------------------------------
+def test_batched_transition_equals_the_transition_of_each_state():
+    rng = np.random.default_rng(12)
+    for count, duration, max_substep in ((1, 0.2, 0.1), (7, 0.02, 0.1), (11, 0.73, 0.1),
+                                         (4, 0.0, 0.1), (3, 0.5, 0.5)):
+        states = np.array([state for state, _, _ in random_states(rng, count)])
+        speed, rate = rng.uniform(-2.5, 2.5), rng.uniform(-0.5, 0.5)
+        batch, jacobians = transition_batch(states, duration, speed, rate, PARAMS, max_substep)
+        for index, state in enumerate(states):
+            single, jacobian = transition(state, duration, speed, rate, PARAMS, max_substep)
+            np.testing.assert_allclose(batch[index], single, rtol=0.0, atol=1e-12)
+            np.testing.assert_allclose(jacobians[index], jacobian, rtol=0.0, atol=1e-12)
+
+
+def slip_step_measurements(seed, period=0.2, duration=24.0, jitter=0.0, timing='interval_end'):
+    """
+    Yield ``(stamp, z, speed, rate)`` on the paper's circle with slip steps and outliers.
+
+    The slip steps from 0.01 to 0.06 rad at 6 s and to 0.02 rad at 15 s, the vehicle stops
+    (v = 0, slip frozen) between 10 s and 11 s; a position error of 0.12 m at 6.6 s passes the
+    gate of some hypotheses and not of others, one of 1 m at 20 s fails every gate: every path
+    of the bank (new hypotheses, take-over, clearing, partial and full gating) is taken. The
+    inputs reported follow ``timing`` (:class:`EkfSettings`' ``input_timing``).
+    """
+    rng = np.random.default_rng(seed)
+    gamma = float(steady_articulation(0.1, 0.01, 0.01, PARAMS))
+    state = np.array((0.0, 0.0, 0.0, gamma))
+    scale = np.array((0.02, 0.02, 0.005, 0.002))
+
+    def inputs(t):
+        return (0.0 if 10.0 <= t < 11.0 else 2.0), 0.05 * math.sin(0.3 * t)
+
+    stamp, previous, reported = 0.0, 0.0, inputs(0.0)
+    while stamp <= duration:
+        slip = 0.01 if stamp < 6.0 else (0.06 if stamp < 15.0 else 0.02)
+        held = inputs(stamp) if timing == 'interval_end' else reported
+        state, _ = integrate(state, *held, slip, slip, stamp - previous, FREE)
+        z = state + rng.normal(0.0, 1.0, 4) * scale
+        for when, offset in ((6.6, 0.12), (20.0, 1.0)):
+            if abs(stamp - when) < 0.5 * period:
+                z[0 if when < 10.0 else 1] += offset
+        z[2] = wrap_angle(float(z[2]))
+        reported = inputs(stamp)
+        yield (stamp, z) + reported
+        previous = stamp
+        stamp += period * (1.0 + jitter * rng.uniform(-1.0, 1.0))
+
+
+@pytest.mark.parametrize('settings, period, jitter', [
+    (EkfSettings(), 0.2, 0.0),
+    (EkfSettings(slip_model='tied'), 0.2, 0.0),
+    (EkfSettings(input_timing='interval_start'), 0.05, 0.2),
+    # about 30 hypotheses at once: the bank's storage grows
+    (EkfSettings(change_interval=0.05, change_window=1.5), 0.05, 0.0),
+])
+def test_vectorised_bank_equals_one_filterpy_filter_per_hypothesis(settings, period, jitter):
+    vectorised = SlipEKF(PARAMS, settings)
+    reference = SlipEKF(PARAMS, settings, bank='filters')
+    hypotheses = []
+    for stamp, z, speed, rate in slip_step_measurements(5, period, jitter=jitter,
+                                                        timing=settings.input_timing):
+        fast = vectorised.step(stamp, z, speed, rate)
+        slow = reference.step(stamp, z, speed, rate)
+        assert (fast.accepted, fast.frozen, fast.changes) == \
+            (slow.accepted, slow.frozen, slow.changes)
+        assert vectorised.hypotheses == reference.hypotheses
+        hypotheses.append(vectorised.hypotheses)
+        assert fast.change_probability == pytest.approx(slow.change_probability, abs=1e-9)
+        for name in ('alpha', 'beta', 'nis'):
+            assert getattr(fast, name) == pytest.approx(getattr(slow, name), abs=1e-9,
+                                                        nan_ok=True)
+        np.testing.assert_allclose(fast.state, slow.state, rtol=0.0, atol=1e-9)
+        np.testing.assert_allclose(fast.state_covariance, slow.state_covariance, rtol=0.0,
+                                   atol=1e-12)
+        np.testing.assert_allclose(vectorised.P, reference.P, rtol=0.0, atol=1e-12)
+    # The run exercised the bank: it filled, took steps over and was cleared while stopped.
+    assert vectorised.changes >= 2 and max(hypotheses) >= 10 and 0 in hypotheses[1:]
+    assert vectorised.rejected['gate'] >= 1
+
+
+def test_unknown_bank_is_refused():
+    with pytest.raises(ValueError, match='bank'):
+        SlipEKF(PARAMS, EkfSettings(), bank='loop')

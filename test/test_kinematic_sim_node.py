@@ -151,10 +151,10 @@ def test_realtime_watchdog_engages_and_releases(make, spin_until):
     probe.send(0.2)
     assert spin_until(lambda: rate() == pytest.approx(0.2) and not sim.watchdog)
     assert sim.diagnostics.level == 'OK'
-    # No more commands: after command_timeout the rate drops to 0 and diagnostics warn.
+    # No more commands: after command_timeout the rate drops to 0 and diagnostics report ERROR.
     assert spin_until(lambda: sim.watchdog and rate() == 0.0, timeout=3.0)
-    assert sim.diagnostics.level == 'WARN'
-    assert spin_until(lambda: any(s.level == DiagnosticStatus.WARN and 'no command' in s.message
+    assert sim.diagnostics.level == 'ERROR'
+    assert spin_until(lambda: any(s.level == DiagnosticStatus.ERROR and 'no command' in s.message
                                   for m in probe.diagnostics for s in m.status), timeout=3.0)
     gamma = sim.sim.state[GAMMA]
     assert spin_until(lambda: len(probe.joints) > 10)

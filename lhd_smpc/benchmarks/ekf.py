@@ -63,7 +63,7 @@ def slip_steps(rng, count, segment, first_set=0):
 
 def circle_run(measurement_period=0.2, duration=100.0, seed=1, schedule=None, alpha_ratio=1.0,
                noise=Noise(), jitter=0.0, settings=EkfSettings(), params=VehicleParams(),
-               radius=10.0, control_period=0.2, segment=20.0, told=False):
+               radius=10.0, control_period=0.2, segment=20.0, told=False, bank='vectorised'):
     """
     Drive the closed circle under slip steps and run the EKF on the noisy measurements.
 
@@ -74,6 +74,7 @@ def circle_run(measurement_period=0.2, duration=100.0, seed=1, schedule=None, al
     :param jitter: measurement times jitter uniformly by up to this fraction of the period
     :param told: tell the filter the step instants (:meth:`SlipEKF.notify_change` at the
         first measurement after each step): a bound on what any step detection can reach
+    :param bank: the filter's bank of change hypotheses (``'vectorised'`` or ``'filters'``)
     :return: :class:`Run`
     """
     rng = np.random.default_rng(seed)
@@ -91,7 +92,7 @@ def circle_run(measurement_period=0.2, duration=100.0, seed=1, schedule=None, al
     gamma0 = float(steady_articulation(curvature, alpha0, beta0, params))
     state = np.array((0.0, 0.0, -beta0, gamma0))
     center = np.array((0.0, radius))
-    ekf = SlipEKF(params, settings)
+    ekf = SlipEKF(params, settings, bank=bank)
     # Measurement instants: regular, or jittered, inside each control period.
     period = measurement_period
     count = int(round(duration / period))
@@ -266,14 +267,17 @@ def main():
               f'{min(m.coverage for m in found):.3f} '
               f'({min(m.coverage_steady for m in found):.3f}) | '
               f'{min(m.coverage_alpha for m in found):.3f} |')
-    print('\nTime per SlipEKF.step (this machine, one core):\n')
+    print('\nTime per SlipEKF.step (this machine, one core; 40 s of the 5 Hz and 50 Hz cases, '
+          'the bank holding about 10 hypotheses; "filters" is the reference bank, one filterpy '
+          'filter per hypothesis):\n')
     print('| measurement rate | change hypotheses | mean [us] | p99 [us] | max [us] |')
     print('|---|---|---|---|---|')
     for period in (0.2, 0.02):
-        for rate in (0.0, EkfSettings().change_rate):
+        for rate, bank, label in ((0.0, 'vectorised', 'off'),
+                                  (EkfSettings().change_rate, 'vectorised', 'on (default)'),
+                                  (EkfSettings().change_rate, 'filters', 'on, bank="filters"')):
             run = circle_run(measurement_period=period, duration=40.0,
-                             settings=EkfSettings(change_rate=rate))
+                             settings=EkfSettings(change_rate=rate), bank=bank)
             seconds = 1e6 * run.seconds_per_step
-            label = 'off' if rate == 0.0 else 'on (default)'
             print(f'| {1.0 / period:.0f} Hz | {label} | {np.mean(seconds):.0f} | '
                   f'{np.percentile(seconds, 99):.0f} | {np.max(seconds):.0f} |')

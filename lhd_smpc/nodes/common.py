@@ -120,6 +120,9 @@ class NodeParameters:
     changed)`` runs after rclpy stored an accepted change (``add_post_set_parameters_callback``).
     At construction the initial values are validated too, and a refusal raises
     :class:`ParameterError`, which :func:`run_node` turns into a clear message and exit code.
+    The half-built node is destroyed before that: nobody holds it to destroy it later, and a
+    node left alive keeps its DDS participant (and its discovery traffic) until the process
+    ends.
     """
 
     def __init__(self, node, specs: Iterable[ParamSpec],
@@ -134,17 +137,23 @@ class NodeParameters:
                 node.declare_parameter(spec.name, spec.default, spec.descriptor())
             except (InvalidParameterTypeException, InvalidParameterValueException,
                     ParameterException) as error:
-                raise ParameterError(f'{spec.name}: {error}') from None
+                # rclpy appends ': <name>' to its message; the name leads ours already.
+                reason = str(error).removesuffix(f': {spec.name}').replace('\n', ' ')
+                self._refuse(f'{spec.name}: {reason}')
         self.values = {name: node.get_parameter(name).value for name in self._specs}
         try:
             self._check(self.values)
         except ValueError as error:
-            raise ParameterError(f'invalid parameters: {error}') from None
+            self._refuse(f'invalid parameters: {error}'.replace('\n', ' '))
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._on_post_set)
 
     def __getitem__(self, name):
         return self.values[name]
+
+    def _refuse(self, message):
+        self._node.destroy_node()
+        raise ParameterError(message) from None
 
     def _check(self, values):
         for name, value in values.items():

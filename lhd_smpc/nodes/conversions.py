@@ -70,3 +70,68 @@ def msg_to_path(msg):
         except ValueError as error:
             raise ValueError(f'poses[{index}]: {error}') from None
     return xy, yaw
+
+
+def odometry_planar(msg):
+    """
+    ``nav_msgs/Odometry`` -> ``(x, y, yaw, speed)``: the fields a planar consumer reads.
+
+    ``speed`` is ``twist.twist.linear.x`` (the wheel speed). Nothing else in the message is
+    read, so a non-finite value in an unread field (``position.z``, the covariances, the rest
+    of the twist) has no effect.
+
+    :raises ValueError: naming the field, for a non-finite position or speed, or an orientation
+        that is not a finite unit quaternion
+    """
+    pose = msg.pose.pose
+    for name, value in (('pose.pose.position.x', pose.position.x),
+                        ('pose.pose.position.y', pose.position.y),
+                        ('twist.twist.linear.x', msg.twist.twist.linear.x)):
+        if not math.isfinite(value):
+            raise ValueError(f'non-finite {name}: {value!r}')
+    try:
+        yaw = pose_yaw(pose)
+    except ValueError as error:
+        raise ValueError(f'pose.pose.orientation: {error}') from None
+    return pose.position.x, pose.position.y, yaw, msg.twist.twist.linear.x
+
+
+def joint_state_of(msg, name, velocity=False):
+    """
+    Position (and velocity) of the joint ``name`` in a ``sensor_msgs/JointState``.
+
+    As the message defines: ``position``, ``velocity`` and ``effort`` each hold one value per
+    ``name`` or are empty. A message that breaks this is refused as a whole (its arrays cannot
+    be matched to the names), as is one naming the joint twice.
+
+    :param velocity: the velocity is needed too (it must be there and finite)
+    :return: ``(position, velocity)`` floats; ``velocity`` is ``None`` unless asked for
+    :raises ValueError: naming the problem: joint missing or repeated, array lengths that do
+        not match ``name``, a missing or non-finite value
+    """
+    names = list(msg.name)
+    if name not in names:
+        raise ValueError(f'no {name!r} in name {names}')
+    if names.count(name) > 1:
+        raise ValueError(f'{name!r} appears {names.count(name)} times in name')
+    count = len(names)
+    for field, values in (('position', msg.position), ('velocity', msg.velocity),
+                          ('effort', msg.effort)):
+        if len(values) not in (0, count):
+            raise ValueError(f'{count} names but {len(values)} {field} values (each array '
+                             'must be empty or hold one value per name)')
+    index = names.index(name)
+    if not len(msg.position):
+        raise ValueError(f'no position of {name!r} (empty position array)')
+    position = float(msg.position[index])
+    if not math.isfinite(position):
+        raise ValueError(f'non-finite position of {name!r}: {position!r}')
+    if not velocity:
+        return position, None
+    if not len(msg.velocity):
+        raise ValueError(f'no velocity of {name!r} (the articulation rate; empty velocity '
+                         'array)')
+    rate = float(msg.velocity[index])
+    if not math.isfinite(rate):
+        raise ValueError(f'non-finite velocity of {name!r}: {rate!r}')
+    return position, rate

@@ -16,7 +16,12 @@ Two modes (``mode``):
   published again with the same stamp, so a loop started in any order gets going.
 - ``realtime``: a timer at ``publish_rate`` on the node clock integrates the time elapsed with
   the newest command held and publishes. No command for ``command_timeout`` seconds: the
-  watchdog applies gamma_dot = 0 and reports WARN until commands come back.
+  watchdog holds gamma_dot = 0 and reports ERROR (WARN before the first command ever came) until
+  commands come back, which releases it by itself.
+
+``joint_states`` velocity is the mean articulation rate actually applied over the interval that
+ends at the stamp (the control period in lockstep, the tick in real time): what the slip
+estimator integrates, also when the articulation reaches its bound within the interval.
 
 A non-finite command is rejected, counted in diagnostics and never integrated.
 """
@@ -28,7 +33,7 @@ from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, Para
                                    run_node, sensor_qos, SENSOR_QOS_CHOICES)
 from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp
 from lhd_smpc.settings import measurement_noise, slip_profile_of, vehicle_params
-from lhd_smpc.slip import paper_harsh_switching
+from lhd_smpc.slip import MAX_SLIP, paper_harsh_switching
 from lhd_smpc.vehicle import GAMMA, Simulator, THETA, X, Y
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
@@ -51,7 +56,7 @@ SPECS = (
     ParamSpec('publish_rate', 50.0, 'integration and publication rate in realtime', 'Hz',
               low=0.1, high=1000.0),
     ParamSpec('command_timeout', 0.5, 'realtime watchdog: no command for this long means '
-              'gamma_dot = 0 and a WARN diagnostic', 's', low=1e-3),
+              'gamma_dot = 0 and an ERROR diagnostic', 's', low=1e-3),
     ParamSpec('resend_period', 1.0, 'lockstep: re-publish the current state after this long '
               'without a command (wall time)', 's', low=1e-3),
     ParamSpec('publish_clock', False, 'publish /clock with the simulation stamps',
@@ -85,26 +90,29 @@ SPECS = (
                        'random_walk')),
     ParamSpec('slip.beta', [float(b) for b in _PAPER['beta']], 'front slip beta: constant '
               'and random_walk one value (the mean), piecewise one per piece, regions one '
-              'per box', 'rad'),
+              'per box', 'rad', low=-MAX_SLIP, high=MAX_SLIP),
     ParamSpec('slip.alpha_equal', True, 'rear slip alpha = beta (the paper assumption); '
               'false: alpha from slip.alpha and slip.background_alpha'),
     ParamSpec('slip.alpha', [0.0], 'rear slip alpha, as slip.beta (used when '
-              'slip.alpha_equal is false)', 'rad'),
+              'slip.alpha_equal is false)', 'rad', low=-MAX_SLIP, high=MAX_SLIP),
     ParamSpec('slip.times', [float(t) for t in _PAPER['times']], 'piecewise_time: start '
               'time of each piece, increasing', 's'),
     ParamSpec('slip.distances', [0.0], 'piecewise_distance: start of each piece in '
               'travelled distance, increasing', 'm'),
     ParamSpec('slip.boxes', [0.0, 0.0, 0.0, 0.0], 'regions: x_min, y_min, x_max, y_max of '
               'each box in odom, flat; the first box holding the front axle wins', 'm'),
-    ParamSpec('slip.background_beta', 0.0, 'regions: beta outside every box', 'rad'),
-    ParamSpec('slip.background_alpha', 0.0, 'regions: alpha outside every box', 'rad'),
+    ParamSpec('slip.background_beta', 0.0, 'regions: beta outside every box', 'rad',
+              low=-MAX_SLIP, high=MAX_SLIP),
+    ParamSpec('slip.background_alpha', 0.0, 'regions: alpha outside every box', 'rad',
+              low=-MAX_SLIP, high=MAX_SLIP),
     ParamSpec('slip.sigma', 0.005, 'random_walk: diffusion of the slip', 'rad/sqrt(s)',
               low=0.0),
     ParamSpec('slip.time_constant', 0.0, 'random_walk: mean reversion time constant; 0: '
               'plain random walk', 's', low=0.0),
     ParamSpec('slip.step', 1.0, 'random_walk: sample interval, slip held in between', 's',
               low=1e-3),
-    ParamSpec('slip.limits', [-0.09, 0.09], 'random_walk: [low, high] clip', 'rad'),
+    ParamSpec('slip.limits', [-0.09, 0.09], 'random_walk: [low, high] clip; slip.beta (and '
+              'slip.alpha) inside it', 'rad', low=-MAX_SLIP, high=MAX_SLIP),
     ParamSpec('noise.position_std', 0.0, 'std of the published x, y', 'm', low=0.0),
     ParamSpec('noise.heading_std', 0.0, 'std of the published heading', 'rad', low=0.0),
     ParamSpec('noise.articulation_std', 0.0, 'std of the published articulation', 'rad',
@@ -116,12 +124,24 @@ SPECS = (
 
 def validate(values):
     """Refuse an inconsistent parameter set with a ``ValueError`` naming the problem."""
+    for name in ('odom_frame', 'base_frame', 'joint_name'):
+        if not str(values[name]).strip():
+            raise ValueError(f'{name}: must not be empty')
     vehicle = vehicle_params(values)
     gamma = values['initial.articulation']
     if not vehicle.gamma_min <= gamma <= vehicle.gamma_max:
         raise ValueError(f'initial.articulation: {gamma!r} outside [gamma_min, gamma_max] = '
                          f'[{vehicle.gamma_min}, {vehicle.gamma_max}]')
     slip_profile_of(values)
+    if values['slip.type'] == 'random_walk':
+        low, high = values['slip.limits']
+        means = [('slip.beta', values['slip.beta'])]
+        if not values['slip.alpha_equal']:
+            means.append(('slip.alpha', values['slip.alpha']))
+        for name, mean in means:
+            if not low <= mean[0] <= high:
+                raise ValueError(f'{name}: the random_walk mean {mean[0]!r} lies outside '
+                                 f'slip.limits [{low}, {high}]')
     measurement_noise(values)
 
 
@@ -153,6 +173,8 @@ class KinematicSim(Node):
         start = values['start_time']
         self.t0 = start if (self.lockstep and start >= 0.0) else now
         self.command = 0.0
+        self.commands = 0  # accepted commands
+        self.applied_rate = 0.0  # mean articulation rate over the last interval [rad/s]
         self.steps = 0
         self.saturated = 0
         self.watchdog = False
@@ -220,12 +242,13 @@ class KinematicSim(Node):
         if abs(u) > self.sim.params.gamma_rate_max:
             self.saturated += 1
         self.command = float(u)
+        self.commands += 1
         self._last_command = self._now()
         if self.watchdog:
             self.watchdog = False
             self.get_logger().info('commands are back: watchdog released')
         if self.lockstep:
-            self.sim.advance(self.command, self.parameters['control_period'])
+            self.applied_rate = self.sim.advance(self.command, self.parameters['control_period'])
             self.steps += 1
             self._publish_state()
 
@@ -241,10 +264,12 @@ class KinematicSim(Node):
         silent = now - self._last_command
         if silent > self.parameters['command_timeout'] and not self.watchdog:
             self.watchdog = True
-            self.get_logger().warn(f'no command for {silent:.2f} s: gamma_dot = 0')
+            if self.commands:
+                self.get_logger().error(f'no command for {silent:.2f} s: gamma_dot = 0')
         rate = 0.0 if self.watchdog else self.command
+        self.applied_rate = 0.0
         if 0.0 < elapsed <= MAX_TICK:
-            self.sim.advance(rate, elapsed)
+            self.applied_rate = self.sim.advance(rate, elapsed)
             self.steps += 1
         elif elapsed != 0.0:
             # A clock jump (sim time reset, a paused process): keep the stamps on the clock.
@@ -261,15 +286,17 @@ class KinematicSim(Node):
         values['steps'] = self.steps
         values['distance'] = f'{self.sim.distance:.3f}'
         values['command'] = f'{self.command:.6g}'
-        values['applied_rate'] = f'{self.sim.gamma_rate:.6g}'
+        values['applied_rate'] = f'{self.applied_rate:.6g}'
         values['beta'] = f'{self.sim.beta:.6g}'
         values['alpha'] = f'{self.sim.alpha:.6g}'
         values['saturated_commands'] = self.saturated
         values['watchdog'] = self.watchdog
-        if self.watchdog:
+        if self.watchdog and not self.commands:
+            self.diagnostics.set_status('WARN', 'realtime: no command yet: gamma_dot = 0')
+        elif self.watchdog:
             self.diagnostics.set_status(
-                'WARN', f'no command for more than {self.parameters["command_timeout"]} s: '
-                'gamma_dot = 0')
+                'ERROR', f'no command for more than {self.parameters["command_timeout"]} s: '
+                'gamma_dot = 0 (watchdog)')
         elif self.lockstep and self.steps == 0:
             self.diagnostics.set_status('OK', 'lockstep: waiting for the first command')
         else:
@@ -303,7 +330,7 @@ class KinematicSim(Node):
         joints.header.frame_id = values['base_frame']
         joints.name = [values['joint_name']]
         joints.position = [float(measured[GAMMA])]
-        joints.velocity = [float(self.sim.gamma_rate)]
+        joints.velocity = [float(self.applied_rate)]
 
         slip = Vector3Stamped()
         slip.header.stamp = stamp

@@ -59,8 +59,10 @@ class PathPlanner(Node):
         self._cache = None
         self.path = None
         self.published = 0
+        self._started = False  # at start a refusal is the ParameterError, not a count
         self._params = NodeParameters(self, PARAMETERS, validate=self._validate,
                                       apply=self._apply)
+        self._started = True
         self._apply(dict(self._params.values), set())
 
     def _build(self, values):
@@ -84,7 +86,8 @@ class PathPlanner(Node):
                 raise ValueError('frame_id: must not be empty')
             self._build(values)
         except ValueError as error:
-            self.diagnostics.reject('parameters', str(error))
+            if self._started:
+                self.diagnostics.reject('parameters', str(error))
             raise
 
     def _apply(self, values, changed):
@@ -110,3 +113,7 @@ class PathPlanner(Node):
 def main(args=None):
     """Run the path_planner node."""
     run_node(PathPlanner, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -15,7 +15,12 @@ applied over the interval that ends at the stamp, as kinematic_sim reports it; s
 A ``std_msgs/Empty`` on ``~/reset`` re-initialises the filter (the next measurement sets the
 pose; the slip restarts from ``initial_alpha``/``initial_beta``). Tuning is validated as a whole
 (at start: the node refuses to start; live: the change is refused with the reason). Malformed,
-non-finite or out-of-order input is dropped and counted in ``/diagnostics``.
+non-finite or out-of-order input is dropped and counted in ``/diagnostics``; an estimate that
+came out non-finite is never published (the filter starts over).
+
+Stopped streams: no ``odom`` or no ``joint_states`` for ``input_timeout`` seconds (node clock)
+is an ERROR (no estimate is published meanwhile: the measurement set is incomplete); the status
+recovers by itself with the next estimate.
 """
 
 from dataclasses import fields
@@ -26,7 +31,7 @@ from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.ekf import EkfSettings, INPUT_TIMINGS, SLIP_MODELS, SlipEKF
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, sensor_qos, SENSOR_QOS_CHOICES, StampSync)
-from lhd_smpc.nodes.conversions import pose_yaw, stamp_to_seconds
+from lhd_smpc.nodes.conversions import joint_state_of, odometry_planar, stamp_to_seconds
 from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -101,6 +106,8 @@ NODE_PARAMETERS = (
               'largest stamp difference between odom and joint_states', 's', low=0.0),
     ParamSpec('restart_timeout', 1.0, 'only stamps older than the last for this long (wall '
               'time): the source restarted, start over', 's', low=1e-3),
+    ParamSpec('input_timeout', 1.0, 'no odom or no joint_states for this long (node clock): '
+              'ERROR diagnostic until they return', 's', low=1e-3),
     ParamSpec('joint_name', 'articulation_joint', 'articulation joint in joint_states',
               read_only=True),
     ParamSpec('sensor_qos', 'reliable',
@@ -124,6 +131,8 @@ def build_vehicle(values):
 def _validate(values):
     build_settings(values)
     build_vehicle(values)
+    if not str(values['joint_name']).strip():
+        raise ValueError('joint_name: must not be empty')
 
 
 class SlipEstimator(Node):
@@ -141,12 +150,15 @@ class SlipEstimator(Node):
         self.published = 0
         self._last_stamp = {}
         self._last_accept = {}
+        self._received = {}  # node clock time [s] of the last accepted message, per input
+        self.stale = []
         qos = sensor_qos(values['sensor_qos'])
         self._estimate_pub = self.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
         self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, qos)
         self._joint_sub = self.create_subscription(JointState, 'joint_states',
                                                    self._on_joint_states, qos)
         self._reset_sub = self.create_subscription(Empty, '~/reset', self._on_reset, 10)
+        self._status_timer = self.create_timer(0.1, self._update_status)
         self.diagnostics.set_status('WARN', 'waiting for odom and joint_states')
 
     # -- parameters -----------------------------------------------------------------------
@@ -172,44 +184,30 @@ class SlipEstimator(Node):
             self._restart()
         self._last_stamp[kind] = stamp
         self._last_accept[kind] = now
+        self._received[kind] = self._now()
         return True
+
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_odom(self, msg):
         stamp = stamp_to_seconds(msg.header.stamp)
-        position = msg.pose.pose.position
-        speed = msg.twist.twist.linear.x
-        if not all(math.isfinite(value) for value in (stamp, position.x, position.y, speed)):
-            self.diagnostics.reject('odom', f'non-finite value: x={position.x}, y={position.y}, '
-                                    f'twist.linear.x={speed}')
-            return
         try:
-            theta = pose_yaw(msg.pose.pose)
+            x, y, theta, speed = odometry_planar(msg)
         except ValueError as error:
-            self.diagnostics.reject('odom', f'orientation: {error}')
+            self.diagnostics.reject('odom', str(error))
             return
         if not self._accept_stamp('odom', stamp):
             return
         frame = msg.child_frame_id.strip() or 'base_link'
-        self._sync.update('odom', stamp, (position.x, position.y, theta, speed, frame,
-                                          msg.header.stamp))
+        self._sync.update('odom', stamp, (x, y, theta, speed, frame, msg.header.stamp))
 
     def _on_joint_states(self, msg):
         stamp = stamp_to_seconds(msg.header.stamp)
-        name = self._params['joint_name']
-        names = list(msg.name)
-        if name not in names:
-            self.diagnostics.reject('joint_states', f'no {name!r} in name {names}')
-            return
-        index = names.index(name)
-        if len(msg.position) <= index or len(msg.velocity) <= index:
-            self.diagnostics.reject('joint_states', f'{name!r} needs a position and a velocity '
-                                    f'(the articulation rate); got {len(msg.position)} '
-                                    f'positions, {len(msg.velocity)} velocities')
-            return
-        gamma, rate = msg.position[index], msg.velocity[index]
-        if not (math.isfinite(stamp) and math.isfinite(gamma) and math.isfinite(rate)):
-            self.diagnostics.reject('joint_states', f'non-finite {name}: position={gamma}, '
-                                    f'velocity={rate}')
+        try:
+            gamma, rate = joint_state_of(msg, self._params['joint_name'], velocity=True)
+        except ValueError as error:
+            self.diagnostics.reject('joint_states', str(error))
             return
         if not self._accept_stamp('joint_states', stamp):
             return
@@ -234,6 +232,12 @@ class SlipEstimator(Node):
         estimate = self.ekf.step(stamp, (x, y, theta, gamma), speed, rate)
         if estimate is None:
             return
+        if not (math.isfinite(estimate.alpha) and math.isfinite(estimate.beta)):
+            self.diagnostics.reject('output', 'the filter produced a non-finite estimate: not '
+                                    'published; the filter starts over')
+            self.ekf.reset()
+            self.last_estimate = None
+            return
         if not estimate.accepted:
             kind, _, reason = estimate.reason.partition(': ')
             self.diagnostics.reject(kind, reason)
@@ -246,6 +250,27 @@ class SlipEstimator(Node):
         self._estimate_pub.publish(output)
         self.published += 1
         self._set_status(estimate)
+
+    def _stale_inputs(self):
+        now = self._now()
+        timeout = self._params['input_timeout']
+        return [(kind, now - self._received[kind]) for kind in ('odom', 'joint_states')
+                if kind in self._received and now - self._received[kind] > timeout]
+
+    def _update_status(self):
+        """Report a stopped input as ERROR; otherwise the status of the last estimate."""
+        stale = self._stale_inputs()
+        was_stale = bool(self.stale)
+        self.stale = [kind for kind, _ in stale]
+        if stale:
+            self.diagnostics.set_status('ERROR', '; '.join(
+                f'{kind}: nothing for {age:.1f} s' for kind, age in stale)
+                + f' (input_timeout {self._params["input_timeout"]:g} s); no estimate')
+        elif was_stale:
+            if self.last_estimate is not None:
+                self._set_status(self.last_estimate)
+            else:
+                self.diagnostics.set_status('WARN', 'waiting for odom and joint_states')
 
     def _set_status(self, estimate):
         values = self.diagnostics.values

@@ -17,27 +17,56 @@ are there, and the ``slip_estimate`` too when ``wait_for_slip``. ``trigger: time
 runs every ``control_period`` on the node clock with the newest inputs; any input older than its
 timeout gives the command 0.0 and an ERROR diagnostic until fresh data returns. No slip estimate
 yet: zero slip, mode 1 and a WARN. A non-finite command is never published.
+
+Lockstep resync (``trigger: input``): the simulator re-publishes a state nobody answered every
+``resend_period``, but an upstream node that already consumed that stamp does not answer it again
+(a restarted switching_mpc never gets the ``tracking_error`` that went to its predecessor). When
+the ``odom`` of a state arrives for the ``RESYNC_RECEPTIONS``-th time unanswered while a path
+planner is up, the node answers it anyway: with the controller when the ``tracking_error`` and
+``tracking_reference`` of that stamp are there (the newest slip estimate standing in for a missing
+one), else with 0.0; a WARN diagnostic says so until the next regular step.
+
+Saturation: a step whose command sits on the rate bound or whose next articulation sits on its
+bound is counted (``saturated_steps``), flagged (``saturated`` true, ``saturation``: ``rate``,
+``articulation`` or both) and gives a WARN diagnostic and a throttled WARN log. The MPC has no
+integrator and re-solves from the measured state every step, so nothing winds up: the error
+returns when the path becomes feasible again.
+
+Timing: the measured timer periods (node clock) and the compute latency of every step (from the
+trigger to the published command, wall clock) are kept for the last ``TIMING_WINDOW`` steps
+(:attr:`SwitchingMpc.timing`) and shown in the diagnostics (``period_ms_*``, ``latency_ms_*``).
 """
 
+from collections import Counter, deque
 import math
+import time
 
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, sensor_qos, SENSOR_QOS_CHOICES, StampSync)
-from lhd_smpc.nodes.conversions import (msg_to_path, path_to_msg, pose_yaw,
+from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, path_to_msg, pose_yaw,
                                         seconds_to_stamp, stamp_to_seconds)
 from lhd_smpc.path import curvature_from_poses
 from lhd_smpc.prediction import ERROR_DEFINITIONS, MODELS, predicted_poses
 from lhd_smpc.settings import controllers
 from nav_msgs.msg import Odometry, Path
 import numpy as np
+import osqp
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, UInt8
 
 CONTROLLERS = ('mpc', 'pure_pursuit')
 TRIGGERS = ('timer', 'input')
+# Faster than this is a broken odometry, not a loader [m/s].
+MAX_SPEED = 50.0
 REQUIRED = ('tracking_error', 'tracking_reference', 'joint_states', 'odom')
+# Lockstep resync: answer a state whose odom came this many times without being answered.
+RESYNC_RECEPTIONS = 3
+# Steps whose period and latency are kept for the statistics.
+TIMING_WINDOW = 600
+# Distance to a bound that counts as on it [rad/s, rad].
+SATURATION_TOLERANCE = 1e-4
 
 PARAMETERS = (
     ParamSpec('controller', 'mpc', 'mpc (the switching MPC) or pure_pursuit (the baseline)',
@@ -106,6 +135,49 @@ def _finite(*values):
     return all(math.isfinite(value) for value in values)
 
 
+class StepTiming:
+    """
+    The measured control periods and compute latencies of the last ``window`` steps.
+
+    :param window: number of steps kept (memory stays bounded)
+    """
+
+    def __init__(self, window=TIMING_WINDOW):
+        self.periods = deque(maxlen=window)      # [s], between successive timer steps
+        self.latencies = deque(maxlen=window)    # [s], trigger to published command
+        self.last_start = None
+
+    def start(self, now):
+        """Record the start of a timer step at node-clock time ``now`` [s]."""
+        if self.last_start is not None and now > self.last_start:
+            self.periods.append(now - self.last_start)
+        self.last_start = now
+
+    def reset(self):
+        """Forget the last start (the timer was re-created or stopped)."""
+        self.last_start = None
+
+    def clear(self):
+        """Forget every period and latency (a new measurement starts)."""
+        self.periods.clear()
+        self.latencies.clear()
+        self.last_start = None
+
+    def summary(self):
+        """Return ``{key: text}`` for the diagnostics: period min/max, latency p50/p99/max."""
+        values = {}
+        if self.periods:
+            periods = np.asarray(self.periods) * 1e3
+            values.update({'period_ms_min': f'{periods.min():.2f}',
+                           'period_ms_max': f'{periods.max():.2f}'})
+        if self.latencies:
+            latencies = np.asarray(self.latencies) * 1e3
+            p50, p99 = np.percentile(latencies, (50.0, 99.0))
+            values.update({'latency_ms_p50': f'{p50:.2f}', 'latency_ms_p99': f'{p99:.2f}',
+                           'latency_ms_max': f'{latencies.max():.2f}'})
+        return values
+
+
 class SwitchingMpc(Node):
     """Publish ``cmd_articulation_rate``, ``switching_mode`` and ``predicted_path``."""
 
@@ -118,10 +190,19 @@ class SwitchingMpc(Node):
         self.controller, self.pursuit = controllers(values)
         self.latest = {}           # kind -> (stamp [s], value)
         self._received = {}        # kind -> node clock time [s] of the last accepted message
+        self._accepted_at = {}     # kind -> monotonic time [s] of the last accepted stamp
+        self.received = Counter()  # kind -> accepted messages
         self.commands = 0
         self.last_result = None
         self.last_command = None
         self.stale = []
+        self.timing = StepTiming()
+        self.saturated_steps = 0
+        self.saturation = ''       # 'rate', 'articulation', 'rate, articulation' or ''
+        self.resyncs = 0           # lockstep states answered by the resync
+        self._resynced = None      # stamp of the last resync, until the next regular step
+        self._odom_stamp = None    # stamp of the newest odom and how often it came
+        self._odom_receptions = 0
         self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
                                float(values['sync_tolerance']))
         self._cmd_pub = self.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
@@ -135,7 +216,7 @@ class SwitchingMpc(Node):
         self.create_subscription(Odometry, 'odom', self._on_odom, qos)
         self._timer = None
         self._configure_timer(values)
-        self.create_timer(0.25, self._update_status)
+        self.create_timer(0.25, self._on_status_timer)
         self._update_status()
 
     # ------------------------------------------------------------------------------ parameters
@@ -147,7 +228,15 @@ class SwitchingMpc(Node):
     def _validate(self, values):
         if not str(values['joint_name']).strip():
             raise ValueError('joint_name: must not be empty')
-        controllers(values)
+        controllers(values)  # first: sorted sets, one nominal per set, the QP settings
+        bounds = list(values['slip_set_bounds'])
+        for name in ('mode_alpha', 'mode_beta'):
+            for index, nominal in enumerate(values[name][:len(bounds)]):
+                low = bounds[index - 1] if index else 0.0
+                if not low <= abs(nominal) <= bounds[index]:
+                    raise ValueError(f'{name}[{index}]: the nominal slip {nominal!r} of mode '
+                                     f'{index + 1} lies outside its slip set [{low}, '
+                                     f'{bounds[index]}]')
 
     def _apply(self, values, changed):
         controller, pursuit = controllers(values)
@@ -160,6 +249,7 @@ class SwitchingMpc(Node):
         self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}; QPs rebuilt')
 
     def _configure_timer(self, values):
+        self.timing.reset()
         if self._timer is not None:
             self.destroy_timer(self._timer)
             self._timer = None
@@ -168,7 +258,21 @@ class SwitchingMpc(Node):
 
     # ---------------------------------------------------------------------------------- inputs
     def _store(self, kind, stamp, value):
+        last = self.latest.get(kind, (None,))[0]
+        if last is not None and stamp < last:
+            quiet = time.monotonic() - self._accepted_at.get(kind, 0.0)
+            if quiet <= self._params['input_timeout']:
+                self.diagnostics.reject(kind, f'stamp {stamp:.9f} s is older than the last '
+                                              f'{last:.9f} s (out of order)')
+                return
+            # Only old stamps for a whole timeout: the source restarted with a new timeline.
+            self.get_logger().warn(f'{kind}: time went back from {last:.3f} s to {stamp:.3f} s '
+                                   'for longer than input_timeout; starting over')
+            self.latest.clear()
+            self._sync.reset()
+        self._accepted_at[kind] = time.monotonic()
         self._received[kind] = self._now()
+        self.received[kind] += 1
         self.latest[kind] = (stamp, value)
         if self._params['trigger'] == 'input':
             self._sync.update(kind, stamp, value)
@@ -209,14 +313,10 @@ class SwitchingMpc(Node):
         self._store('slip_estimate', stamp_to_seconds(msg.header.stamp), (beta, alpha))
 
     def _on_joint_states(self, msg):
-        name = self._params['joint_name']
-        if name not in msg.name or len(msg.position) != len(msg.name):
-            self.diagnostics.reject('joint_states', f'no position of {name!r} in '
-                                                    f'{list(msg.name)}')
-            return
-        gamma = msg.position[list(msg.name).index(name)]
-        if not math.isfinite(gamma):
-            self.diagnostics.reject('joint_states', f'non-finite position of {name}: {gamma}')
+        try:
+            gamma, _ = joint_state_of(msg, self._params['joint_name'])
+        except ValueError as error:
+            self.diagnostics.reject('joint_states', str(error))
             return
         self._store('joint_states', stamp_to_seconds(msg.header.stamp), float(gamma))
 
@@ -227,27 +327,66 @@ class SwitchingMpc(Node):
             self.diagnostics.reject('odom', f'non-finite value: x={x}, y={y}, '
                                             f'twist.linear.x={speed}')
             return
+        if abs(speed) > MAX_SPEED:
+            self.diagnostics.reject('odom', f'implausible speed twist.linear.x = {speed:.6g} '
+                                            f'm/s (|v| > {MAX_SPEED:g})')
+            return
         try:
             theta = pose_yaw(pose)
         except ValueError as error:
             self.diagnostics.reject('odom', f'orientation: {error}')
             return
-        self._store('odom', stamp_to_seconds(msg.header.stamp),
-                    (x, y, theta, speed, msg.header.frame_id.strip()))
+        stamp = stamp_to_seconds(msg.header.stamp)
+        if stamp == self._odom_stamp:
+            self._odom_receptions += 1
+        else:
+            self._odom_stamp, self._odom_receptions = stamp, 1
+        self._store('odom', stamp, (x, y, theta, speed, msg.header.frame_id.strip()))
+        if self._params['trigger'] == 'input' and \
+                self._odom_receptions >= RESYNC_RECEPTIONS and stamp > self._sync.last_fired:
+            self._resync(stamp)
 
     # ---------------------------------------------------------------------------------- control
     def _on_sync(self, stamp, values):
-        self._control(values, values['tracking_error'][1], stamp)
+        self._resynced = None
+        self._control(values, values['tracking_error'][1], stamp, time.perf_counter())
+
+    def _resync(self, stamp):
+        """Answer a lockstep state the simulator re-published and nobody upstream answered."""
+        if self.count_publishers('reference_path') == 0:
+            return  # no path planner up yet: the loop is still starting, keep waiting
+        self._sync.last_fired = max(self._sync.last_fired, stamp)  # answered once only
+        self.resyncs += 1
+        self._resynced = stamp
+        self.diagnostics.values['lockstep_resyncs'] = self.resyncs
+        tolerance = self._params['sync_tolerance']
+        inputs = ('tracking_error', 'tracking_reference', 'joint_states')
+        if all(kind in self.latest and abs(self.latest[kind][0] - stamp) <= tolerance
+               for kind in inputs):
+            self.get_logger().warn(f'lockstep: state {stamp:.3f} s re-published '
+                                   f'{self._odom_receptions - 1} times without an answer; '
+                                   'answered with the newest slip estimate')
+            values = {kind: value for kind, (_, value) in self.latest.items()}
+            self._control(values, values['tracking_error'][1], stamp, time.perf_counter())
+            return
+        self.get_logger().warn(f'lockstep: state {stamp:.3f} s re-published '
+                               f'{self._odom_receptions - 1} times without its tracking_error; '
+                               'answered with 0.0 (an upstream node restarted?)')
+        self._publish_command(0.0)
+        self._update_status()
 
     def _on_timer(self):
+        start = time.perf_counter()
+        now = self._now()
+        self.timing.start(now)
         self.stale = self._stale_inputs()
         if self.stale or any(kind not in self.latest for kind in REQUIRED):
             self._publish_command(0.0)
+            self.timing.latencies.append(time.perf_counter() - start)
             self._update_status()
             return
         values = {kind: value for kind, (_, value) in self.latest.items()}
-        now = self._now()
-        self._control(values, seconds_to_stamp(now), now)
+        self._control(values, seconds_to_stamp(now), now, start)
 
     def _stale_inputs(self):
         now = self._now()
@@ -259,7 +398,7 @@ class SwitchingMpc(Node):
             stale.append('slip_estimate')
         return stale
 
-    def _control(self, values, stamp_msg, now):
+    def _control(self, values, stamp_msg, now, start):
         errors, _ = values['tracking_error']
         xy, yaw, curvature, frame = values['tracking_reference']
         gamma = values['joint_states']
@@ -273,15 +412,17 @@ class SwitchingMpc(Node):
                                      f'{odom_frame!r}')
                 result = self.pursuit.step((x, y, theta), gamma, xy, alpha, beta)
                 self._publish_command(result.u)
+                self.timing.latencies.append(time.perf_counter() - start)
                 self.last_result = result
                 self.diagnostics.values.update({
                     'controller': 'pure_pursuit', 'curvature_per_m': f'{result.curvature:.4f}',
-                    'gamma_target_rad': f'{result.gamma_target:.4f}',
-                    'saturated': result.saturated})
+                    'gamma_target_rad': f'{result.gamma_target:.4f}'})
+                self._saturation(result, result.gamma_target)
             else:
                 result = self.controller.step(errors, gamma, speed, curvature, alpha, beta,
                                               now=now)
                 self._publish_command(result.u)
+                self.timing.latencies.append(time.perf_counter() - start)
                 self._mode_pub.publish(UInt8(data=int(result.mode)))
                 poses, headings = predicted_poses(xy, yaw, result.predicted, beta,
                                                   self._params['error_definition'])
@@ -292,15 +433,42 @@ class SwitchingMpc(Node):
                     'solver_status': result.status, 'iterations': result.iterations,
                     'solve_time_us': f'{result.solve_time * 1e6:.0f}',
                     'slack_used': ' '.join(f'{v:.4g}' for v in result.slack),
-                    'fallback': result.fallback or 'none', 'saturated': result.saturated,
+                    'fallback': result.fallback or 'none',
                     'beyond_last_set': result.beyond_last_set})
+                self._saturation(result, result.predicted_gamma[1])
                 if result.fallback:
                     self.get_logger().warn(f'solver {result.status}: {result.fallback} used',
                                            throttle_duration_sec=5.0)
-        except ValueError as error:
-            self.diagnostics.reject('control', str(error))
+        except (ValueError, ArithmeticError, osqp.OSQPException) as error:
+            self.diagnostics.reject('control', f'{type(error).__name__}: {error}')
             self._publish_command(0.0)
+            self.saturation = ''
         self._update_status()
+
+    def _saturation(self, result, gamma):
+        """
+        Classify, count and report a step limited by the rate or articulation bound.
+
+        :param gamma: the articulation the step leads to (MPC: the predicted next one; pure
+            pursuit: its target)
+        """
+        params = self._params
+        kinds = []
+        if result.saturated:
+            if abs(result.u) >= params['gamma_rate_max'] - SATURATION_TOLERANCE:
+                kinds.append('rate')
+            if gamma >= params['gamma_max'] - SATURATION_TOLERANCE or \
+                    gamma <= params['gamma_min'] + SATURATION_TOLERANCE:
+                kinds.append('articulation')
+        self.saturation = ', '.join(kinds)
+        values = self.diagnostics.values
+        values['saturated'] = bool(kinds)
+        values['saturation'] = self.saturation or 'none'
+        if kinds:
+            self.saturated_steps += 1
+            values['saturated_steps'] = self.saturated_steps
+            self.get_logger().warn(f'saturated at the {self.saturation} bound: the path asks '
+                                   'for more than the vehicle can turn', throttle_duration_sec=5.0)
 
     def _publish_command(self, u):
         u = float(u)
@@ -314,6 +482,10 @@ class SwitchingMpc(Node):
         self.diagnostics.values['last_command_rad_s'] = f'{u:.5f}'
 
     # ----------------------------------------------------------------------------------- status
+    def _on_status_timer(self):
+        self.diagnostics.values.update(self.timing.summary())
+        self._update_status()
+
     def _update_status(self):
         now = self._now()
         for kind in REQUIRED + ('slip_estimate',):
@@ -322,9 +494,9 @@ class SwitchingMpc(Node):
         stale = self._stale_inputs()
         diagnostics = self.diagnostics
         if stale:
-            timer = self._params['trigger'] == 'timer'
+            zero = self._params['trigger'] == 'timer' or self._resynced is not None
             diagnostics.set_status('ERROR', 'stale input: ' + ', '.join(stale)
-                                   + ('; commanding 0.0' if timer else '; waiting'))
+                                   + ('; commanding 0.0' if zero else '; waiting'))
             return
         missing = [kind for kind in REQUIRED if kind not in self.latest]
         if missing:
@@ -337,8 +509,15 @@ class SwitchingMpc(Node):
         if result is not None and getattr(result, 'fallback', ''):
             diagnostics.set_status('WARN', f'solver {result.status}: {result.fallback} used')
             return
+        if self._resynced is not None:
+            diagnostics.set_status('WARN', f'lockstep: answered the re-published state '
+                                           f'{self._resynced:.3f} s without all its inputs')
+            return
         if result is not None and getattr(result, 'beyond_last_set', False):
             diagnostics.set_status('WARN', 'slip beyond the last set: last mode')
+            return
+        if self.saturation:
+            diagnostics.set_status('WARN', f'saturated at the {self.saturation} bound')
             return
         diagnostics.set_status('OK', f'{self._params["controller"]} running'
                                + (f', mode {result.mode}' if hasattr(result, 'mode') else ''))
@@ -347,3 +526,7 @@ class SwitchingMpc(Node):
 def main(args=None):
     """Run the switching_mpc node."""
     run_node(SwitchingMpc, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -11,6 +11,11 @@ It fires once per new odometry stamp (``StampSync``) when ``joint_states`` of th
 publishes nothing until it has a path and a pose, and never mixes frames: a path in another frame
 than the odometry is an error in its diagnostics. Non-finite, malformed or out-of-order input is
 dropped and counted.
+
+Stopped streams: no ``odom`` or ``joint_states`` for ``input_timeout`` (node clock) is an ERROR
+(nothing is published then: the set is incomplete); a ``slip_estimate`` more than
+``slip_timeout`` behind the odometry is an ERROR too (the last estimate is still used, the MPC
+commands 0 on its own slip timeout). The status returns to OK by itself when data returns.
 """
 
 import math
@@ -20,11 +25,13 @@ from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodeParameters,
                                    ParamSpec, run_node, sensor_qos, SENSOR_QOS_CHOICES,
                                    StampSync)
-from lhd_smpc.nodes.conversions import msg_to_path, path_to_msg, pose_yaw, stamp_to_seconds
+from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
+                                        path_to_msg, stamp_to_seconds)
 from lhd_smpc.path import ProjectionSettings, ReferencePath
 from lhd_smpc.tracking import DEFINITIONS, Tracker
 from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry, Path
+import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -51,8 +58,8 @@ PARAMETERS = (
     ParamSpec('input_timeout', 1.0, 'odom or joint_states older than this: ERROR diagnostic',
               's', low=1e-3),
     ParamSpec('slip_timeout', 1.0,
-              'slip_estimate older than this behind the odometry: WARN diagnostic (still used)',
-              's', low=1e-3),
+              'slip_estimate older than this behind the odometry: ERROR diagnostic (the last '
+              'estimate is still used)', 's', low=1e-3),
     ParamSpec('window_behind', 2.0, 'projection search window behind the last progress', 'm',
               low=1e-3),
     ParamSpec('window_ahead', 6.0, 'projection search window ahead of the last progress', 'm',
@@ -117,7 +124,7 @@ class TrackingError(Node):
 
     def _validate(self, values):
         self._models(values)
-        if not str(values['joint_name']):
+        if not str(values['joint_name']).strip():
             raise ValueError('joint_name: must not be empty')
 
     def _apply(self, values, changed):
@@ -191,17 +198,10 @@ class TrackingError(Node):
 
     def _on_odom(self, msg):
         stamp = stamp_to_seconds(msg.header.stamp)
-        pose = msg.pose.pose
-        x, y = pose.position.x, pose.position.y
-        speed = msg.twist.twist.linear.x
-        if not _finite(x, y, speed):
-            self.diagnostics.reject('odom', f'non-finite value: x={x}, y={y}, '
-                                            f'twist.linear.x={speed}')
-            return
         try:
-            theta = pose_yaw(pose)
+            x, y, theta, speed = odometry_planar(msg)
         except ValueError as error:
-            self.diagnostics.reject('odom', f'orientation: {error}')
+            self.diagnostics.reject('odom', str(error))
             return
         if not self._accept_stamp('odom', stamp):
             return
@@ -210,21 +210,14 @@ class TrackingError(Node):
 
     def _on_joint_states(self, msg):
         stamp = stamp_to_seconds(msg.header.stamp)
-        name = self._params['joint_name']
-        if name not in msg.name:
-            self.diagnostics.reject('joint_states', f'no {name!r} in name {list(msg.name)}')
-            return
-        if len(msg.position) != len(msg.name):
-            self.diagnostics.reject('joint_states', f'{len(msg.name)} names but '
-                                                    f'{len(msg.position)} positions')
-            return
-        gamma = msg.position[list(msg.name).index(name)]
-        if not math.isfinite(gamma):
-            self.diagnostics.reject('joint_states', f'non-finite position of {name}: {gamma}')
+        try:
+            gamma, _ = joint_state_of(msg, self._params['joint_name'])
+        except ValueError as error:
+            self.diagnostics.reject('joint_states', str(error))
             return
         if not self._accept_stamp('joint_states', stamp):
             return
-        self._sync.update('joint_states', stamp, float(gamma))
+        self._sync.update('joint_states', stamp, gamma)
 
     def _on_slip(self, msg):
         stamp = stamp_to_seconds(msg.header.stamp)
@@ -262,15 +255,19 @@ class TrackingError(Node):
             _, beta, alpha = self._slip
         else:
             beta = alpha = 0.0
-        try:
-            errors = self.tracker.update(x, y, theta, gamma, alpha, beta)
-        except ValueError as error:
-            self.diagnostics.reject('odom', str(error))
-            return
         if abs(speed) < self._params['min_speed']:
             speed = self._params['preview_speed']
         step = speed * self._params['control_period']
-        _, xy, heading, _ = self.path.preview(errors.s, step, self._params['horizon'])
+        try:
+            errors = self.tracker.update(x, y, theta, gamma, alpha, beta)
+            _, xy, heading, _ = self.path.preview(errors.s, step, self._params['horizon'])
+        except (ValueError, ArithmeticError) as error:
+            # Finite but absurd input (a position of 1e300 m overflows the projection).
+            self.diagnostics.reject('odom', f'{type(error).__name__}: {error}')
+            return
+        if not np.all(np.isfinite(xy)) or not np.all(np.isfinite(heading)):
+            self.diagnostics.reject('output', 'non-finite reference preview, not published')
+            return
         output = Vector3Stamped()
         output.header.stamp = stamp_msg
         output.header.frame_id = self.path_frame
@@ -305,6 +302,14 @@ class TrackingError(Node):
                                                 f'{now - self._received[kind]:.1f} s '
                                                 f'(input_timeout {timeout:g} s)')
                 return
+        odom_stamp = self._last_stamp.get('odom')
+        if self._slip is not None and odom_stamp is not None and \
+                odom_stamp - self._slip[0] > self._params['slip_timeout']:
+            diagnostics.set_status('ERROR', f'slip_estimate: {odom_stamp - self._slip[0]:.1f} s '
+                                            'behind the odometry (slip_timeout '
+                                            f'{self._params["slip_timeout"]:g} s); the last '
+                                            'estimate is still used')
+            return
         waiting = [name for name, missing in (
             ('reference_path', self.path is None), ('odom', 'odom' not in self._received),
             ('joint_states', 'joint_states' not in self._received),
@@ -321,15 +326,13 @@ class TrackingError(Node):
         if last is not None and last.lost:
             diagnostics.set_status('WARN', f'lost: {last.distance:.2f} m from the path')
             return
-        odom_stamp = self._last_stamp.get('odom')
-        if self._slip is not None and odom_stamp is not None and \
-                odom_stamp - self._slip[0] > self._params['slip_timeout']:
-            diagnostics.set_status('WARN', f'slip_estimate {odom_stamp - self._slip[0]:.1f} s '
-                                           'behind the odometry (still used)')
-            return
         diagnostics.set_status('OK', 'tracking')
 
 
 def main(args=None):
     """Run the tracking_error node."""
     run_node(TrackingError, args)
+
+
+if __name__ == '__main__':
+    main()
