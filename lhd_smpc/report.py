@@ -176,14 +176,19 @@ def verdict(results):
     fixed = results['non-switching MPC']['rms_e_d_m']
     aware = results['slip-aware switching MPC']['rms_e_d_m']
     change = 100.0 * (fixed - paper) / fixed
+    if abs(change) < 10.0:
+        claim = ('No meaningful difference: the claim that switching beats non-switching does '
+                 "not reproduce with the paper's own model.")
+    elif change > 0:
+        claim = 'The claim that switching beats non-switching reproduces.'
+    else:
+        claim = 'Switching is worse: the claim does not reproduce.'
+    better = 'better' if change > 0 else 'worse'
     lines = [
-        f'Switching vs non-switching with the paper model: RMS e_d {paper:.4f} m vs '
-        f'{fixed:.4f} m ({change:+.1f} % in favour of switching). '
-        + ("The paper's claim reproduces only as a marginal difference." if abs(change) < 10.0
-           else ("The paper's claim reproduces." if change > 0
-                 else "The paper's claim does not reproduce.")),
+        f'Paper model, switching vs non-switching: RMS e_d {paper:.4f} m vs {fixed:.4f} m '
+        f'(switching {abs(change):.1f} % {better}). {claim}',
         f'Slip-aware switching MPC: RMS e_d {aware:.4f} m, {paper / aware:.1f}x lower than the '
-        f"paper's switching MPC.",
+        "paper's switching MPC.",
     ]
     return lines
 
