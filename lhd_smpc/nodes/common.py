@@ -9,6 +9,7 @@ from collections import Counter
 from dataclasses import dataclass
 import math
 import sys
+import time
 from typing import Any, Callable, Dict, Iterable, Optional, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -289,6 +290,42 @@ class StampSync:
         """Forget everything (after a restart of an upstream node, or a reset)."""
         self.latest.clear()
         self.last_fired = -math.inf
+
+
+class StampOrder:
+    """
+    Keep each input stream's stamps in order, and notice a source that restarted.
+
+    A stamp older than the newest accepted one of its stream is refused. When a stream sends only
+    older stamps for longer than ``restart_after`` seconds of wall time, its source restarted
+    with a new timeline: the history of every stream is forgotten and the stamp accepted.
+    A repeated stamp (the simulator re-sending a state) is accepted.
+    """
+
+    ACCEPT, REJECT, RESTART = 'accept', 'reject', 'restart'
+
+    def __init__(self):
+        self.last = {}       # stream -> newest accepted stamp [s]
+        self._accepted = {}  # stream -> monotonic time of its last acceptance [s]
+
+    def check(self, kind, stamp, restart_after):
+        """Return ``ACCEPT``, ``REJECT`` (out of order) or ``RESTART`` (accepted, all cleared)."""
+        now = time.monotonic()
+        last = self.last.get(kind)
+        verdict = self.ACCEPT
+        if last is not None and stamp < last:
+            if now - self._accepted.get(kind, now) <= restart_after:
+                return self.REJECT
+            self.clear()
+            verdict = self.RESTART
+        self.last[kind] = stamp
+        self._accepted[kind] = now
+        return verdict
+
+    def clear(self):
+        """Forget every stream's history (in place: ``last`` stays the same dict)."""
+        self.last.clear()
+        self._accepted.clear()
 
 
 def run_node(node_class, args=None, **kwargs):

@@ -25,12 +25,12 @@ recovers by itself with the next estimate.
 
 from dataclasses import fields
 import math
-import time
 
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.ekf import EkfSettings, INPUT_TIMINGS, SLIP_MODELS, SlipEKF
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
-                                   run_node, sensor_qos, SENSOR_QOS_CHOICES, StampSync)
+                                   run_node, sensor_qos, SENSOR_QOS_CHOICES, StampOrder,
+                                   StampSync)
 from lhd_smpc.nodes.conversions import joint_state_of, odometry_planar, stamp_to_seconds
 from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry
@@ -148,8 +148,8 @@ class SlipEstimator(Node):
                                tolerance=values['sync_tolerance'])
         self.last_estimate = None
         self.published = 0
-        self._last_stamp = {}
-        self._last_accept = {}
+        self._order = StampOrder()
+        self._last_stamp = self._order.last  # newest accepted stamp per input
         self._received = {}  # node clock time [s] of the last accepted message, per input
         self.stale = []
         qos = sensor_qos(values['sensor_qos'])
@@ -172,18 +172,16 @@ class SlipEstimator(Node):
     def _accept_stamp(self, kind, stamp):
         """Refuse a stamp older than the last of its stream; start over after a restart."""
         last = self._last_stamp.get(kind)
-        now = time.monotonic()
-        if last is not None and stamp < last:
-            quiet = now - self._last_accept.get(kind, now)
-            if quiet <= self._params['restart_timeout']:
-                self.diagnostics.reject('out_of_order', f'{kind}: stamp {stamp:.9f} s is '
-                                        f'older than the last {last:.9f} s')
-                return False
+        verdict = self._order.check(kind, stamp, self._params['restart_timeout'])
+        if verdict == StampOrder.REJECT:
+            self.diagnostics.reject('out_of_order', f'{kind}: stamp {stamp:.9f} s is '
+                                    f'older than the last {last:.9f} s')
+            return False
+        if verdict == StampOrder.RESTART:
             self.get_logger().warn(f'{kind}: time went back from {last:.3f} s to {stamp:.3f} s '
                                    'for longer than restart_timeout; re-initialising')
             self._restart()
-        self._last_stamp[kind] = stamp
-        self._last_accept[kind] = now
+            self._order.check(kind, stamp, self._params['restart_timeout'])
         self._received[kind] = self._now()
         return True
 
@@ -223,7 +221,7 @@ class SlipEstimator(Node):
         self.ekf.reset()
         self.last_estimate = None
         self._sync.reset()
-        self._last_stamp.clear()
+        self._order.clear()
 
     # -- output ---------------------------------------------------------------------------
     def _fire(self, stamp, values):

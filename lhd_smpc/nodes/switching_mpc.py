@@ -43,7 +43,8 @@ import time
 
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
-                                   run_node, sensor_qos, SENSOR_QOS_CHOICES, StampSync)
+                                   run_node, sensor_qos, SENSOR_QOS_CHOICES, StampOrder,
+                                   StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, path_to_msg, pose_yaw,
                                         seconds_to_stamp, stamp_to_seconds)
 from lhd_smpc.path import curvature_from_poses
@@ -190,7 +191,7 @@ class SwitchingMpc(Node):
         self.controller, self.pursuit = controllers(values)
         self.latest = {}           # kind -> (stamp [s], value)
         self._received = {}        # kind -> node clock time [s] of the last accepted message
-        self._accepted_at = {}     # kind -> monotonic time [s] of the last accepted stamp
+        self._order = StampOrder()  # per-input stamp order
         self.received = Counter()  # kind -> accepted messages
         self.commands = 0
         self.last_result = None
@@ -258,19 +259,17 @@ class SwitchingMpc(Node):
 
     # ---------------------------------------------------------------------------------- inputs
     def _store(self, kind, stamp, value):
-        last = self.latest.get(kind, (None,))[0]
-        if last is not None and stamp < last:
-            quiet = time.monotonic() - self._accepted_at.get(kind, 0.0)
-            if quiet <= self._params['input_timeout']:
-                self.diagnostics.reject(kind, f'stamp {stamp:.9f} s is older than the last '
-                                              f'{last:.9f} s (out of order)')
-                return
-            # Only old stamps for a whole timeout: the source restarted with a new timeline.
+        last = self._order.last.get(kind)
+        verdict = self._order.check(kind, stamp, self._params['input_timeout'])
+        if verdict == StampOrder.REJECT:
+            self.diagnostics.reject(kind, f'stamp {stamp:.9f} s is older than the last '
+                                          f'{last:.9f} s (out of order)')
+            return
+        if verdict == StampOrder.RESTART:
             self.get_logger().warn(f'{kind}: time went back from {last:.3f} s to {stamp:.3f} s '
                                    'for longer than input_timeout; starting over')
             self.latest.clear()
             self._sync.reset()
-        self._accepted_at[kind] = time.monotonic()
         self._received[kind] = self._now()
         self.received[kind] += 1
         self.latest[kind] = (stamp, value)

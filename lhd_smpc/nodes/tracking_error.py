@@ -19,12 +19,11 @@ commands 0 on its own slip timeout). The status returns to OK by itself when dat
 """
 
 import math
-import time
 
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodeParameters,
                                    ParamSpec, run_node, sensor_qos, SENSOR_QOS_CHOICES,
-                                   StampSync)
+                                   StampOrder, StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
                                         path_to_msg, stamp_to_seconds)
 from lhd_smpc.path import ProjectionSettings, ReferencePath
@@ -94,8 +93,8 @@ class TrackingError(Node):
         self.published = 0
         self._frame_error = None
         self._slip = None  # (stamp [s], beta, alpha)
-        self._last_stamp = {}
-        self._last_accept = {}  # monotonic time of the last accepted message, per input
+        self._order = StampOrder()
+        self._last_stamp = self._order.last  # newest accepted stamp per input
         self._received = {}  # node clock time [s] of the last accepted message, per input
         self._sync = StampSync('odom', self._sync_inputs(values), self._fire,
                                values['sync_tolerance'])
@@ -141,22 +140,17 @@ class TrackingError(Node):
     def _accept_stamp(self, kind, stamp):
         """Refuse a stamp older than the last of its stream; allow a restart after a timeout."""
         last = self._last_stamp.get(kind)
-        now = time.monotonic()
-        if last is not None and stamp < last:
-            quiet = now - self._last_accept.get(kind, now)
-            if quiet <= self._params['input_timeout']:
-                self.diagnostics.reject(kind, f'stamp {stamp:.9f} s is older than the last '
-                                              f'{last:.9f} s (out of order)')
-                return False
-            # Only old stamps for a whole timeout: the source restarted with a new timeline.
+        verdict = self._order.check(kind, stamp, self._params['input_timeout'])
+        if verdict == StampOrder.REJECT:
+            self.diagnostics.reject(kind, f'stamp {stamp:.9f} s is older than the last '
+                                          f'{last:.9f} s (out of order)')
+            return False
+        if verdict == StampOrder.RESTART:
             self.get_logger().warn(f'{kind}: time went back from {last:.3f} s to {stamp:.3f} s '
                                    'for longer than input_timeout; starting over')
-            self._last_stamp.clear()
             self._sync.reset()
             if self.tracker is not None:
                 self.tracker.reset()
-        self._last_stamp[kind] = stamp
-        self._last_accept[kind] = now
         self._received[kind] = self.get_clock().now().nanoseconds * 1e-9
         return True
 
