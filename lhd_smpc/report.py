@@ -28,7 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.bag import write_mcap
 from lhd_smpc.metrics import markdown_table, summarize, Trace
-from lhd_smpc.nodes.bringup import config_path, Loop
+from lhd_smpc.nodes.bringup import config_path, isolated_loop
 from lhd_smpc.nodes.conversions import pose_yaw, stamp_to_seconds
 from lhd_smpc.nodes.recorder import TopicRecorder
 from lhd_smpc.path import build_path, ProjectionSettings
@@ -37,7 +37,6 @@ from lhd_smpc.settings import load_parameters, path_spec, vehicle_params
 from lhd_smpc.tracking import Tracker
 from nav_msgs.msg import Odometry, Path as PathMsg
 import numpy as np
-import rclpy
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -69,25 +68,19 @@ DECODED = ('odom', 'true_slip', 'ground_truth/odom', 'ground_truth/joint_states'
            'slip_estimate', 'cmd_articulation_rate', 'switching_mode')
 
 
-def _overrides(table):
-    return {node: [Parameter(name, value=value) for name, value in values.items()]
-            for node, values in table.items()}
-
-
 def run_once(config, overrides, duration, progress=None):
     """
     Run one closed loop over ROS in a context of its own.
 
+    :param overrides: ``{node_name: {parameter: value}}`` over ``config``
     :return: ``(recorder, wall_time)``; the recorder holds every message
     """
-    context = rclpy.Context()
-    rclpy.init(args=['--ros-args', '--params-file', str(config)], context=context)
-    recorder = loop = None
-    try:
-        recorder = TopicRecorder(TOPICS, latched=('reference_path',), decode=DECODED,
-                                 context=context,
-                                 parameter_overrides=[Parameter('use_sim_time', value=True)])
-        loop = Loop(context, _overrides(overrides), extra_nodes=(recorder,))
+    def recorder_of(context):
+        return [TopicRecorder(TOPICS, latched=('reference_path',), decode=DECODED,
+                              context=context,
+                              parameter_overrides=[Parameter('use_sim_time', value=True)])]
+
+    with isolated_loop(config, overrides, recorder_of) as (loop, (recorder,)):
         wall = loop.run(duration, progress=progress)
         # Let the last state, and the command answering it, reach the recorder (bounded).
         expected = int(round(duration / loop.nodes['kinematic_sim'].parameters[
@@ -98,12 +91,6 @@ def run_once(config, overrides, duration, progress=None):
                 len(recorder.messages['cmd_articulation_rate'])) < expected:
             loop.executor.spin_once(timeout_sec=0.05)
         return recorder, wall
-    finally:
-        if loop is not None:
-            loop.destroy()
-        if recorder is not None:
-            recorder.destroy_node()
-        rclpy.try_shutdown(context=context)
 
 
 def _by_stamp(messages, value):

@@ -105,13 +105,16 @@ def run(parameters, duration=None):
                                      curvature_from_poses(xy, heading), alpha_hat, beta_hat,
                                      now=t)
             mode = result.mode
-        true_errors = truth.update(state[X], state[Y], state[THETA], state[GAMMA], sim.alpha,
-                                   sim.beta)
-        rows[k] = (t, *state, result.u, mode, sim.alpha, sim.beta, alpha_hat, beta_hat,
-                   true_errors.e_d, true_errors.e_h, true_errors.e_c)
+        rows[k, :11] = (t, *state, result.u, mode, sim.alpha, sim.beta, alpha_hat, beta_hat)
         if k < steps:
             sim.advance(result.u, period)
     wall = time.perf_counter() - start
+    # Evaluation, outside the timed loop: the true errors of the true states (as the report
+    # computes them for the ROS runs).
+    for row in rows:
+        _, x, y, theta, gamma, _, _, alpha, beta = row[:9]
+        true_errors = truth.update(x, y, theta, gamma, alpha, beta)
+        row[11:] = true_errors.e_d, true_errors.e_h, true_errors.e_c
     names = ('t', 'x', 'y', 'theta', 'gamma', 'u', 'mode', 'alpha', 'beta', 'alpha_hat',
              'beta_hat', 'e_d', 'e_h', 'e_c')
     trace = Trace(**{name: rows[:, index] for index, name in enumerate(names)})

@@ -29,14 +29,13 @@ import os
 import statistics
 import time
 
-from lhd_smpc.nodes.bringup import config_path, Loop
+from lhd_smpc.nodes.bringup import config_path, isolated_loop
 from lhd_smpc.nodes.conversions import stamp_to_seconds
 from lhd_smpc.nodes.recorder import TopicRecorder
 from lhd_smpc.report import RUNS
 from lhd_smpc.scenario import run, scenario_parameters
 from nav_msgs.msg import Odometry
 import numpy as np
-import rclpy
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64
 
@@ -89,11 +88,6 @@ def core_loop(duration=DURATION, repeats=REPEATS):
     return rows
 
 
-def _overrides(table):
-    return {node: [Parameter(name, value=value) for name, value in values.items()]
-            for node, values in table.items()}
-
-
 def ros_loop(table, duration=ROS_DURATION, record=False):
     """
     Run the five nodes in lockstep in a context of their own for ``duration`` simulated seconds.
@@ -102,25 +96,18 @@ def ros_loop(table, duration=ROS_DURATION, record=False):
     :param record: add a subscriber to ``odom`` and ``cmd_articulation_rate`` (for the latency)
     :return: ``(simulated seconds, wall seconds, recorder or None)``
     """
-    context = rclpy.Context()
-    rclpy.init(args=['--ros-args', '--params-file', str(config_path(SCENARIO)), '--log-level',
-                     'warn'], context=context)
-    loop = recorder = None
-    try:
-        if record:
-            recorder = TopicRecorder({'odom': Odometry, 'cmd_articulation_rate': Float64},
-                                     context=context,
-                                     parameter_overrides=[Parameter('use_sim_time', value=True)])
-        loop = Loop(context, _overrides(table), extra_nodes=(recorder,) if record else ())
+    def recorder_of(context):
+        if not record:
+            return []
+        return [TopicRecorder({'odom': Odometry, 'cmd_articulation_rate': Float64},
+                              context=context,
+                              parameter_overrides=[Parameter('use_sim_time', value=True)])]
+
+    with isolated_loop(config_path(SCENARIO), table, recorder_of,
+                       ros_args=['--log-level', 'warn']) as (loop, extras):
         start_time = loop.sim_time
         wall = loop.run(duration)
-        return loop.sim_time - start_time, wall, recorder
-    finally:
-        if loop is not None:
-            loop.destroy()
-        if recorder is not None:
-            recorder.destroy_node()
-        rclpy.try_shutdown(context=context)
+        return loop.sim_time - start_time, wall, extras[0] if extras else None
 
 
 def latencies(recorder):

@@ -12,6 +12,7 @@ after ``duration`` seconds of simulated time or ``laps`` laps of the path, which
 """
 
 import argparse
+from contextlib import contextmanager
 import math
 from pathlib import Path
 import sys
@@ -27,6 +28,7 @@ from lhd_smpc.nodes.tracking_error import TrackingError
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
 
 # Creation order: the path is latched before anyone needs it; the simulator last, so its
@@ -141,6 +143,36 @@ class Loop:
                 node.destroy_node()
         self.nodes = {}
         self.bringup = None
+
+
+@contextmanager
+def isolated_loop(config, overrides=None, extra_nodes=None, ros_args=()):
+    """
+    Run a :class:`Loop` in a ``rclpy.Context`` of its own, shut down on leaving the block.
+
+    :param config: the scenario's parameter file
+    :param overrides: ``{node_name: {parameter: value}}`` over the file
+    :param extra_nodes: ``extra_nodes(context) -> [node, ...]`` to spin beside the loop (a
+        recorder, say); destroyed with it
+    :param ros_args: more ROS arguments (``['--log-level', 'warn']``, say)
+    :return: ``(loop, extra nodes)``
+    """
+    context = rclpy.Context()
+    rclpy.init(args=['--ros-args', '--params-file', str(config), *ros_args], context=context)
+    loop = None
+    extras = []
+    try:
+        extras = list(extra_nodes(context)) if extra_nodes else []
+        parameters = {node: [Parameter(name, value=value) for name, value in values.items()]
+                      for node, values in (overrides or {}).items()}
+        loop = Loop(context, parameters, extra_nodes=extras)
+        yield loop, extras
+    finally:
+        if loop is not None:
+            loop.destroy()
+        for node in extras:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
 
 
 def ros_arguments(args, realtime=False):
