@@ -12,7 +12,7 @@ def wrap_angle(angle):
     :param angle: angle(s) [rad]
     :return: the wrapped angle(s), same shape and kind as the input
     """
-    if np.ndim(angle) == 0:
+    if type(angle) is float or np.ndim(angle) == 0:
         wrapped = math.remainder(float(angle), 2.0 * math.pi)
         return math.pi if wrapped == -math.pi else wrapped
     wrapped = np.remainder(np.asarray(angle, dtype=float) + math.pi, 2.0 * math.pi) - math.pi

@@ -192,7 +192,6 @@ class Mpc:
         gammas = np.zeros((n_p, n_p * n_x))
         gammas[np.arange(n_p), n_x * np.arange(n_p) + prediction.GAMMA] = 1.0
         self._output_index = np.flatnonzero(outputs.sum(axis=0))
-        self._gamma_index = np.flatnonzero(gammas.sum(axis=0))
         f = outputs @ cond.gamma                                  # (3 N_p, N_c)
         q_bar = np.kron(np.eye(n_p), np.diag(s.q_weights))
         diff = np.eye(n_c) - np.eye(n_c, k=-1)
@@ -229,7 +228,11 @@ class Mpc:
         self._u[self._rows['rate']] = u_max
         self._l[self._rows['slack']] = 0.0
         self._bounds = np.tile(np.asarray(s.error_bounds), n_p)
+        self._negative_bounds = -self._bounds
+        self._upper_rows, self._lower_rows, self._gamma_rows = (
+            self._rows['upper'], self._rows['lower'], self._rows['gamma'])
         self._reach = s.period * u_max * np.arange(1, n_p + 1)
+        self._first_reach = float(self._reach[0])
         self._f = f
         self._g = g
         self._mapping = mapping
@@ -256,41 +259,42 @@ class Mpc:
         """
         self._maybe_rebuild(speed)
         model = self.model
-        n_c = self.settings.control_horizon
         x0 = model.initial_state(errors, gamma)
-        affine = model.affine_terms(curvature_preview, alpha_hat, beta_hat, speed, True)
+        affine, reference, setpoint = model.step_terms(curvature_preview, alpha_hat, beta_hat,
+                                                       speed)
         cond = model.condensed
         free = cond.phi @ x0
         if affine is not None:
             free += cond.lam @ affine.ravel()
         outputs = free[self._output_index]
-        reference = model.reference(beta_hat, True)
-        q = self._q.copy()
+        # The first N_c entries of q; the slack ones are constant.
         if reference is None:
-            q[:n_c] = self._h_free @ outputs
+            linear = self._h_free @ outputs
         else:
-            q[:n_c] = self._h_free @ (outputs - np.tile(reference, self.settings.
-                                                        prediction_horizon))
+            linear = self._h_free @ (outputs - np.tile(reference,
+                                                       self.settings.prediction_horizon))
         if u_prev:
-            q[:n_c] += self._h_u * u_prev
-        setpoint = model.input_setpoint(curvature_preview, alpha_hat, beta_hat, True)
+            linear += self._h_u * u_prev
         if setpoint is not None:
-            q[:n_c] += self._h_s @ setpoint
+            linear += self._h_s @ setpoint
+        q = self._q.copy()
+        q[:linear.size] = linear
         lower = self._l.copy()
         upper = self._u.copy()
-        upper[self._rows['upper']] = self._bounds - outputs
-        lower[self._rows['lower']] = -self._bounds - outputs
-        gamma_free = free[self._gamma_index]
+        # The bounds minus the free response, written straight into their rows.
+        np.subtract(self._bounds, outputs, out=upper[self._upper_rows])
+        np.subtract(self._negative_bounds, outputs, out=lower[self._lower_rows])
+        gamma_free = free[prediction.GAMMA::prediction.STATE_SIZE]
         # Hard articulation bound, moved to the nearest reachable value when out of reach.
         params = self.params
-        if params.gamma_min - self._reach[0] < gamma < params.gamma_max + self._reach[0]:
-            lower[self._rows['gamma']] = params.gamma_min - gamma_free
-            upper[self._rows['gamma']] = params.gamma_max - gamma_free
+        rows = self._gamma_rows
+        reach = self._first_reach
+        if params.gamma_min - reach < gamma < params.gamma_max + reach:
+            np.subtract(params.gamma_min, gamma_free, out=lower[rows])
+            np.subtract(params.gamma_max, gamma_free, out=upper[rows])
         else:
-            lower[self._rows['gamma']] = (np.minimum(params.gamma_min, gamma + self._reach)
-                                          - gamma_free)
-            upper[self._rows['gamma']] = (np.maximum(params.gamma_max, gamma - self._reach)
-                                          - gamma_free)
+            lower[rows] = np.minimum(params.gamma_min, gamma + self._reach) - gamma_free
+            upper[rows] = np.maximum(params.gamma_max, gamma - self._reach) - gamma_free
         self._step_cache = (x0, free)
         return self._hessian, q, self._constraints, lower, upper
 
@@ -340,7 +344,7 @@ class Mpc:
                     or (status_val == INACCURATE_STATUS
                         and info.prim_res <= self.settings.inaccurate_tolerance
                         and info.dual_res <= self.settings.inaccurate_tolerance))
-        if accepted and z is not None and np.isfinite(z).all():
+        if accepted and z is not None and all(map(math.isfinite, z.tolist())):
             u_max = self.params.gamma_rate_max
             plan = np.minimum(np.maximum(z[:n_c], -u_max), u_max)
             slack = np.maximum(z[n_c:], 0.0)
@@ -357,19 +361,19 @@ class Mpc:
             u, plan, fallback = 0.0, np.zeros(n_c), 'zero'
         plan[0] = u
         self._plan = plan
-        states = (free + self.model.condensed.gamma @ plan).reshape(-1, prediction.STATE_SIZE)
-        predicted = np.empty((states.shape[0] + 1, 3))
-        predicted[0] = x0[:3]
-        predicted[1:] = states[:, :3]
-        predicted_gamma = np.empty(states.shape[0] + 1)
-        predicted_gamma[0] = gamma
-        predicted_gamma[1:] = states[:, prediction.GAMMA]
+        # The predicted states x_0..x_Np, one row each: the errors and gamma are views of it.
+        states = np.empty((free.size // prediction.STATE_SIZE + 1, prediction.STATE_SIZE))
+        states[0] = x0
+        states[1:] = (free + self.model.condensed.gamma @ plan).reshape(
+            -1, prediction.STATE_SIZE)
+        predicted_gamma = states[:, prediction.GAMMA]
+        next_gamma = float(predicted_gamma[1])
         tol = 1e-4
         params = self.params
         saturated = (abs(u) >= params.gamma_rate_max - tol
-                     or predicted_gamma[1] >= params.gamma_max - tol
-                     or predicted_gamma[1] <= params.gamma_min + tol)
-        return MpcSolution(u=u, plan=plan, predicted=predicted,
+                     or next_gamma >= params.gamma_max - tol
+                     or next_gamma <= params.gamma_min + tol)
+        return MpcSolution(u=u, plan=plan, predicted=states[:, :prediction.OUTPUT_SIZE],
                            predicted_gamma=predicted_gamma, status=info.status,
                            status_val=int(status_val), iterations=int(info.iter),
                            solve_time=time.perf_counter() - start, slack=slack,

@@ -64,6 +64,9 @@ class ProjectionSettings:
 
 
 _DEFAULT_SETTINGS = ProjectionSettings()
+# Previews shorter than this are evaluated point by point on floats, longer ones by numpy.
+_PREVIEW_LIST_LIMIT = 64
+_TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True)
@@ -94,11 +97,19 @@ class Projection:
     full_search: bool
 
 
+def _all_finite(array):
+    """Return whether every value of ``array`` is finite."""
+    if array.size < _PREVIEW_LIST_LIMIT:
+        # On Python floats: faster than numpy's for the few values of a preview.
+        return all(map(math.isfinite, array.ravel().tolist()))
+    return bool(np.isfinite(array).all())
+
+
 def _as_points(points, name):
     array = np.asarray(points, dtype=float)
     if array.ndim != 2 or array.shape[1] != 2:
         raise ValueError(f'{name}: expected an array of shape (N, 2), got shape {array.shape}')
-    if not np.isfinite(array).all():
+    if not _all_finite(array):
         bad = int(np.flatnonzero(~np.all(np.isfinite(array), axis=1))[0])
         raise ValueError(f'{name}: non-finite coordinate at index {bad}')
     return array
@@ -275,14 +286,27 @@ class ReferencePath:
         self._seg_inv2 = np.tile(1.0 / chord2, repeat)
         self._seg_s = np.concatenate([s[:-1] + lap * self.length for lap in range(repeat)])
         self._seg_len = np.tile(np.sqrt(chord2), repeat)
+        self._seg_s_list = self._seg_s.tolist()
+        self._seg_len_list = self._seg_len.tolist()
         self._s_list = s.tolist()
-        self._xy_list = xy.tolist()
-        # Knot table of the vectorised evaluation, one row per knot: x, y, the tangent's
-        # direction cosines, heading, curvature; and the inner knots for the segment search.
-        self._table = np.column_stack((xy, np.cos(heading), np.sin(heading), heading, curvature))
+        # Segment table of the vectorised evaluation, one row per segment (one fancy index
+        # fetches a whole segment): its start s_i and length h_i, then for each end knot the
+        # values (x, y, heading) and their Hermite slopes (the tangent's direction cosines,
+        # curvature); and the inner knots for the segment search.
+        knot_values = np.column_stack((xy, heading))
+        knot_slopes = np.column_stack((np.cos(heading), np.sin(heading), curvature))
+        self._segment_table = np.column_stack((
+            s[:-1], np.diff(s), knot_values[:-1], knot_slopes[:-1], knot_values[1:],
+            knot_slopes[1:]))
         self._inner_knots = s[1:-1].copy()
-        self._heading_list = heading.tolist()
-        self._curvature_list = curvature.tolist()
+        # The same as lists, for the evaluation point by point (Python floats are faster one by
+        # one): as they are for the preview, with the direction cosines of math for the
+        # projection's scalar evaluation.
+        self._segment_rows = self._segment_table.tolist()
+        self._scalar_rows = [row[:5] + [math.cos(row[4]), math.sin(row[4])] + row[7:11]
+                             + [math.cos(row[10]), math.sin(row[10]), row[13]]
+                             for row in self._segment_rows]
+        self._inner_list = self._inner_knots.tolist()
 
     def __repr__(self):
         kind = 'closed' if self.closed else 'open'
@@ -511,53 +535,81 @@ class ReferencePath:
     def _evaluate(self, s):
         """Return position (..., 2), unwrapped heading and curvature at wrapped ``s``."""
         # The segment i with s_i <= s < s_i+1, clamped to the first and the last.
-        index = np.searchsorted(self._inner_knots, s, side='right')
-        knots = self._s
-        start = knots[index]
-        h = knots[index + 1] - start
-        t = (s - start) / h
+        segment = self._segment_table[np.searchsorted(self._inner_knots, s, side='right')]
+        h = segment[..., 1]
+        t = (s - segment[..., 0]) / h
         t2 = t * t
         t3 = t2 * t
         # Hermite basis h00 = 2t^3 - 3t^2 + 1, h10 = t^3 - 2t^2 + t, h01 = -2t^3 + 3t^2,
         # h11 = t^3 - t^2 and its derivatives, sharing their common terms.
-        three_t2 = 3 * t2
-        cubic = 2 * t3 - three_t2
-        h00, h10, h01, h11 = cubic + 1, t3 - 2 * t2 + t, 0.0 - cubic, t3 - t2
-        d00 = 6 * t2 - 6 * t
-        d10, d01, d11 = three_t2 - 4 * t + 1, 0.0 - d00, three_t2 - 2 * t
-        first, second = self._table[index], self._table[index + 1]
-        th0, th1 = first[..., 4], second[..., 4]
-        k0, k1 = first[..., 5], second[..., 5]
+        three_t2 = 3.0 * t2
+        cubic = 2.0 * t3 - three_t2
+        h00, h10, h01, h11 = cubic + 1.0, t3 - 2.0 * t2 + t, 0.0 - cubic, t3 - t2
+        d00 = 6.0 * t2 - 6.0 * t
+        d10, d01, d11 = three_t2 - 4.0 * t + 1.0, 0.0 - d00, three_t2 - 2.0 * t
         a, b = h10 * h, h11 * h
-        position = np.empty(np.shape(s) + (2,))
-        position[..., 0] = h00 * first[..., 0] + a * first[..., 2] + h01 * second[..., 0] + \
-            b * second[..., 2]
-        position[..., 1] = h00 * first[..., 1] + a * first[..., 3] + h01 * second[..., 1] + \
-            b * second[..., 3]
-        heading = h00 * th0 + a * k0 + h01 * th1 + b * k1
-        curvature = (d00 * th0 + d01 * th1) / h + d10 * k0 + d11 * k1
-        return position, heading, curvature
+        # x, y and heading at once: columns 2-4 and 8-10 hold the end values, 5-7 and 11-13
+        # their slopes (each column gets the same operations in the same order as alone).
+        values = (h00[..., None] * segment[..., 2:5] + a[..., None] * segment[..., 5:8]
+                  + h01[..., None] * segment[..., 8:11] + b[..., None] * segment[..., 11:14])
+        th0, th1 = segment[..., 4], segment[..., 10]
+        curvature = (d00 * th0 + d01 * th1) / h + d10 * segment[..., 7] + d11 * segment[..., 13]
+        return values[..., :2], values[..., 2], curvature
 
     def _evaluate_scalar(self, s):
         """Return ``x, y, heading (unwrapped), curvature`` at a wrapped scalar ``s``."""
-        knots = self._s_list
-        index = min(max(bisect.bisect_right(knots, s) - 1, 0), self._segments - 1)
-        s0 = knots[index]
-        h = knots[index + 1] - s0
+        s0, h, x0, y0, th0, cos0, sin0, k0, x1, y1, th1, cos1, sin1, k1 = \
+            self._scalar_rows[bisect.bisect_right(self._inner_list, s)]
         t = (s - s0) / h
         t2 = t * t
         t3 = t2 * t
         h00, h10, h01, h11 = 2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2
-        th0, th1 = self._heading_list[index], self._heading_list[index + 1]
-        k0, k1 = self._curvature_list[index], self._curvature_list[index + 1]
-        (x0, y0), (x1, y1) = self._xy_list[index], self._xy_list[index + 1]
         a, b = h10 * h, h11 * h
-        x = h00 * x0 + a * math.cos(th0) + h01 * x1 + b * math.cos(th1)
-        y = h00 * y0 + a * math.sin(th0) + h01 * y1 + b * math.sin(th1)
+        x = h00 * x0 + a * cos0 + h01 * x1 + b * cos1
+        y = h00 * y0 + a * sin0 + h01 * y1 + b * sin1
         heading = h00 * th0 + a * k0 + h01 * th1 + b * k1
         curvature = ((6 * t2 - 6 * t) * (th0 - th1) / h + (3 * t2 - 4 * t + 1) * k0
                      + (3 * t2 - 2 * t) * k1)
         return x, y, heading, curvature
+
+    def _preview_lists(self, s, step, count):
+        """
+        Return :meth:`preview` as lists: ``s_k``, the flat ``x, y`` pairs, heading, curvature.
+
+        :meth:`_wrap_s`, :meth:`_evaluate` and :func:`wrap_angle` point by point on Python
+        floats, with the same operations in the same order (so the same values): for the
+        dozen points of an MPC preview this is several times faster than numpy.
+        """
+        rows, inner, bisect_right = self._segment_rows, self._inner_list, bisect.bisect_right
+        length, closed = self.length, self.closed
+        pi, two_pi = math.pi, _TWO_PI
+        s_k, xy, headings, curvatures = [], [], [], []
+        for k in range(count + 1):
+            q = s + step * k
+            if closed:
+                q %= length
+                if q >= length:
+                    q = 0.0
+            else:
+                q = min(max(q, 0.0), length)
+            s0, h, x0, y0, th0, cos0, sin0, k0, x1, y1, th1, cos1, sin1, k1 = \
+                rows[bisect_right(inner, q)]
+            t = (q - s0) / h
+            t2 = t * t
+            t3 = t2 * t
+            three_t2 = 3.0 * t2
+            cubic = 2.0 * t3 - three_t2
+            h00, h01 = cubic + 1.0, 0.0 - cubic
+            a, b = (t3 - 2.0 * t2 + t) * h, (t3 - t2) * h
+            d00 = 6.0 * t2 - 6.0 * t
+            heading = (h00 * th0 + a * k0 + h01 * th1 + b * k1 + pi) % two_pi - pi
+            s_k.append(q)
+            xy.append(h00 * x0 + a * cos0 + h01 * x1 + b * cos1)
+            xy.append(h00 * y0 + a * sin0 + h01 * y1 + b * sin1)
+            headings.append(pi if heading == -pi else heading)
+            curvatures.append((d00 * th0 + (0.0 - d00) * th1) / h + (three_t2 - 4.0 * t + 1.0) * k0
+                              + (three_t2 - 2.0 * t) * k1)
+        return s_k, xy, headings, curvatures
 
     def wrap(self, s):
         """Map arc length(s) into the path: modulo the length (closed) or clamped (open)."""
@@ -598,6 +650,10 @@ class ReferencePath:
             raise ValueError(f'count: expected an integer >= 0, got {count!r}')
         s = _as_number(s, 's')
         step = _as_number(step, 'step')
+        if count < _PREVIEW_LIST_LIMIT:
+            s_k, xy, heading, curvature = self._preview_lists(s, step, count)
+            return (np.array(s_k), np.array(xy).reshape(count + 1, 2), np.array(heading),
+                    np.array(curvature))
         s_k = self._wrap_s(s + step * np.arange(count + 1))
         position, heading, curvature = self._evaluate(s_k)
         return s_k, position, wrap_angle(heading), curvature
@@ -635,13 +691,17 @@ class ReferencePath:
         :param settings: :class:`ProjectionSettings` (defaults if ``None``)
         :raises ValueError: non-finite ``xy`` or ``s_hint``
         """
-        settings = settings or _DEFAULT_SETTINGS
         try:
             px, py = float(xy[0]), float(xy[1])
         except (TypeError, IndexError, ValueError):
             raise ValueError(f'xy: expected two numbers (x, y), got {xy!r}') from None
         if not (math.isfinite(px) and math.isfinite(py)):
             raise ValueError(f'xy: must be finite, got ({px!r}, {py!r})')
+        return Projection(*self._project(px, py, s_hint, settings))
+
+    def _project(self, px, py, s_hint, settings):
+        """Return the fields of :meth:`project`'s result in order, for finite floats px, py."""
+        settings = settings or _DEFAULT_SETTINGS
         found = None
         if s_hint is not None:
             s_hint = float(s_hint)
@@ -657,19 +717,21 @@ class ReferencePath:
             s, x, y, heading, curvature = self._refine(px, py, *self._full_search(px, py))
         distance = math.hypot(px - x, py - y)
         lateral = -(px - x) * math.sin(heading) + (py - y) * math.cos(heading)
-        return Projection(s=s, point=np.array((x, y)), heading=wrap_angle(heading),
-                          curvature=curvature, lateral=lateral, distance=distance,
-                          lost=distance > settings.lost_distance, full_search=full)
+        return (s, np.array((x, y)), wrap_angle(heading), curvature, lateral, distance,
+                distance > settings.lost_distance, full)
+
+    def _chord_distances(self, px, py, window):
+        """Return ``(t, d2)`` of the segments in ``window``: chord parameter, squared distance."""
+        x, y = self._seg_x[window], self._seg_y[window]
+        dx, dy = self._seg_dx[window], self._seg_dy[window]
+        t = ((px - x) * dx + (py - y) * dy) * self._seg_inv2[window]
+        np.maximum(t, 0.0, out=t)
+        np.minimum(t, 1.0, out=t)
+        return t, (x + t * dx - px) ** 2 + (y + t * dy - py) ** 2
 
     def _full_search(self, px, py):
         """Return ``(segment, t)`` of the globally closest chord point."""
-        count = self._segments
-        x, y = self._seg_x[:count], self._seg_y[:count]
-        dx, dy = self._seg_dx[:count], self._seg_dy[:count]
-        t = ((px - x) * dx + (py - y) * dy) * self._seg_inv2[:count]
-        np.maximum(t, 0.0, out=t)
-        np.minimum(t, 1.0, out=t)
-        d2 = (x + t * dx - px) ** 2 + (y + t * dy - py) ** 2
+        t, d2 = self._chord_distances(px, py, slice(0, self._segments))
         best = int(np.argmin(d2))
         return best, float(t[best])
 
@@ -689,19 +751,15 @@ class ReferencePath:
             s_hint = min(max(s_hint, 0.0), length)
             first = self._segment_of(max(s_hint - settings.window_behind, 0.0))
             last = self._segment_of(min(s_hint + settings.window_ahead, length))
-        window = slice(first, last + 1)
-        x, y = self._seg_x[window], self._seg_y[window]
-        dx, dy = self._seg_dx[window], self._seg_dy[window]
-        t = ((px - x) * dx + (py - y) * dy) * self._seg_inv2[window]
-        np.maximum(t, 0.0, out=t)
-        np.minimum(t, 1.0, out=t)
-        d2 = (x + t * dx - px) ** 2 + (y + t * dy - py) ** 2
+        t, d2 = self._chord_distances(px, py, slice(first, last + 1))
         count = last - first + 1
         if count == 1:
             candidates = [0]
         else:
             inner = d2[1:-1]
-            candidates = (np.flatnonzero((inner <= d2[:-2]) & (inner <= d2[2:])) + 1).tolist()
+            minimum = inner <= d2[:-2]
+            minimum &= inner <= d2[2:]
+            candidates = [index + 1 for index in minimum.nonzero()[0].tolist()]
             # A minimum clipped to the window's outer edge may continue outside: trusted only
             # at an end of an open path.
             if d2[0] <= d2[1] and (t[0] > 0.0 or (not self.closed and first == 0)):
@@ -714,18 +772,19 @@ class ReferencePath:
         limit = settings.lost_distance ** 2
         best = None
         best_gap = math.inf
-        seg_s, seg_len = self._seg_s, self._seg_len
+        seg_s, seg_len = self._seg_s_list, self._seg_len_list
         for candidate in candidates:
             if d2[candidate] > limit and best is not None:
                 continue
             index = first + candidate
-            gap = abs(seg_s[index] + t[candidate] * seg_len[index] - s_hint)
+            gap = abs(seg_s[index] + float(t[candidate]) * seg_len[index] - s_hint)
             if best is None or d2[best] > limit or gap < best_gap:
                 best, best_gap = candidate, gap
         return (first + best) % self._segments, float(t[best])
 
     def _segment_of(self, s):
-        return min(max(bisect.bisect_right(self._s_list, s) - 1, 0), self._segments - 1)
+        # The segment i with s_i <= s < s_i+1, clamped to the first and the last.
+        return bisect.bisect_right(self._inner_list, s)
 
     def _refine(self, px, py, index, t):
         """
@@ -787,14 +846,28 @@ def curvature_from_poses(xy, yaw):
         raise ValueError(f'yaw: expected {len(xy)} headings, got {len(yaw)}')
     if len(xy) < 2:
         raise ValueError(f'xy: need at least two poses, got {len(xy)}')
-    if not np.isfinite(yaw).all():
+    if not _all_finite(yaw):
         raise ValueError('yaw: non-finite heading')
     chord_vector = xy[1:] - xy[:-1]
     chord = np.hypot(chord_vector[:, 0], chord_vector[:, 1])
-    turn = wrap_angle(yaw[1:] - yaw[:-1])
-    arc = _arc_from_chord(chord, turn)
-    if (arc > DUPLICATE_DISTANCE).all():
-        return turn / arc
+    if len(chord) < _PREVIEW_LIST_LIMIT:
+        # wrap_angle and _arc_from_chord on Python floats, with numpy's sine: the same
+        # operations and so the same values, faster for the dozen poses of a preview.
+        headings = yaw.tolist()
+        turn = []
+        for start, end in zip(headings, headings[1:]):
+            angle = (end - start + math.pi) % _TWO_PI - math.pi
+            turn.append(math.pi if angle == -math.pi else angle)
+        half = [0.5 * abs(angle) for angle in turn]
+        arc = [length * (value / sine if value > 1e-8 else 1.0)
+               for length, value, sine in zip(chord.tolist(), half, np.sin(half).tolist())]
+        if all(length > DUPLICATE_DISTANCE for length in arc):
+            return np.array([angle / length for angle, length in zip(turn, arc)])
+    else:
+        turn = wrap_angle(yaw[1:] - yaw[:-1])
+        arc = _arc_from_chord(chord, turn)
+        if (arc > DUPLICATE_DISTANCE).all():
+            return turn / arc
     result = np.zeros(len(chord))
     previous = 0.0
     for index, (length, angle) in enumerate(zip(arc, turn)):

@@ -292,6 +292,35 @@ class ErrorModel:
             terms[:-1, E_C] -= curvature[1:] - curvature[:-1]
         return terms
 
+    def step_terms(self, curvature_preview, alpha_hat, beta_hat, speed):
+        """
+        Return ``(affine, reference, setpoint)`` of one step, each ``None`` where it is zero.
+
+        The same as :meth:`affine_terms`, :meth:`reference` and :meth:`input_setpoint` with
+        ``none_if_zero=True`` (the MPC's step), with their common checks made once.
+        """
+        curvature = np.asarray(curvature_preview, dtype=float)
+        slip_aware = self.model == 'slip_aware'
+        drift = slip_aware and self.error_definition == 'paper' and beta_hat
+        # Not every value equal to the first (on Python floats: faster for a few values).
+        values = curvature.ravel().tolist()
+        varies = slip_aware and len(values) > 1 and values.count(values[0]) < len(values)
+        affine = reference = setpoint = None
+        if drift or varies:
+            affine = np.zeros((self.prediction_horizon, STATE_SIZE))
+            if drift:
+                affine += self.e_d[:, E_D] * (speed * beta_hat)
+                reference = np.array([0.0, -beta_hat, 0.0])
+            if varies:
+                affine[:-1, E_C] -= curvature[1:] - curvature[:-1]
+                setpoint = np.zeros(self.prediction_horizon)
+                gamma_star = vehicle.steady_articulation_closed_form(curvature, alpha_hat,
+                                                                     beta_hat, self.params)
+                rates = setpoint[:-1]
+                np.subtract(gamma_star[1:], gamma_star[:-1], out=rates)
+                rates /= self.period
+        return affine, reference, setpoint
+
     def reference(self, beta_hat, none_if_zero=False):
         """
         Return the output set-point ``r`` of ``[e_d, e_h, e_c]`` (eq. 22).

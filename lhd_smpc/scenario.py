@@ -24,7 +24,7 @@ from lhd_smpc.path import build_path, curvature_from_poses, ProjectionSettings
 from lhd_smpc.settings import (controllers, ekf_settings, load_parameters, measurement_noise,
                                path_spec, slip_profile_of, vehicle_params)
 from lhd_smpc.tracking import Tracker
-from lhd_smpc.vehicle import GAMMA, Simulator, THETA, X, Y
+from lhd_smpc.vehicle import Simulator
 import numpy as np
 
 NODE_NAMES = ('path_planner', 'kinematic_sim', 'slip_estimator', 'tracking_error',
@@ -83,8 +83,9 @@ def run(parameters, duration=None):
     controller, pursuit = controllers(mpc_values)
     use_pursuit = mpc_values['controller'] == 'pure_pursuit'
     horizon = int(tracking_values['horizon'])
+    min_speed, preview_speed = tracking_values['min_speed'], tracking_values['preview_speed']
 
-    rows = np.full((steps + 1, 14), math.nan)
+    records = []
     start = time.perf_counter()
     for k in range(steps + 1):
         t = sim.time
@@ -92,23 +93,26 @@ def run(parameters, duration=None):
         measured = noise.apply(state)
         estimate = estimator.step(t, measured, sim.speed, sim.gamma_rate)
         beta_hat, alpha_hat = estimate.beta, estimate.alpha
-        errors = tracker.update(measured[X], measured[Y], measured[THETA], measured[GAMMA],
-                                alpha_hat, beta_hat)
-        speed = sim.speed if abs(sim.speed) >= tracking_values['min_speed'] \
-            else tracking_values['preview_speed']
+        # The measurement as Python floats (the same values, cheaper to pass on one by one).
+        x, y, theta, gamma = measured.tolist()
+        errors = tracker.update(x, y, theta, gamma, alpha_hat, beta_hat)
+        speed = sim.speed if abs(sim.speed) >= min_speed else preview_speed
         _, xy, heading, _ = tracker.preview(speed, period, horizon)
         if use_pursuit:
-            result = pursuit.step(measured[:3], measured[GAMMA], xy, alpha_hat, beta_hat)
+            result = pursuit.step(measured[:3], gamma, xy, alpha_hat, beta_hat)
             mode = math.nan
         else:
-            result = controller.step(errors.as_array(), measured[GAMMA], sim.speed,
+            result = controller.step(errors.as_array(), gamma, sim.speed,
                                      curvature_from_poses(xy, heading), alpha_hat, beta_hat,
                                      now=t)
             mode = result.mode
-        rows[k, :11] = (t, *state, result.u, mode, sim.alpha, sim.beta, alpha_hat, beta_hat)
+        records.append((t, *state.tolist(), result.u, mode, sim.alpha, sim.beta, alpha_hat,
+                        beta_hat))
         if k < steps:
             sim.advance(result.u, period)
     wall = time.perf_counter() - start
+    rows = np.full((steps + 1, 14), math.nan)
+    rows[:, :11] = records
     # Evaluation, outside the timed loop: the true errors of the true states (as the report
     # computes them for the ROS runs).
     for row in rows:

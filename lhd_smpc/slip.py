@@ -132,6 +132,10 @@ class ConstantSlip:
         """Return ``(alpha, beta)`` [rad]."""
         return self.alpha, self.beta
 
+    def held(self, t, distance):
+        """Return ``(alpha, beta, by, until)`` (see :meth:`PiecewiseSlip.held`): held for ever."""
+        return self.alpha, self.beta, 'time', math.inf
+
 
 class PiecewiseSlip:
     """Slip constant between increasing breakpoints of time or travelled distance."""
@@ -149,6 +153,19 @@ class PiecewiseSlip:
         where = t if self.by == 'time' else distance
         index = max(0, bisect.bisect_right(self.breaks, where) - 1)
         return self.alpha[index], self.beta[index]
+
+    def held(self, t, distance):
+        """
+        Return ``(alpha, beta, by, until)``: the slip at ``t``, ``distance`` and how long it holds.
+
+        The profile answers the same ``(alpha, beta)``, wherever the vehicle is, for every later
+        ``t`` (``by == 'time'``) or ``distance`` (``by == 'distance'``) below ``until``. The
+        simulator uses it to skip the calls of a step that stays inside one piece.
+        """
+        where = t if self.by == 'time' else distance
+        index = max(0, bisect.bisect_right(self.breaks, where) - 1)
+        until = self.breaks[index + 1] if index + 1 < len(self.breaks) else math.inf
+        return self.alpha[index], self.beta[index], self.by, until
 
 
 class RegionSlip:

@@ -221,12 +221,13 @@ class SwitchingController:
         :return: :class:`ControlResult`
         :raises ValueError: naming a non-finite or wrongly shaped argument
         """
+        # The finiteness checks on Python floats: faster than numpy's on a few values.
         errors = np.asarray(errors, dtype=float)
-        if errors.shape != (3,) or not np.isfinite(errors).all():
+        if errors.shape != (3,) or not all(map(math.isfinite, errors.tolist())):
             raise ValueError(f'errors: expected 3 finite values [e_d, e_h, e_c], got {errors!r}')
         preview = np.asarray(curvature_preview, dtype=float)
         n_p = self.mpc_settings.prediction_horizon
-        if preview.shape != (n_p,) or not np.isfinite(preview).all():
+        if preview.shape != (n_p,) or not all(map(math.isfinite, preview.tolist())):
             raise ValueError(f'curvature_preview: expected {n_p} finite values, got shape '
                              f'{preview.shape}')
         gamma = _finite('gamma', gamma)

@@ -74,16 +74,20 @@ def _check_definition(definition):
 
 
 _NUMBERS = (int, float, np.floating, np.integer)
+_INPUT_NAMES = ('x', 'y', 'theta', 'gamma', 'alpha_hat', 'beta_hat')
 
 
-def _finite_inputs(**values):
-    result = {}
-    for name, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, _NUMBERS):
-            raise ValueError(f'{name}: expected a number, got {value!r}')
+def _finite_inputs(values):
+    """Return the pose and slip ``values`` (in :data:`_INPUT_NAMES` order) as floats."""
+    result = []
+    for name, value in zip(_INPUT_NAMES, values):
+        if type(value) is not float:  # a Python float needs only the finiteness check
+            if isinstance(value, bool) or not isinstance(value, _NUMBERS):
+                raise ValueError(f'{name}: expected a number, got {value!r}')
+            value = float(value)
         if not math.isfinite(value):
             raise ValueError(f'{name}: must be finite, got {value!r}')
-        result[name] = float(value)
+        result.append(value)
     return result
 
 
@@ -107,18 +111,17 @@ def tracking_errors(path, x, y, theta, gamma, params, alpha_hat=0.0, beta_hat=0.
     :raises ValueError: a non-finite input or an unknown ``definition``, naming it
     """
     _check_definition(definition)
-    values = _finite_inputs(x=x, y=y, theta=theta, gamma=gamma, alpha_hat=alpha_hat,
-                            beta_hat=beta_hat)
-    projection = path.project((values['x'], values['y']), s_hint=s_hint, settings=settings)
-    course = values['theta'] + (values['beta_hat'] if definition == 'slip_aware' else 0.0)
-    kappa_ss = float(steady_state_curvature(values['gamma'], values['alpha_hat'],
-                                            values['beta_hat'], params))
+    x, y, theta, gamma, alpha_hat, beta_hat = _finite_inputs(
+        (x, y, theta, gamma, alpha_hat, beta_hat))
+    # ReferencePath.project's fields without building its Projection (x, y are checked).
+    s, point, heading, curvature, lateral, distance, lost, full_search = path._project(
+        x, y, s_hint, settings)
+    course = theta + (beta_hat if definition == 'slip_aware' else 0.0)
+    kappa_ss = float(steady_state_curvature(gamma, alpha_hat, beta_hat, params))
     return TrackingErrors(
-        e_d=projection.lateral, e_h=wrap_angle(course - projection.heading),
-        e_c=kappa_ss - projection.curvature, s=projection.s, theta_p=projection.heading,
-        kappa_p=projection.curvature, kappa_ss=kappa_ss, point=projection.point,
-        distance=projection.distance, lost=projection.lost,
-        full_search=projection.full_search, definition=definition)
+        e_d=lateral, e_h=wrap_angle(course - heading), e_c=kappa_ss - curvature, s=s,
+        theta_p=heading, kappa_p=curvature, kappa_ss=kappa_ss, point=point, distance=distance,
+        lost=lost, full_search=full_search, definition=definition)
 
 
 class Tracker:

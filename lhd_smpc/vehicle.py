@@ -324,8 +324,10 @@ class Simulator:
     distance) -> (alpha, beta)`` (see :mod:`lhd_smpc.slip`), held over every integration step
     at its value at the step's middle instant and travelled distance and the step's starting
     position: a switch in time or distance on a step boundary (the paper's switches every few
-    tens of seconds) is exact, any other within one step ``dt``. :attr:`alpha`,
-    :attr:`beta` hold the slip acting now (the one the next step will use).
+    tens of seconds) is exact, any other within one step ``dt``. A profile with a method
+    ``held(t, distance) -> (alpha, beta, by, until)`` (:meth:`lhd_smpc.slip.PiecewiseSlip.held`)
+    is asked again only when its slip may change. :attr:`alpha`, :attr:`beta` hold the slip
+    acting now (the one the next step will use).
 
     :param params: vehicle geometry and limits (:class:`VehicleParams`; default the paper's)
     :param state: initial ``[x_f, y_f, theta_f, gamma]``; ``gamma`` inside its bounds
@@ -434,34 +436,87 @@ class Simulator:
         travel = abs(self._speed) * step
         x, y, theta, gamma = self._x, self._y, self._theta, self._gamma
         v, params, profile = self._speed, self.params, self._slip
+        # A profile that tells how long its slip holds (ConstantSlip, PiecewiseSlip) is asked
+        # again only when the step's middle passes that; any other is called every step.
+        held = getattr(profile, 'held', None)
+        by_time, until = True, -math.inf
         start_time, start_distance = self.time, self.distance
-        time, distance = start_time, start_distance
         applied = 0.0
         u_step = 0.0
-        # _rk4 with saturate_rate written out for the usual step (no bound reached inside it);
-        # the rate clipped to its bound is the same in every step.
+        # _rk4 with saturate_rate and _rk4_pose written out for the usual step (no bound
+        # reached inside it): the same operations in the same order. The rate clipped to its
+        # bound is the same in every step, and the terms of the slip alone are computed when
+        # the slip is asked for.
         rate_max, gamma_min, gamma_max = params.gamma_rate_max, params.gamma_min, \
             params.gamma_max
+        l_f, l_r = params.l_f, params.l_r
+        cos, sin = math.cos, math.sin
+        half, half_travel, sixth = 0.5 * step, 0.5 * travel, step / 6.0
         clipped = min(max(u, -rate_max), rate_max)
+        # The yaw rate at the start of a step: the last stage of the step before while the slip
+        # and the applied rate stay the same, else None (compute it).
+        k1t = None
         for k in range(steps):
-            alpha, beta = profile(time + 0.5 * step, x, y, distance + 0.5 * travel)
-            alpha, beta = float(alpha), float(beta)
+            # The slip at the step's middle instant and travelled distance (for k = 0 the start
+            # plus 0.0, the same value).
+            if held is None:
+                alpha, beta = profile(start_time + k * step + half, x, y,
+                                      start_distance + k * travel + half_travel)
+                asked = True
+            else:
+                asked = (start_time + k * step + half if by_time
+                         else start_distance + k * travel + half_travel) >= until
+                if asked:
+                    alpha, beta, by, until = held(start_time + k * step + half,
+                                                  start_distance + k * travel + half_travel)
+                    by_time = by == 'time'
+            if asked:
+                alpha, beta = float(alpha), float(beta)
+                cos_alpha = cos(alpha)
+                l_r_cos_alpha = l_r * cos_alpha
+                k1t = None
             end = gamma + step * clipped
             if (clipped > 0.0 and gamma <= gamma_max < end) or (
                     clipped < 0.0 and end < gamma_min <= gamma):
                 x, y, theta, gamma, u_step = _rk4(x, y, theta, gamma, v, u, alpha, beta, step,
                                                   params)
+                applied += u_step
+                k1t = None
+                continue
+            low, high = (gamma_min - gamma) / step, (gamma_max - gamma) / step
+            steady = low <= clipped <= high
+            if steady:
+                u_step = clipped  # what saturate_rate's min and max below return then
             else:
-                u_step = min(max(clipped, min((gamma_min - gamma) / step, 0.0)),
-                             max((gamma_max - gamma) / step, 0.0))
-                x, y, theta = _rk4_pose(x, y, theta, gamma, v, u_step, alpha, beta, step,
-                                        params)
-                gamma = gamma + step * u_step
+                u_step = min(max(clipped, min(low, 0.0)), max(high, 0.0))
+                k1t = None
+            push = l_r * u_step * cos_alpha
+            course = theta + beta
+            k1x, k1y = v * cos(course), v * sin(course)
+            if k1t is None:
+                k1t = (v * sin(gamma + beta - alpha) + push) / (
+                    l_f * cos(gamma - alpha) + l_r_cos_alpha)
+            middle = gamma + half * u_step
+            course = theta + half * k1t + beta
+            k2x, k2y = v * cos(course), v * sin(course)
+            k2t = (v * sin(middle + beta - alpha) + push) / (
+                l_f * cos(middle - alpha) + l_r_cos_alpha)
+            # Stage 3 has stage 2's gamma, so its yaw rate k3t is k2t.
+            course = theta + half * k2t + beta
+            k3x, k3y = v * cos(course), v * sin(course)
+            gamma = gamma + step * u_step
+            course = theta + step * k2t + beta
+            k4x, k4y = v * cos(course), v * sin(course)
+            k4t = (v * sin(gamma + beta - alpha) + push) / (
+                l_f * cos(gamma - alpha) + l_r_cos_alpha)
+            x += sixth * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+            y += sixth * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
+            theta += sixth * (k1t + 2.0 * k2t + 2.0 * k2t + k4t)
             applied += u_step
-            time = start_time + (k + 1) * step
-            distance = start_distance + (k + 1) * travel
+            k1t = k4t if steady else None
         self._x, self._y, self._theta, self._gamma = x, y, theta, gamma
-        self.time, self.distance = time, distance
+        self.time = start_time + steps * step
+        self.distance = start_distance + steps * travel
         self.gamma_rate = u_step
         self._update_slip()
         return applied / steps

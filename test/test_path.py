@@ -331,3 +331,22 @@ def test_curvature_from_poses_recovers_the_preview_curvature():
     np.testing.assert_array_equal(kappa[3:], kappa[2])
     with pytest.raises(ValueError, match='two poses'):
         curvature_from_poses([[0.0, 0.0]], [0.0])
+
+
+def test_short_previews_and_pose_curvatures_agree_with_the_array_evaluation():
+    # Short previews are evaluated on Python floats: the values equal numpy's exactly.
+    for path in (ReferencePath.circle(CENTER, RADIUS), ReferencePath.s_curve(),
+                 ReferencePath.figure_eight(half_length=10.0, half_width=5.0)):
+        for s, step in ((0.0, 0.4), (path.length - 1.0, 0.4), (3.3, -0.7), (1.0, 0.0)):
+            s_k, xy, heading, kappa = path.preview(s, step, 10)
+            np.testing.assert_array_equal(s_k, path.wrap(s + step * np.arange(11)))
+            np.testing.assert_array_equal(xy, path.position(s_k))
+            np.testing.assert_array_equal(heading, path.heading(s_k))
+            np.testing.assert_array_equal(kappa, path.curvature(s_k))
+            long_s, long_xy, long_heading, long_kappa = path.preview(s, step, 100)
+            np.testing.assert_array_equal(long_xy[:11], xy)
+            np.testing.assert_array_equal(long_heading[:11], heading)
+            # The pose curvature of a short preview equals that of the first poses of a long
+            # one (evaluated by numpy).
+            np.testing.assert_array_equal(curvature_from_poses(xy, heading),
+                                          curvature_from_poses(long_xy, long_heading)[:10])

@@ -286,3 +286,22 @@ def test_simulator_crabs_only_on_a_wet_patch():
     # give or take one 2 mm step at each edge.
     assert sim.state[Y] == pytest.approx(2.0 * math.tan(0.05), abs=2e-4)
     assert sim.beta == 0.0 and sim.state[THETA] == 0.0
+
+
+def test_simulator_asks_a_held_profile_less_often_with_the_same_result():
+    # A piecewise profile tells how long its slip holds; wrapped in a plain function it is
+    # called every integration step. Both drives must agree to the last bit.
+    for spec in ({'type': 'piecewise_time', 'times': [0.0, 0.35, 1.0], 'beta': [0.01, 0.05, 0.0],
+                  'alpha': [0.02, 0.0, 0.03]},
+                 {'type': 'piecewise_distance', 'distances': [0.0, 1.3], 'beta': [0.0, 0.04]},
+                 {'type': 'constant', 'beta': [0.03]}):
+        profile = slip_profile(spec)
+        held = Simulator(PARAMS, state=(1.0, 2.0, 0.3, 0.7), speed=2.0, slip=profile)
+        plain = Simulator(PARAMS, state=(1.0, 2.0, 0.3, 0.7), speed=2.0,
+                          slip=lambda t, x, y, distance: profile(t, x, y, distance))
+        for rate, duration in ((0.5, 0.2), (0.3, 0.45), (-0.5, 0.2), (0.0, 0.2), (0.5, 1.0),
+                               (-0.5, 3.3)):
+            assert held.advance(rate, duration) == plain.advance(rate, duration)
+            np.testing.assert_array_equal(held.state, plain.state)
+            assert (held.time, held.distance, held.gamma_rate, held.alpha, held.beta) == \
+                (plain.time, plain.distance, plain.gamma_rate, plain.alpha, plain.beta)
