@@ -23,11 +23,20 @@ Slip steps (the paper's "harsh switching" between slip sets) are not a random wa
 random walk keeps the steady estimate precise, and a bank of hypothesis filters catches the
 steps: every ``change_interval`` a copy of the filter is started with the slip covariance widened
 by ``slip_jump_std`` ("the slip changed just now"), and each copy's innovations are scored
-against the main filter's. The estimate is the moment-matched mixture of the main filter and the
-copies, weighted by their posterior probabilities (prior: ``change_rate`` changes per second);
-when a change is more probable than ``change_probability`` the main filter takes over the
-mixture and the bank starts again. A step is thus followed with the measurements since its
-onset, and while its onset is uncertain the covariance says so.
+against the main filter's; its posterior odds start at the prior (``change_rate`` changes per
+second). When a new change is more probable than ``change_probability`` the most probable copy
+becomes the main filter and the other copies stay as alternative onsets of that change, scored
+against it (the onset is often uncertain by a tenth of a second for a while, and a filter
+started at the wrong one is biased); an alternative that becomes more probable than the main
+filter takes its place. Collapsing the bank into one Gaussian instead would throw away what the
+data say about the onset and settle about twice as slowly (``python -m lhd_smpc.benchmarks
+ekf``).
+
+The estimate decides whether a new change happened: while a new change is less probable than
+not, its mean is the mixture of the main filter and its alternatives, otherwise that of the new
+changes. A barely supported new change thus does not pull the estimate (a hypothesis a few
+measurements old has a wild slip mean), and its covariance is the mean square error of that mean
+under the whole mixture, so the 3 sigma bound still covers every hypothesis.
 
 Cost: the main filter is filterpy's; the hypotheses are the same filter on other states, so
 they are predicted and updated together in one pass of numpy array operations
@@ -226,8 +235,8 @@ class SlipEstimate:
     :param nis: normalised innovation squared of this measurement (``nan`` if none)
     :param rejected: rejections so far by kind (``non_finite``, ``out_of_order``, ``gate``)
     :param reinitialised: pose re-initialisations so far (gap or gate timeout)
-    :param change_probability: posterior probability that the slip stepped within the last
-        ``change_window`` [-]
+    :param change_probability: posterior probability that the slip stepped again (a new change
+        hypothesis, started within the last ``change_window``) [-]
     :param changes: slip steps taken over so far
     """
 
@@ -609,11 +618,17 @@ def mixture(weights, states, covariances):
                     np.asarray(covariances, dtype=float))
 
 
-def _mixture(weights, states, covariances):
-    """:func:`mixture` on arrays; ``states`` is changed (its headings unwrapped)."""
-    reference = states[int(np.argmax(weights)), THETA]
+def _mixture(weights, states, covariances, mean_weights=None):
+    """
+    :func:`mixture` on arrays; ``states`` is changed (its headings unwrapped).
+
+    With ``mean_weights`` the mean is theirs, and the covariance the mixture's mean square
+    error about it.
+    """
+    mean_weights = weights if mean_weights is None else mean_weights
+    reference = states[int(np.argmax(mean_weights)), THETA]
     states[:, THETA] = reference + _wrap_array(states[:, THETA] - reference)
-    mean = weights @ states
+    mean = mean_weights @ states
     spread = states - mean
     count = len(weights)
     covariance = (weights @ covariances.reshape(count, -1)).reshape(STATE_SIZE, STATE_SIZE) + (
@@ -630,9 +645,11 @@ class _Bank:
     The change hypotheses: rows ``first .. last - 1`` of arrays kept between steps.
 
     Row ``i`` is the hypothesis "the slip stepped at ``starts[i]``": its filter state,
-    covariance and log posterior odds against the main filter (no change), oldest first. Row
-    ``first - 1`` is kept free for the main filter, so that the main filter and the hypotheses
-    form one stack without copying (:meth:`with_main`).
+    covariance and log posterior odds against the main filter (prior included), oldest first;
+    ``fresh[i]`` tells a new change (started from the main filter) from an alternative onset of
+    the change the main filter took over (:meth:`SlipEKF._take_over`). Row ``first - 1`` is
+    kept free for the main filter, so that the main filter and the hypotheses form one stack
+    without copying (:meth:`with_main`).
     """
 
     def __init__(self, capacity=16):
@@ -643,6 +660,7 @@ class _Bank:
         self.states = np.zeros((capacity + 1, STATE_SIZE))
         self.covariances = np.zeros((capacity + 1, STATE_SIZE, STATE_SIZE))
         self.log_odds = np.zeros(capacity + 1)
+        self.fresh = np.zeros(capacity + 1, dtype=bool)
         self.first = self.last = 1
 
     def __len__(self):
@@ -672,27 +690,41 @@ class _Bank:
             self.covariances[self.first - 1] = covariance
         return slice(self.first - 1, self.last)
 
-    def append(self, start, state, covariance, jump):
-        """Start a hypothesis: ``state``, ``covariance`` with ``jump`` added to the slip block."""
+    def arrays(self):
+        """Return the per-row arrays."""
+        return self.starts, self.states, self.covariances, self.log_odds, self.fresh
+
+    def keep(self, mask):
+        """Keep the rows where ``mask`` (over the rows) is true, in their order."""
+        count = int(np.count_nonzero(mask))
+        for array in self.arrays():
+            array[self.first:self.first + count] = array[self.rows()][mask]
+        self.last = self.first + count
+        if not count:
+            self.clear()
+
+    def insert(self, start, state, covariance, log_odds, fresh):
+        """Add a row; the rows stay ordered by start."""
         if self.last == len(self.starts):
             count, first = len(self), self.first
             if first > 1:
-                for array in (self.starts, self.states, self.covariances, self.log_odds):
+                for array in self.arrays():
                     array[1:1 + count] = array[first:self.last]
             else:
-                old = (self.starts, self.states, self.covariances, self.log_odds)
+                old = self.arrays()
                 self._allocate(2 * len(self.starts))
-                for array, values in zip((self.starts, self.states, self.covariances,
-                                          self.log_odds), old):
+                for array, values in zip(self.arrays(), old):
                     array[1:1 + count] = values[first:first + count]
             self.first, self.last = 1, 1 + count
-        row = self.last
+        row = self.first + int(np.searchsorted(self.starts[self.rows()], start, side='right'))
+        for array in self.arrays():
+            array[row + 1:self.last + 1] = array[row:self.last]
         self.starts[row] = start
         self.states[row] = state
         self.covariances[row] = covariance
-        self.covariances[row, SLIP, SLIP] += jump
-        self.log_odds[row] = 0.0
-        self.last = row + 1
+        self.log_odds[row] = log_odds
+        self.fresh[row] = fresh
+        self.last += 1
 
 
 class SlipEKF:
@@ -806,6 +838,7 @@ class SlipEKF:
         if not self.initialised:
             return
         self._filter.P[SLIP, SLIP] += self._jump
+        self._onset = self.stamp
         self._clear_bank()
         self._change_probability = 0.0
 
@@ -947,18 +980,58 @@ class SlipEKF:
             log_likelihoods -= main_log_likelihood
             bank.log_odds[bank.rows()] += log_likelihoods
         weights = self._weights()
-        self._change_probability = float(1.0 - weights[0])
-        if len(bank) and self._change_probability >= settings.change_probability:
-            state, covariance = self._mixture(weights)
-            self._filter.x = state.reshape(-1, 1)
-            self._filter.P = covariance
-            self._tie(self._filter)
-            bank.clear()
-            self._change_probability = 0.0
-            self.changes += 1
+        fresh = bank.fresh[bank.rows()]
+        # A new change, or an alternative onset more probable than the main filter's.
+        if weights[1:] @ fresh >= settings.change_probability:
+            weights = self._take_over(weights, np.flatnonzero(fresh))
+        elif len(bank) and np.max(weights[1:] * ~fresh, initial=0.0) > weights[0]:
+            weights = self._take_over(weights, np.flatnonzero(~fresh))
+        self._change_probability = float(weights[1:] @ bank.fresh[bank.rows()])
         if not len(bank) or (
                 self.stamp - bank.starts[bank.last - 1] >= settings.change_interval - 1e-9):
-            bank.append(self.stamp, self._filter.x[:, 0], self._filter.P, self._jump)
+            covariance = self._filter.P.copy()
+            covariance[SLIP, SLIP] += self._jump
+            bank.insert(self.stamp, self._filter.x[:, 0], covariance, self._log_prior, True)
+
+    def _take_over(self, weights, candidates):
+        """
+        Make the most probable of the ``candidates`` (bank row offsets) the main filter.
+
+        A fresh hypothesis is taken over when a new change is probable (``change_probability``):
+        the main filter's "no change" and the alternative onsets of the previous change are
+        dropped, the other fresh hypotheses stay as alternative onsets of this change. An
+        alternative onset is taken over when it is more probable than the main filter's; the
+        main filter then becomes an alternative itself. The log odds are re-referenced to the
+        new main filter either way. Keeping the alternatives (instead of collapsing the
+        mixture into one Gaussian) keeps what the data say about the onset: the estimate
+        converges as a filter told the onset would.
+
+        :return: the weights of [new main filter, remaining hypotheses]
+        """
+        bank = self._bank
+        offset = candidates[int(np.argmax(weights[1:][candidates]))]
+        best = bank.first + offset
+        new_change = bool(bank.fresh[best])
+        main = (self._onset, self._filter.x[:, 0].copy(), self._filter.P.copy())
+        self._onset = float(bank.starts[best])
+        self._filter.x = bank.states[best].reshape(-1, 1).copy()
+        self._filter.x[THETA, 0] = _wrap(float(self._filter.x[THETA, 0]))
+        self._filter.P = bank.covariances[best].copy()
+        self._tie(self._filter)
+        rows = bank.rows()
+        log_odds = bank.log_odds[best]
+        bank.log_odds[rows] -= log_odds
+        keep = np.ones(len(bank), dtype=bool)
+        keep[offset] = False
+        if new_change:
+            self.changes += 1
+            keep &= bank.fresh[rows]
+            bank.keep(keep)
+            bank.fresh[bank.rows()] = False
+        else:
+            bank.keep(keep)
+            bank.insert(main[0], main[1], main[2], -log_odds, False)
+        return self._weights()
 
     def _advance_filters(self, duration, z, held):
         """Advance each hypothesis through the filterpy engine (the reference bank)."""
@@ -1025,16 +1098,16 @@ class SlipEKF:
         bank = self._bank
         weights = np.empty(len(bank) + 1)
         weights[0] = 0.0
-        np.add(bank.log_odds[bank.rows()], self._log_prior, out=weights[1:])
+        weights[1:] = bank.log_odds[bank.rows()]
         weights -= weights.max()
         np.exp(weights, out=weights)
         weights /= weights.sum()
         return weights
 
-    def _mixture(self, weights):
+    def _mixture(self, weights, mean_weights=None):
         bank = self._bank
         rows = bank.with_main(self._filter.x[:, 0], self._filter.P)
-        return _mixture(weights, bank.states[rows].copy(), bank.covariances[rows])
+        return _mixture(weights, bank.states[rows].copy(), bank.covariances[rows], mean_weights)
 
     def _schmidt_update(self, filt, innovation, inverse):
         """Fuse into the pose only: slip gain zero, covariance by the Joseph form (any gain)."""
@@ -1076,6 +1149,7 @@ class SlipEKF:
     def _set(self, stamp, state, covariance):
         self._filter.x = state.reshape(STATE_SIZE, 1)
         self._filter.P = covariance
+        self._onset = stamp
         self.stamp = stamp
         self._last_accepted = stamp
         self._clear_bank()
@@ -1083,7 +1157,19 @@ class SlipEKF:
 
     def _estimate(self, accepted, frozen, reason='', nis=math.nan):
         if len(self._bank):
-            state, covariance = self._mixture(self._weights())
+            # The mean of the more probable of "a new change" and "no new change" (module
+            # docstring); the covariance of the whole mixture about it.
+            weights = self._weights()
+            fresh = weights[1:] * self._bank.fresh[self._bank.rows()]
+            new_change = float(fresh.sum())
+            decided = np.zeros_like(weights)
+            if new_change >= 0.5:
+                decided[1:] = fresh / new_change
+            else:
+                decided[0] = weights[0]
+                decided[1:] = weights[1:] - fresh
+                decided /= 1.0 - new_change
+            state, covariance = self._mixture(weights, decided)
         else:
             state, covariance = self.x, self.P
         return SlipEstimate(

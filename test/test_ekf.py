@@ -2,7 +2,7 @@
 
 import math
 
-from lhd_smpc.benchmarks.ekf import circle_run, metrics, Noise
+from lhd_smpc.benchmarks.ekf import circle_run, metrics, Noise, PAPER_SCHEDULE
 from lhd_smpc.ekf import (ALPHA, BETA, derivative_and_jacobian, EkfSettings, residual,
                           SLIP, SlipEKF, transition, transition_batch)
 from lhd_smpc.geometry import wrap_angle
@@ -356,6 +356,17 @@ def test_slip_steps_at_the_real_time_rate_meet_every_target():
     assert found.coverage >= 0.95
 
 
+def test_paper_schedule_at_the_real_time_rate_meets_every_target():
+    run = circle_run(measurement_period=0.02, jitter=0.2, schedule=PAPER_SCHEDULE,
+                     duration=400.0, seed=1)
+    found = metrics(run)
+    _report('paper schedule (Fig. 7), 50 Hz (20 % jitter), seed 1', found)
+    assert len(found.settle) == 7
+    assert found.rms_beta <= 0.005 and found.rms_beta_steady <= 0.005
+    assert max(found.settle) <= 2.0
+    assert found.coverage >= 0.95 and found.coverage_alpha >= 0.95
+
+
 def test_slip_steps_at_the_lockstep_rate_steady_accuracy():
     run = circle_run(measurement_period=0.2, seed=1)
     found = metrics(run)
@@ -385,6 +396,61 @@ def test_notify_change_widens_the_slip_covariance_now():
     np.testing.assert_allclose(ekf.P[SLIP, SLIP] - before[SLIP, SLIP], np.eye(2) * 0.05 ** 2)
     np.testing.assert_array_equal(ekf.P[:4, :4], before[:4, :4])
     assert ekf.hypotheses == 0
+
+
+def run_straight(ekf, schedule, duration, period=0.02, seed=0):
+    """Drive straight at 2 m/s under ``schedule(t) -> beta`` (alpha = beta); yield each step."""
+    rng = np.random.default_rng(seed)
+    state = np.zeros(4)
+    scale = np.array((0.02, 0.02, 0.005, 0.002))
+    for k in range(int(round(duration / period)) + 1):
+        if k:
+            beta = schedule((k - 0.5) * period)
+            state, _ = integrate(state, 2.0, 0.0, beta, beta, period, PARAMS)
+        z = state + rng.normal(0.0, 1.0, 4) * scale
+        estimate = ekf.step(k * period, z, 2.0, 0.0)
+        yield k * period, estimate
+
+
+def test_a_new_change_less_probable_than_not_leaves_the_estimate_on_the_main_filter():
+    ekf = SlipEKF(PARAMS, EkfSettings(initial_alpha=0.03, initial_beta=0.03))
+    spread = []
+    for stamp, estimate in run_straight(ekf, lambda t: 0.03, 30.0, seed=3):
+        if stamp < 5.0:
+            continue
+        # No take-over since the start: no alternative onsets, only new-change hypotheses.
+        assert estimate.changes == 0 and estimate.change_probability < 0.5
+        assert estimate.beta == pytest.approx(ekf.x[BETA], abs=1e-12)
+        assert estimate.alpha == pytest.approx(ekf.x[ALPHA], abs=1e-12)
+        assert estimate.covariance[1, 1] >= ekf.P[BETA, BETA]
+        spread.append(math.sqrt(estimate.covariance[1, 1] - ekf.P[BETA, BETA]))
+    # The covariance still carries the new-change hypotheses (the 3 sigma bound covers them).
+    assert max(spread) > 0.002
+
+
+def test_take_over_keeps_the_other_onsets_and_converges_as_if_told_the_onset():
+    settings = EkfSettings(initial_alpha=0.01, initial_beta=0.01)
+    ekf = SlipEKF(PARAMS, settings)
+    told = SlipEKF(PARAMS, EkfSettings(initial_alpha=0.01, initial_beta=0.01, change_rate=0.0))
+    errors, told_errors, alternatives = [], [], []
+    taken = None
+    for (stamp, estimate), (_, reference) in zip(
+            run_straight(ekf, lambda t: 0.01 if t < 6.0 else 0.06, 12.0, seed=4),
+            run_straight(told, lambda t: 0.01 if t < 6.0 else 0.06, 12.0, seed=4)):
+        if abs(stamp - 6.0) < 0.01:
+            told.notify_change()
+        if estimate.changes and taken is None:
+            taken = stamp
+            alternatives = ekf.hypotheses
+        if stamp >= 6.0:
+            errors.append(abs(estimate.beta - 0.06))
+            told_errors.append(abs(reference.beta - 0.06))
+    assert ekf.changes == 1 and 6.0 < taken < 7.0
+    assert alternatives >= 1
+    # From 1.5 s after the step on, within the band, as the filter told the onset is.
+    late = np.array(errors)[75:]
+    assert np.max(late) <= 0.005
+    assert np.max(late) <= np.max(np.array(told_errors)[75:]) + 0.002
 
 
 # -- the vectorised bank of change hypotheses -----------------------------------------------

@@ -14,11 +14,14 @@ from typing import Sequence, Tuple
 
 from lhd_smpc.ekf import EkfSettings, SlipEKF
 from lhd_smpc.geometry import wrap_angle
+from lhd_smpc.slip import paper_harsh_switching
 from lhd_smpc.vehicle import integrate, steady_articulation, VehicleParams
 import numpy as np
 
 # Values inside the paper's three slip sets |beta| in [0, 0.02], (0.02, 0.04], (0.04, 0.09].
 SLIP_SETS = ((0.005, 0.015), (0.025, 0.035), (0.05, 0.08))
+# The paper's Fig. 7 "harsh switching": (times, betas), a step every 50 s over 400 s.
+PAPER_SCHEDULE = tuple(paper_harsh_switching()[key] for key in ('times', 'beta'))
 
 
 @dataclass(frozen=True)
@@ -225,7 +228,14 @@ def metrics(run: Run, warmup=5.0, tolerance=0.005, window=2.0, hold=3.0):
 
 
 SEEDS = (1, 2, 3, 4)
+PAPER = {'schedule': PAPER_SCHEDULE, 'duration': 400.0}
 CASES: Sequence[Tuple[str, dict]] = (
+    ('paper schedule, lockstep 5 Hz', {'measurement_period': 0.2, **PAPER}),
+    ('paper schedule, real time 50 Hz (20 % jitter)',
+     {'measurement_period': 0.02, 'jitter': 0.2, **PAPER}),
+    ('bound: paper schedule, 50 Hz, filter told the step instants',
+     {'measurement_period': 0.02, 'jitter': 0.2, 'told': True,
+      'settings': EkfSettings(change_rate=0.0), **PAPER}),
     ('lockstep 5 Hz, alpha = beta', {'measurement_period': 0.2}),
     ('real time 50 Hz (20 % jitter), alpha = beta',
      {'measurement_period': 0.02, 'jitter': 0.2}),
@@ -247,8 +257,10 @@ CASES: Sequence[Tuple[str, dict]] = (
 def main():
     """Print the accuracy figures and the time per EKF step as Markdown tables."""
     noise = Noise()
-    print(f'Circle r = 10 m, v = 2 m/s, 100 s, slip steps every 20 s between values inside '
-          f'the three slip sets; seeds {", ".join(map(str, SEEDS))}; white noise: position '
+    print(f'Circle r = 10 m, v = 2 m/s; "paper schedule": the slip of Fig. 7 (alpha = beta '
+          f'stepping every 50 s through {", ".join(map(str, PAPER_SCHEDULE[1]))}), 400 s; the '
+          'other cases: 100 s, slip steps every 20 s between random values inside the three '
+          f'slip sets; seeds {", ".join(map(str, SEEDS))}; white noise: position '
           f'{noise.position} m, heading {noise.heading} rad, articulation '
           f'{noise.articulation} rad (unless the case says otherwise). RMS figures are means '
           'over the seeds, coverage the worst seed. "steady" leaves out the 2 s after each '
