@@ -495,8 +495,7 @@ def transition_batch(states, duration, speed, gamma_rate, params, max_substep=0.
     # theta_a, theta_b + 1].
     sums = trig @ sensitivities.transpose(0, 2, 1)
     c_sums, s_sums = sums[:, 0], sums[:, 1]
-    predicted[:, X] += c_sums[:, 0]
-    predicted[:, Y] += s_sums[:, 0]
+    predicted[:, X:THETA] += sums[:, :, 0]
     np.negative(s_sums, out=jacobians[:, X, THETA:])
     jacobians[:, Y, THETA:] = c_sums
     jacobians[:, THETA, GAMMA:] = staged[:, 1:, -1]
@@ -626,7 +625,7 @@ def _mixture(weights, states, covariances, mean_weights=None):
     error about it.
     """
     mean_weights = weights if mean_weights is None else mean_weights
-    reference = states[int(np.argmax(mean_weights)), THETA]
+    reference = states[int(mean_weights.argmax()), THETA]
     states[:, THETA] = reference + _wrap_array(states[:, THETA] - reference)
     mean = mean_weights @ states
     spread = states - mean
@@ -716,9 +715,14 @@ class _Bank:
                 for array, values in zip(self.arrays(), old):
                     array[1:1 + count] = values[first:first + count]
             self.first, self.last = 1, 1 + count
-        row = self.first + int(np.searchsorted(self.starts[self.rows()], start, side='right'))
-        for array in self.arrays():
-            array[row + 1:self.last + 1] = array[row:self.last]
+        last = self.last
+        if last == self.first or start >= self.starts[last - 1]:
+            row = last                              # the usual case: the newest, appended
+        else:
+            row = self.first + int(np.searchsorted(self.starts[self.rows()], start,
+                                                   side='right'))
+            for array in self.arrays():
+                array[row + 1:last + 1] = array[row:last]
         self.starts[row] = start
         self.states[row] = state
         self.covariances[row] = covariance
@@ -870,7 +874,7 @@ class SlipEKF:
                 'non_finite', f'z: expected 4 values [x, y, theta, gamma], got shape {z.shape}')
         stamp, speed, gamma_rate = values
         if not (math.isfinite(stamp) and math.isfinite(speed) and math.isfinite(gamma_rate)
-                and np.isfinite(z).all()):
+                and all(map(math.isfinite, z.tolist()))):
             names = [name for name, value in zip(('x', 'y', 'theta', 'gamma'), z)
                      if not math.isfinite(value)]
             names += [name for name, value in zip(('stamp', 'speed', 'gamma_rate'), values)
@@ -897,16 +901,17 @@ class SlipEKF:
         propagated = self._propagate_bank(duration, held, frozen)
         accepted, nis, log_likelihood = self._advance(self._filter, duration, z, held, frozen,
                                                       propagated)
-        self._update_hypotheses(duration, z, held, frozen, log_likelihood, propagated)
+        weights = self._update_hypotheses(duration, z, held, frozen, log_likelihood,
+                                          propagated)
         if accepted:
             self._last_accepted = stamp
-            return self._estimate(True, frozen, nis=nis)
+            return self._estimate(True, frozen, nis=nis, weights=weights)
         if stamp - self._last_accepted > self.settings.gate_timeout:
             self._reinitialise_pose(stamp, z)
             return self._reject('gate', f'innovation {nis:.3g} > {self._gate:.3g} for longer '
                                 'than gate_timeout: pose re-initialised', frozen, nis)
         return self._reject('gate', f'normalised innovation squared {nis:.3g} exceeds '
-                            f'{self._gate:.3g}', frozen, nis)
+                            f'{self._gate:.3g}', frozen, nis, weights)
 
     def _advance(self, filt, duration, z, held, frozen, propagated=None):
         """
@@ -922,7 +927,8 @@ class SlipEKF:
         given = None if propagated is None else (propagated[0][0], propagated[1][0])
         filt.predict(u=(duration, speed, gamma_rate, self.settings.max_substep,
                         self._density[frozen], given))
-        innovation = residual(z, filt.x[:4, 0])
+        innovation = z - filt.x[:MEASUREMENT_SIZE, 0]           # residual(), inlined
+        innovation[THETA] = _wrap(float(innovation[THETA]))
         nis, log_determinant = _gate_terms(filt.P, self._noise, innovation)
         log_likelihood = -0.5 * (min(nis, self._gate) + log_determinant)
         if not nis <= self._gate:
@@ -965,12 +971,17 @@ class SlipEKF:
                                 settings.max_substep)
 
     def _update_hypotheses(self, duration, z, held, frozen, main_log_likelihood, propagated):
-        """Advance the change hypotheses, weigh them, take a change over when probable."""
+        """
+        Advance the change hypotheses, weigh them, take a change over when probable.
+
+        :return: the weights of [main filter, hypotheses] (:meth:`_weights`) if the bank
+            ends the step as they were computed for, else ``None``
+        """
         settings = self.settings
         bank = self._bank
         if frozen or settings.change_rate <= 0.0:
             self._change_probability = 0.0
-            return
+            return None
         if len(bank):
             if propagated is None:
                 log_likelihoods = self._advance_filters(duration, z, held)
@@ -981,17 +992,22 @@ class SlipEKF:
             bank.log_odds[bank.rows()] += log_likelihoods
         weights = self._weights()
         fresh = bank.fresh[bank.rows()]
+        new_change = weights[1:] @ fresh
         # A new change, or an alternative onset more probable than the main filter's.
-        if weights[1:] @ fresh >= settings.change_probability:
+        if new_change >= settings.change_probability:
             weights = self._take_over(weights, np.flatnonzero(fresh))
-        elif len(bank) and np.max(weights[1:] * ~fresh, initial=0.0) > weights[0]:
+            new_change = weights[1:] @ bank.fresh[bank.rows()]
+        elif len(bank) and (weights[1:] * ~fresh).max() > weights[0]:
             weights = self._take_over(weights, np.flatnonzero(~fresh))
-        self._change_probability = float(weights[1:] @ bank.fresh[bank.rows()])
+            new_change = weights[1:] @ bank.fresh[bank.rows()]
+        self._change_probability = float(new_change)
         if not len(bank) or (
                 self.stamp - bank.starts[bank.last - 1] >= settings.change_interval - 1e-9):
             covariance = self._filter.P.copy()
             covariance[SLIP, SLIP] += self._jump
             bank.insert(self.stamp, self._filter.x[:, 0], covariance, self._log_prior, True)
+            return None
+        return weights
 
     def _take_over(self, weights, candidates):
         """
@@ -1155,14 +1171,16 @@ class SlipEKF:
         self._clear_bank()
         self._change_probability = 0.0
 
-    def _estimate(self, accepted, frozen, reason='', nis=math.nan):
+    def _estimate(self, accepted, frozen, reason='', nis=math.nan, weights=None):
+        """Return the estimate; ``weights``: the bank's current :meth:`_weights`, if known."""
         if len(self._bank):
             # The mean of the more probable of "a new change" and "no new change" (module
             # docstring); the covariance of the whole mixture about it.
-            weights = self._weights()
+            if weights is None:
+                weights = self._weights()
             fresh = weights[1:] * self._bank.fresh[self._bank.rows()]
             new_change = float(fresh.sum())
-            decided = np.zeros_like(weights)
+            decided = np.zeros(len(weights))
             if new_change >= 0.5:
                 decided[1:] = fresh / new_change
             else:
@@ -1179,12 +1197,12 @@ class SlipEKF:
             rejected=dict(self.rejected), reinitialised=self.reinitialised,
             change_probability=self._change_probability, changes=self.changes)
 
-    def _reject(self, kind, reason, frozen=False, nis=math.nan):
+    def _reject(self, kind, reason, frozen=False, nis=math.nan, weights=None):
         """Count a rejection; return the estimate as it stands (``None`` before the first)."""
         self.rejected[kind] += 1
         if not self.initialised:
             return None
-        return self._estimate(False, frozen, f'{kind}: {reason}', nis)
+        return self._estimate(False, frozen, f'{kind}: {reason}', nis, weights)
 
 
 def _tie_rows(states, covariances, rows):
