@@ -689,14 +689,14 @@ class _Bank:
             self.covariances[self.first - 1] = covariance
         return slice(self.first - 1, self.last)
 
-    def arrays(self):
+    def _arrays(self):
         """Return the per-row arrays."""
         return self.starts, self.states, self.covariances, self.log_odds, self.fresh
 
     def keep(self, mask):
         """Keep the rows where ``mask`` (over the rows) is true, in their order."""
         count = int(np.count_nonzero(mask))
-        for array in self.arrays():
+        for array in self._arrays():
             array[self.first:self.first + count] = array[self.rows()][mask]
         self.last = self.first + count
         if not count:
@@ -707,12 +707,12 @@ class _Bank:
         if self.last == len(self.starts):
             count, first = len(self), self.first
             if first > 1:
-                for array in self.arrays():
+                for array in self._arrays():
                     array[1:1 + count] = array[first:self.last]
             else:
-                old = self.arrays()
+                old = self._arrays()
                 self._allocate(2 * len(self.starts))
-                for array, values in zip(self.arrays(), old):
+                for array, values in zip(self._arrays(), old):
                     array[1:1 + count] = values[first:first + count]
             self.first, self.last = 1, 1 + count
         last = self.last
@@ -721,7 +721,7 @@ class _Bank:
         else:
             row = self.first + int(np.searchsorted(self.starts[self.rows()], start,
                                                    side='right'))
-            for array in self.arrays():
+            for array in self._arrays():
                 array[row + 1:last + 1] = array[row:last]
         self.starts[row] = start
         self.states[row] = state
@@ -771,7 +771,13 @@ class SlipEKF:
         self.reset()
 
     def update_settings(self, settings: EkfSettings):
-        """Change the tuning; the state, covariance and counts are kept."""
+        """
+        Change the tuning; the state, covariance and counts are kept.
+
+        The running hypotheses get the new prior (``change_rate``, ``change_interval``); with
+        ``change_rate`` 0 they are dropped, and a switch to the tied slip model ties the main
+        filter and restarts the bank.
+        """
         if not isinstance(settings, EkfSettings):
             raise ValueError(f'settings: expected EkfSettings, got {type(settings).__name__}')
         self.settings = settings
@@ -780,8 +786,23 @@ class SlipEKF:
         self._filter.R = self._engine.R = settings.measurement_covariance
         self._noise = np.diag(settings.measurement_covariance).copy()
         self._jump = settings.jump_covariance()
-        self._log_prior = math.log(settings.change_rate * settings.change_interval) \
+        log_prior = math.log(settings.change_rate * settings.change_interval) \
             if settings.change_rate > 0.0 else -math.inf
+        bank = getattr(self, '_bank', None)
+        if bank is not None and len(bank):
+            if settings.change_rate > 0.0:
+                # The prior is in each fresh hypothesis's log odds: put the new one in.
+                rows = bank.rows()
+                bank.log_odds[rows] += (log_prior - self._log_prior) * bank.fresh[rows]
+                self._change_probability = float(self._weights()[1:] @ bank.fresh[rows])
+            else:
+                self._clear_bank()
+                self._change_probability = 0.0
+        self._log_prior = log_prior
+        if settings.slip_model == 'tied' and getattr(self, 'stamp', None) is not None:
+            # Switched to the tied model while running: tie the main filter, restart the bank.
+            self._tie(self._filter)
+            self._clear_bank()
 
     def reset(self, z=None, stamp=None, alpha=None, beta=None):
         """
@@ -790,8 +811,14 @@ class SlipEKF:
         Without ``z`` the next valid measurement initialises the pose. With ``z`` (and
         ``stamp``) the pose is set now. ``alpha``/``beta`` override the initial slip.
 
-        :raises ValueError: ``z`` given without a finite ``stamp``, or not 4 finite values
+        :raises ValueError: ``z`` given without a finite ``stamp``, or not 4 finite values;
+            ``alpha`` and ``beta`` apart in the tied slip model
         """
+        initial = (self.settings.initial_alpha if alpha is None else float(alpha),
+                   self.settings.initial_beta if beta is None else float(beta))
+        if self.settings.slip_model == 'tied' and initial[0] != initial[1]:
+            raise ValueError(f'alpha: must equal beta in the tied slip model, got {initial[0]!r} '
+                             f'and {initial[1]!r}')
         self.rejected = Counter(dict.fromkeys(REJECTION_KINDS, 0))
         self.reinitialised = 0
         self.changes = 0
@@ -800,9 +827,10 @@ class SlipEKF:
         self._previous_inputs = None
         self._clear_bank()
         self._change_probability = 0.0
-        self._initial_slip = (
-            self.settings.initial_alpha if alpha is None else float(alpha),
-            self.settings.initial_beta if beta is None else float(beta))
+        # Start of the main filter's slip step; read when the main filter becomes an
+        # alternative onset, which needs a take-over first (that sets it).
+        self._onset = None
+        self._initial_slip = initial
         if z is None:
             return
         z = np.asarray(z, dtype=float)
@@ -842,7 +870,6 @@ class SlipEKF:
         if not self.initialised:
             return
         self._filter.P[SLIP, SLIP] += self._jump
-        self._onset = self.stamp
         self._clear_bank()
         self._change_probability = 0.0
 
@@ -973,6 +1000,10 @@ class SlipEKF:
     def _update_hypotheses(self, duration, z, held, frozen, main_log_likelihood, propagated):
         """
         Advance the change hypotheses, weigh them, take a change over when probable.
+
+        Hypotheses still fresh after an alternative onset was taken over were started from the
+        main filter before it; their log odds are re-referenced all the same. While frozen
+        (speed below ``min_speed``) the bank is cleared, the alternative onsets with it.
 
         :return: the weights of [main filter, hypotheses] (:meth:`_weights`) if the bank
             ends the step as they were computed for, else ``None``
@@ -1165,7 +1196,6 @@ class SlipEKF:
     def _set(self, stamp, state, covariance):
         self._filter.x = state.reshape(STATE_SIZE, 1)
         self._filter.P = covariance
-        self._onset = stamp
         self.stamp = stamp
         self._last_accepted = stamp
         self._clear_bank()

@@ -6,10 +6,11 @@ than real time on the paper scenario (``config/paper_circle.yaml``, 400 s simula
 control steps of 0.2 s), and the lockstep loop through all five nodes at least 20 times.
 
 - **Core loop**: :func:`lhd_smpc.scenario.run` for the four controllers of the report
-  (:data:`lhd_smpc.report.RUNS`, with their parameter overrides), each ``REPEATS`` times; the
-  median and best real-time factor (simulated time over wall time of the loop), the wall time
-  per control step, and the factor by the CPU time of the process instead (less sensitive to
-  other jobs on the machine, which the load average printed first tells about).
+  (:data:`lhd_smpc.report.RUNS`, with their parameter overrides), ``REPEATS`` rounds over the
+  four in turn; the median and best real-time factor (simulated time over wall time of the
+  loop), the wall time per control step, and the factor by the CPU time of the process instead
+  (less sensitive to other jobs on the machine, which the load average printed first tells
+  about).
 - **ROS lockstep**: :class:`lhd_smpc.nodes.bringup.Loop` in a fresh ``rclpy.Context`` (as
   :func:`lhd_smpc.report.run_once` does), ``ROS_DURATION`` simulated seconds per controller;
   the real-time factor counts from the start of :meth:`Loop.run` (discovery included). One more
@@ -41,7 +42,7 @@ from std_msgs.msg import Float64
 
 DURATION = 400.0
 ROS_DURATION = 100.0
-REPEATS = 3
+REPEATS = 5
 SCENARIO = 'paper_circle.yaml'
 ISOLATED_RANGES = ('LOCALHOST', 'OFF')
 
@@ -76,16 +77,16 @@ def core_loop(duration=DURATION, repeats=REPEATS):
     """
     config = config_path(SCENARIO)
     base = scenario_parameters(str(config.parent), str(config))
-    rows = []
-    for label, _, table in RUNS:
-        parameters = run_parameters(base, table)
-        runs = []
-        for _ in range(repeats):
+    parameters = [run_parameters(base, table) for _, _, table in RUNS]
+    runs = [[] for _ in RUNS]
+    # Round robin over the controllers: a slow phase of the machine falls on all of them
+    # alike instead of on every repeat of one.
+    for _ in range(repeats):
+        for index, values in enumerate(parameters):
             start = time.process_time()
-            result = run(parameters, duration)
-            runs.append((result, time.process_time() - start))
-        rows.append((label, runs))
-    return rows
+            result = run(values, duration)
+            runs[index].append((result, time.process_time() - start))
+    return [(label, results) for (label, _, _), results in zip(RUNS, runs)]
 
 
 def ros_loop(table, duration=ROS_DURATION, record=False):

@@ -44,11 +44,13 @@ class TopicRecorder(Node):
         decode = set(topics if decode is None else decode)
         for name, msg_type in topics.items():
             qos = LATCHED_RECORD_QOS if name in latched else RECORD_QOS
-            # No QoS event handlers: the executor polls every one of them on each wait, and the
-            # recorder must cost the loop it records as little as it can.
+            # One QoS event handler (incompatible QoS: nothing would be recorded) instead of
+            # rclpy's two: the executor polls every handler on each wait, and the recorder must
+            # cost the loop it records as little as it can.
             self.create_subscription(
                 msg_type, name, self._callback(name, decode), qos, raw=True,
-                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+                event_callbacks=SubscriptionEventCallbacks(
+                    incompatible_qos=self._incompatible(name), use_default_callbacks=False))
 
     @property
     def messages(self):
@@ -60,6 +62,12 @@ class TopicRecorder(Node):
                     (wall, deserialize_message(data, msg_type)) for wall, data in pending)
                 pending.clear()
         return self._messages
+
+    def _incompatible(self, name):
+        def warn(event):
+            self.get_logger().error(f'{name}: a publisher offers an incompatible QoS '
+                                    f'({event.last_policy_kind}): it is not recorded')
+        return warn
 
     def _callback(self, name, decode):
         return lambda data: self._on_message(name, name in decode, data)
