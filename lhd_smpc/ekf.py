@@ -54,6 +54,7 @@ from typing import Dict, Optional
 
 from filterpy.kalman import ExtendedKalmanFilter
 from lhd_smpc.geometry import wrap_angle
+from lhd_smpc.validation import finite_number
 from lhd_smpc.vehicle import VehicleParams
 import numpy as np
 from scipy.stats import chi2
@@ -144,10 +145,7 @@ class EkfSettings:
             value = getattr(self, item.name)
             if item.name in ('slip_model', 'input_timing'):
                 continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f'{item.name}: expected a number, got {value!r}')
-            if not math.isfinite(value):
-                raise ValueError(f'{item.name}: must be finite, got {value!r}')
+            finite_number(item.name, value)
         for name in ('position_std', 'heading_std', 'articulation_std', 'initial_slip_std',
                      'slip_jump_std', 'change_interval', 'change_window', 'gate_timeout',
                      'max_interval', 'max_substep'):

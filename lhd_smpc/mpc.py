@@ -26,6 +26,7 @@ import time
 from typing import Tuple
 
 from lhd_smpc import prediction, vehicle
+from lhd_smpc.validation import finite_number
 import numpy as np
 import osqp
 from scipy import sparse
@@ -33,15 +34,6 @@ from scipy import sparse
 OSQP_INFINITY = 1e30
 ACCEPTED_STATUS = int(osqp.SolverStatus.OSQP_SOLVED)
 INACCURATE_STATUS = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
-
-
-def _check_number(name, value, low=None, strict=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f'{name}: expected a number, got {value!r}')
-    if not math.isfinite(value):
-        raise ValueError(f'{name}: must be finite, got {value!r}')
-    if low is not None and (value <= low if strict else value < low):
-        raise ValueError(f'{name}: must be {">" if strict else ">="} {low}, got {value!r}')
 
 
 @dataclass(frozen=True)
@@ -102,23 +94,23 @@ class MpcSettings:
         if self.control_horizon > self.prediction_horizon:
             raise ValueError(f'control_horizon: must be <= prediction_horizon, got '
                              f'{self.control_horizon} > {self.prediction_horizon}')
-        _check_number('period', self.period, 0.0, strict=True)
+        finite_number('period', self.period, 0.0, strict=True)
         for name in ('q_weights', 'error_bounds'):
             values = tuple(getattr(self, name))
             if len(values) != prediction.OUTPUT_SIZE:
                 raise ValueError(f'{name}: expected 3 values [e_d, e_h, e_c], got {values!r}')
             for index, value in enumerate(values):
-                _check_number(f'{name}[{index}]', value, 0.0, strict=(name == 'error_bounds'))
+                finite_number(f'{name}[{index}]', value, 0.0, strict=(name == 'error_bounds'))
             object.__setattr__(self, name, tuple(float(v) for v in values))
         for name in ('r_weight', 'n_weight', 'slack_weight', 'slack_linear_weight',
                      'speed_tolerance', 'inaccurate_tolerance'):
-            _check_number(name, getattr(self, name), 0.0)
+            finite_number(name, getattr(self, name), 0.0)
         if self.r_weight + self.n_weight <= 0.0 and not any(self.q_weights):
             raise ValueError('q_weights, r_weight, n_weight: all zero, the cost is empty')
-        _check_number('slack_weight', self.slack_weight, 0.0, strict=True)
+        finite_number('slack_weight', self.slack_weight, 0.0, strict=True)
         for name in ('eps_abs', 'eps_rel'):
-            _check_number(name, getattr(self, name), 0.0, strict=True)
-        _check_number('linearization_curvature', self.linearization_curvature)
+            finite_number(name, getattr(self, name), 0.0, strict=True)
+        finite_number('linearization_curvature', self.linearization_curvature)
 
 
 @dataclass

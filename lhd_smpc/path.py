@@ -23,6 +23,7 @@ import math
 import os
 
 from lhd_smpc.geometry import wrap_angle
+from lhd_smpc.validation import finite_number, NUMPY_REALS
 import numpy as np
 from scipy.interpolate import CubicSpline
 
@@ -56,11 +57,7 @@ class ProjectionSettings:
 
     def __post_init__(self):
         for name in ('window_behind', 'window_ahead', 'lost_distance'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f'{name}: expected a number, got {value!r}')
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f'{name}: must be finite and > 0, got {value!r}')
+            finite_number(name, getattr(self, name), 0.0, strict=True)
 
 
 _DEFAULT_SETTINGS = ProjectionSettings()
@@ -123,14 +120,8 @@ def _as_pair(value, name):
 
 
 def _as_number(value, name, positive=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f'{name}: expected a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f'{name}: must be finite, got {value!r}')
-    if positive and value <= 0.0:
-        raise ValueError(f'{name}: must be > 0, got {value!r}')
-    return value
+    return finite_number(name, value, 0.0 if positive else None, strict=True,
+                         types=NUMPY_REALS)
 
 
 def _remove_duplicates(points, closed):

@@ -16,6 +16,7 @@ import math
 
 from lhd_smpc import vehicle
 from lhd_smpc.geometry import wrap_angle
+from lhd_smpc.validation import finite_number
 import numpy as np
 
 
@@ -36,10 +37,7 @@ class PurePursuitSettings:
 
     def __post_init__(self):
         for name in ('lookahead', 'gain', 'period'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or not math.isfinite(value) or value <= 0.0:
-                raise ValueError(f'{name}: expected a finite number > 0, got {value!r}')
+            finite_number(name, getattr(self, name), 0.0, strict=True)
 
 
 @dataclass

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import math
 from typing import Optional
 
+from lhd_smpc.validation import finite_number, NUMPY_REALS
 import numpy as np
 
 #: Largest slip magnitude a profile accepts [rad]: beyond it the kinematic model of eq. 14
@@ -79,12 +80,7 @@ def _number(spec, key, default=None):
         if value.size != 1:
             raise ValueError(f'slip.{key}: expected one number, got {value.size}')
         value = value[0]
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ValueError(f'slip.{key}: expected a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f'slip.{key}: must be finite, got {value!r}')
-    return value
+    return finite_number(f'slip.{key}', value, types=NUMPY_REALS)
 
 
 def _vector(spec, key, required=True):
@@ -363,11 +359,7 @@ class MeasurementNoise:
 
     def __post_init__(self):
         for name in ('position_std', 'heading_std', 'articulation_std'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f'{name}: expected a number, got {value!r}')
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f'{name}: must be finite and >= 0, got {value!r}')
+            finite_number(name, getattr(self, name), 0.0)
         if self.seed is not None and (isinstance(self.seed, bool)
                                       or not isinstance(self.seed, (int, np.integer))
                                       or self.seed < 0):

@@ -20,6 +20,7 @@ from typing import Optional, Tuple
 
 from lhd_smpc import vehicle
 from lhd_smpc.mpc import Mpc, MpcSettings
+from lhd_smpc.validation import finite_number
 import numpy as np
 
 
@@ -48,9 +49,7 @@ class SwitchingSettings:
         for name in ('set_bounds', 'nominal_alpha', 'nominal_beta'):
             values = tuple(getattr(self, name))
             for index, value in enumerate(values):
-                if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                        or not math.isfinite(value):
-                    raise ValueError(f'{name}[{index}]: expected a finite number, got {value!r}')
+                finite_number(f'{name}[{index}]', value)
             object.__setattr__(self, name, tuple(float(v) for v in values))
         bounds = self.set_bounds
         if not bounds:
@@ -64,10 +63,7 @@ class SwitchingSettings:
                 raise ValueError(f'{name}: expected one value per set ({len(bounds)}), got '
                                  f'{len(getattr(self, name))}')
         for name in ('hysteresis', 'dwell_time'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or not math.isfinite(value) or value < 0.0:
-                raise ValueError(f'{name}: expected a finite number >= 0, got {value!r}')
+            finite_number(name, getattr(self, name), 0.0)
         gaps = np.diff((0.0,) + bounds)
         if 2.0 * self.hysteresis >= gaps.min():
             raise ValueError(f'hysteresis: must be below half the narrowest set '

@@ -19,6 +19,7 @@ With ``alpha = beta = 0`` this is eq. 7 (and eqs. 1, 2). The rear axle follows f
 from dataclasses import dataclass
 import math
 
+from lhd_smpc.validation import finite_number, NUMPY_REALS
 import numpy as np
 
 STATE_SIZE = 4
@@ -49,14 +50,9 @@ class VehicleParams:
 
     def __post_init__(self):
         for name in ('l_f', 'l_r', 'gamma_min', 'gamma_max', 'gamma_rate_max', 'speed'):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f'{name}: expected a number, got {value!r}')
-            if not math.isfinite(value):
-                raise ValueError(f'{name}: must be finite, got {value!r}')
+            finite_number(name, getattr(self, name))
         for name in ('l_f', 'l_r', 'gamma_rate_max'):
-            if getattr(self, name) <= 0.0:
-                raise ValueError(f'{name}: must be > 0, got {getattr(self, name)!r}')
+            finite_number(name, getattr(self, name), 0.0, strict=True)
         if self.gamma_min >= self.gamma_max:
             raise ValueError(
                 f'gamma_min: must be below gamma_max, got {self.gamma_min!r} >= '
@@ -344,9 +340,7 @@ class Simulator:
                  dt=0.01, time=0.0, distance=0.0):
         self.params = VehicleParams() if params is None else params
         self.speed = self.params.speed if speed is None else speed
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
-            raise ValueError(f'dt: must be finite and > 0, got {dt!r}')
-        self.dt = float(dt)
+        self.dt = finite_number('dt', dt, 0.0, strict=True)
         self.slip = slip
         self.reset(state, time, distance)
 
@@ -357,10 +351,7 @@ class Simulator:
 
     @speed.setter
     def speed(self, value):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or not math.isfinite(value):
-            raise ValueError(f'speed: must be a finite number, got {value!r}')
-        self._speed = float(value)
+        self._speed = finite_number('speed', value)
 
     @property
     def slip(self):
@@ -391,8 +382,7 @@ class Simulator:
             raise ValueError(f'state: gamma {state[GAMMA]!r} outside [{self.params.gamma_min}, '
                              f'{self.params.gamma_max}]')
         for name, value in (('time', time), ('distance', distance)):
-            if not math.isfinite(value):
-                raise ValueError(f'{name}: must be finite, got {value!r}')
+            finite_number(name, value, types=NUMPY_REALS)
         self._x, self._y, self._theta, self._gamma = (float(v) for v in state)
         self.time = float(time)
         self.distance = float(distance)
