@@ -266,13 +266,15 @@ def main():
           'over the seeds, coverage the worst seed. "steady" leaves out the 2 s after each '
           'step; settle = time after a step until |beta_hat - beta| <= 0.005 rad holds for '
           '3 s; targets: RMS <= 0.005 rad, settle <= 2 s, 3 sigma coverage >= 0.95.\n')
-    print('| case | RMS beta t >= 5 s | RMS beta steady | RMS alpha steady | steps settled '
-          'in 2 s | worst settle [s] | 3 sigma coverage beta (steady) | coverage alpha |')
+    print('| case | RMS beta t >= 5 s (worst seed) | RMS beta steady | RMS alpha steady | '
+          'steps settled in 2 s | worst settle [s] | 3 sigma coverage beta (steady) | '
+          'coverage alpha |')
     print('|---|---|---|---|---|---|---|---|')
     for name, case in CASES:
         found = [metrics(circle_run(seed=seed, **case)) for seed in SEEDS]
         settle = np.concatenate([m.settle for m in found])
-        print(f'| {name} | {np.mean([m.rms_beta for m in found]):.4f} | '
+        print(f'| {name} | {np.mean([m.rms_beta for m in found]):.4f} '
+              f'({max(m.rms_beta for m in found):.4f}) | '
               f'{np.mean([m.rms_beta_steady for m in found]):.4f} | '
               f'{np.mean([m.rms_alpha_steady for m in found]):.4f} | '
               f'{int(np.sum(settle <= 2.0))}/{settle.size} | {settle.max():.1f} | '
