@@ -213,7 +213,8 @@ def test_invalid_live_parameters_are_refused_valid_ones_applied(make, spin_until
     assert sim.set_parameters([Parameter('slip.beta', value=[0.05])])[0].successful
     assert sim.sim.speed == 1.0 and sim.sim.beta == 0.05
     probe.send(0.0)
-    assert spin_until(lambda: probe.at(5.2, probe.slip))
+    # true_slip goes out before odom: wait for both.
+    assert spin_until(lambda: probe.at(5.2, probe.slip) and probe.at(5.2, probe.odom))
     assert probe.at(5.2, probe.slip)[0].vector.x == 0.05
     assert probe.at(5.2, probe.odom)[0].twist.twist.linear.x == 1.0
 
