@@ -1,4 +1,4 @@
-"""Run benchmarks: ``python -m lhd_smpc.benchmarks [vehicle projection mpc ekf loop]``."""
+"""Run benchmarks: ``python -m lhd_smpc.benchmarks [name ...]`` (all of ``NAMES`` without)."""
 
 import sys
 

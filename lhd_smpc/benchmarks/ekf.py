@@ -48,6 +48,8 @@ class Run:
     step_times: Tuple[float, ...]
     seconds_per_step: np.ndarray
     lateral: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    # State covariance of the main filter at the end (6 x 6; SlipEKF.P).
+    main_covariance: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
 
 
 def slip_steps(rng, count, segment, first_set=0):
@@ -143,7 +145,8 @@ def circle_run(measurement_period=0.2, duration=100.0, seed=1, schedule=None, al
     return Run(t=data[:, 0], alpha=data[:, 1], beta=data[:, 2], alpha_hat=data[:, 3],
                beta_hat=data[:, 4], alpha_std=data[:, 5], beta_std=data[:, 6],
                accepted=data[:, 7].astype(bool), step_times=tuple(times[1:]),
-               seconds_per_step=data[1:, 8], lateral=data[:, 9])
+               seconds_per_step=data[1:, 8], lateral=data[:, 9],
+               main_covariance=ekf.P)
 
 
 def _steering(state, center, radius, curvature, params, control_period):
