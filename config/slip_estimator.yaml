@@ -14,8 +14,9 @@ slip_estimator:
     # slip steps: a bank of change hypotheses
     slip_jump_std: 0.05               # [rad] size of a step
     change_rate: 0.02                 # [1/s] prior rate of steps; 0.0: no step detection
-    change_interval: 0.2              # [s] between two hypotheses
-    change_window: 2.0                # [s] a hypothesis is dropped at this age
+    change_interval: 0.04             # [s] between two hypotheses (at most one per measurement)
+    change_window: 2.0                # [s] a new-step hypothesis is dropped at this age (an
+                                      # alternative onset at twice this age)
     change_probability: 0.9           # [-] a step this probable is taken over
     # initialisation and robustness
     initial_alpha: 0.0                # [rad]

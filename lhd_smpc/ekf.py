@@ -28,7 +28,8 @@ second). When a new change is more probable than ``change_probability`` the most
 becomes the main filter and the other copies stay as alternative onsets of that change, scored
 against it (the onset is often uncertain by a tenth of a second for a while, and a filter
 started at the wrong one is biased); an alternative that becomes more probable than the main
-filter takes its place. Collapsing the bank into one Gaussian instead would throw away what the
+filter takes its place. New changes are dropped at the age ``change_window``, alternative
+onsets at twice that. Collapsing the bank into one Gaussian instead would throw away what the
 data say about the onset and settle about twice as slowly (``python -m lhd_smpc.benchmarks
 ekf``).
 
@@ -91,8 +92,10 @@ class EkfSettings:
     :param slip_jump_std: standard deviation of a slip step, added to each slip angle by a
         change hypothesis [rad]
     :param change_rate: prior rate of slip steps [1/s]; ``0`` switches step detection off
-    :param change_interval: time between two change hypotheses [s]
-    :param change_window: age at which a change hypothesis is dropped [s]
+    :param change_interval: time between two change hypotheses (at most one per measurement)
+        [s]
+    :param change_window: age at which a new-change hypothesis is dropped; an alternative onset
+        of a change taken over is kept twice as long [s]
     :param change_probability: posterior probability of a change at which the main filter
         takes it over [-]
     :param initial_alpha: rear slip at (re-)initialisation [rad]
@@ -126,7 +129,7 @@ class EkfSettings:
     slip_process_noise: float = 0.002
     slip_jump_std: float = 0.05
     change_rate: float = 0.02
-    change_interval: float = 0.2
+    change_interval: float = 0.04
     change_window: float = 2.0
     change_probability: float = 0.9
     initial_alpha: float = 0.0
@@ -641,8 +644,9 @@ class _Bank:
     """
     The change hypotheses: rows ``first .. last - 1`` of arrays kept between steps.
 
-    Row ``i`` is the hypothesis "the slip stepped at ``starts[i]``": its filter state,
-    covariance and log posterior odds against the main filter (prior included), oldest first;
+    Row ``i`` is the hypothesis "the slip stepped at ``starts[i]``" (in the ``spans[i]`` seconds
+    up to it): its filter state, covariance and log posterior odds against the main filter (prior
+    included), oldest first;
     ``fresh[i]`` tells a new change (started from the main filter) from an alternative onset of
     the change the main filter took over (:meth:`SlipEKF._take_over`). Row ``first - 1`` is
     kept free for the main filter, so that the main filter and the hypotheses form one stack
@@ -658,6 +662,7 @@ class _Bank:
         self.covariances = np.zeros((capacity + 1, STATE_SIZE, STATE_SIZE))
         self.log_odds = np.zeros(capacity + 1)
         self.fresh = np.zeros(capacity + 1, dtype=bool)
+        self.spans = np.zeros(capacity + 1)
         self.first = self.last = 1
 
     def __len__(self):
@@ -672,13 +677,19 @@ class _Bank:
         self.first = self.last = 1
 
     def drop_older(self, stamp, window):
-        """Drop the hypotheses that started more than ``window`` before ``stamp``."""
+        """
+        Drop the new changes started more than ``window`` before ``stamp``.
+
+        Alternative onsets are dropped at twice that age: they describe the onset of the
+        change the main filter took over, which the data keep refining after the new changes
+        of that time would have expired.
+        """
         first, last = self.first, self.last
-        while first < last and stamp - self.starts[first] > window + 1e-9:
-            first += 1
-        self.first = first
-        if first == last:
-            self.clear()
+        if first == last or stamp - self.starts[first] <= window + 1e-9:
+            return                                  # the usual case: the oldest is young
+        rows = self.rows()
+        limit = np.where(self.fresh[rows], window, 2.0 * window) + 1e-9
+        self.keep(stamp - self.starts[rows] <= limit)
 
     def with_main(self, state, covariance=None):
         """Put the main filter in the row before the hypotheses; return the rows of both."""
@@ -689,7 +700,7 @@ class _Bank:
 
     def _arrays(self):
         """Return the per-row arrays."""
-        return self.starts, self.states, self.covariances, self.log_odds, self.fresh
+        return self.starts, self.states, self.covariances, self.log_odds, self.fresh, self.spans
 
     def keep(self, mask):
         """Keep the rows where ``mask`` (over the rows) is true, in their order."""
@@ -700,8 +711,8 @@ class _Bank:
         if not count:
             self.clear()
 
-    def insert(self, start, state, covariance, log_odds, fresh):
-        """Add a row; the rows stay ordered by start."""
+    def insert(self, start, state, covariance, log_odds, fresh, span=0.0):
+        """Add a row; the rows stay ordered by start (``span``: see :meth:`SlipEKF._prior`)."""
         if self.last == len(self.starts):
             count, first = len(self), self.first
             if first > 1:
@@ -726,6 +737,7 @@ class _Bank:
         self.covariances[row] = covariance
         self.log_odds[row] = log_odds
         self.fresh[row] = fresh
+        self.spans[row] = span
         self.last += 1
 
 
@@ -778,25 +790,27 @@ class SlipEKF:
         """
         if not isinstance(settings, EkfSettings):
             raise ValueError(f'settings: expected EkfSettings, got {type(settings).__name__}')
+        previous = getattr(self, 'settings', None)
         self.settings = settings
         self._gate = settings.gate_threshold
         self._density = {frozen: settings.process_density(frozen) for frozen in (False, True)}
         self._filter.R = self._engine.R = settings.measurement_covariance
         self._noise = np.diag(settings.measurement_covariance).copy()
         self._jump = settings.jump_covariance()
-        log_prior = math.log(settings.change_rate * settings.change_interval) \
-            if settings.change_rate > 0.0 else -math.inf
         bank = getattr(self, '_bank', None)
         if bank is not None and len(bank):
             if settings.change_rate > 0.0:
-                # The prior is in each fresh hypothesis's log odds: put the new one in.
-                rows = bank.rows()
-                bank.log_odds[rows] += (log_prior - self._log_prior) * bank.fresh[rows]
-                self._change_probability = float(self._weights()[1:] @ bank.fresh[rows])
+                # The prior is in each fresh hypothesis's log odds (a bank runs only while
+                # change_rate > 0, so the previous rate was > 0 too): put the new one in.
+                fresh = bank.first + np.flatnonzero(bank.fresh[bank.rows()])
+                spans = bank.spans[fresh]
+                bank.log_odds[fresh] += (self._prior(settings.change_rate, spans)
+                                         - self._prior(previous.change_rate, spans))
+                self._change_probability = float(self._weights()[1:]
+                                                 @ bank.fresh[bank.rows()])
             else:
                 self._clear_bank()
                 self._change_probability = 0.0
-        self._log_prior = log_prior
         if settings.slip_model == 'tied' and getattr(self, 'stamp', None) is not None:
             # Switched to the tied model while running: tie the main filter, restart the bank.
             self._tie(self._filter)
@@ -1034,9 +1048,25 @@ class SlipEKF:
                 self.stamp - bank.starts[bank.last - 1] >= settings.change_interval - 1e-9):
             covariance = self._filter.P.copy()
             covariance[SLIP, SLIP] += self._jump
-            bank.insert(self.stamp, self._filter.x[:, 0], covariance, self._log_prior, True)
+            # The onsets since the newest hypothesis (change_interval or one measurement
+            # interval, whichever is longer, when the bank starts afresh).
+            span = self.stamp - bank.starts[bank.last - 1] if len(bank) else \
+                max(settings.change_interval, duration)
+            bank.insert(self.stamp, self._filter.x[:, 0], covariance,
+                        float(self._prior(settings.change_rate, span)), True, span)
             return None
         return weights
+
+    @staticmethod
+    def _prior(rate, span):
+        """
+        Return the log prior probability of a step in ``span`` seconds at ``rate`` steps/s.
+
+        ``log(1 - exp(-rate span))`` (Poisson): about ``rate span`` for a short span. A
+        hypothesis covers the onsets since the previous one, so its prior follows the time
+        between them, whatever the measurement rate.
+        """
+        return np.log(-np.expm1(-rate * np.asarray(span, dtype=float)))
 
     def _take_over(self, weights, candidates):
         """

@@ -59,7 +59,7 @@ def straight_run(ekf, beta, duration, period=0.2, speed=2.0, alpha=None, seed=0,
     ({'gate_probability': 0.0}, 'gate_probability'),
     ({'gate_probability': 1.5}, 'gate_probability'),
     ({'change_probability': 0.0}, 'change_probability'),
-    ({'change_rate': 10.0}, 'change_rate'),
+    ({'change_rate': 30.0}, 'change_rate'),  # 30 per second * change_interval 0.04 s > 1
     ({'max_substep': 0.0}, 'max_substep'),
     ({'initial_beta': 2.0}, 'initial_beta'),
     ({'slip_model': 'equal'}, 'slip_model'),
@@ -459,8 +459,8 @@ def test_take_over_keeps_the_other_onsets_and_converges_as_if_told_the_onset():
 
 
 def test_keeping_the_other_onsets_bounds_the_worst_recovery_on_the_paper_schedule():
-    # Seed 2 has the slowest step of the benchmark's paper cases (2.2 s); taking over the
-    # most probable onset alone, without the alternatives, leaves it at 3.5 s.
+    # Seed 2 has the slowest step of the benchmark's paper cases (2.47 s); taking over the
+    # most probable onset alone, without the alternatives, left it at 3.5 s.
     run = circle_run(measurement_period=0.02, jitter=0.2, schedule=PAPER_SCHEDULE,
                      duration=400.0, seed=2)
     found = metrics(run)
@@ -485,6 +485,46 @@ def test_new_prior_applies_to_the_running_hypotheses():
     assert high > 10.0 * low
     _, switched_off = probabilities(0.0)
     assert switched_off.hypotheses == 0
+
+
+def test_the_prior_of_a_hypothesis_follows_the_time_it_covers():
+    # At 5 Hz a hypothesis starts at every measurement whether change_interval is 0.04 s or
+    # 0.2 s; each covers the 0.2 s since the previous one, so both filters are the same.
+    def run(interval):
+        ekf = SlipEKF(PARAMS, EkfSettings(initial_alpha=0.01, initial_beta=0.01,
+                                          change_interval=interval))
+        return ekf, [estimate.beta for _, estimate in run_straight(
+            ekf, lambda t: 0.01 if t < 6.0 else 0.05, 12.0, period=0.2, seed=6)]
+
+    fine, betas = run(0.04)
+    coarse, reference = run(0.2)
+    np.testing.assert_allclose(betas, reference, rtol=0.0, atol=1e-12)
+    assert fine.changes == coarse.changes == 1
+    # At 50 Hz with change_interval 0.04 s each covers 0.04 s: a prior of rate * 0.04.
+    ekf = SlipEKF(PARAMS, EkfSettings(initial_alpha=0.01, initial_beta=0.01))
+    for _ in run_straight(ekf, lambda t: 0.01, 1.0, seed=6):
+        pass
+    bank = ekf._bank
+    newest = bank.last - 1
+    assert bank.spans[newest] == pytest.approx(0.04, abs=1e-9)
+    assert ekf.hypotheses == pytest.approx(25, abs=1)
+
+
+def test_alternative_onsets_outlive_the_new_changes_of_their_time():
+    ekf = SlipEKF(PARAMS, EkfSettings(initial_alpha=0.01, initial_beta=0.01))
+    window = EkfSettings().change_window
+    oldest_alternative = 0.0
+    for stamp, estimate in run_straight(ekf, lambda t: 0.01 if t < 6.0 else 0.06, 14.0, seed=2):
+        bank = ekf._bank
+        rows = bank.rows()
+        ages = stamp - bank.starts[rows]
+        fresh = bank.fresh[rows]
+        assert np.all(ages[fresh] <= window + 1e-6)
+        assert np.all(ages[~fresh] <= 2.0 * window + 1e-6)
+        if np.any(~fresh):
+            oldest_alternative = max(oldest_alternative, float(ages[~fresh].max()))
+    assert ekf.changes == 1
+    assert oldest_alternative > window + 1.0
 
 
 def test_tied_model_refuses_a_reset_with_alpha_apart_from_beta():

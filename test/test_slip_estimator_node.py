@@ -255,7 +255,7 @@ def test_reset_topic_reinitialises_the_filter(make, spin_until):
     ([Parameter('slip_model', value='equal')], 'slip_model'),
     ([Parameter('slip_model', value='tied'), Parameter('initial_alpha', value=0.01)],
      'initial_alpha'),
-    ([Parameter('change_rate', value=10.0)], 'change_rate'),
+    ([Parameter('change_rate', value=30.0)], 'change_rate'),  # * change_interval 0.04 s > 1
     ([Parameter('heading_std', value='small')], 'heading_std'),
 ])
 def test_invalid_parameters_are_refused_at_start(context, overrides, reason):

@@ -285,8 +285,8 @@ def main():
               f'({min(m.coverage_steady for m in found):.3f}) | '
               f'{min(m.coverage_alpha for m in found):.3f} |')
     print('\nTime per SlipEKF.step (this machine, one core; 40 s of the 5 Hz and 50 Hz cases, '
-          'the bank holding about 10 hypotheses; "filters" is the reference bank, one filterpy '
-          'filter per hypothesis):\n')
+          'the bank holding about 10 hypotheses at 5 Hz, 50 at 50 Hz; "filters" is the reference '
+          'bank, one filterpy filter per hypothesis):\n')
     print('| measurement rate | change hypotheses | mean [us] | p99 [us] | max [us] |')
     print('|---|---|---|---|---|')
     for period in (0.2, 0.02):

@@ -65,9 +65,11 @@ FILTER_PARAMETERS = (
     ParamSpec('change_rate', _DEFAULT.change_rate,
               'prior rate of slip steps; 0: no step detection', '1/s', low=0.0),
     ParamSpec('change_interval', _DEFAULT.change_interval,
-              'time between two change hypotheses', 's', low=1e-3),
+              'time between two change hypotheses (at most one per measurement)', 's',
+              low=1e-3),
     ParamSpec('change_window', _DEFAULT.change_window,
-              'age at which a change hypothesis is dropped', 's', low=1e-3),
+              'age at which a new-change hypothesis is dropped (an alternative onset: twice '
+              'this age)', 's', low=1e-3),
     ParamSpec('change_probability', _DEFAULT.change_probability,
               'posterior probability of a step at which the filter takes it over', '',
               low=1e-6, high=1.0),
