@@ -689,7 +689,16 @@ class _Bank:
             return                                  # the usual case: the oldest is young
         rows = self.rows()
         limit = np.where(self.fresh[rows], window, 2.0 * window) + 1e-9
-        self.keep(stamp - self.starts[rows] <= limit)
+        keep = stamp - self.starts[rows] <= limit
+        if keep.all():
+            return
+        leading = int(np.argmax(keep)) if keep.any() else len(keep)
+        if keep[leading:].all():
+            self.first += leading                   # only the oldest rows expired
+            if self.first == self.last:
+                self.clear()
+        else:
+            self.keep(keep)
 
     def with_main(self, state, covariance=None):
         """Put the main filter in the row before the hypotheses; return the rows of both."""
@@ -784,9 +793,10 @@ class SlipEKF:
         """
         Change the tuning; the state, covariance and counts are kept.
 
-        The running hypotheses get the new prior (``change_rate``, ``change_interval``); with
-        ``change_rate`` 0 they are dropped, and a switch to the tied slip model ties the main
-        filter and restarts the bank.
+        The running new-change hypotheses get the prior of the new ``change_rate`` over the
+        time each covers (a new ``change_interval`` applies to the hypotheses started from now
+        on); with ``change_rate`` 0 they are dropped, and a switch to the tied slip model ties
+        the main filter and restarts the bank.
         """
         if not isinstance(settings, EkfSettings):
             raise ValueError(f'settings: expected EkfSettings, got {type(settings).__name__}')
@@ -1060,13 +1070,14 @@ class SlipEKF:
     @staticmethod
     def _prior(rate, span):
         """
-        Return the log prior probability of a step in ``span`` seconds at ``rate`` steps/s.
+        Return the log prior odds of a step in ``span`` seconds at ``rate`` steps/s.
 
-        ``log(1 - exp(-rate span))`` (Poisson): about ``rate span`` for a short span. A
-        hypothesis covers the onsets since the previous one, so its prior follows the time
-        between them, whatever the measurement rate.
+        Against "no step" over the window, a step in the span alone has the odds
+        ``(1 - exp(-rate span)) / exp(-rate span) = exp(rate span) - 1`` (Poisson), about
+        ``rate span`` for a short span. A hypothesis covers the onsets since the previous one,
+        so its prior follows the time between them, whatever the measurement rate.
         """
-        return np.log(-np.expm1(-rate * np.asarray(span, dtype=float)))
+        return np.log(np.expm1(rate * np.asarray(span, dtype=float)))
 
     def _take_over(self, weights, candidates):
         """
@@ -1105,7 +1116,9 @@ class SlipEKF:
             bank.fresh[bank.rows()] = False
         else:
             bank.keep(keep)
-            bank.insert(main[0], main[1], main[2], -log_odds, False)
+            if self.stamp - main[0] <= 2.0 * self.settings.change_window:
+                # The old main filter stays as an alternative onset while one would.
+                bank.insert(main[0], main[1], main[2], -log_odds, False)
         return self._weights()
 
     def _advance_filters(self, duration, z, held):

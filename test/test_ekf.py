@@ -500,14 +500,28 @@ def test_the_prior_of_a_hypothesis_follows_the_time_it_covers():
     coarse, reference = run(0.2)
     np.testing.assert_allclose(betas, reference, rtol=0.0, atol=1e-12)
     assert fine.changes == coarse.changes == 1
-    # At 50 Hz with change_interval 0.04 s each covers 0.04 s: a prior of rate * 0.04.
-    ekf = SlipEKF(PARAMS, EkfSettings(initial_alpha=0.01, initial_beta=0.01))
-    for _ in run_straight(ekf, lambda t: 0.01, 1.0, seed=6):
-        pass
-    bank = ekf._bank
-    newest = bank.last - 1
-    assert bank.spans[newest] == pytest.approx(0.04, abs=1e-9)
-    assert ekf.hypotheses == pytest.approx(25, abs=1)
+    # At 50 Hz with change_interval 0.04 s each covers 0.04 s: prior odds exp(rate 0.04) - 1.
+    settings = EkfSettings(initial_alpha=0.01, initial_beta=0.01)
+    ekf = SlipEKF(PARAMS, settings)
+    inserted = 0
+    for stamp, _ in run_straight(ekf, lambda t: 0.01, 1.0, seed=6):
+        bank = ekf._bank
+        newest = bank.last - 1
+        if len(bank) > 1 and bank.starts[newest] == stamp:
+            inserted += 1
+            assert bank.spans[newest] == pytest.approx(0.04, abs=1e-9)
+            assert bank.log_odds[newest] == pytest.approx(
+                math.log(math.expm1(settings.change_rate * 0.04)), abs=1e-12)
+    assert inserted >= 20 and ekf.hypotheses == pytest.approx(25, abs=1)
+    # A change of the rate there and back restores every running hypothesis's odds.
+    before = ekf._bank.log_odds[ekf._bank.rows()].copy()
+    ekf.update_settings(EkfSettings(initial_alpha=0.01, initial_beta=0.01, change_rate=0.5))
+    changed = ekf._bank.log_odds[ekf._bank.rows()].copy()
+    ekf.update_settings(settings)
+    np.testing.assert_allclose(ekf._bank.log_odds[ekf._bank.rows()], before, rtol=0.0,
+                               atol=1e-9)
+    np.testing.assert_allclose(changed - before, math.log(math.expm1(0.5 * 0.04))
+                               - math.log(math.expm1(settings.change_rate * 0.04)), atol=1e-9)
 
 
 def test_alternative_onsets_outlive_the_new_changes_of_their_time():
@@ -524,7 +538,7 @@ def test_alternative_onsets_outlive_the_new_changes_of_their_time():
         if np.any(~fresh):
             oldest_alternative = max(oldest_alternative, float(ages[~fresh].max()))
     assert ekf.changes == 1
-    assert oldest_alternative > window + 1.0
+    assert oldest_alternative > 1.9 * window
 
 
 def test_tied_model_refuses_a_reset_with_alpha_apart_from_beta():

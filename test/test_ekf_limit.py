@@ -11,8 +11,9 @@ SPEED, SIGMA, JUMP, RATE = 2.0, 0.02, 0.05, 0.02
 
 def brute_force(t, y, prior, grid, onset=None):
     """Compute the same posterior mean by one explicit regression per onset and count."""
-    precision = np.diag([prior.offset_std ** -2, (SPEED * prior.slip_std) ** -2,
-                         (SPEED * JUMP) ** -2])
+    precision = np.zeros((3, 3))
+    precision[:2, :2] = np.linalg.inv(prior.covariance(SPEED))
+    precision[2, 2] = (SPEED * JUMP) ** -2
     estimates = []
     for n in range(t.size):
         times, offsets = t[:n + 1], y[:n + 1]
@@ -58,9 +59,17 @@ def noisy_step(seed, count=40, sigma=SIGMA, slope=0.1):
 @pytest.mark.parametrize('seed', [0, 1, 2])
 def test_posterior_mean_equals_one_regression_per_onset(seed):
     t, y = noisy_step(seed)
-    prior = Prior(offset_std=0.003, slip_std=0.002)
+    prior = Prior(offset_std=0.003, slip_std=0.002, correlation=0.6 * (seed - 1))
     found = slope_estimates(t, y, SPEED, SIGMA, prior, JUMP, RATE, grid=0.05)
     np.testing.assert_allclose(found, brute_force(t, y, prior, 0.05), rtol=0.0, atol=1e-12)
+
+
+def test_epoch_stamps_give_the_same_estimates():
+    t, y = noisy_step(3)
+    prior = Prior(offset_std=0.003, slip_std=0.002)
+    found = slope_estimates(t, y, SPEED, SIGMA, prior, JUMP, RATE)
+    shifted = slope_estimates(t + 1.7e9, y, SPEED, SIGMA, prior, JUMP, RATE)
+    np.testing.assert_allclose(shifted, found, rtol=0.0, atol=1e-6)
 
 
 def test_told_onset_is_the_regression_with_that_onset():
@@ -96,6 +105,7 @@ def test_knowing_the_onset_settles_sooner_than_not():
     ([0.0, 0.0, 1.0], [0.0, 0.0, 0.0], RATE, 't'),
     ([0.0, 1.0], [0.0], RATE, 't'),
     ([0.0, 1.0, 2.0], [0.0, 0.0, 0.0], 0.6, 'change_rate'),
+    ([0.0, 1.0, 2.0], [0.0, 0.0, 0.0], 0.0, 'change_rate'),
 ])
 def test_bad_input_is_refused_naming_it(t, y, rate, name):
     with pytest.raises(ValueError, match=name):

@@ -1,5 +1,5 @@
 """
-What any step detector can reach: the Bayes estimate of a slip step whose onset is unknown.
+A reference for step detection: the exact posterior mean of a slip step whose onset is unknown.
 
 A step ``delta`` of both slip angles at once (``alpha = beta``, the paper's steps) leaves the
 yaw rate as it was (eq. 14 depends on ``beta - alpha`` only), so the heading says nothing
@@ -12,14 +12,16 @@ with ``y_0`` and ``c_0 = v (beta error)`` what the filter did not know before th
 lateral position and slip uncertainty), ``delta ~ N(0, slip_jump_std²)``, and the onset
 ``tau`` either told or unknown: no step, or one at any instant of a fine grid with the prior
 density ``change_rate``, as :class:`lhd_smpc.ekf.SlipEKF` assumes. For each onset the model is
-linear in ``(y_0, c_0, v delta)``, so the posterior is exact: a Bayesian linear regression per
-onset, weighted by its marginal likelihood (:func:`slope_estimates`). Its posterior mean of the
-slip after the step is the minimum mean square error estimate from these measurements; the
-settling figure of :mod:`lhd_smpc.benchmarks.ekf` applied to it, and to the EKF on the circle
-with the same steps, shows how far the EKF is from what the measurements allow.
+linear in ``(y_0, c_0, v delta)``, so the posterior under the grid prior is exact: a Bayesian
+linear regression per onset, weighted by its marginal likelihood (:func:`slope_estimates`). Its
+posterior mean of the slip after the step is the minimum mean square error estimate under that
+prior (on average over step sizes and onsets). The settling figure of
+:mod:`lhd_smpc.benchmarks.ekf` applied to it, and to the EKF on the circle with the same steps,
+shows how far the EKF is from it. It is a reference, not a proven bound: the settling figure is
+not the mean square error, and another detector could settle some steps sooner.
 
-Leaving out the heading and the along-track motion only helps this estimator: it is told the
-heading exactly and the along-track speed changes by ``v (1 - cos delta)``, second order.
+It is told the heading exactly, its drift before the step is constant, and the along-track
+speed, which changes by ``v (1 - cos delta)`` (second order), is left out.
 ``python -m lhd_smpc.benchmarks ekf_limit`` prints the table.
 """
 
@@ -44,11 +46,19 @@ class Prior:
     :param offset_std: lateral position uncertainty [m]
     :param slip_std: slip uncertainty, as a course error [rad]
     :param onset_known: the estimator is told the step instant
+    :param correlation: correlation of the two errors [-]
     """
 
     offset_std: float
     slip_std: float
     onset_known: bool = False
+    correlation: float = 0.0
+
+    def covariance(self, speed):
+        """Return the 2 x 2 prior covariance of ``(y_0, c_0)`` [m², m²/s]."""
+        drift = speed * self.slip_std
+        cross = self.correlation * self.offset_std * drift
+        return np.array(((self.offset_std ** 2, cross), (cross, drift ** 2)))
 
 
 def slope_estimates(t, y, speed, sigma, prior, jump_std, change_rate, onset=0.0, grid=0.01):
@@ -61,25 +71,28 @@ def slope_estimates(t, y, speed, sigma, prior, jump_std, change_rate, onset=0.0,
     :param sigma: measurement noise of ``y`` [m]
     :param prior: :class:`Prior`
     :param jump_std: standard deviation of the step [rad]
-    :param change_rate: prior density of the onset [1/s] (unknown onset only)
+    :param change_rate: prior density of the onset [1/s] (unknown onset only; > 0)
     :param onset: the step instant, used if ``prior.onset_known`` [s]
     :param grid: spacing of the onset hypotheses [s]
     :return: ``E[c_0 + v delta (t_n > tau)]`` given ``y_0 .. y_n``, for each ``n`` (n,) [m/s]
+    :raises ValueError: naming ``t`` (not increasing, not one per offset) or ``change_rate``
     """
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     if t.ndim != 1 or t.shape != y.shape or t.size < 2 or np.any(np.diff(t) <= 0.0):
         raise ValueError('t: expected increasing times, one per offset in y')
-    if not change_rate * (t[-1] - t[0]) < 1.0:
-        raise ValueError(f'change_rate: a step within the series must be less probable than '
-                         f'not, got {change_rate!r} over {t[-1] - t[0]:.3g} s')
+    if not prior.onset_known and not 0.0 < change_rate * (t[-1] - t[0]) < 1.0:
+        raise ValueError(f'change_rate: a step within the series must be possible and less '
+                         f'probable than not, got {change_rate!r} over {t[-1] - t[0]:.3g} s')
+    # Times from the first measurement, so that epoch stamps keep their precision.
     s = t - t[0]
-    # Prefix sums over k <= n of 1, s, s², y, s y, and of t, t², t y for the onset terms.
+    # Prefix sums over k <= n of 1, s, s², y, s y.
     ones = np.arange(1.0, t.size + 1.0)
     sums = {name: np.cumsum(values) for name, values in (
         ('s', s), ('ss', s * s), ('y', y), ('sy', s * y))}
-    precision = np.diag([prior.offset_std ** -2, (speed * prior.slip_std) ** -2,
-                         (speed * jump_std) ** -2])
+    precision = np.zeros((3, 3))
+    precision[:2, :2] = np.linalg.inv(prior.covariance(speed))
+    precision[2, 2] = (speed * jump_std) ** -2
     # Without a step: regression on (1, s); the estimate is its slope.
     gram = np.empty((t.size, 2, 2))
     gram[:, 0, 0] = ones
@@ -91,11 +104,12 @@ def slope_estimates(t, y, speed, sigma, prior, jump_std, change_rate, onset=0.0,
     mean = np.linalg.solve(post, rhs[..., None])[..., 0]
     if not prior.onset_known:
         log_evidence = 0.5 * (np.einsum('ni,ni->n', rhs, mean) - np.linalg.slogdet(post)[1])
-    onsets = np.array([onset]) if prior.onset_known else np.arange(t[0], t[-1], grid)
-    # Tail sums over t_k > tau, k <= n: prefix(n) - prefix(first after tau - 1).
-    first = np.searchsorted(t, onsets, side='right')                     # (m,)
+    # Onsets, like the times, from the first measurement.
+    onsets = np.array([onset - t[0]]) if prior.onset_known else np.arange(0.0, s[-1], grid)
+    # Tail sums over s_k > tau, k <= n: prefix(n) - prefix(first after tau - 1).
+    first = np.searchsorted(s, onsets, side='right')                     # (m,)
     cumulative = {name: np.cumsum(values) for name, values in (
-        ('1', np.ones_like(t)), ('t', t), ('tt', t * t), ('y', y), ('ty', t * y))}
+        ('1', np.ones_like(s)), ('t', s), ('tt', s * s), ('y', y), ('ty', s * y))}
 
     def tail(name):
         values = cumulative[name]
@@ -104,10 +118,10 @@ def slope_estimates(t, y, speed, sigma, prior, jump_std, change_rate, onset=0.0,
 
     count, t1, t2, y1, ty = (tail(name) for name in ('1', 't', 'tt', 'y', 'ty'))
     tau = onsets[None, :]
-    phi = t1 - tau * count                                 # sum (t - tau)
-    phi2 = t2 - 2.0 * tau * t1 + tau * tau * count         # sum (t - tau)²
-    s_phi = t2 - (t[0] + tau) * t1 + t[0] * tau * count    # sum s (t - tau)
-    phi_y = ty - tau * y1                                  # sum (t - tau) y
+    phi = t1 - tau * count                                 # sum (s - tau)
+    phi2 = t2 - 2.0 * tau * t1 + tau * tau * count         # sum (s - tau)²
+    s_phi = t2 - tau * t1                                  # sum s (s - tau)
+    phi_y = ty - tau * y1                                  # sum (s - tau) y
     full = np.empty(phi.shape + (3, 3))
     full[..., :2, :2] = gram[:, None]
     full[..., 0, 2] = full[..., 2, 0] = phi
@@ -149,8 +163,7 @@ def settle_fraction(prior, delta, trials, speed=2.0, sigma=0.02, rate=50.0,
     settles = np.empty(trials)
     for trial in range(trials):
         t = np.arange(-1.0, LIMIT + HOLD + 0.2, 1.0 / rate) + rng.uniform(0.0, 1.0 / rate)
-        y_0 = rng.normal(0.0, prior.offset_std)
-        c_0 = rng.normal(0.0, speed * prior.slip_std)
+        y_0, c_0 = rng.multivariate_normal(np.zeros(2), prior.covariance(speed))
         y = (y_0 + c_0 * (t - t[0]) + speed * delta * np.clip(t, 0.0, None)
              + rng.normal(0.0, sigma, t.size))
         slope = slope_estimates(t, y, speed, sigma, prior, settings.slip_jump_std,
@@ -187,17 +200,19 @@ def steady_prior(settings=EkfSettings(), seed=0, duration=60.0) -> Prior:
     # the heading -beta).
     heading = -0.01 + 0.2 * duration
     normal = np.array((-math.sin(heading), math.cos(heading)))
-    return Prior(offset_std=float(math.sqrt(normal @ covariance[:2, :2] @ normal)),
-                 slip_std=float(math.sqrt(covariance[5, 5])))
+    offset_variance = float(normal @ covariance[:2, :2] @ normal)
+    cross = float(normal @ covariance[:2, 5])
+    return Prior(offset_std=math.sqrt(offset_variance), slip_std=math.sqrt(covariance[5, 5]),
+                 correlation=cross / math.sqrt(offset_variance * covariance[5, 5]))
 
 
-def _row(label, settles):
+def _row(settles):
     return (f'{np.mean(settles <= LIMIT):.3f} ({np.sum(settles <= LIMIT)}/{settles.size}), '
             f'mean {np.mean(settles):.2f} s')
 
 
 def main(trials: Optional[int] = None):
-    """Print the fraction of steps settled within 2 s: Bayes bounds against the EKF."""
+    """Print the fraction of steps settled within 2 s: the exact posterior against the EKF."""
     trials = 200 if trials is None else trials
     ekf_prior = steady_prior()
     known = Prior(offset_std=1e-6, slip_std=1e-6)
@@ -208,18 +223,19 @@ def main(trials: Optional[int] = None):
           f'step prior and onset rate as SlipEKF ({EkfSettings().slip_jump_std} rad, '
           f'{EkfSettings().change_rate}/s); "EKF prior": the lateral and slip uncertainty of '
           f'the main filter of SlipEKF after 60 s of constant slip '
-          f'({ekf_prior.offset_std * 1000:.1f} mm, {ekf_prior.slip_std:.4f} rad; its heading '
-          'uncertainty left out, which only helps the bound). SlipEKF: the circle of the ekf '
-          f'benchmark, 20 s of constant slip then the step, seeds 0 .. {trials - 1}.\n')
+          f'({ekf_prior.offset_std * 1000:.1f} mm, {ekf_prior.slip_std:.4f} rad, correlation '
+          f'{ekf_prior.correlation:.2f}; its heading uncertainty left out). SlipEKF: the circle '
+          f'of the ekf benchmark, 20 s of constant slip then the step, seeds 0 .. '
+          f'{trials - 1}.\n')
     print('| step [rad] | Bayes, onset told, EKF prior | Bayes, onset unknown, pose and slip '
           'known before | Bayes, onset unknown, EKF prior | SlipEKF (defaults) |')
     print('|---|---|---|---|---|')
     for before, after in STEPS:
         delta = after - before
-        cells = [settle_fraction(Prior(ekf_prior.offset_std, ekf_prior.slip_std, True), delta,
-                                 trials),
+        told = Prior(ekf_prior.offset_std, ekf_prior.slip_std, True, ekf_prior.correlation)
+        cells = [settle_fraction(told, delta, trials),
                  settle_fraction(known, delta, trials),
                  settle_fraction(ekf_prior, delta, trials),
                  ekf_settle(before, after, trials)]
-        print(f'| {before} -> {after} | ' + ' | '.join(_row('', c) for c in cells) + ' |',
+        print(f'| {before} -> {after} | ' + ' | '.join(_row(c) for c in cells) + ' |',
               flush=True)
