@@ -68,6 +68,8 @@ SLIP = slice(4, 6)
 SLIP_MODELS = ('independent', 'tied')
 INPUT_TIMINGS = ('interval_end', 'interval_start')
 REJECTION_KINDS = ('non_finite', 'out_of_order', 'gate')
+# An alternative onset of a change taken over lives this many change_window.
+ALTERNATIVE_LIFETIME = 2.0
 
 # The measurement picks the first four states: z = H s.
 H = np.hstack((np.eye(MEASUREMENT_SIZE), np.zeros((MEASUREMENT_SIZE, 2))))
@@ -688,15 +690,13 @@ class _Bank:
         if first == last or stamp - self.starts[first] <= window + 1e-9:
             return                                  # the usual case: the oldest is young
         rows = self.rows()
-        limit = np.where(self.fresh[rows], window, 2.0 * window) + 1e-9
+        limit = np.where(self.fresh[rows], window, ALTERNATIVE_LIFETIME * window) + 1e-9
         keep = stamp - self.starts[rows] <= limit
         if keep.all():
             return
-        leading = int(np.argmax(keep)) if keep.any() else len(keep)
-        if keep[leading:].all():
+        leading = int(np.argmax(keep))              # the first kept row (0 if none is)
+        if leading and keep[leading:].all():
             self.first += leading                   # only the oldest rows expired
-            if self.first == self.last:
-                self.clear()
         else:
             self.keep(keep)
 
@@ -1116,7 +1116,7 @@ class SlipEKF:
             bank.fresh[bank.rows()] = False
         else:
             bank.keep(keep)
-            if self.stamp - main[0] <= 2.0 * self.settings.change_window:
+            if self.stamp - main[0] <= ALTERNATIVE_LIFETIME * self.settings.change_window:
                 # The old main filter stays as an alternative onset while one would.
                 bank.insert(main[0], main[1], main[2], -log_odds, False)
         return self._weights()

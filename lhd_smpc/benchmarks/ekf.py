@@ -48,7 +48,8 @@ class Run:
     step_times: Tuple[float, ...]
     seconds_per_step: np.ndarray
     lateral: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    # State covariance of the main filter at the end (6 x 6; SlipEKF.P).
+    # State and covariance of the main filter at the end (SlipEKF.x, SlipEKF.P).
+    main_state: np.ndarray = field(default_factory=lambda: np.zeros(6))
     main_covariance: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
 
 
@@ -146,7 +147,7 @@ def circle_run(measurement_period=0.2, duration=100.0, seed=1, schedule=None, al
                beta_hat=data[:, 4], alpha_std=data[:, 5], beta_std=data[:, 6],
                accepted=data[:, 7].astype(bool), step_times=tuple(times[1:]),
                seconds_per_step=data[1:, 8], lateral=data[:, 9],
-               main_covariance=ekf.P)
+               main_state=ekf.x, main_covariance=ekf.P)
 
 
 def _steering(state, center, radius, curvature, params, control_period):
@@ -245,6 +246,8 @@ CASES: Sequence[Tuple[str, dict]] = (
     ('lockstep 5 Hz, alpha = beta / 2', {'measurement_period': 0.2, 'alpha_ratio': 0.5}),
     ('lockstep 5 Hz, slip model tied',
      {'measurement_period': 0.2, 'settings': EkfSettings(slip_model='tied')}),
+    ('lockstep 5 Hz, alpha = beta / 2, slip model tied',
+     {'measurement_period': 0.2, 'alpha_ratio': 0.5, 'settings': EkfSettings(slip_model='tied')}),
     ('lockstep 5 Hz, position noise 0.01 m',
      {'measurement_period': 0.2, 'noise': Noise(position=0.01)}),
     ('lockstep 5 Hz, steps every 50 s, 400 s',

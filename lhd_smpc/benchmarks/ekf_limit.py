@@ -30,7 +30,7 @@ import math
 from typing import Optional
 
 from lhd_smpc.benchmarks.ekf import circle_run, settle_time
-from lhd_smpc.ekf import EkfSettings
+from lhd_smpc.ekf import EkfSettings, THETA
 import numpy as np
 
 # The paper's steps between its three slip sets: (before, after) [rad].
@@ -87,15 +87,14 @@ def slope_estimates(t, y, speed, sigma, prior, jump_std, change_rate, onset=0.0,
     # Times from the first measurement, so that epoch stamps keep their precision.
     s = t - t[0]
     # Prefix sums over k <= n of 1, s, s², y, s y.
-    ones = np.arange(1.0, t.size + 1.0)
     sums = {name: np.cumsum(values) for name, values in (
-        ('s', s), ('ss', s * s), ('y', y), ('sy', s * y))}
+        ('1', np.ones_like(s)), ('s', s), ('ss', s * s), ('y', y), ('sy', s * y))}
     precision = np.zeros((3, 3))
     precision[:2, :2] = np.linalg.inv(prior.covariance(speed))
     precision[2, 2] = (speed * jump_std) ** -2
     # Without a step: regression on (1, s); the estimate is its slope.
     gram = np.empty((t.size, 2, 2))
-    gram[:, 0, 0] = ones
+    gram[:, 0, 0] = sums['1']
     gram[:, 0, 1] = gram[:, 1, 0] = sums['s']
     gram[:, 1, 1] = sums['ss']
     moment = np.stack((sums['y'], sums['sy']), axis=-1)
@@ -108,20 +107,18 @@ def slope_estimates(t, y, speed, sigma, prior, jump_std, change_rate, onset=0.0,
     onsets = np.array([onset - t[0]]) if prior.onset_known else np.arange(0.0, s[-1], grid)
     # Tail sums over s_k > tau, k <= n: prefix(n) - prefix(first after tau - 1).
     first = np.searchsorted(s, onsets, side='right')                     # (m,)
-    cumulative = {name: np.cumsum(values) for name, values in (
-        ('1', np.ones_like(s)), ('t', s), ('tt', s * s), ('y', y), ('ty', s * y))}
 
     def tail(name):
-        values = cumulative[name]
+        values = sums[name]
         before = np.where(first > 0, values[np.maximum(first - 1, 0)], 0.0)   # (m,)
         return values[:, None] - before[None, :]                              # (n, m)
 
-    count, t1, t2, y1, ty = (tail(name) for name in ('1', 't', 'tt', 'y', 'ty'))
+    count, s1, s2, y1, sy = (tail(name) for name in ('1', 's', 'ss', 'y', 'sy'))
     tau = onsets[None, :]
-    phi = t1 - tau * count                                 # sum (s - tau)
-    phi2 = t2 - 2.0 * tau * t1 + tau * tau * count         # sum (s - tau)²
-    s_phi = t2 - tau * t1                                  # sum s (s - tau)
-    phi_y = ty - tau * y1                                  # sum (s - tau) y
+    phi = s1 - tau * count                                 # sum (s - tau)
+    phi2 = s2 - 2.0 * tau * s1 + tau * tau * count         # sum (s - tau)²
+    s_phi = s2 - tau * s1                                  # sum s (s - tau)
+    phi_y = sy - tau * y1                                  # sum (s - tau) y
     full = np.empty(phi.shape + (3, 3))
     full[..., :2, :2] = gram[:, None]
     full[..., 0, 2] = full[..., 2, 0] = phi
@@ -196,9 +193,8 @@ def steady_prior(settings=EkfSettings(), seed=0, duration=60.0) -> Prior:
     run = circle_run(measurement_period=0.02, jitter=0.2, seed=seed, schedule=((0.0,), (0.01,)),
                      duration=duration, settings=settings)
     covariance = run.main_covariance
-    # Lateral: along the normal of the track (the circle is driven at v / r = 0.2 rad/s from
-    # the heading -beta).
-    heading = -0.01 + 0.2 * duration
+    # Lateral: along the normal of the filter's last heading.
+    heading = run.main_state[THETA]
     normal = np.array((-math.sin(heading), math.cos(heading)))
     offset_variance = float(normal @ covariance[:2, :2] @ normal)
     cross = float(normal @ covariance[:2, 5])
