@@ -4,6 +4,7 @@ kinematic_sim:
   ros__parameters:
     mode: lockstep
     control_period: 0.2
+    measurements_per_command: 1
     integration_step: 0.01
     publish_rate: 50.0
     command_timeout: 0.5

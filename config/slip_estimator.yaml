@@ -37,3 +37,4 @@ slip_estimator:
     input_timeout: 1.0                # [s] odom / joint_states silence -> ERROR
     joint_name: articulation_joint
     sensor_qos: reliable              # reliable | best_effort
+    queue_size: 10                    # >= kinematic_sim measurements_per_command

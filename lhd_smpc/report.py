@@ -2,12 +2,14 @@
 The main job: the paper's experiment end to end over ROS, and the report of it.
 
 ``python -m lhd_smpc.report [--config FILE] [--output DIR] [--duration S]`` runs the same
-scenario (``config/paper_circle.yaml`` by default) with four controllers, each through the
+scenario (``config/paper_circle.yaml`` by default) with five runs, each through the
 five real nodes in lockstep over DDS in this process:
 
 - the paper's switching MPC (the ``paper`` model of eqs. 20-21 and the paper's errors),
 - the non-switching MPC (the ``paper`` model, one mode tuned for zero slip),
 - the slip-aware switching MPC (the package default),
+- the same with odometry at 50 Hz, ten measurements per control period (``kinematic_sim``
+  ``measurements_per_command``): the slip estimator fuses every one,
 - pure pursuit with the articulated inverse kinematics (a geometric baseline).
 
 It writes into the output folder the figures after the paper's Figs. 5-7 (PNG), the metrics as
@@ -45,6 +47,7 @@ from std_msgs.msg import Float64, UInt8
 PAPER_ERRORS = {'tracking_error': {'definition': 'paper'},
                 'switching_mpc': {'model': 'paper', 'error_definition': 'paper'}}
 
+FAST_ODOMETRY = 'slip-aware switching MPC, 50 Hz odometry'
 # label, file-system name, parameter overrides per node
 RUNS = (
     ('paper switching MPC', 'paper_switching', PAPER_ERRORS),
@@ -53,6 +56,8 @@ RUNS = (
       'switching_mpc': {'model': 'paper', 'error_definition': 'paper', 'switching': False,
                         'mode_alpha': [0.0, 0.03, 0.065], 'mode_beta': [0.0, 0.03, 0.065]}}),
     ('slip-aware switching MPC', 'slip_aware_switching', {}),
+    (FAST_ODOMETRY, 'slip_aware_odom_50hz',
+     {'kinematic_sim': {'measurements_per_command': 10}}),
     ('pure pursuit', 'pure_pursuit', {'switching_mpc': {'controller': 'pure_pursuit'}}),
 )
 
@@ -117,7 +122,9 @@ def trace_of(recorder, parameters, duration):
     """
     messages = recorder.messages
     truth = messages['ground_truth/odom']
-    stamps = _stamps(truth, duration)
+    # The control instants: every measurements_per_command-th state.
+    per_command = int(parameters['kinematic_sim']['measurements_per_command'])
+    stamps = _stamps(truth, duration)[::per_command]
     count = min(len(stamps), len(messages['cmd_articulation_rate']))
     stamps = stamps[:count]
     pose = _by_stamp(truth, lambda m: (m.pose.pose.position.x, m.pose.pose.position.y,
@@ -177,11 +184,15 @@ def verdict(results):
         f'Slip-aware switching MPC: RMS e_d {aware:.4f} m, {paper / aware:.1f}x lower than the '
         "paper's switching MPC.",
     ]
+    fast = results[FAST_ODOMETRY]['rms_e_d_m']
+    lines.append(f'With 50 Hz odometry (the EKF fuses ten measurements per control period): '
+                 f'RMS e_d {fast:.4f} m, {paper / fast:.1f}x lower than the '
+                 "paper's switching MPC.")
     return lines
 
 
 def main(argv=None):
-    """Run the four controllers on one scenario and write the report."""
+    """Run the five runs on one scenario and write the report."""
     parser = argparse.ArgumentParser(prog='python -m lhd_smpc.report', description=__doc__)
     parser.add_argument('--config', default=None, help='scenario parameter file '
                         '(default: config/paper_circle.yaml)')

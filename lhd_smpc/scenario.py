@@ -7,7 +7,9 @@ One control period ``T_s`` per step, as the lockstep loop over ROS does it:
 2. the slip EKF fuses the measurement (``slip_estimator``);
 3. the error coordinates and the reference preview are computed (``tracking_error``);
 4. the controller answers (``switching_mpc``: switching MPC or pure pursuit);
-5. the simulator advances ``T_s`` with that articulation rate held (``kinematic_sim``).
+5. the simulator advances ``T_s`` with that articulation rate held (``kinematic_sim``); with
+   ``measurements_per_command`` N > 1 it does so in N equal pieces, and the EKF fuses the
+   measurement at the end of each piece but the last (which is step 1 of the next period).
 
 Every object is built by :mod:`lhd_smpc.settings` from the parameter files the nodes read, so
 ``run(load_parameters(...))`` is the ROS scenario without the transport: the tests and the
@@ -65,6 +67,8 @@ def run(parameters, duration=None):
         duration = float(parameters['bringup'].get('duration', 400.0))
     period = float(sim_values['control_period'])
     steps = int(round(duration / period))
+    pieces = int(sim_values['measurements_per_command'])
+    piece = period / pieces
 
     plant = vehicle_params(sim_values)
     sim = Simulator(plant, state=(sim_values['initial.x'], sim_values['initial.y'],
@@ -109,7 +113,11 @@ def run(parameters, duration=None):
         records.append((t, *state.tolist(), result.u, mode, sim.alpha, sim.beta, alpha_hat,
                         beta_hat))
         if k < steps:
-            sim.advance(result.u, period)
+            for _ in range(pieces - 1):
+                sim.advance(result.u, piece)
+                between = noise.apply(sim.state)
+                estimator.step(sim.time, between, sim.speed, sim.gamma_rate)
+            sim.advance(result.u, piece)
     wall = time.perf_counter() - start
     rows = np.full((steps + 1, 14), math.nan)
     rows[:, :11] = records

@@ -36,10 +36,12 @@ def _ros_trace(overrides, duration):
     return trace
 
 
-def test_ros_lockstep_loop_equals_the_core_loop():
+@pytest.mark.parametrize('per_command', [1, 10])
+def test_ros_lockstep_loop_equals_the_core_loop(per_command):
     duration = 20.0
-    ros = _ros_trace({}, duration)
-    core = run(_parameters({}), duration=duration).trace
+    overrides = {'kinematic_sim': {'measurements_per_command': per_command}}
+    ros = _ros_trace(overrides, duration)
+    core = run(_parameters(overrides), duration=duration).trace
     assert ros.t.size == core.t.size == 101
     for name in ('x', 'y', 'gamma', 'u', 'beta_hat', 'alpha_hat', 'e_d', 'e_h', 'e_c'):
         np.testing.assert_allclose(getattr(ros, name), getattr(core, name), rtol=0, atol=1e-9,
@@ -77,3 +79,14 @@ def test_paper_scenario_meets_the_issue_targets_without_ros(controller):
         # The geometric baseline: as good as the slip-aware MPC on this circle, and better than
         # the paper's MPC (the reason the README reports it beside the paper's).
         assert result['rms_e_d_m'] < paper['rms_e_d_m']
+
+
+def test_faster_odometry_sharpens_the_slip_estimate_and_the_tracking():
+    control_rate = summarize(run(_parameters({})).trace)
+    odometry = summarize(run(_parameters(
+        {'kinematic_sim': {'measurements_per_command': 10}})).trace)
+    assert odometry['rms_beta_error_rad'] < 0.85 * control_rate['rms_beta_error_rad'], (
+        odometry['rms_beta_error_rad'], control_rate['rms_beta_error_rad'])
+    assert odometry['rms_e_d_m'] < 0.9 * control_rate['rms_e_d_m'], (
+        odometry['rms_e_d_m'], control_rate['rms_e_d_m'])
+    assert odometry['max_e_d_m'] < control_rate['max_e_d_m']

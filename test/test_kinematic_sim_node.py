@@ -111,6 +111,29 @@ def test_lockstep_answers_a_command_with_the_core_next_state(make, spin_until):
     assert sim.steps == 3 and sim.sim.time == pytest.approx(0.6)
 
 
+def test_lockstep_publishes_each_piece_of_the_period_with_its_stamp(make, spin_until):
+    sim, probe = make(LOCKSTEP + [Parameter('measurements_per_command', value=4)])
+    assert spin_until(lambda: probe.at(5.0, probe.odom))
+    probe.send(0.3)
+    assert spin_until(lambda: probe.at(5.2, probe.odom) and probe.at(5.2, probe.joints))
+    assert sorted({s for s in probe.stamps() if s > 5.0}) == pytest.approx(
+        [5.05, 5.1, 5.15, 5.2], abs=1e-9)
+    for piece in range(1, 5):
+        expected, _ = integrate((1.0, 2.0, 0.3, 0.1), 2.0, 0.3, 0.01, 0.03, 0.05 * piece,
+                                VehicleParams())
+        stamp = 5.0 + 0.05 * piece
+        odom, joints = probe.at(stamp, probe.odom)[0], probe.at(stamp, probe.joints)[0]
+        assert odom.pose.pose.position.x == pytest.approx(expected[X], abs=1e-12)
+        assert odom.pose.pose.position.y == pytest.approx(expected[Y], abs=1e-12)
+        assert joints.position[0] == pytest.approx(expected[GAMMA], abs=1e-12)
+        assert joints.velocity[0] == pytest.approx(0.3)
+    # One command, one step of the loop; the next command starts at the control instant.
+    assert sim.steps == 1 and sim.sim.time == pytest.approx(0.2)
+    probe.send(0.0)
+    assert spin_until(lambda: probe.at(5.4, probe.odom))
+    assert len({s for s in probe.stamps() if s > 5.0}) == 8
+
+
 def test_lockstep_resends_the_same_state_and_publishes_clock(make, spin_until):
     sim, probe = make(LOCKSTEP + [Parameter('publish_clock', value=True)])
     assert spin_until(lambda: len(probe.at(5.0, probe.odom)) >= 3 and probe.clock)

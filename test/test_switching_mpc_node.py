@@ -110,6 +110,29 @@ def test_input_trigger_answers_each_stamp_once_with_command_mode_and_path(contex
         _stop(executor, node)
 
 
+def test_input_trigger_answers_the_control_instants_only(context, executor, spin_until):
+    node = _start(context, executor, trigger='input', sync_tolerance=0.0, control_period=0.2)
+    driver = Driver(context, executor)
+    try:
+        driver.publish(1.0)
+        assert spin_until(lambda: driver.commands)
+        # Faster odometry: the measurements between two control instants are not answered.
+        for count, stamp in enumerate((1.05, 1.1, 1.15), start=1):
+            driver.publish(stamp)
+            assert spin_until(lambda: node.skipped == count), stamp
+        assert len(driver.commands) == 1
+        driver.publish(1.2)
+        assert spin_until(lambda: len(driver.commands) == 2)
+        driver.publish(1.25)
+        assert spin_until(lambda: node.skipped == 4)
+        driver.publish(1.4)
+        assert spin_until(lambda: len(driver.commands) == 3)
+        assert spin_until(lambda: node.diagnostics.values.get('skipped_stamps') == 4)
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
 def test_wait_for_slip_holds_the_step_until_the_slip_of_that_stamp(context, executor,
                                                                    spin_until):
     node = _start(context, executor, trigger='input', wait_for_slip=True, sync_tolerance=0.0)

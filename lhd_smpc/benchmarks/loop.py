@@ -5,9 +5,9 @@ Issue 7's targets: the ROS-free loop (:func:`lhd_smpc.scenario.run`) at least 30
 than real time on the paper scenario (``config/paper_circle.yaml``, 400 s simulated, 2000
 control steps of 0.2 s), and the lockstep loop through all five nodes at least 20 times.
 
-- **Core loop**: :func:`lhd_smpc.scenario.run` for the four controllers of the report
-  (:data:`lhd_smpc.report.RUNS`, with their parameter overrides), ``REPEATS`` rounds over the
-  four in turn; the median and best real-time factor (simulated time over wall time of the
+- **Core loop**: :func:`lhd_smpc.scenario.run` for the runs of the report
+  (:data:`lhd_smpc.report.RUNS`, with their parameter overrides), ``REPEATS`` rounds over them
+  in turn; the median and best real-time factor (simulated time over wall time of the
   loop), the wall time per control step, and the factor by the CPU time of the process instead
   (less sensitive to other jobs on the machine, which the load average printed first tells
   about).
@@ -142,7 +142,8 @@ def main():
     load = ', '.join(f'{value:.2f}' for value in os.getloadavg())
     print(f'Paper scenario ({SCENARIO}), this machine ({os.cpu_count()} cores, load average '
           f'{load} at the start; one process). Targets (issue 7): core loop >= 300x real '
-          'time, ROS lockstep loop >= 20x.\n')
+          'time, ROS lockstep loop >= 20x, with one measurement per control period (the 50 '
+          'Hz odometry run fuses ten).\n')
     print(f'Core loop without ROS (`lhd_smpc.scenario.run`), {DURATION:.0f} s simulated '
           f'({int(round(DURATION / 0.2))} control steps), {REPEATS} runs per controller:\n')
     print('| controller | real-time factor (median) | best | wall per step [ms] (median) | '

@@ -38,13 +38,22 @@ RELIABLE_SENSOR_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
 SENSOR_QOS_CHOICES = ('reliable', 'best_effort')
 
 
-def sensor_qos(kind):
-    """Return the QoS for odometry and joint states: ``reliable`` or ``best_effort``."""
+def sensor_qos(kind, depth=None):
+    """
+    Return the QoS for odometry and joint states: ``reliable`` or ``best_effort``.
+
+    :param depth: history depth instead of the profile's (``None``: keep it)
+    """
     if kind == 'best_effort':
-        return qos_profile_sensor_data
-    if kind == 'reliable':
-        return RELIABLE_SENSOR_QOS
-    raise ValueError(f'sensor_qos: expected one of {SENSOR_QOS_CHOICES}, got {kind!r}')
+        profile = qos_profile_sensor_data
+    elif kind == 'reliable':
+        profile = RELIABLE_SENSOR_QOS
+    else:
+        raise ValueError(f'sensor_qos: expected one of {SENSOR_QOS_CHOICES}, got {kind!r}')
+    if depth is None or depth == profile.depth:
+        return profile
+    return QoSProfile(depth=int(depth), history=HistoryPolicy.KEEP_LAST,
+                      reliability=profile.reliability, durability=profile.durability)
 
 
 class ParameterError(ValueError):

@@ -11,9 +11,13 @@ neither), and, with ``publish_clock``, ``/clock``. The model and the slip profil
 Two modes (``mode``):
 
 - ``lockstep``: every accepted command advances the vehicle exactly ``control_period`` seconds,
-  then odom, joint_states and true_slip go out with the one stamp ``t0 + t_sim``. At start, and
-  whenever ``resend_period`` wall seconds pass without a command, the current state is
-  published again with the same stamp, so a loop started in any order gets going.
+  then odom, joint_states and true_slip go out with the one stamp ``t0 + t_sim``. With
+  ``measurements_per_command`` N > 1 the period is advanced in N equal pieces and each piece's
+  state goes out with its own stamp, the last at the new control instant: odometry N times
+  faster than the control loop, as on a vehicle (the slip estimator fuses every one; the
+  switching MPC answers the control instants only). At start, and whenever ``resend_period``
+  wall seconds pass without a command, the current state is published again with the same
+  stamp, so a loop started in any order gets going.
 - ``realtime``: a timer at ``publish_rate`` on the node clock integrates the time elapsed with
   the newest command held and publishes. No command for ``command_timeout`` seconds: the
   watchdog holds gamma_dot = 0 and reports ERROR (WARN before the first command ever came) until
@@ -52,6 +56,10 @@ SPECS = (
               'integrate on a timer at publish_rate', choices=MODES, read_only=True),
     ParamSpec('control_period', 0.2, 'time advanced per command in lockstep (T_s)', 's',
               low=1e-4, high=10.0),
+    ParamSpec('measurements_per_command', 1, 'lockstep: states published per command, evenly '
+              'spaced over control_period, the last at the new control instant (10 at T_s 0.2 '
+              's: 50 Hz odometry); the odom and joint_states history holds at least that many',
+              low=1, high=1000, read_only=True),
     ParamSpec('integration_step', 0.01, 'largest RK4 step', 's', low=1e-5, high=1.0),
     ParamSpec('publish_rate', 50.0, 'integration and publication rate in realtime', 'Hz',
               low=0.1, high=1000.0),
@@ -158,7 +166,9 @@ class KinematicSim(Node):
         self.sim = Simulator(vehicle_params(values), state=initial, speed=values['speed'],
                              slip=slip_profile_of(values), dt=values['integration_step'])
         self.noise = measurement_noise(values)
-        qos = sensor_qos(values['sensor_qos'])
+        kind = values['sensor_qos']  # deep enough for a lockstep burst
+        qos = sensor_qos(kind, depth=max(sensor_qos(kind).depth,
+                                         values['measurements_per_command']))
         self._odom_pub = self.create_publisher(Odometry, 'odom', qos)
         self._joint_pub = self.create_publisher(JointState, 'joint_states', qos)
         self._slip_pub = self.create_publisher(Vector3Stamped, 'true_slip', LATEST_QOS)
@@ -248,9 +258,13 @@ class KinematicSim(Node):
             self.watchdog = False
             self.get_logger().info('commands are back: watchdog released')
         if self.lockstep:
-            self.applied_rate = self.sim.advance(self.command, self.parameters['control_period'])
+            pieces = self.parameters['measurements_per_command']
+            piece = self.parameters['control_period'] / pieces
+            for _ in range(pieces):
+                self.applied_rate = self.sim.advance(self.command, piece)
+                self._publish_state(status=False)
             self.steps += 1
-            self._publish_state()
+            self._set_status()
 
     def _on_resend(self):
         if self._wall_now() - self._last_publish_wall >= self.parameters['resend_period']:
@@ -302,10 +316,11 @@ class KinematicSim(Node):
         else:
             self.diagnostics.set_status('OK', f'{values["mode"]}: t_sim = {values["t_sim"]} s')
 
-    def _publish_state(self):
+    def _publish_state(self, status=True):
         self._messages = self._messages_now()
         self._publish(self._messages)
-        self._set_status()
+        if status:
+            self._set_status()
 
     def _messages_now(self):
         values = self.parameters.values

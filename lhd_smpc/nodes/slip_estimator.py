@@ -115,6 +115,9 @@ NODE_PARAMETERS = (
     ParamSpec('sensor_qos', 'reliable',
               'QoS of the odom and joint_states subscriptions: reliable or best_effort',
               choices=SENSOR_QOS_CHOICES, read_only=True),
+    ParamSpec('queue_size', 10, 'history depth of the odom and joint_states subscriptions; in '
+              'lockstep at least kinematic_sim measurements_per_command, so that no '
+              'measurement of a burst is dropped', low=1, high=1000, read_only=True),
 )
 PARAMETERS = FILTER_PARAMETERS + NODE_PARAMETERS
 SETTINGS_FIELDS = tuple(item.name for item in fields(EkfSettings))
@@ -154,7 +157,7 @@ class SlipEstimator(Node):
         self._last_stamp = self._order.last  # newest accepted stamp per input
         self._received = {}  # node clock time [s] of the last accepted message, per input
         self.stale = []
-        qos = sensor_qos(values['sensor_qos'])
+        qos = sensor_qos(values['sensor_qos'], depth=values['queue_size'])
         self._estimate_pub = self.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
         self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, qos)
         self._joint_sub = self.create_subscription(JointState, 'joint_states',

@@ -13,7 +13,10 @@ pose for pure pursuit). Outputs: ``cmd_articulation_rate``, ``switching_mode`` (
 
 ``trigger: input`` (lockstep) fires once per new ``tracking_error`` stamp when the
 ``tracking_reference``, ``joint_states`` and ``odom`` of that stamp (within ``sync_tolerance``)
-are there, and the ``slip_estimate`` too when ``wait_for_slip``. ``trigger: timer`` (real time)
+are there, and the ``slip_estimate`` too when ``wait_for_slip``; a stamp less than
+``control_period`` after the last one answered is a measurement between two control instants
+(the simulator's ``measurements_per_command``) and is skipped, so the loop gets one command per
+period whatever the odometry rate. ``trigger: timer`` (real time)
 runs every ``control_period`` on the node clock with the newest inputs; any input older than its
 timeout gives the command 0.0 and an ERROR diagnostic until fresh data returns. No slip estimate
 yet: zero slip, mode 1 and a WARN. A non-finite command is never published.
@@ -66,6 +69,9 @@ REQUIRED = ('tracking_error', 'tracking_reference', 'joint_states', 'odom')
 RESYNC_RECEPTIONS = 3
 # Steps whose period and latency are kept for the statistics.
 TIMING_WINDOW = 600
+# Input trigger: a stamp this much short of control_period after the last answered one still
+# counts as the next control instant (stamps are integer nanoseconds) [s].
+STAMP_TOLERANCE = 1e-6
 # Distance to a bound that counts as on it [rad/s, rad].
 SATURATION_TOLERANCE = 1e-4
 
@@ -78,7 +84,8 @@ PARAMETERS = (
               '(course theta_f + beta_hat - theta_p) or paper (body); as tracking_error '
               'definition', choices=ERROR_DEFINITIONS),
     ParamSpec('trigger', 'timer', 'timer (every control_period on the node clock, newest '
-              'inputs) or input (once per new tracking_error stamp: lockstep)',
+              'inputs) or input (once per new tracking_error stamp at least control_period '
+              'after the last answered: lockstep)',
               choices=TRIGGERS),
     ParamSpec('control_period', 0.2, 'T_s: control and discretisation period', 's',
               low=1e-3),
@@ -201,7 +208,9 @@ class SwitchingMpc(Node):
         self.saturated_steps = 0
         self.saturation = ''       # 'rate', 'articulation', 'rate, articulation' or ''
         self.resyncs = 0           # lockstep states answered by the resync
+        self.skipped = 0           # input trigger: stamps between two control instants
         self._resynced = None      # stamp of the last resync, until the next regular step
+        self._answered = -math.inf  # input trigger: stamp of the last state answered
         self._odom_stamp = None    # stamp of the newest odom and how often it came
         self._odom_receptions = 0
         self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
@@ -270,6 +279,7 @@ class SwitchingMpc(Node):
                                    'for longer than input_timeout; starting over')
             self.latest.clear()
             self._sync.reset()
+            self._answered = -math.inf
         self._received[kind] = self._now()
         self.received[kind] += 1
         self.latest[kind] = (stamp, value)
@@ -347,6 +357,10 @@ class SwitchingMpc(Node):
 
     # ---------------------------------------------------------------------------------- control
     def _on_sync(self, stamp, values):
+        if stamp < self._answered + self._params['control_period'] - STAMP_TOLERANCE:
+            self.skipped += 1
+            return  # a measurement between two control instants: consumed, not answered
+        self._answered = stamp
         self._resynced = None
         self._control(values, values['tracking_error'][1], stamp, time.perf_counter())
 
@@ -355,6 +369,7 @@ class SwitchingMpc(Node):
         if self.count_publishers('reference_path') == 0:
             return  # no path planner up yet: the loop is still starting, keep waiting
         self._sync.last_fired = max(self._sync.last_fired, stamp)  # answered once only
+        self._answered = stamp
         self.resyncs += 1
         self._resynced = stamp
         self.diagnostics.values['lockstep_resyncs'] = self.resyncs
@@ -483,6 +498,8 @@ class SwitchingMpc(Node):
     # ----------------------------------------------------------------------------------- status
     def _on_status_timer(self):
         self.diagnostics.values.update(self.timing.summary())
+        if self._params['trigger'] == 'input':
+            self.diagnostics.values['skipped_stamps'] = self.skipped
         self._update_status()
 
     def _update_status(self):
