@@ -88,12 +88,13 @@ def run_once(config, overrides, duration, progress=None):
     with isolated_loop(config, overrides, recorder_of) as (loop, (recorder,)):
         wall = loop.run(duration, progress=progress)
         # Let the last state, and the command answering it, reach the recorder (bounded).
-        expected = int(round(duration / loop.nodes['kinematic_sim'].parameters[
-            'control_period'])) + 1
+        sim = loop.nodes['kinematic_sim'].parameters
+        steps = int(round(duration / sim['control_period']))
+        states = sim['measurements_per_command'] * steps + 1
         deadline = time.monotonic() + 2.0
-        while time.monotonic() < deadline and min(
-                len(_stamps(recorder.messages['ground_truth/odom'], duration)),
-                len(recorder.messages['cmd_articulation_rate'])) < expected:
+        while time.monotonic() < deadline and (
+                len(_stamps(recorder.messages['ground_truth/odom'], duration)) < states
+                or len(recorder.messages['cmd_articulation_rate']) < steps + 1):
             loop.executor.spin_once(timeout_sec=0.05)
         return recorder, wall
 
@@ -113,6 +114,23 @@ def _stamps(messages, duration):
     return stamps
 
 
+def _control_instants(stamps, period):
+    """
+    Return the stamps ``t_0 + k period``: the states the MPC answered.
+
+    :raises RuntimeError: a control instant is missing (the recording lost it), since the
+        commands are matched to the instants in order
+    """
+    first = stamps[0] if stamps else 0.0
+    instants = [stamp for stamp in stamps
+                if abs(stamp - first - period * round((stamp - first) / period)) < 1e-6]
+    gaps = np.flatnonzero(np.diff(instants) > 1.5 * period)
+    if gaps.size:
+        raise RuntimeError(f'report: no recorded state at the control instant after '
+                           f'{instants[gaps[0]]:.3f} s; the commands cannot be matched')
+    return instants
+
+
 def trace_of(recorder, parameters, duration):
     """
     Build the :class:`Trace` of a recorded run, one sample per simulator stamp.
@@ -122,9 +140,8 @@ def trace_of(recorder, parameters, duration):
     """
     messages = recorder.messages
     truth = messages['ground_truth/odom']
-    # The control instants: every measurements_per_command-th state.
-    per_command = int(parameters['kinematic_sim']['measurements_per_command'])
-    stamps = _stamps(truth, duration)[::per_command]
+    stamps = _control_instants(_stamps(truth, duration),
+                               float(parameters['kinematic_sim']['control_period']))
     count = min(len(stamps), len(messages['cmd_articulation_rate']))
     stamps = stamps[:count]
     pose = _by_stamp(truth, lambda m: (m.pose.pose.position.x, m.pose.pose.position.y,

@@ -90,12 +90,15 @@ def run(parameters, duration=None):
     min_speed, preview_speed = tracking_values['min_speed'], tracking_values['preview_speed']
 
     records = []
+    # The articulation rate the EKF is given: the mean applied over the last interval, as
+    # kinematic_sim publishes it (not the rate of its last RK4 step, 0 on an articulation bound).
+    applied = 0.0
     start = time.perf_counter()
     for k in range(steps + 1):
         t = sim.time
         state = sim.state
         measured = noise.apply(state)
-        estimate = estimator.step(t, measured, sim.speed, sim.gamma_rate)
+        estimate = estimator.step(t, measured, sim.speed, applied)
         beta_hat, alpha_hat = estimate.beta, estimate.alpha
         # The measurement as Python floats (the same values, cheaper to pass on one by one).
         x, y, theta, gamma = measured.tolist()
@@ -114,10 +117,9 @@ def run(parameters, duration=None):
                         beta_hat))
         if k < steps:
             for _ in range(pieces - 1):
-                sim.advance(result.u, piece)
-                between = noise.apply(sim.state)
-                estimator.step(sim.time, between, sim.speed, sim.gamma_rate)
-            sim.advance(result.u, piece)
+                applied = sim.advance(result.u, piece)
+                estimator.step(sim.time, noise.apply(sim.state), sim.speed, applied)
+            applied = sim.advance(result.u, piece)
     wall = time.perf_counter() - start
     rows = np.full((steps + 1, 14), math.nan)
     rows[:, :11] = records

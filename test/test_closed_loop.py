@@ -8,7 +8,7 @@ and the paper scenario meets its targets.
 
 from lhd_smpc.metrics import summarize
 from lhd_smpc.nodes.bringup import config_path
-from lhd_smpc.report import PAPER_ERRORS, run_once, trace_of
+from lhd_smpc.report import _control_instants, PAPER_ERRORS, run_once, trace_of
 from lhd_smpc.scenario import run, scenario_parameters
 import numpy as np
 import pytest
@@ -36,16 +36,26 @@ def _ros_trace(overrides, duration):
     return trace
 
 
-@pytest.mark.parametrize('per_command', [1, 10])
-def test_ros_lockstep_loop_equals_the_core_loop(per_command):
+# On the articulation bound (0.15 rad, the circle needs about 0.14) the rate of the last RK4
+# step is 0 while the mean applied rate is not: both loops give the EKF the mean (given the
+# last step's rate, the core's beta_hat was 0.008 rad off). There the QPs' active set turns the
+# stamps' nanosecond rounding over ROS (1e-10 in the estimate) into differences up to the
+# solver's tolerance (1e-6), so the bound cases compare to 1e-6.
+BOUND = {'kinematic_sim': {'gamma_max': 0.15}, 'switching_mpc': {'gamma_max': 0.15}}
+
+
+@pytest.mark.parametrize('per_command, extra', [(1, {}), (10, {}), (1, BOUND), (10, BOUND)])
+def test_ros_lockstep_loop_equals_the_core_loop(per_command, extra):
     duration = 20.0
-    overrides = {'kinematic_sim': {'measurements_per_command': per_command}}
+    overrides = _merge({'kinematic_sim': {'measurements_per_command': per_command}}, extra)
     ros = _ros_trace(overrides, duration)
     core = run(_parameters(overrides), duration=duration).trace
     assert ros.t.size == core.t.size == 101
     for name in ('x', 'y', 'gamma', 'u', 'beta_hat', 'alpha_hat', 'e_d', 'e_h', 'e_c'):
-        np.testing.assert_allclose(getattr(ros, name), getattr(core, name), rtol=0, atol=1e-9,
-                                   err_msg=name)
+        np.testing.assert_allclose(getattr(ros, name), getattr(core, name), rtol=0,
+                                   atol=1e-6 if extra else 1e-9, err_msg=name)
+    if extra:
+        assert np.count_nonzero(core.gamma >= 0.15 - 1e-9) >= 5, 'the bound must be reached'
 
 
 def test_over_ros_slip_aware_holds_the_bound_where_the_paper_mpc_keeps_an_offset():
@@ -90,3 +100,10 @@ def test_faster_odometry_sharpens_the_slip_estimate_and_the_tracking():
     assert odometry['rms_e_d_m'] < 0.9 * control_rate['rms_e_d_m'], (
         odometry['rms_e_d_m'], control_rate['rms_e_d_m'])
     assert odometry['max_e_d_m'] < control_rate['max_e_d_m']
+
+
+def test_the_report_samples_the_control_instants_and_refuses_a_lost_one():
+    stamps = [3.0 + 0.05 * k for k in range(13)]  # 3.0 to 3.6 s, four states per period
+    assert _control_instants(stamps, 0.2) == pytest.approx([3.0, 3.2, 3.4, 3.6])
+    with pytest.raises(RuntimeError, match='after 3.200 s'):
+        _control_instants([s for s in stamps if abs(s - 3.4) > 1e-9], 0.2)

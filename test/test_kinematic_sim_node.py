@@ -214,6 +214,8 @@ def test_noise_goes_to_the_published_state_only(make, spin_until):
     ([Parameter('slip.type', value='mud')], 'slip.type'),
     ([Parameter('noise.position_std', value=math.nan)], 'noise.position_std'),
     ([Parameter('mode', value='fast')], 'mode'),
+    ([Parameter('control_period', value=1e-3), Parameter('measurements_per_command', value=1000)],
+     'measurements_per_command'),
 ])
 def test_invalid_parameters_are_refused_at_start(context, overrides, reason):
     with pytest.raises(ParameterError, match=reason.replace('.', r'\.')):

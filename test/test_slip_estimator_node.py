@@ -49,8 +49,9 @@ class Probe:
                 and self.joint_pub.get_subscription_count() > 0
                 and self.reset_pub.get_subscription_count() > 0)
 
-    def send(self, stamp, z, speed=2.0, rate=0.0, joint='articulation_joint'):
-        """Publish odom and joint_states with one stamp [s]; return the odom message."""
+    def send(self, stamp, z, speed=2.0, rate=0.0, joint='articulation_joint',
+             parts=('joint_states', 'odom')):
+        """Publish ``parts`` (odom, joint_states) with one stamp [s]; return the odom message."""
         odom = Odometry()
         odom.header.stamp = seconds_to_stamp(stamp)
         odom.header.frame_id = 'odom'
@@ -62,8 +63,9 @@ class Probe:
         joints.name = [joint]
         joints.position = [float(z[3])]
         joints.velocity = [float(rate)]
-        self.joint_pub.publish(joints)
-        self.odom_pub.publish(odom)
+        for part in parts:
+            (self.joint_pub.publish(joints) if part == 'joint_states'
+             else self.odom_pub.publish(odom))
         return odom
 
     def status(self, name='slip_estimator'):
@@ -214,6 +216,30 @@ def test_bad_input_is_dropped_and_counted(make, spin_until):
     assert {'rejected.odom', 'rejected.joint_states', 'rejected.out_of_order'} <= set(values)
     assert all(math.isfinite(m.vector.x) and math.isfinite(m.vector.y)
                for m in probe.estimates)
+
+
+def test_a_burst_whose_streams_interleave_is_fused_whole(make, spin_until):
+    # Between processes the odom of the next measurement can come before the joint_states of
+    # this one: the estimator pairs the stamps over queue_size and fuses both measurements.
+    estimator = make(SlipEstimator, LOCKSTEP)
+    probe = make.probe()
+    assert spin_until(probe.connected, 5.0)
+    vehicle = Vehicle(beta=0.02, alpha=0.02)
+    probe.send(1.0, vehicle.measure())
+    assert spin_until(lambda: estimator.published == 1, 5.0)
+    burst = []
+    for stamp in (1.02, 1.04):
+        vehicle.advance(0.02)
+        burst.append((stamp, vehicle.measure()))
+    for stamp, z in burst:
+        probe.send(stamp, z, parts=('odom',))
+        assert spin_until(lambda: estimator._last_stamp.get('odom') == stamp, 5.0)
+    for stamp, z in burst:
+        probe.send(stamp, z, parts=('joint_states',))
+        assert spin_until(lambda: estimator._last_stamp.get('joint_states') == stamp, 5.0)
+    assert spin_until(lambda: estimator.published == 3, 5.0)
+    assert estimator.last_estimate.stamp == pytest.approx(1.04)
+    assert estimator.last_estimate.rejected.get('out_of_order', 0) == 0
 
 
 def test_frozen_at_standstill_is_reported(make, spin_until):

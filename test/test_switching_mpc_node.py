@@ -133,6 +133,34 @@ def test_input_trigger_answers_the_control_instants_only(context, executor, spin
         _stop(executor, node)
 
 
+def test_a_skipped_state_the_simulator_waits_on_is_answered_by_the_resync(context, executor,
+                                                                          spin_until):
+    # The simulator's control period (0.1 s) shorter than the MPC's (0.2 s): it re-publishes
+    # the state the MPC skipped, and the resync answers it instead of stalling the loop.
+    node = _start(context, executor, trigger='input', sync_tolerance=0.0, control_period=0.2)
+    driver = Driver(context, executor)
+    planner = driver.node.create_publisher(Path, 'reference_path', LATEST_QOS)
+    try:
+        assert spin_until(lambda: node.count_publishers('reference_path') == 1)
+        driver.publish(1.0)
+        assert spin_until(lambda: driver.commands)
+        driver.publish(1.1)
+        assert spin_until(lambda: node.skipped == 1)
+        for receptions in (2, 3):
+            driver.publish(1.1)
+            assert spin_until(lambda: node._odom_receptions == receptions)
+        assert spin_until(lambda: len(driver.commands) == 2)
+        assert node.resyncs == 1 and math.isfinite(driver.commands[-1])
+        # Answered with the controller (its inputs were there), not with 0.0.
+        assert driver.commands[-1] != 0.0
+        driver.publish(1.3)
+        assert spin_until(lambda: len(driver.commands) == 3)
+    finally:
+        driver.node.destroy_publisher(planner)
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
 def test_wait_for_slip_holds_the_step_until_the_slip_of_that_stamp(context, executor,
                                                                    spin_until):
     node = _start(context, executor, trigger='input', wait_for_slip=True, sync_tolerance=0.0)

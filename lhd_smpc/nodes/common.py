@@ -5,7 +5,7 @@ Nothing here computes a model: it declares and validates parameters, counts reje
 publishes ``/diagnostics``, and starts and stops a node the Jazzy way.
 """
 
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass
 import math
 import sys
@@ -32,7 +32,8 @@ LATEST_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                         durability=DurabilityPolicy.VOLATILE)
 # odom and joint_states: reliable by default (the lockstep loop must not lose a step);
 # 'best_effort' matches vehicle drivers that publish with the sensor-data profile.
-RELIABLE_SENSOR_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
+SENSOR_DEPTH = 5
+RELIABLE_SENSOR_QOS = QoSProfile(depth=SENSOR_DEPTH, history=HistoryPolicy.KEEP_LAST,
                                  reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.VOLATILE)
 SENSOR_QOS_CHOICES = ('reliable', 'best_effort')
@@ -265,23 +266,34 @@ class StampSync:
     A callback that returns ``False`` could not use the set (no path yet, say): the stamp is not
     consumed, and the same stamp fires again when an input arrives anew (the simulator
     re-publishes a state nobody answered).
+
+    With ``history`` > 1 the last ``history`` values of every input are kept, and each primary
+    stamp newer than the last fired fires in order once its partners are there, also when the
+    next primary came first (a burst of lockstep measurements whose streams interleave between
+    processes); ``values`` then holds the partners of that stamp.
     """
 
-    def __init__(self, primary, others, fire, tolerance=0.0):
+    def __init__(self, primary, others, fire, tolerance=0.0, history=1):
         self.primary = primary
         self.required = set(others)
         self.tolerance = tolerance
+        self.history = int(history)
         self._fire = fire
         self.latest = {}
+        self._recent = {}  # key -> deque of (stamp, value), oldest first (history > 1)
         self.last_fired = -math.inf
 
     def update(self, key, stamp, value):
         """Store ``value`` of input ``key`` at ``stamp`` [s]; fire if the set is complete."""
         self.latest[key] = (stamp, value)
+        if self.history > 1:
+            self._recent.setdefault(key, deque(maxlen=self.history)).append((stamp, value))
         self.try_fire()
 
     def try_fire(self):
         """Fire if the primary is new and the required inputs agree with it; return whether."""
+        if self.history > 1:
+            return self._try_fire_history()
         if self.primary not in self.latest:
             return False
         stamp, _ = self.latest[self.primary]
@@ -295,9 +307,38 @@ class StampSync:
         self.last_fired = stamp
         return True
 
+    def _try_fire_history(self):
+        fired = False
+        for stamp, value in list(self._recent.get(self.primary, ())):
+            if stamp <= self.last_fired:
+                continue
+            values = {key: value for key, (_, value) in self.latest.items()}
+            values[self.primary] = value
+            for key in self.required:
+                partner = self._partner(key, stamp)
+                if partner is None:
+                    break
+                values[key] = partner
+            else:
+                if self._fire(stamp, values) is False:
+                    return fired
+                self.last_fired = stamp
+                fired = True
+        return fired
+
+    def _partner(self, key, stamp):
+        """Return the value of ``key`` nearest to ``stamp`` within the tolerance, or ``None``."""
+        best, value = None, None
+        for other, candidate in self._recent.get(key, ()):
+            gap = abs(other - stamp)
+            if gap <= self.tolerance and (best is None or gap < best):
+                best, value = gap, candidate
+        return value
+
     def reset(self):
         """Forget everything (after a restart of an upstream node, or a reset)."""
         self.latest.clear()
+        self._recent.clear()
         self.last_fired = -math.inf
 
 

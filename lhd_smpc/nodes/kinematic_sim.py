@@ -34,7 +34,7 @@ import math
 
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
-                                   run_node, sensor_qos, SENSOR_QOS_CHOICES)
+                                   run_node, SENSOR_DEPTH, sensor_qos, SENSOR_QOS_CHOICES)
 from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp
 from lhd_smpc.settings import measurement_noise, slip_profile_of, vehicle_params
 from lhd_smpc.slip import MAX_SLIP, paper_harsh_switching
@@ -47,6 +47,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 MODES = ('lockstep', 'realtime')
+# Shortest piece of a lockstep period between two published states [s]: the switching MPC
+# tells the control instants from the stamps to 1 us.
+MIN_PIECE = 1e-5
 # Longest interval a realtime tick integrates [s]; a longer one is a clock jump.
 MAX_TICK = 1.0
 _PAPER = paper_harsh_switching()
@@ -135,6 +138,11 @@ def validate(values):
     for name in ('odom_frame', 'base_frame', 'joint_name'):
         if not str(values[name]).strip():
             raise ValueError(f'{name}: must not be empty')
+    piece = values['control_period'] / values['measurements_per_command']
+    if piece < MIN_PIECE:
+        raise ValueError(f'measurements_per_command: {values["measurements_per_command"]} '
+                         f'pieces of control_period {values["control_period"]} s are '
+                         f'{piece:.3g} s, shorter than {MIN_PIECE} s')
     vehicle = vehicle_params(values)
     gamma = values['initial.articulation']
     if not vehicle.gamma_min <= gamma <= vehicle.gamma_max:
@@ -166,9 +174,9 @@ class KinematicSim(Node):
         self.sim = Simulator(vehicle_params(values), state=initial, speed=values['speed'],
                              slip=slip_profile_of(values), dt=values['integration_step'])
         self.noise = measurement_noise(values)
-        kind = values['sensor_qos']  # deep enough for a lockstep burst
-        qos = sensor_qos(kind, depth=max(sensor_qos(kind).depth,
-                                         values['measurements_per_command']))
+        # Deep enough for a lockstep burst.
+        qos = sensor_qos(values['sensor_qos'],
+                         depth=max(SENSOR_DEPTH, values['measurements_per_command']))
         self._odom_pub = self.create_publisher(Odometry, 'odom', qos)
         self._joint_pub = self.create_publisher(JointState, 'joint_states', qos)
         self._slip_pub = self.create_publisher(Vector3Stamped, 'true_slip', LATEST_QOS)

@@ -115,9 +115,9 @@ NODE_PARAMETERS = (
     ParamSpec('sensor_qos', 'reliable',
               'QoS of the odom and joint_states subscriptions: reliable or best_effort',
               choices=SENSOR_QOS_CHOICES, read_only=True),
-    ParamSpec('queue_size', 10, 'history depth of the odom and joint_states subscriptions; in '
-              'lockstep at least kinematic_sim measurements_per_command, so that no '
-              'measurement of a burst is dropped', low=1, high=1000, read_only=True),
+    ParamSpec('queue_size', 10, "odom and joint_states kept: the subscriptions' depth and "
+              'the stamps paired; in lockstep at least kinematic_sim measurements_per_command, '
+              'so that a burst is fused whole', low=1, high=1000, read_only=True),
 )
 PARAMETERS = FILTER_PARAMETERS + NODE_PARAMETERS
 SETTINGS_FIELDS = tuple(item.name for item in fields(EkfSettings))
@@ -149,8 +149,10 @@ class SlipEstimator(Node):
         self._params = NodeParameters(self, PARAMETERS, validate=_validate, apply=self._apply)
         values = self._params.values
         self.ekf = SlipEKF(build_vehicle(values), build_settings(values))
+        # Pairs odom and joint_states by stamp over the last queue_size of each, so that a burst
+        # whose two streams interleave loses no measurement.
         self._sync = StampSync('odom', ['joint_states'], self._fire,
-                               tolerance=values['sync_tolerance'])
+                               tolerance=values['sync_tolerance'], history=values['queue_size'])
         self.last_estimate = None
         self.published = 0
         self._order = StampOrder()

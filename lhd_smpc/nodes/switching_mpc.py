@@ -27,7 +27,9 @@ Lockstep resync (``trigger: input``): the simulator re-publishes a state nobody 
 the ``odom`` of a state arrives for the ``RESYNC_RECEPTIONS``-th time unanswered while a path
 planner is up, the node answers it anyway: with the controller when the ``tracking_error`` and
 ``tracking_reference`` of that stamp are there (the newest slip estimate standing in for a missing
-one), else with 0.0; a WARN diagnostic says so until the next regular step.
+one), else with 0.0; a WARN diagnostic says so until the next regular step. A state skipped as
+between two control instants that the simulator keeps re-publishing (its ``control_period``
+shorter than this node's) is answered the same way, with a WARN log naming the likely cause.
 
 Saturation: a step whose command sits on the rate bound or whose next articulation sits on its
 bound is counted (``saturated_steps``), flagged (``saturated`` true, ``saturation``: ``rate``,
@@ -211,6 +213,7 @@ class SwitchingMpc(Node):
         self.skipped = 0           # input trigger: stamps between two control instants
         self._resynced = None      # stamp of the last resync, until the next regular step
         self._answered = -math.inf  # input trigger: stamp of the last state answered
+        self._skipped = None       # input trigger: stamp of the last state skipped
         self._odom_stamp = None    # stamp of the newest odom and how often it came
         self._odom_receptions = 0
         self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
@@ -279,7 +282,7 @@ class SwitchingMpc(Node):
                                    'for longer than input_timeout; starting over')
             self.latest.clear()
             self._sync.reset()
-            self._answered = -math.inf
+            self._answered, self._skipped = -math.inf, None
         self._received[kind] = self._now()
         self.received[kind] += 1
         self.latest[kind] = (stamp, value)
@@ -351,14 +354,17 @@ class SwitchingMpc(Node):
         else:
             self._odom_stamp, self._odom_receptions = stamp, 1
         self._store('odom', stamp, (x, y, theta, speed, msg.header.frame_id.strip()))
+        # A state re-published unanswered: not yet fired, or skipped as between two control
+        # instants while the simulator waits on it (its control_period shorter than ours).
         if self._params['trigger'] == 'input' and \
-                self._odom_receptions >= RESYNC_RECEPTIONS and stamp > self._sync.last_fired:
+                self._odom_receptions >= RESYNC_RECEPTIONS and stamp > self._answered:
             self._resync(stamp)
 
     # ---------------------------------------------------------------------------------- control
     def _on_sync(self, stamp, values):
         if stamp < self._answered + self._params['control_period'] - STAMP_TOLERANCE:
             self.skipped += 1
+            self._skipped = stamp
             return  # a measurement between two control instants: consumed, not answered
         self._answered = stamp
         self._resynced = None
@@ -375,6 +381,12 @@ class SwitchingMpc(Node):
         self.diagnostics.values['lockstep_resyncs'] = self.resyncs
         tolerance = self._params['sync_tolerance']
         inputs = ('tracking_error', 'tracking_reference', 'joint_states')
+        if stamp == self._skipped:
+            self.get_logger().warn(
+                f'lockstep: state {stamp:.3f} s, skipped as less than control_period = '
+                f'{self._params["control_period"]} s after the last answered, is waiting for a '
+                "command: is the simulator's control_period shorter? Answered",
+                throttle_duration_sec=5.0)
         if all(kind in self.latest and abs(self.latest[kind][0] - stamp) <= tolerance
                for kind in inputs):
             self.get_logger().warn(f'lockstep: state {stamp:.3f} s re-published '
