@@ -33,6 +33,12 @@ NODE_NAMES = ('path_planner', 'kinematic_sim', 'slip_estimator', 'tracking_error
               'switching_mpc', 'bringup')
 
 
+def stamp_of(seconds):
+    """Return ``seconds`` as a ROS stamp carries it: to the nanosecond, ``sec + 1e-9 nanosec``."""
+    nanoseconds = int(round(seconds * 1e9))
+    return nanoseconds // 1_000_000_000 + 1e-9 * (nanoseconds % 1_000_000_000)
+
+
 def scenario_parameters(config_dir, *scenario_files):
     """Return the node parameters of a scenario: each node's defaults, then the files given."""
     defaults = [f'{config_dir}/{name}.yaml' for name in NODE_NAMES if name != 'bringup']
@@ -98,7 +104,8 @@ def run(parameters, duration=None):
         t = sim.time
         state = sim.state
         measured = noise.apply(state)
-        estimate = estimator.step(t, measured, sim.speed, applied)
+        stamp = stamp_of(t)  # what the nodes see (the paper scenario's stamps start at 0)
+        estimate = estimator.step(stamp, measured, sim.speed, applied)
         beta_hat, alpha_hat = estimate.beta, estimate.alpha
         # The measurement as Python floats (the same values, cheaper to pass on one by one).
         x, y, theta, gamma = measured.tolist()
@@ -111,14 +118,14 @@ def run(parameters, duration=None):
         else:
             result = controller.step(errors.as_array(), gamma, sim.speed,
                                      curvature_from_poses(xy, heading), alpha_hat, beta_hat,
-                                     now=t)
+                                     now=stamp)
             mode = result.mode
         records.append((t, *state.tolist(), result.u, mode, sim.alpha, sim.beta, alpha_hat,
                         beta_hat))
         if k < steps:
             for _ in range(pieces - 1):
                 applied = sim.advance(result.u, piece)
-                estimator.step(sim.time, noise.apply(sim.state), sim.speed, applied)
+                estimator.step(stamp_of(sim.time), noise.apply(sim.state), sim.speed, applied)
             applied = sim.advance(result.u, piece)
     wall = time.perf_counter() - start
     rows = np.full((steps + 1, 14), math.nan)

@@ -5,7 +5,7 @@ Nothing here computes a model: it declares and validates parameters, counts reje
 publishes ``/diagnostics``, and starts and stops a node the Jazzy way.
 """
 
-from collections import Counter, deque
+from collections import Counter
 from dataclasses import dataclass
 import math
 import sys
@@ -267,10 +267,12 @@ class StampSync:
     consumed, and the same stamp fires again when an input arrives anew (the simulator
     re-publishes a state nobody answered).
 
-    With ``history`` > 1 the last ``history`` values of every input are kept, and each primary
-    stamp newer than the last fired fires in order once its partners are there, also when the
-    next primary came first (a burst of lockstep measurements whose streams interleave between
-    processes); ``values`` then holds the partners of that stamp.
+    With ``history`` > 1 and ``tolerance = 0``, the last ``history`` stamps of every input are
+    kept, and each primary stamp newer than the last fired fires in order once every partner
+    holds that very stamp, also when the next primary came first (a lockstep burst whose
+    streams interleave between processes); ``values`` then holds the partners of that stamp.
+    A primary stamp passed by a later one that fired is dropped (counted in ``passed``). With a
+    tolerance the newest values are paired, as with ``history = 1``.
     """
 
     def __init__(self, primary, others, fire, tolerance=0.0, history=1):
@@ -280,19 +282,24 @@ class StampSync:
         self.history = int(history)
         self._fire = fire
         self.latest = {}
-        self._recent = {}  # key -> deque of (stamp, value), oldest first (history > 1)
+        self._recent = {}  # key -> {stamp: value}, insertion ordered, at most history
         self.last_fired = -math.inf
+        self.passed = 0    # primary stamps dropped unfired because a later one fired
 
     def update(self, key, stamp, value):
         """Store ``value`` of input ``key`` at ``stamp`` [s]; fire if the set is complete."""
         self.latest[key] = (stamp, value)
         if self.history > 1:
-            self._recent.setdefault(key, deque(maxlen=self.history)).append((stamp, value))
+            recent = self._recent.setdefault(key, {})
+            recent.pop(stamp, None)
+            recent[stamp] = value
+            if len(recent) > self.history:
+                del recent[next(iter(recent))]
         self.try_fire()
 
     def try_fire(self):
         """Fire if the primary is new and the required inputs agree with it; return whether."""
-        if self.history > 1:
+        if self.history > 1 and self.tolerance == 0.0:
             return self._try_fire_history()
         if self.primary not in self.latest:
             return False
@@ -308,32 +315,24 @@ class StampSync:
         return True
 
     def _try_fire_history(self):
+        pending = sorted(stamp for stamp in self._recent.get(self.primary, {})
+                         if stamp > self.last_fired)
         fired = False
-        for stamp, value in list(self._recent.get(self.primary, ())):
+        for stamp in pending:
             if stamp <= self.last_fired:
                 continue
+            partners = [self._recent.get(key, {}) for key in self.required]
+            if not all(stamp in recent for recent in partners):
+                continue
             values = {key: value for key, (_, value) in self.latest.items()}
-            values[self.primary] = value
-            for key in self.required:
-                partner = self._partner(key, stamp)
-                if partner is None:
-                    break
-                values[key] = partner
-            else:
-                if self._fire(stamp, values) is False:
-                    return fired
-                self.last_fired = stamp
-                fired = True
+            values[self.primary] = self._recent[self.primary][stamp]
+            values.update((key, self._recent[key][stamp]) for key in self.required)
+            if self._fire(stamp, values) is False:
+                return fired
+            self.passed += sum(1 for other in pending if self.last_fired < other < stamp)
+            self.last_fired = stamp
+            fired = True
         return fired
-
-    def _partner(self, key, stamp):
-        """Return the value of ``key`` nearest to ``stamp`` within the tolerance, or ``None``."""
-        best, value = None, None
-        for other, candidate in self._recent.get(key, ()):
-            gap = abs(other - stamp)
-            if gap <= self.tolerance and (best is None or gap < best):
-                best, value = gap, candidate
-        return value
 
     def reset(self):
         """Forget everything (after a restart of an upstream node, or a reset)."""

@@ -149,8 +149,8 @@ class SlipEstimator(Node):
         self._params = NodeParameters(self, PARAMETERS, validate=_validate, apply=self._apply)
         values = self._params.values
         self.ekf = SlipEKF(build_vehicle(values), build_settings(values))
-        # Pairs odom and joint_states by stamp over the last queue_size of each, so that a burst
-        # whose two streams interleave loses no measurement.
+        # In lockstep (sync_tolerance 0) pairs odom and joint_states by stamp over the last
+        # queue_size of each, so that a burst whose two streams interleave loses nothing.
         self._sync = StampSync('odom', ['joint_states'], self._fire,
                                tolerance=values['sync_tolerance'], history=values['queue_size'])
         self.last_estimate = None
@@ -291,6 +291,7 @@ class SlipEstimator(Node):
         values['pose_reinitialised'] = estimate.reinitialised
         values['nis'] = f'{estimate.nis:.3g}'
         values['published'] = self.published
+        values['unpaired_odom'] = self._sync.passed
         if estimate.frozen:
             self.diagnostics.set_status(
                 'WARN', f'slip frozen: |v| below min_speed {self.ekf.settings.min_speed} m/s '
