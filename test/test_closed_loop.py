@@ -39,7 +39,7 @@ def _ros_trace(overrides, duration):
 # On the articulation bound (0.15 rad, the circle needs about 0.14) the rate of the last RK4
 # step is 0 while the mean applied rate is not: both loops give the EKF the mean (given the
 # last step's rate, the core's beta_hat was 0.008 rad off). There the QPs' active set turns
-# differences of 1e-13 elsewhere into ones up to the solver's tolerance (with ten measurements
+# rounding-level differences into ones up to the solver's tolerance (with ten measurements
 # per period tracking_error also projects at the in-between stamps it pairs, which the core
 # does not), so the bound cases compare to 1e-6.
 BOUND = {'kinematic_sim': {'gamma_max': 0.15}, 'switching_mpc': {'gamma_max': 0.15}}
