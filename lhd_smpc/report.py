@@ -133,7 +133,7 @@ def _control_instants(stamps, period):
 
 def trace_of(recorder, parameters, duration):
     """
-    Build the :class:`Trace` of a recorded run, one sample per simulator stamp.
+    Build the :class:`Trace` of a recorded run, one sample per control instant.
 
     The true errors come from the ground-truth pose and slip on the scenario's path; the
     command, mode and estimate are matched to the state they answered.

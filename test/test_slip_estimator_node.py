@@ -117,6 +117,22 @@ class Vehicle:
         return self.state + self.rng.normal(0.0, 1.0, 4) * self.scale
 
 
+def _lockstep(make, spin_until):
+    """Start a lockstep slip_estimator and a connected probe; return both."""
+    estimator = make(SlipEstimator, LOCKSTEP)
+    probe = make.probe()
+    assert spin_until(probe.connected, 5.0)
+    return estimator, probe
+
+
+def _first_estimate(make, spin_until, vehicle):
+    """:func:`_lockstep`, then one measurement of ``vehicle`` at 1 s, fused and received."""
+    estimator, probe = _lockstep(make, spin_until)
+    probe.send(1.0, vehicle.measure())
+    assert spin_until(lambda: estimator.published == 1 and len(probe.estimates) == 1, 5.0)
+    return estimator, probe
+
+
 def test_converges_to_the_constant_slip_of_kinematic_sim(make, spin_until):
     beta, alpha = 0.03, 0.01
     estimator = make(SlipEstimator, LOCKSTEP)
@@ -163,9 +179,7 @@ def test_converges_to_the_constant_slip_of_kinematic_sim(make, spin_until):
 
 
 def test_converges_on_messages_from_the_core_plant(make, spin_until):
-    make(SlipEstimator, LOCKSTEP)
-    probe = make.probe()
-    assert spin_until(probe.connected, 5.0)
+    _, probe = _lockstep(make, spin_until)
     vehicle = Vehicle(beta=0.04, alpha=0.04, seed=1)
     for k in range(75):  # 15 s at 5 Hz, one message pair after the other
         if k:
@@ -186,12 +200,8 @@ def test_converges_on_messages_from_the_core_plant(make, spin_until):
 
 
 def test_bad_input_is_dropped_and_counted(make, spin_until):
-    estimator = make(SlipEstimator, LOCKSTEP)
-    probe = make.probe()
-    assert spin_until(probe.connected, 5.0)
     vehicle = Vehicle(beta=0.02, alpha=0.02)
-    probe.send(1.0, vehicle.measure())
-    assert spin_until(lambda: len(probe.estimates) == 1, 5.0)
+    estimator, probe = _first_estimate(make, spin_until, vehicle)
     # Each with its own stamp, so no complete pair is left for the sync to fire on.
     bad = [(1.2, 'odom', (math.nan, 0.0, 0.0, 0.0), {}),
            (1.25, 'joint_states', (0.4, 0.0, 0.0, 0.0), {'joint': 'steering'}),
@@ -221,12 +231,8 @@ def test_bad_input_is_dropped_and_counted(make, spin_until):
 def test_a_burst_whose_streams_interleave_is_fused_whole(make, spin_until):
     # Between processes the odom of the next measurement can come before the joint_states of
     # this one: the estimator pairs the stamps over queue_size and fuses both measurements.
-    estimator = make(SlipEstimator, LOCKSTEP)
-    probe = make.probe()
-    assert spin_until(probe.connected, 5.0)
     vehicle = Vehicle(beta=0.02, alpha=0.02)
-    probe.send(1.0, vehicle.measure())
-    assert spin_until(lambda: estimator.published == 1, 5.0)
+    estimator, probe = _first_estimate(make, spin_until, vehicle)
     burst = []
     for stamp in (1.02, 1.04):
         vehicle.advance(0.02)
@@ -243,9 +249,7 @@ def test_a_burst_whose_streams_interleave_is_fused_whole(make, spin_until):
 
 
 def test_frozen_at_standstill_is_reported(make, spin_until):
-    make(SlipEstimator, LOCKSTEP)
-    probe = make.probe()
-    assert spin_until(probe.connected, 5.0)
+    _, probe = _lockstep(make, spin_until)
     vehicle = Vehicle(beta=0.02, alpha=0.02)
     for k in range(3):
         probe.send(0.2 * k, vehicle.measure(), speed=0.0)
@@ -257,9 +261,7 @@ def test_frozen_at_standstill_is_reported(make, spin_until):
 
 
 def test_reset_topic_reinitialises_the_filter(make, spin_until):
-    estimator = make(SlipEstimator, LOCKSTEP)
-    probe = make.probe()
-    assert spin_until(probe.connected, 5.0)
+    estimator, probe = _lockstep(make, spin_until)
     vehicle = Vehicle(beta=0.05, alpha=0.05, seed=2)
     for k in range(40):
         if k:

@@ -318,11 +318,8 @@ class StampSync:
         pending = sorted(stamp for stamp in self._recent.get(self.primary, {})
                          if stamp > self.last_fired)
         fired = False
-        for stamp in pending:
-            if stamp <= self.last_fired:
-                continue
-            partners = [self._recent.get(key, {}) for key in self.required]
-            if not all(stamp in recent for recent in partners):
+        for stamp in pending:  # ascending: each fired stamp is below the next
+            if not all(stamp in self._recent.get(key, {}) for key in self.required):
                 continue
             values = {key: value for key, (_, value) in self.latest.items()}
             values[self.primary] = self._recent[self.primary][stamp]
