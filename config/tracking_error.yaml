@@ -16,5 +16,6 @@ tracking_error:
     window_behind: 2.0           # projection window behind the progress [m]
     window_ahead: 6.0            # projection window ahead of the progress [m]
     lost_distance: 3.0           # beyond this from the path: full search and WARN [m]
+    branch_margin: 1.0           # full search: branches this near told apart by heading [m]
     joint_name: articulation_joint
     sensor_qos: reliable         # reliable | best_effort (read-only)

@@ -834,13 +834,25 @@ class SlipEKF:
         ``stamp``) the pose is set now. ``alpha``/``beta`` override the initial slip.
 
         :raises ValueError: ``z`` given without a finite ``stamp``, or not 4 finite values;
-            ``alpha`` and ``beta`` apart in the tied slip model
+            ``alpha`` or ``beta`` not finite or outside (-pi/2, pi/2) (as ``initial_alpha``
+            and ``initial_beta``); ``alpha`` and ``beta`` apart in the tied slip model. The
+            filter is left as it was.
         """
         initial = (self.settings.initial_alpha if alpha is None else float(alpha),
                    self.settings.initial_beta if beta is None else float(beta))
+        for name, value in zip(('alpha', 'beta'), initial):
+            if not abs(value) < 0.5 * math.pi:
+                raise ValueError(f'{name}: must be finite and lie in (-pi/2, pi/2), got '
+                                 f'{value!r}')
         if self.settings.slip_model == 'tied' and initial[0] != initial[1]:
             raise ValueError(f'alpha: must equal beta in the tied slip model, got {initial[0]!r} '
                              f'and {initial[1]!r}')
+        if z is not None:
+            z = np.asarray(z, dtype=float)
+            if z.shape != (MEASUREMENT_SIZE,) or not np.all(np.isfinite(z)):
+                raise ValueError(f'z: expected 4 finite values [x, y, theta, gamma], got {z!r}')
+            if stamp is None or not math.isfinite(stamp):
+                raise ValueError(f'stamp: expected a finite time with z, got {stamp!r}')
         self.rejected = Counter(dict.fromkeys(REJECTION_KINDS, 0))
         self.reinitialised = 0
         self.changes = 0
@@ -853,14 +865,8 @@ class SlipEKF:
         # alternative onset, which needs a take-over first (that sets it).
         self._onset = None
         self._initial_slip = initial
-        if z is None:
-            return
-        z = np.asarray(z, dtype=float)
-        if z.shape != (MEASUREMENT_SIZE,) or not np.all(np.isfinite(z)):
-            raise ValueError(f'z: expected 4 finite values [x, y, theta, gamma], got {z!r}')
-        if stamp is None or not math.isfinite(stamp):
-            raise ValueError(f'stamp: expected a finite time with z, got {stamp!r}')
-        self._initialise(float(stamp), z)
+        if z is not None:
+            self._initialise(float(stamp), z)
 
     @property
     def initialised(self):

@@ -2,8 +2,9 @@
 One constrained MPC of the error model on OSQP (Nayl et al., MED 2012, §III, eq. 22).
 
 Decision ``z = [u_0..u_{Nc-1}, eps_d, eps_h, eps_c]``: the articulation rates of the control
-horizon (the last one held up to ``N_p``) and one slack per error bound. Cost (eq. 22, with
-``N_w = 1``):
+horizon (the last one held up to ``N_p``) and one slack per error bound. Cost (eq. 22 with
+``N_w = 1``; its input set-point sum runs over the ``N_p`` inputs that act within the horizon,
+``n = 0..N_p-1``, where the paper writes ``n = N_w..N_p``):
 
 ``J = sum_{n=1}^{Np} (y_n - r_n)' Q (y_n - r_n) + sum_{n=0}^{Nc-1} R du_n^2
 + sum_{n=0}^{Np-1} N (u_n - s_n)^2 + sum_j (rho_2 eps_j^2 + rho_1 eps_j)``
@@ -26,7 +27,8 @@ import time
 from typing import Tuple
 
 from lhd_smpc import prediction, vehicle
-from lhd_smpc.validation import finite_number
+from lhd_smpc.validation import (finite_number, MAX_ARTICULATION, MAX_CURVATURE,
+                                 MAX_LATERAL_ERROR, MAX_SLIP, MAX_SPEED, plausible)
 import numpy as np
 import osqp
 from scipy import sparse
@@ -34,6 +36,10 @@ from scipy import sparse
 OSQP_INFINITY = 1e30
 ACCEPTED_STATUS = int(osqp.SolverStatus.OSQP_SOLVED)
 INACCURATE_STATUS = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
+# The status of a step whose data OSQP refused (update_data_vec's exit flag).
+REFUSED_STATUS = 'data refused'
+# A heading error as tracking_error publishes it: wrapped to (-pi, pi].
+_WRAPPED = math.pi + 1e-9
 
 
 @dataclass(frozen=True)
@@ -144,6 +150,42 @@ class MpcSolution:
     fallback: str = ''
 
 
+def step_inputs(errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev,
+                prediction_horizon):
+    """
+    Check the inputs of one MPC step and return them as numbers and arrays.
+
+    The result is ``(errors (3,), gamma, speed, preview (N_p,), alpha_hat, beta_hat,
+    u_prev)``. Each must be finite and plausible (:mod:`lhd_smpc.validation`): a finite but
+    absurd value would make OSQP refuse the data or run out of iterations.
+
+    :raises ValueError: naming the argument
+    """
+    # The checks on Python floats: faster than numpy's on a few values.
+    errors = np.asarray(errors, dtype=float)
+    if errors.shape != (3,):
+        raise ValueError(f'errors: expected 3 values [e_d, e_h, e_c], got shape {errors.shape}')
+    try:
+        for name, value, limit in zip(('e_d', 'e_h', 'e_c'), errors.tolist(),
+                                      (MAX_LATERAL_ERROR, _WRAPPED, MAX_CURVATURE)):
+            plausible(name, value, limit)
+    except ValueError as error:
+        raise ValueError(f'errors: {error}') from None
+    preview = np.asarray(curvature_preview, dtype=float)
+    if preview.shape != (prediction_horizon,):
+        raise ValueError(f'curvature_preview: expected {prediction_horizon} values (N_p), got '
+                         f'shape {preview.shape}')
+    values = preview.tolist()
+    if not all(map(math.isfinite, values)) or max(map(abs, values)) > MAX_CURVATURE:
+        raise ValueError(f'curvature_preview: expected finite values within +-{MAX_CURVATURE:g} '
+                         f'1/m, got {values}')
+    return (errors, plausible('gamma', gamma, MAX_ARTICULATION),
+            plausible('speed', speed, MAX_SPEED), preview,
+            plausible('alpha_hat', alpha_hat, MAX_SLIP),
+            plausible('beta_hat', beta_hat, MAX_SLIP),
+            plausible('u_prev', u_prev, math.inf))
+
+
 class Mpc:
     """
     The condensed MPC of one mode, on one OSQP problem that is set up once.
@@ -248,7 +290,13 @@ class Mpc:
 
         OSQP's form: minimise ``z' P z / 2 + q' z`` subject to ``l <= A z <= u``. Used by
         :meth:`solve` and by tests that check the solution against an independent solver.
+
+        :raises ValueError: naming a non-finite, implausible or wrongly shaped argument
+            (:func:`step_inputs`)
         """
+        errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev = step_inputs(
+            errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev,
+            self.settings.prediction_horizon)
         self._maybe_rebuild(speed)
         model = self.model
         x0 = model.initial_state(errors, gamma)
@@ -307,21 +355,27 @@ class Mpc:
         :param alpha_hat: estimated rear slip [rad]
         :param beta_hat: estimated front slip [rad]
         :param u_prev: the input applied in the last period [rad/s]
+        :raises ValueError: naming a non-finite, implausible or wrongly shaped argument
         """
         start = time.perf_counter()
+        n_c = self.settings.control_horizon
         _, q, _, lower, upper = self.qp(errors, gamma, speed, curvature_preview, alpha_hat,
                                         beta_hat, u_prev)
         raw = self._raw
+        status, status_val, iterations, z = REFUSED_STATUS, -1, 0, None
         if raw is not None:
             # The extension object behind osqp.OSQP: the same calls without the wrapper's
             # per-call overhead (clipping to OSQP_INFTY, which the bounds already respect,
-            # and copying the info into a namespace), about 40 us a step.
-            raw.update_data_vec(q=q, l=lower, u=upper)
-            if self._z is not None:
-                raw.warm_start(self._z, None)
-            raw.solve()
-            info = raw.info
-            z = raw.solution.x
+            # and copying the info into a namespace), about 40 us a step. Unlike the wrapper,
+            # it returns update's exit flag: when OSQP refuses the data it keeps the last
+            # step's, and solving would repeat the last command as "solved".
+            if raw.update_data_vec(q=q, l=lower, u=upper) == 0:
+                if self._z is not None:
+                    raw.warm_start(self._z, None)
+                raw.solve()
+                info = raw.info
+                status, status_val, iterations, z = (info.status, info.status_val, info.iter,
+                                                     raw.solution.x)
         else:
             solver = self._solver
             solver.update(q=q, l=lower, u=upper)
@@ -329,9 +383,7 @@ class Mpc:
                 solver.warm_start(x=self._z)
             result = solver.solve(raise_error=False)
             info = result.info
-            z = result.x
-        n_c = self.settings.control_horizon
-        status_val = info.status_val
+            status, status_val, iterations, z = info.status, info.status_val, info.iter, result.x
         accepted = (status_val == ACCEPTED_STATUS
                     or (status_val == INACCURATE_STATUS
                         and info.prim_res <= self.settings.inaccurate_tolerance
@@ -366,8 +418,8 @@ class Mpc:
                      or next_gamma >= params.gamma_max - tol
                      or next_gamma <= params.gamma_min + tol)
         return MpcSolution(u=u, plan=plan, predicted=states[:, :prediction.OUTPUT_SIZE],
-                           predicted_gamma=predicted_gamma, status=info.status,
-                           status_val=int(status_val), iterations=int(info.iter),
+                           predicted_gamma=predicted_gamma, status=status,
+                           status_val=int(status_val), iterations=int(iterations),
                            solve_time=time.perf_counter() - start, slack=slack,
                            saturated=bool(saturated), fallback=fallback)
 

@@ -32,6 +32,9 @@ PATH_TYPES = ('circle', 'line', 'figure_eight', 's_curve', 'waypoints', 'csv')
 DIRECTIONS = ('ccw', 'cw')
 # Two points closer than this are the same point [m].
 DUPLICATE_DISTANCE = 1e-6
+# The most knots a path may have (20 km at the default spacing): the projection tables take
+# about 1.3 kB per knot, so a radius of 1e12 m is a clear error, not an out-of-memory crash.
+MAX_KNOTS = 200_000
 # Five-point Gauss-Legendre rule on [0, 1] for arc lengths.
 _GAUSS_X, _GAUSS_W = np.polynomial.legendre.leggauss(5)
 _GAUSS_X = 0.5 * (_GAUSS_X + 1.0)
@@ -48,15 +51,19 @@ class ProjectionSettings:
     :param window_ahead: see ``window_behind`` [m]
     :param lost_distance: a windowed result farther than this from the pose triggers a full search,
         and a final result farther than this sets ``lost`` [m]
+    :param branch_margin: in a full search given the pose's heading, the local distance minima
+        within this much of the nearest are branches of about the same distance (a figure
+        eight's crossing), and the one whose tangent is nearest the heading is taken [m]
     :raises ValueError: naming the field, for a non-finite or non-positive value
     """
 
     window_behind: float = 2.0
     window_ahead: float = 6.0
     lost_distance: float = 3.0
+    branch_margin: float = 1.0
 
     def __post_init__(self):
-        for name in ('window_behind', 'window_ahead', 'lost_distance'):
+        for name in ('window_behind', 'window_ahead', 'lost_distance', 'branch_margin'):
             finite_number(name, getattr(self, name), 0.0, strict=True)
 
 
@@ -145,12 +152,15 @@ def _sample_parametric(curve, breaks, spacing, closed):
     :return: ``(s, xy, heading, curvature)``
     """
     spacing = _as_number(spacing, 'spacing', positive=True)
+    lengths = [_arc_lengths(curve, np.linspace(u_a, u_b, 33)).sum()
+               for u_a, u_b in zip(breaks[:-1], breaks[1:])]
+    pieces = [max(1, math.ceil(length / spacing - 1e-9)) for length in lengths]
+    if sum(pieces) + 1 > MAX_KNOTS:
+        raise ValueError(f'spacing: a {sum(lengths):.6g} m path at {spacing:g} m needs '
+                         f'{sum(pieces) + 1} knots, more than the {MAX_KNOTS} a path may have')
     knots_u = [np.array([breaks[0]])]
-    for u_a, u_b in zip(breaks[:-1], breaks[1:]):
-        fine = np.linspace(u_a, u_b, 33)
-        length = _arc_lengths(curve, fine).sum()
-        pieces = max(1, math.ceil(length / spacing - 1e-9))
-        knots_u.append(np.linspace(u_a, u_b, pieces + 1)[1:])
+    for u_a, u_b, count in zip(breaks[:-1], breaks[1:], pieces):
+        knots_u.append(np.linspace(u_a, u_b, count + 1)[1:])
     u = np.concatenate(knots_u)
     segment = _arc_lengths(curve, u)
     s = np.concatenate(([0.0], np.cumsum(segment)))
@@ -239,6 +249,8 @@ class ReferencePath:
         count = len(s)
         if count < 2:
             raise ValueError(f's: a path needs at least two knots, got {count}')
+        if count > MAX_KNOTS:
+            raise ValueError(f's: {count} knots, more than the {MAX_KNOTS} a path may have')
         for name, array in (('xy', xy), ('heading', heading), ('curvature', curvature)):
             if len(array) != count:
                 raise ValueError(f'{name}: expected {count} entries like s, got {len(array)}')
@@ -666,21 +678,25 @@ class ReferencePath:
         return position, wrap_angle(heading)
 
     # --------------------------------------------------------------------------------- projection
-    def project(self, xy, s_hint=None, settings=None):
+    def project(self, xy, s_hint=None, settings=None, heading=None):
         """
         Return the closest point of the path to ``xy``, interpolated along the curve.
 
         With ``s_hint`` (the previous progress) only the window ``[s_hint - window_behind,
-        s_hint + window_ahead]`` is searched and, of the local distance minima there, the one
-        nearest to ``s_hint`` is taken: at a figure eight's crossing or a hairpin the progress
-        stays on its branch. Without a hint, when the window's answer is farther than
-        ``lost_distance`` or lies on the window's edge, the whole path is searched. The chord
-        result is refined by Newton steps on the curve (exact on circles).
+        s_hint + window_ahead]`` is searched (on a closed path shorter than the window, the
+        whole loop around the hint) and, of the local distance minima there, the one nearest to
+        ``s_hint`` is taken: at a figure eight's crossing or a hairpin the progress stays on
+        its branch. Without a hint, when the window's answer is farther than ``lost_distance``
+        or lies on the window's edge, the whole path is searched; there, given ``heading``, of
+        the local minima within ``branch_margin`` of the nearest the one whose tangent is
+        nearest the heading is taken, so that a pose on a crossing finds its own branch. The
+        chord result is refined by Newton steps on the curve (exact on circles).
 
         :param xy: position ``(x, y)`` [m]
         :param s_hint: previous progress [m], or ``None``
         :param settings: :class:`ProjectionSettings` (defaults if ``None``)
-        :raises ValueError: non-finite ``xy`` or ``s_hint``
+        :param heading: heading of the pose [rad], or ``None`` (distance alone)
+        :raises ValueError: non-finite ``xy``, ``s_hint`` or ``heading``
         """
         try:
             px, py = float(xy[0]), float(xy[1])
@@ -688,9 +704,11 @@ class ReferencePath:
             raise ValueError(f'xy: expected two numbers (x, y), got {xy!r}') from None
         if not (math.isfinite(px) and math.isfinite(py)):
             raise ValueError(f'xy: must be finite, got ({px!r}, {py!r})')
-        return Projection(*self._project(px, py, s_hint, settings))
+        if heading is not None:
+            heading = _as_number(heading, 'heading')
+        return Projection(*self._project(px, py, s_hint, settings, heading))
 
-    def _project(self, px, py, s_hint, settings):
+    def _project(self, px, py, s_hint, settings, heading=None):
         """Return the fields of :meth:`project`'s result in order, for finite floats px, py."""
         settings = settings or _DEFAULT_SETTINGS
         found = None
@@ -701,14 +719,17 @@ class ReferencePath:
             found = self._window_search(px, py, s_hint, settings)
         full = found is None
         if found is not None:
-            s, x, y, heading, curvature = self._refine(px, py, *found)
+            s, x, y, heading_found, curvature = self._refine(px, py, *found)
             if (px - x) ** 2 + (py - y) ** 2 > settings.lost_distance ** 2:
                 full = True
         if full:
-            s, x, y, heading, curvature = self._refine(px, py, *self._full_search(px, py))
+            s, x, y, tangent, curvature = self._refine(
+                px, py, *self._full_search(px, py, heading, settings))
+        else:
+            tangent = heading_found
         distance = math.hypot(px - x, py - y)
-        lateral = -(px - x) * math.sin(heading) + (py - y) * math.cos(heading)
-        return (s, np.array((x, y)), wrap_angle(heading), curvature, lateral, distance,
+        lateral = -(px - x) * math.sin(tangent) + (py - y) * math.cos(tangent)
+        return (s, np.array((x, y)), wrap_angle(tangent), curvature, lateral, distance,
                 distance > settings.lost_distance, full)
 
     def _chord_distances(self, px, py, window):
@@ -720,23 +741,44 @@ class ReferencePath:
         np.minimum(t, 1.0, out=t)
         return t, (x + t * dx - px) ** 2 + (y + t * dy - py) ** 2
 
-    def _full_search(self, px, py):
-        """Return ``(segment, t)`` of the globally closest chord point."""
+    def _full_search(self, px, py, heading=None, settings=_DEFAULT_SETTINGS):
+        """
+        Return ``(segment, t)`` of the globally closest chord point.
+
+        Given ``heading``: of the local minima within ``branch_margin`` of the closest, the one
+        whose chord direction is nearest the heading.
+        """
         t, d2 = self._chord_distances(px, py, slice(0, self._segments))
         best = int(np.argmin(d2))
+        if heading is None or self._segments < 3:
+            return best, float(t[best])
+        reach = (math.sqrt(d2[best]) + settings.branch_margin) ** 2
+        if self.closed:
+            before, after = np.roll(d2, 1), np.roll(d2, -1)
+        else:
+            before = np.concatenate(([np.inf], d2[:-1]))
+            after = np.concatenate((d2[1:], [np.inf]))
+        candidates = np.flatnonzero((d2 <= reach) & (d2 <= before) & (d2 <= after))
+        if candidates.size > 1:
+            direction = np.arctan2(self._seg_dy[candidates], self._seg_dx[candidates])
+            misalignment = np.abs(wrap_angle(direction - heading))
+            best = int(candidates[int(np.argmin(misalignment))])
         return best, float(t[best])
 
     def _window_search(self, px, py, s_hint, settings):
         """Return ``(segment, t)`` of the local minimum nearest the hint, or ``None``."""
         length = self.length
         if self.closed:
-            if settings.window_behind + settings.window_ahead >= length:
-                return None
-            low = (s_hint - settings.window_behind) % length
+            behind, ahead = settings.window_behind, settings.window_ahead
+            if behind + ahead >= length:
+                # The whole loop but a sliver, split around the hint as the window would be.
+                scale = length * (1.0 - 1e-6) / (behind + ahead)
+                behind, ahead = behind * scale, ahead * scale
+            low = (s_hint - behind) % length
             first = self._segment_of(low)
-            last = self._segment_of((s_hint + settings.window_ahead) % length)
-            if last < first:
-                last += self._segments
+            last = self._segment_of((low + behind + ahead) % length)
+            if low + behind + ahead >= length and last <= first:
+                last += self._segments  # across s = 0: the segments are there twice over
             s_hint = (s_hint - self._s_list[first]) % length + self._s_list[first]
         else:
             s_hint = min(max(s_hint, 0.0), length)
@@ -815,6 +857,28 @@ def _arc_from_chord(chord, turn):
     factor = np.ones_like(half)
     np.divide(half, np.sin(half), out=factor, where=half > 1e-8)
     return chord * factor
+
+
+def resampling_error(path, spacing):
+    """
+    Sample ``path`` as :meth:`ReferencePath.sample` does and rebuild it from the poses.
+
+    The rebuild is :meth:`ReferencePath.from_poses`, what a consumer of the published
+    ``nav_msgs/Path`` does (the tracking_error node). The error is the largest distance between
+    the two paths at a quarter, the middle and three quarters of each sampling interval (at
+    equal fractions of the length).
+
+    :return: ``(xy, yaw, error [m])``; ``error`` is ``inf`` when the poses do not rebuild a path
+        (too few, or headings that turn too much between them)
+    """
+    xy, yaw = path.sample(spacing)
+    try:
+        rebuilt = ReferencePath.from_poses(xy, yaw)
+    except ValueError:
+        return xy, yaw, math.inf
+    inside = ((np.arange(len(xy) - 1)[:, None] + (0.25, 0.5, 0.75)) / (len(xy) - 1)).ravel()
+    gap = path.position(inside * path.length) - rebuilt.position(inside * rebuilt.length)
+    return xy, yaw, float(np.max(np.hypot(gap[:, 0], gap[:, 1])))
 
 
 def curvature_from_poses(xy, yaw):

@@ -33,9 +33,9 @@ from lhd_smpc.metrics import markdown_table, summarize, Trace
 from lhd_smpc.nodes.bringup import config_path, isolated_loop
 from lhd_smpc.nodes.conversions import pose_yaw, stamp_to_seconds
 from lhd_smpc.nodes.recorder import TopicRecorder
-from lhd_smpc.path import build_path, ProjectionSettings
+from lhd_smpc.path import build_path
 from lhd_smpc.plots import plot_errors, plot_inputs, plot_paths
-from lhd_smpc.settings import load_parameters, path_spec, vehicle_params
+from lhd_smpc.settings import load_parameters, path_spec, projection_settings, vehicle_params
 from lhd_smpc.tracking import Tracker
 from nav_msgs.msg import Odometry, Path as PathMsg
 import numpy as np
@@ -158,9 +158,7 @@ def trace_of(recorder, parameters, duration):
     path = build_path(path_spec(parameters['path_planner']))
     tracking = parameters['tracking_error']
     tracker = Tracker(path, vehicle_params(parameters['kinematic_sim']), 'paper',
-                      ProjectionSettings(window_behind=tracking['window_behind'],
-                                         window_ahead=tracking['window_ahead'],
-                                         lost_distance=tracking['lost_distance']))
+                      projection_settings(tracking))
     rows = []
     for index, stamp in enumerate(stamps):
         x, y, theta = pose[stamp]

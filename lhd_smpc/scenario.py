@@ -22,9 +22,9 @@ import time
 
 from lhd_smpc.ekf import SlipEKF
 from lhd_smpc.metrics import Trace
-from lhd_smpc.path import build_path, curvature_from_poses, ProjectionSettings
+from lhd_smpc.path import build_path, curvature_from_poses
 from lhd_smpc.settings import (controllers, ekf_settings, load_parameters, measurement_noise,
-                               path_spec, slip_profile_of, vehicle_params)
+                               path_spec, projection_settings, slip_profile_of, vehicle_params)
 from lhd_smpc.tracking import Tracker
 from lhd_smpc.vehicle import Simulator
 import numpy as np
@@ -84,9 +84,7 @@ def run(parameters, duration=None):
     noise = measurement_noise(sim_values)
     path = build_path(path_spec(parameters['path_planner']))
     estimator = SlipEKF(plant, ekf_settings(parameters['slip_estimator']))
-    projection = ProjectionSettings(window_behind=tracking_values['window_behind'],
-                                    window_ahead=tracking_values['window_ahead'],
-                                    lost_distance=tracking_values['lost_distance'])
+    projection = projection_settings(tracking_values)
     model = vehicle_params(tracking_values)
     tracker = Tracker(path, model, tracking_values['definition'], projection)
     truth = Tracker(path, plant, 'paper', projection)

@@ -12,6 +12,7 @@ import re
 
 from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.mpc import MpcSettings
+from lhd_smpc.path import ProjectionSettings
 from lhd_smpc.pure_pursuit import PurePursuit, PurePursuitSettings
 from lhd_smpc.slip import MeasurementNoise, slip_profile, spec_from_flat
 from lhd_smpc.switching import SwitchingController, SwitchingSettings
@@ -30,6 +31,12 @@ def vehicle_params(values):
 def slip_profile_of(values):
     """Return the simulator's slip profile of the ``slip.*`` and ``seed`` values."""
     return slip_profile(spec_from_flat(values, seed=values['seed']))
+
+
+def projection_settings(values):
+    """Return the tracking_error's :class:`ProjectionSettings` of its parameter values."""
+    return ProjectionSettings(**{field.name: float(values[field.name])
+                                 for field in fields(ProjectionSettings)})
 
 
 def measurement_noise(values):

@@ -4,7 +4,8 @@ Switching MPC: one MPC per slip set, the mode chosen by the estimated front slip
 The slip sets partition ``|beta_hat|`` by their upper bounds ``b_1 < b_2 < ... < b_s``: set 1 is
 ``[0, b_1]``, set ``i`` is ``(b_{i-1}, b_i]`` (the paper's ``0 <= |beta_1| <= 0.02``,
 ``0.02 < |beta_2| <= 0.04``, ``0.04 < |beta_3| <= 0.09``). Mode ``i`` runs the MPC built on
-the model of eq. 21 at the set's nominal slip ``(alpha_i, beta_i)``.
+the prediction model (the slip-aware one by default, or the paper's eqs. 20-21) linearised at
+the set's nominal slip ``(alpha_i, beta_i)``.
 
 Against chattering, a mode is left only when ``|beta_hat|`` passes the boundary of its set by
 more than the hysteresis band, and not before the minimum dwell time in the mode has passed.
@@ -19,7 +20,7 @@ import math
 from typing import Optional, Tuple
 
 from lhd_smpc import vehicle
-from lhd_smpc.mpc import Mpc, MpcSettings
+from lhd_smpc.mpc import Mpc, MpcSettings, step_inputs
 from lhd_smpc.validation import finite_number
 import numpy as np
 
@@ -169,13 +170,6 @@ class ControlResult:
     fallback: str = ''
 
 
-def _finite(name, value):
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f'{name}: must be finite, got {value!r}')
-    return value
-
-
 class SwitchingController:
     """
     The switching MPC: a bank of :class:`lhd_smpc.mpc.Mpc`, one per slip set.
@@ -215,21 +209,11 @@ class SwitchingController:
         :param beta_hat: estimated front slip [rad]
         :param now: time [s] for the dwell time; default: steps times ``T_s``
         :return: :class:`ControlResult`
-        :raises ValueError: naming a non-finite or wrongly shaped argument
+        :raises ValueError: naming a non-finite, implausible or wrongly shaped argument
         """
-        # The finiteness checks on Python floats: faster than numpy's on a few values.
-        errors = np.asarray(errors, dtype=float)
-        if errors.shape != (3,) or not all(map(math.isfinite, errors.tolist())):
-            raise ValueError(f'errors: expected 3 finite values [e_d, e_h, e_c], got {errors!r}')
-        preview = np.asarray(curvature_preview, dtype=float)
-        n_p = self.mpc_settings.prediction_horizon
-        if preview.shape != (n_p,) or not all(map(math.isfinite, preview.tolist())):
-            raise ValueError(f'curvature_preview: expected {n_p} finite values, got shape '
-                             f'{preview.shape}')
-        gamma = _finite('gamma', gamma)
-        speed = _finite('speed', speed)
-        alpha_hat = _finite('alpha_hat', alpha_hat)
-        beta_hat = _finite('beta_hat', beta_hat)
+        errors, gamma, speed, preview, alpha_hat, beta_hat, _ = step_inputs(
+            errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, self.u_prev,
+            self.mpc_settings.prediction_horizon)
         if now is None:
             now = self.steps * self.mpc_settings.period
         previous = self.selector.mode

@@ -105,7 +105,8 @@ def tracking_errors(path, x, y, theta, gamma, params, alpha_hat=0.0, beta_hat=0.
     :param alpha_hat: estimated rear slip [rad]
     :param beta_hat: estimated front slip [rad]
     :param definition: ``'slip_aware'`` (course heading error) or ``'paper'`` (body heading)
-    :param s_hint: previous progress for the windowed projection, or ``None`` (full search)
+    :param s_hint: previous progress for the windowed projection, or ``None`` (full search,
+        the branch chosen by the course where branches are about as near)
     :param settings: :class:`lhd_smpc.path.ProjectionSettings`
     :return: :class:`TrackingErrors`
     :raises ValueError: a non-finite input or an unknown ``definition``, naming it
@@ -113,10 +114,11 @@ def tracking_errors(path, x, y, theta, gamma, params, alpha_hat=0.0, beta_hat=0.
     _check_definition(definition)
     x, y, theta, gamma, alpha_hat, beta_hat = _finite_inputs(
         (x, y, theta, gamma, alpha_hat, beta_hat))
-    # ReferencePath.project's fields without building its Projection (x, y are checked).
-    s, point, heading, curvature, lateral, distance, lost, full_search = path._project(
-        x, y, s_hint, settings)
     course = theta + (beta_hat if definition == 'slip_aware' else 0.0)
+    # ReferencePath.project's fields without building its Projection (x, y are checked); a
+    # full search takes, of branches about as near, the one along the vehicle's course.
+    s, point, heading, curvature, lateral, distance, lost, full_search = path._project(
+        x, y, s_hint, settings, course)
     kappa_ss = float(steady_state_curvature(gamma, alpha_hat, beta_hat, params))
     return TrackingErrors(
         e_d=lateral, e_h=wrap_angle(course - heading), e_c=kappa_ss - curvature, s=s,
@@ -128,9 +130,11 @@ class Tracker:
     """
     Error coordinates along a path, keeping the progress between updates.
 
-    The first update searches the whole path; later ones search a window around the previous
-    progress (:meth:`lhd_smpc.path.ReferencePath.project`), so the progress never jumps to
-    another branch of a path that crosses itself.
+    The first update searches the whole path and, of branches about as near (a figure eight's
+    crossing), takes the one along the vehicle's course; later ones search a window around the
+    previous progress (:meth:`lhd_smpc.path.ReferencePath.project`), so the progress stays on
+    its branch of a path that crosses itself. Only a full search after the vehicle was lost
+    (farther than ``lost_distance``) may pick another branch, again by the course.
 
     :param path: :class:`lhd_smpc.path.ReferencePath`
     :param params: :class:`lhd_smpc.vehicle.VehicleParams` (default: the paper's)

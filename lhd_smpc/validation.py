@@ -26,3 +26,29 @@ def finite_number(name, value, low=None, strict=False, types=REALS):
     if low is not None and (value <= low if strict else value < low):
         raise ValueError(f'{name}: must be {">" if strict else ">="} {low:g}, got {value!r}')
     return float(value)
+
+
+# Plausibility limits, far beyond any LHD but well inside what the solvers handle: a finite but
+# absurd value (a corrupt message, 1e30) is refused, naming it, before it reaches a solver, where
+# it would overflow, stall or be dropped without a word.
+MAX_SPEED = 50.0            # |v| [m/s]
+MAX_POSITION = 1e8          # |x|, |y| [m]; UTM coordinates fit
+MAX_SLIP = 0.5              # |alpha|, |beta| [rad]; the paper's last slip set ends at 0.09
+MAX_ARTICULATION = math.pi  # |gamma| [rad]
+MAX_LATERAL_ERROR = 1e3     # |e_d| [m]
+MAX_CURVATURE = 1e3         # |e_c|, |kappa_p| [1/m]
+
+
+def plausible(name, value, limit):
+    """
+    Check that ``value`` is a finite number with ``|value| <= limit``; return it as float.
+
+    :raises ValueError: ``'non-finite <name>: ...'`` or ``'<name>: implausible ...'``, with the
+        value and the limit
+    """
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f'non-finite {name}: {value!r}')
+    if abs(value) > limit:
+        raise ValueError(f'{name}: implausible {value:.6g} (|{name}| > {limit:g})')
+    return value

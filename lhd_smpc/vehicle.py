@@ -263,9 +263,11 @@ def steady_articulation(curvature, alpha, beta, params, iterations=4):
     """
     Articulation ``gamma*`` whose steady turn has the given curvature: ``kappa_ss = kappa``.
 
-    Newton's method from ``(l_f + l_r) kappa - (beta - alpha)``; accepts arrays. The result is
-    not clipped to the articulation bounds. :func:`steady_articulation_closed_form` gives the
-    same root to rounding, faster.
+    Newton's method from ``(l_f + l_r) kappa - (beta - alpha)``; accepts arrays. Where no
+    articulation reaches the curvature (beyond about 1.9 1/m for the paper's vehicle) it returns
+    the articulation of the sharpest steady turn of that sign, as
+    :func:`steady_articulation_closed_form` does, which gives the same root to rounding, faster.
+    The result is not clipped to the articulation bounds.
     """
     curvature = np.asarray(curvature, dtype=float)
     gamma = params.wheelbase * curvature - (beta - alpha)
@@ -282,7 +284,8 @@ def steady_articulation(curvature, alpha, beta, params, iterations=4):
         sensitivity = (np.cos(turn) * denominator
                        + sin_turn * l_f * np.sin(hinge)) / denominator ** 2
         gamma = gamma - residual / sensitivity
-    return gamma
+    sharpest, reachable = _closed_form(curvature, alpha, beta, params)
+    return gamma if reachable else np.where(np.abs(sharpest[1]) <= 1.0, gamma, sharpest[0])
 
 
 def steady_articulation_closed_form(curvature, alpha, beta, params):
@@ -293,8 +296,21 @@ def steady_articulation_closed_form(curvature, alpha, beta, params):
     ``A sin(phi) - B cos(phi) = C`` with ``A = 1 - kappa l_f sin(beta)``, ``B = kappa l_f
     cos(beta)``, ``C = kappa l_r cos(alpha)``, so ``phi = atan2(B, A) + asin(C / hypot(A, B))``,
     the branch through ``gamma = alpha - beta`` at ``kappa = 0``. Where no articulation reaches
-    the curvature (``|C| > hypot(A, B)``) it returns what :func:`steady_articulation` does.
-    Accepts arrays; not clipped to the articulation bounds.
+    the curvature (``|C| > hypot(A, B)``) it returns the articulation of the sharpest steady turn
+    of that sign, the nearest curvature it can reach. Accepts arrays; not clipped to the
+    articulation bounds.
+    """
+    (gamma, _), _ = _closed_form(curvature, alpha, beta, params)
+    return gamma
+
+
+def _closed_form(curvature, alpha, beta, params):
+    """
+    Return ``((gamma*, C / hypot(A, B)), every |ratio| <= 1)``.
+
+    Where ``|ratio| > 1`` gamma* is the articulation of the sharpest steady turn of the sign of
+    the curvature: ``d kappa_ss / d phi`` has the numerator ``l_f cos(beta) + l_r cos(alpha)
+    cos(phi)``, zero at ``cos(phi) = -l_f cos(beta) / (l_r cos(alpha))``.
     """
     kappa = np.asarray(curvature, dtype=float)
     reach = kappa * params.l_f
@@ -302,9 +318,14 @@ def steady_articulation_closed_form(curvature, alpha, beta, params):
     a = 1.0 - reach * trig.sin(beta)
     b = reach * trig.cos(beta)
     ratio = kappa * (params.l_r * trig.cos(alpha)) / np.hypot(a, b)
-    if not (np.abs(ratio) <= 1.0).all():
-        return steady_articulation(curvature, alpha, beta, params)
-    return np.arctan2(b, a) + np.arcsin(ratio) - (beta - alpha)
+    reachable = bool((np.abs(ratio) <= 1.0).all())
+    if reachable:
+        return (np.arctan2(b, a) + np.arcsin(ratio) - (beta - alpha), ratio), True
+    turn = np.arctan2(b, a) + np.arcsin(np.clip(ratio, -1.0, 1.0))
+    sharpest = np.sign(kappa) * np.arccos(np.clip(
+        -params.l_f * np.cos(beta) / (params.l_r * np.cos(alpha)), -1.0, 1.0))
+    turn = np.where(np.abs(ratio) <= 1.0, turn, sharpest)
+    return (turn - (beta - alpha), ratio), False
 
 
 def _zero_slip(t, x, y, distance):

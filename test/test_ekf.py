@@ -326,6 +326,22 @@ def test_reset_and_new_settings():
         ekf.reset(z=state)
 
 
+@pytest.mark.parametrize('kwargs, match', [
+    ({'alpha': math.nan}, 'alpha'), ({'beta': math.inf}, 'beta'), ({'beta': 2.0}, 'beta'),
+    ({'z': [0.0, 0.0, math.nan, 0.0], 'stamp': 9.0}, 'z'), ({'z': [0.0] * 4}, 'stamp'),
+])
+def test_a_refused_reset_leaves_the_filter_as_it_was(kwargs, match):
+    ekf = SlipEKF(PARAMS, EkfSettings())
+    straight_run(ekf, 0.03, 4.0)
+    ekf.step(5.0, [math.nan] * 4, 2.0, 0.0)
+    x, covariance, stamp, rejected = ekf.x, ekf.P, ekf.stamp, dict(ekf.rejected)
+    with pytest.raises(ValueError, match=match):
+        ekf.reset(**kwargs)
+    np.testing.assert_array_equal(ekf.x, x)
+    np.testing.assert_array_equal(ekf.P, covariance)
+    assert ekf.stamp == stamp and dict(ekf.rejected) == rejected
+
+
 # -- accuracy on the paper's scenario -------------------------------------------------------
 def _report(label, found):
     settle = [round(s, 2) for s in found.settle]

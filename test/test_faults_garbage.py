@@ -637,23 +637,70 @@ def test_non_unit_quaternions_in_odom_are_rejected(context, executor, spin_until
         harness.destroy()
 
 
-@pytest.mark.filterwarnings('ignore::RuntimeWarning')  # the core overflows on 1e300: expected
-@pytest.mark.parametrize('node_name', [
-    pytest.param(name) for name in CONSUMERS])
-def test_huge_finite_odometry_neither_crashes_nor_leaks_non_finite_values(
-        context, executor, spin_until, node_name):
+@pytest.mark.parametrize('node_name', CONSUMERS)
+def test_huge_finite_odometry_is_rejected_as_implausible(context, executor, spin_until,
+                                                         node_name):
     node, harness, send, output = _consumer(context, executor, spin_until, node_name)
     step = Step()
     try:
-        for huge in (1e300, -1e300, 1e154, 1e20):
+        for position, speed in ((1e300, 1e300), (-1e300, 2.0), (1e154, 2.0), (1e20, 1e20),
+                                (2e8, 2.0), (None, 60.0), (None, -1e20)):
             stamp, x = step.advance()
-            send(stamp, x, odom=odom_msg(stamp, huge, huge, 0.0, speed=huge))
-            assert spin_until(lambda: harness.answered(output, stamp)
-                              or sum(node.diagnostics.rejected.values()) > 0), huge
+            count = node.diagnostics.rejected['odom']
+            where = x if position is None else position
+            send(stamp, x, odom=odom_msg(stamp, where, 0.0 if position is None else where, 0.0,
+                                         speed=speed))
+            assert spin_until(lambda: node.diagnostics.rejected['odom'] > count), position
+            assert 'implausible' in node.diagnostics.reasons['odom'], position
+            assert not harness.answered(output, stamp)
         stamp, x = step.advance()
         send(stamp, x)
         assert spin_until(lambda: harness.answered(output, stamp))
         assert not harness.non_finite_outputs()
+    finally:
+        harness.destroy()
+
+
+@pytest.mark.parametrize('errors', [(2e30, 0.0, 0.0), (0.0, 1e308, 0.0), (0.0, 0.0, 1e308)])
+def test_switching_mpc_refuses_huge_finite_tracking_errors_commands_zero_and_says_so(
+        context, executor, spin_until, errors):
+    node, harness = _mpc(context, executor, spin_until)
+    step = Step()
+    try:
+        stamp, x = step.advance()
+        _send_mpc_set(harness, stamp, x)
+        assert spin_until(lambda: harness.answered('predicted_path', stamp))
+        assert node.last_command != 0.0 and node.diagnostics.level == 'OK'
+        stamp, x = step.advance()
+        commands = len(harness.out['cmd_articulation_rate'])
+        _send_mpc_set(harness, stamp, x, ('tracking_error', vector_msg(stamp, *errors)))
+        assert spin_until(lambda: len(harness.out['cmd_articulation_rate']) > commands)
+        assert harness.out['cmd_articulation_rate'][-1].data == 0.0
+        assert node.diagnostics.rejected['control'] == 1
+        assert 'implausible' in node.diagnostics.reasons['control']
+        assert node.diagnostics.level == 'ERROR' and 'commanded 0.0' in node.diagnostics.message
+        assert not harness.answered('predicted_path', stamp)
+        stamp, x = step.advance()
+        _send_mpc_set(harness, stamp, x)
+        assert spin_until(lambda: harness.answered('predicted_path', stamp))
+        assert node.diagnostics.level == 'OK'
+        assert not harness.non_finite_outputs()
+    finally:
+        harness.destroy()
+
+
+@pytest.mark.parametrize('node_name', ['tracking_error', 'switching_mpc'])
+def test_an_implausible_slip_estimate_is_rejected(context, executor, spin_until, node_name):
+    if node_name == 'tracking_error':
+        node, harness = _tracking_error(context, executor, spin_until)
+    else:
+        node, harness = _mpc(context, executor, spin_until)
+    try:
+        for beta, alpha in ((math.pi / 2, 0.0), (0.01, -10.0)):
+            count = node.diagnostics.rejected['slip_estimate']
+            harness.pub['slip_estimate'].publish(vector_msg(1.0, beta, alpha))
+            assert spin_until(lambda: node.diagnostics.rejected['slip_estimate'] > count)
+            assert 'implausible' in node.diagnostics.reasons['slip_estimate']
     finally:
         harness.destroy()
 

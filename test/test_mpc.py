@@ -1,5 +1,7 @@
 """Tests of the condensed MPC on OSQP against an independent solve of eq. 22."""
 
+import math
+
 from lhd_smpc import prediction, vehicle
 from lhd_smpc.mpc import Mpc, MpcSettings
 import numpy as np
@@ -179,6 +181,60 @@ def test_a_failed_solve_falls_back_to_the_shifted_plan_then_to_zero():
         outputs.append((solution.fallback, round(solution.u, 9)))
     assert outputs == [('shifted_plan', 0.2), ('shifted_plan', 0.3), ('shifted_plan', 0.4),
                        ('shifted_plan', 0.45), ('zero', 0.0), ('zero', 0.0)]
+
+
+class _Refusing:
+    """OSQP's extension object, except that every data update is refused (exit flag 1)."""
+
+    def __init__(self, raw):
+        self._wrapped = raw
+
+    def update_data_vec(self, **_):
+        return 1
+
+    def __getattr__(self, name):
+        return getattr(self._wrapped, name)
+
+
+def test_data_that_osqp_refuses_gives_the_fallback_not_the_last_command_again():
+    mpc = Mpc(MpcSettings(), PARAMS)
+    args = (np.array([0.1, 0.0, 0.0]), 0.0, 2.0, np.zeros(10), 0.0, 0.0, 0.0)
+    first = mpc.solve(*args)
+    assert first.status == 'solved'
+    mpc._raw = _Refusing(mpc._raw)
+    refused = mpc.solve(np.array([-0.1, 0.0, 0.0]), 0.0, 2.0, np.zeros(10), 0.0, 0.0, first.u)
+    assert refused.status == 'data refused' and refused.iterations == 0
+    assert refused.fallback == 'shifted_plan'
+    assert refused.u == pytest.approx(first.plan[1])
+
+
+@pytest.mark.parametrize('index, value, match', [
+    (0, np.array([2e30, 0.0, 0.0]), 'e_d'),
+    (0, np.array([0.0, 1e308, 0.0]), 'e_h'),
+    (0, np.array([0.0, 4.0, 0.0]), 'e_h'),
+    (0, np.array([0.0, 0.0, -1e308]), 'e_c'),
+    (0, np.zeros(4), 'errors'),
+    (1, 10.0, 'gamma'),
+    (2, math.nan, 'speed'),
+    (2, 1e20, 'speed'),
+    (3, np.zeros(11), 'curvature_preview'),
+    (3, np.linspace(0.0, 0.1, 11), 'curvature_preview'),
+    (3, np.full(10, 1e9), 'curvature_preview'),
+    (4, math.nan, 'alpha_hat'),
+    (5, 10.0, 'beta_hat'),
+    (6, math.inf, 'u_prev'),
+])
+def test_solve_refuses_implausible_or_misshaped_input_and_keeps_its_plan(index, value, match):
+    mpc = Mpc(MpcSettings(), PARAMS)
+    args = [np.array([0.1, 0.02, 0.0]), 0.1, 2.0, PREVIEW, 0.01, 0.02, 0.0]
+    first = mpc.solve(*args)
+    bad = list(args)
+    bad[index] = value
+    with pytest.raises(ValueError, match=match):
+        mpc.solve(*bad)
+    again, fresh = mpc.solve(*args[:-1], first.u), Mpc(MpcSettings(), PARAMS)
+    fresh.solve(*args)
+    np.testing.assert_allclose(again.plan, fresh.solve(*args[:-1], first.u).plan, atol=1e-9)
 
 
 def test_warm_start_cuts_the_iterations_of_a_repeated_solve():

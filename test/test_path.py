@@ -3,8 +3,8 @@
 import math
 
 from lhd_smpc.geometry import wrap_angle
-from lhd_smpc.path import (build_path, curvature_from_poses, load_waypoints_csv,
-                           ProjectionSettings, ReferencePath)
+from lhd_smpc.path import (build_path, curvature_from_poses, load_waypoints_csv, MAX_KNOTS,
+                           ProjectionSettings, ReferencePath, resampling_error)
 import numpy as np
 import pytest
 from scipy.interpolate import CubicSpline
@@ -116,6 +116,50 @@ def test_figure_eight_crossing_at_the_start_wraps_without_jumping():
         progress = result.s
 
 
+@pytest.mark.parametrize('branch', [0, 1])
+def test_a_full_search_on_the_crossing_takes_the_branch_along_the_heading(branch):
+    path = ReferencePath.figure_eight((2.0, -1.0), half_length=10.0, half_width=5.0)
+    s_branch = branch * path.length / 2      # both branches pass the crossing (the center)
+    heading = path.heading(np.array([s_branch]))[0]
+    rng = np.random.default_rng(7)
+    fixes = (2.0, -1.0) + rng.normal(0.0, 0.03, (200, 2))
+    # By distance alone about half the noisy fixes land on the other branch.
+    other = [abs(wrap_angle((path.project(p).s - s_branch) / path.length * 2 * math.pi)) > 0.5
+             for p in fixes]
+    assert 0.25 < np.mean(other) < 0.75
+    for fix in fixes:
+        result = path.project(fix, heading=heading + rng.normal(0.0, 0.2))
+        assert result.full_search
+        assert abs(wrap_angle((result.s - s_branch) / path.length * 2 * math.pi)) < 0.05
+        assert abs(wrap_angle(result.heading - heading)) < 0.05
+
+
+def test_a_nearer_branch_beats_a_better_aligned_one_beyond_the_margin():
+    # A vehicle on the first leg of the hairpin, turned to the other leg's heading (1.6 m off).
+    legs = [(x, 0.0) for x in np.arange(0.0, 20.1, 2.0)] + \
+        [(x, 1.6) for x in np.arange(20.0, -0.1, -2.0)]
+    path = ReferencePath.from_waypoints(legs)
+    result = path.project((8.0, 0.1), heading=math.pi)
+    assert result.point[1] == pytest.approx(0.0, abs=1e-6)
+    wide = ProjectionSettings(branch_margin=2.0)
+    assert path.project((8.0, 0.1), settings=wide, heading=math.pi).point[1] == \
+        pytest.approx(1.6, abs=1e-6)
+
+
+def test_progress_on_a_loop_shorter_than_the_window_stays_on_its_branch():
+    path = ReferencePath.figure_eight((0.0, 0.0), half_length=1.2, half_width=0.6)
+    assert path.length < ProjectionSettings().window_behind + ProjectionSettings().window_ahead
+    s_true = np.arange(0.1, 3.0 * path.length, 0.05)
+    poses = drive_along(path, s_true % path.length, 0.02)
+    progress = s_true[0]
+    for pose, s in zip(poses[1:], s_true[1:]):
+        result = path.project(pose, s_hint=progress)
+        assert wrap_angle((result.s - s) / path.length * 2 * math.pi) == \
+            pytest.approx(0.0, abs=1e-6)
+        assert not result.full_search
+        progress = result.s
+
+
 def test_hairpin_progress_stays_on_its_branch():
     # Two parallel 20 m legs 1.6 m apart joined by a tight turn.
     legs = [(x, 0.0) for x in np.arange(0.0, 20.1, 2.0)] + \
@@ -154,6 +198,8 @@ def test_projection_rejects_non_finite_input():
         path.project((math.nan, 0.0))
     with pytest.raises(ValueError, match='s_hint'):
         path.project((1.0, 0.0), s_hint=math.inf)
+    with pytest.raises(ValueError, match='heading'):
+        path.project((1.0, 0.0), heading=math.nan)
 
 
 def spline_reference(points, closed):
@@ -350,3 +396,26 @@ def test_short_previews_and_pose_curvatures_agree_with_the_array_evaluation():
             # one (evaluated by numpy).
             np.testing.assert_array_equal(curvature_from_poses(xy, heading),
                                           curvature_from_poses(long_xy, long_heading)[:10])
+
+
+def test_resampling_error_is_what_a_consumer_rebuilding_from_poses_loses():
+    line = ReferencePath.line((0.0, 0.0), (30.0, 10.0))
+    assert resampling_error(line, 25.0)[2] < 1e-12            # two poses give a line back
+    circle = ReferencePath.circle(CENTER, RADIUS)
+    xy, yaw, error = resampling_error(circle, 0.1)
+    assert error < 1e-9 and len(xy) == len(yaw) == math.ceil(2 * math.pi * RADIUS / 0.1) + 1
+    assert resampling_error(circle, 25.0)[2] == math.inf      # four poses: no path
+    curve = ReferencePath.s_curve()
+    errors = [resampling_error(curve, spacing)[2] for spacing in (0.5, 2.0, 12.0, 100.0)]
+    assert errors == sorted(errors) and errors[0] < 1e-5 and errors[2] > 0.05
+    assert errors[3] > 0.5        # only the ends left: the shift between them is lost
+
+
+def test_a_path_with_too_many_knots_is_refused_before_it_is_built():
+    with pytest.raises(ValueError, match='knots'):
+        ReferencePath.circle(radius=1e12)
+    with pytest.raises(ValueError, match='knots'):
+        ReferencePath.line((0.0, 0.0), (1e9, 0.0))
+    s = np.arange(MAX_KNOTS + 1, dtype=float)
+    with pytest.raises(ValueError, match='knots'):
+        ReferencePath(s, np.column_stack((s, 0.0 * s)), 0.0 * s, 0.0 * s)

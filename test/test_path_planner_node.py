@@ -73,6 +73,14 @@ def test_parameter_change_republishes_and_bad_change_keeps_the_path(context, exe
         assert planner.diagnostics.rejected['parameters'] == 1
         refused = planner.set_parameters([Parameter('sample_spacing', value=-1.0)])[0]
         assert not refused.successful
+        # Too coarse: the s-curve rebuilt from poses 12 m apart is 8 cm off.
+        refused = planner.set_parameters_atomically([
+            Parameter('path.type', value='s_curve'), Parameter('sample_spacing', value=12.0)])
+        assert not refused.successful and 'too coarse' in refused.reason
+        # Too large: the knots of a 1e12 m circle would not fit in memory.
+        refused = planner.set_parameters_atomically([
+            Parameter('path.type', value='circle'), Parameter('path.radius', value=1e12)])
+        assert not refused.successful and 'knots' in refused.reason
         refused = planner.set_parameters([Parameter('frame_id', value='  ')])[0]
         assert not refused.successful and 'frame_id' in refused.reason
         assert planner.published == 2

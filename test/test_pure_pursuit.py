@@ -76,3 +76,14 @@ def test_closed_loop_on_a_circle_with_known_slip_has_under_5mm_steady_offset():
         state, _ = vehicle.integrate(state, 2.0, result.u, alpha, beta, 0.2, PARAMS)
         lateral.append(radius - math.hypot(state[0], state[1] - radius))
     assert abs(np.mean(lateral[-50:])) < 0.005, np.mean(lateral[-50:])
+
+
+@pytest.mark.parametrize('kwargs, match', [({'beta_hat': math.pi / 2}, 'beta_hat'),
+                                           ({'alpha_hat': -1.0}, 'alpha_hat'),
+                                           ({'gamma': math.nan}, 'finite')])
+def test_step_refuses_non_finite_or_implausible_input(kwargs, match):
+    args = {'pose': (0.0, 0.1, 0.0), 'gamma': 0.0,
+            'reference_xy': np.column_stack((np.arange(10.0), np.zeros(10)))}
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        PurePursuit().step(**args)

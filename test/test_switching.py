@@ -91,6 +91,8 @@ def test_switching_settings_refuse_bad_values(kwargs, match):
     ({'gamma': math.inf}, 'gamma'),
     ({'beta_hat': math.nan}, 'beta_hat'),
     ({'speed': math.nan}, 'speed'),
+    ({'errors': [1e30, 0.0, 0.0]}, 'e_d'),
+    ({'beta_hat': 10.0}, 'beta_hat'),
 ])
 def test_step_refuses_non_finite_or_misshaped_input(kwargs, match):
     controller = SwitchingController()

@@ -5,8 +5,8 @@ import math
 from lhd_smpc.slip import slip_profile
 from lhd_smpc.vehicle import (articulation_gain, curvature_sensitivity, GAMMA, integrate,
                               rear_pose, rk4_step, saturate_rate, Simulator, state_derivative,
-                              steady_articulation, steady_state_curvature, THETA, VehicleParams,
-                              X, Y, yaw_rate)
+                              steady_articulation, steady_articulation_closed_form,
+                              steady_state_curvature, THETA, VehicleParams, X, Y, yaw_rate)
 import numpy as np
 import pytest
 
@@ -305,3 +305,23 @@ def test_simulator_asks_a_held_profile_less_often_with_the_same_result():
             np.testing.assert_array_equal(held.state, plain.state)
             assert (held.time, held.distance, held.gamma_rate, held.alpha, held.beta) == \
                 (plain.time, plain.distance, plain.gamma_rate, plain.alpha, plain.beta)
+
+
+@pytest.mark.parametrize('alpha, beta', [(0.0, 0.0), (0.01, 0.02), (0.065, 0.065)])
+def test_an_unreachable_curvature_gives_the_sharpest_steady_turn(alpha, beta):
+    params = VehicleParams()
+    grid = np.linspace(-3.0, 3.0, 600_001)
+    turns = steady_state_curvature(grid, alpha, beta, params)
+    for sign in (1.0, -1.0):
+        sharpest = grid[np.argmax(sign * turns)]
+        kappa = sign * np.array([2.5, 5.0, 1e6])
+        for solve in (steady_articulation, steady_articulation_closed_form):
+            gamma = solve(kappa, alpha, beta, params)
+            np.testing.assert_allclose(gamma, sharpest, atol=1e-4)
+            assert float(solve(float(kappa[1]), alpha, beta, params)) == \
+                pytest.approx(sharpest, abs=1e-4)
+        # Below the sharpest turn both still give the root (the branch through 0).
+        reachable = 0.95 * sign * np.max(sign * turns)
+        gamma = steady_articulation_closed_form(reachable, alpha, beta, params)
+        assert float(steady_state_curvature(gamma, alpha, beta, params)) == \
+            pytest.approx(reachable, abs=1e-12)

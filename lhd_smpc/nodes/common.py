@@ -201,6 +201,8 @@ def parameter_table(specs: Iterable[ParamSpec]):
     return '\n'.join(rows)
 
 
+# Rejections of one kind are logged at most once per this many seconds [s].
+REJECT_LOG_PERIOD = 5.0
 LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
           'ERROR': DiagnosticStatus.ERROR, 'STALE': DiagnosticStatus.STALE}
 
@@ -218,6 +220,7 @@ class Diagnostics:
         self._publisher = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.rejected = Counter()
         self.reasons = {}
+        self._logged = {}  # kind -> (steady time of its last log, rejections since unlogged)
         self.values = {}
         self.level = 'OK'
         self.message = 'starting'
@@ -233,10 +236,23 @@ class Diagnostics:
         self.message = message
 
     def reject(self, kind, reason):
-        """Count one rejected input of ``kind`` and log the reason, throttled."""
+        """
+        Count one rejected input of ``kind`` and log the reason, throttled per kind.
+
+        One WARN per kind every :data:`REJECT_LOG_PERIOD` seconds (steady clock), naming how
+        many of that kind went unlogged since: a flood of one kind does not hide another.
+        """
         self.rejected[kind] += 1
         self.reasons[kind] = reason
-        self._node.get_logger().warn(f'rejected {kind}: {reason}', throttle_duration_sec=5.0)
+        now = time.monotonic()
+        last, quiet = self._logged.get(kind, (-math.inf, 0))
+        if now - last < REJECT_LOG_PERIOD:
+            self._logged[kind] = (last, quiet + 1)
+            return
+        self._logged[kind] = (now, 0)
+        self._node.get_logger().warn(
+            f'rejected {kind}: {reason}'
+            + (f' ({quiet} more {kind} rejected since the last such log)' if quiet else ''))
 
     def status(self):
         """Return the current ``DiagnosticStatus``."""

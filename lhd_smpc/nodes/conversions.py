@@ -5,6 +5,7 @@ import math
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from lhd_smpc.geometry import quaternion_to_yaw, yaw_to_quaternion
+from lhd_smpc.validation import MAX_POSITION, MAX_SLIP, MAX_SPEED, plausible
 from nav_msgs.msg import Path
 import numpy as np
 
@@ -80,20 +81,32 @@ def odometry_planar(msg):
     read, so a non-finite value in an unread field (``position.z``, the covariances, the rest
     of the twist) has no effect.
 
-    :raises ValueError: naming the field, for a non-finite position or speed, or an orientation
-        that is not a finite unit quaternion
+    :raises ValueError: naming the field, for a non-finite or implausible position (beyond
+        :data:`~lhd_smpc.validation.MAX_POSITION`) or speed (beyond
+        :data:`~lhd_smpc.validation.MAX_SPEED`), or an orientation that is not a finite unit
+        quaternion
     """
     pose = msg.pose.pose
-    for name, value in (('pose.pose.position.x', pose.position.x),
-                        ('pose.pose.position.y', pose.position.y),
-                        ('twist.twist.linear.x', msg.twist.twist.linear.x)):
-        if not math.isfinite(value):
-            raise ValueError(f'non-finite {name}: {value!r}')
+    for name, value, limit in (('pose.pose.position.x', pose.position.x, MAX_POSITION),
+                               ('pose.pose.position.y', pose.position.y, MAX_POSITION),
+                               ('twist.twist.linear.x', msg.twist.twist.linear.x, MAX_SPEED)):
+        plausible(name, value, limit)
     try:
         yaw = pose_yaw(pose)
     except ValueError as error:
         raise ValueError(f'pose.pose.orientation: {error}') from None
     return pose.position.x, pose.position.y, yaw, msg.twist.twist.linear.x
+
+
+def slip_of(msg):
+    """
+    ``geometry_msgs/Vector3Stamped`` slip estimate -> ``(beta, alpha)`` [rad]: x = beta, y = alpha.
+
+    :raises ValueError: naming the field, for a non-finite or implausible slip (beyond
+        :data:`~lhd_smpc.validation.MAX_SLIP`)
+    """
+    return (plausible('vector.x (beta)', msg.vector.x, MAX_SLIP),
+            plausible('vector.y (alpha)', msg.vector.y, MAX_SLIP))
 
 
 def joint_state_of(msg, name, velocity=False):

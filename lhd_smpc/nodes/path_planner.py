@@ -3,7 +3,8 @@ The path_planner node: publishes the reference path, latched, and again when it 
 
 The paper's "trajectory planner" (§III, Fig. 4). The path is built by
 :func:`lhd_smpc.path.build_path` from flat parameters (``path.type`` and the shape of that
-type), sampled every ``sample_spacing`` metres and published once on ``reference_path``
+type), sampled every ``sample_spacing`` metres (refused when the poses do not give the path back
+within 1 cm) and published once on ``reference_path``
 (nav_msgs/Path, transient local, so late subscribers get it). A parameter change re-publishes;
 a change that does not give a valid path is refused with the reason and the last good path stays
 published. A closed path's last pose repeats its first.
@@ -14,12 +15,14 @@ import math
 from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, NodeParameters, ParamSpec,
                                    run_node)
 from lhd_smpc.nodes.conversions import path_to_msg
-from lhd_smpc.path import build_path, DIRECTIONS, PATH_TYPES
+from lhd_smpc.path import build_path, DIRECTIONS, PATH_TYPES, resampling_error
 from lhd_smpc.settings import path_spec
 from nav_msgs.msg import Path
 from rclpy.node import Node
 
 MAX_POSES = 200_000
+# The published poses must give the path back within this [m] (far below the position noise).
+MAX_RESAMPLING_ERROR = 0.01
 
 PARAMETERS = (
     ParamSpec('path.type', 'circle', 'path shape: ' + ', '.join(PATH_TYPES), choices=PATH_TYPES),
@@ -76,7 +79,14 @@ class PathPlanner(Node):
         if path.length / spacing > MAX_POSES:
             raise ValueError(f'sample_spacing: {spacing} m gives more than {MAX_POSES} poses on '
                              f'a {path.length:.1f} m path')
-        result = (path, path.sample(spacing))
+        xy, yaw, error = resampling_error(path, spacing)
+        if error > MAX_RESAMPLING_ERROR:
+            raise ValueError(
+                f'sample_spacing: {spacing:g} m is too coarse for this path: rebuilt from the '
+                f'poses (as tracking_error does) it is '
+                + ('no path' if math.isinf(error) else f'{error:.3g} m off')
+                + f' (at most {MAX_RESAMPLING_ERROR:g} m)')
+        result = (path, (xy, yaw))
         self._cache = (key, result)
         return result
 

@@ -50,8 +50,9 @@ from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, sensor_qos, SENSOR_QOS_CHOICES, StampOrder,
                                    StampSync)
-from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, path_to_msg, pose_yaw,
-                                        seconds_to_stamp, stamp_to_seconds)
+from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
+                                        path_to_msg, seconds_to_stamp, slip_of,
+                                        stamp_to_seconds)
 from lhd_smpc.path import curvature_from_poses
 from lhd_smpc.prediction import ERROR_DEFINITIONS, MODELS, predicted_poses
 from lhd_smpc.settings import controllers
@@ -64,8 +65,6 @@ from std_msgs.msg import Float64, UInt8
 
 CONTROLLERS = ('mpc', 'pure_pursuit')
 TRIGGERS = ('timer', 'input')
-# Faster than this is a broken odometry, not a loader [m/s].
-MAX_SPEED = 50.0
 REQUIRED = ('tracking_error', 'tracking_reference', 'joint_states', 'odom')
 # Lockstep resync: answer a state whose odom came this many times without being answered.
 RESYNC_RECEPTIONS = 3
@@ -141,10 +140,6 @@ PARAMETERS = (
 )
 
 
-def _finite(*values):
-    return all(math.isfinite(value) for value in values)
-
-
 class StepTiming:
     """
     The measured control periods and compute latencies of the last ``window`` steps.
@@ -212,6 +207,7 @@ class SwitchingMpc(Node):
         self.resyncs = 0           # lockstep states answered by the resync
         self.skipped = 0           # input trigger: stamps between two control instants
         self._resynced = None      # stamp of the last resync, until the next regular step
+        self._refusal = None       # why the last step commanded 0.0, until a step succeeds
         self._answered = -math.inf  # input trigger: stamp of the last state answered
         self._skipped = None       # input trigger: stamp of the last state skipped
         self._odom_stamp = None    # stamp of the newest odom and how often it came
@@ -318,9 +314,10 @@ class SwitchingMpc(Node):
                     (xy, yaw, curvature, msg.header.frame_id.strip()))
 
     def _on_slip(self, msg):
-        beta, alpha = msg.vector.x, msg.vector.y
-        if not _finite(beta, alpha):
-            self.diagnostics.reject('slip_estimate', f'non-finite value: x={beta}, y={alpha}')
+        try:
+            beta, alpha = slip_of(msg)
+        except ValueError as error:
+            self.diagnostics.reject('slip_estimate', str(error))
             return
         self._store('slip_estimate', stamp_to_seconds(msg.header.stamp), (beta, alpha))
 
@@ -333,20 +330,10 @@ class SwitchingMpc(Node):
         self._store('joint_states', stamp_to_seconds(msg.header.stamp), float(gamma))
 
     def _on_odom(self, msg):
-        pose = msg.pose.pose
-        x, y, speed = pose.position.x, pose.position.y, msg.twist.twist.linear.x
-        if not _finite(x, y, speed):
-            self.diagnostics.reject('odom', f'non-finite value: x={x}, y={y}, '
-                                            f'twist.linear.x={speed}')
-            return
-        if abs(speed) > MAX_SPEED:
-            self.diagnostics.reject('odom', f'implausible speed twist.linear.x = {speed:.6g} '
-                                            f'm/s (|v| > {MAX_SPEED:g})')
-            return
         try:
-            theta = pose_yaw(pose)
+            x, y, theta, speed = odometry_planar(msg)
         except ValueError as error:
-            self.diagnostics.reject('odom', f'orientation: {error}')
+            self.diagnostics.reject('odom', str(error))
             return
         stamp = stamp_to_seconds(msg.header.stamp)
         if stamp == self._odom_stamp:
@@ -431,6 +418,7 @@ class SwitchingMpc(Node):
         x, y, theta, speed, odom_frame = values['odom']
         slip = values.get('slip_estimate')
         beta, alpha = slip if slip is not None else (0.0, 0.0)
+        self._refusal = None
         try:
             if self._params['controller'] == 'pure_pursuit':
                 if odom_frame != frame:
@@ -452,7 +440,10 @@ class SwitchingMpc(Node):
                 self._mode_pub.publish(UInt8(data=int(result.mode)))
                 poses, headings = predicted_poses(xy, yaw, result.predicted, beta,
                                                   self._params['error_definition'])
-                self._path_pub.publish(path_to_msg(poses, headings, frame, stamp_msg))
+                if np.all(np.isfinite(poses)) and np.all(np.isfinite(headings)):
+                    self._path_pub.publish(path_to_msg(poses, headings, frame, stamp_msg))
+                else:
+                    self.diagnostics.reject('output', 'non-finite predicted path, not published')
                 self.last_result = result
                 self.diagnostics.values.update({
                     'controller': 'mpc', 'model': self._params['model'], 'mode': result.mode,
@@ -466,7 +457,8 @@ class SwitchingMpc(Node):
                     self.get_logger().warn(f'solver {result.status}: {result.fallback} used',
                                            throttle_duration_sec=5.0)
         except (ValueError, ArithmeticError, osqp.OSQPException) as error:
-            self.diagnostics.reject('control', f'{type(error).__name__}: {error}')
+            self._refusal = f'{type(error).__name__}: {error}'
+            self.diagnostics.reject('control', self._refusal)
             self._publish_command(0.0)
             self.saturation = ''
         self._update_status()
@@ -499,7 +491,8 @@ class SwitchingMpc(Node):
     def _publish_command(self, u):
         u = float(u)
         if not math.isfinite(u):
-            self.diagnostics.reject('command', f'non-finite command {u}; 0.0 published')
+            self._refusal = f'non-finite command {u}; 0.0 published'
+            self.diagnostics.reject('command', self._refusal)
             u = 0.0
         self._cmd_pub.publish(Float64(data=u))
         self.last_command = u
@@ -529,6 +522,9 @@ class SwitchingMpc(Node):
         missing = [kind for kind in REQUIRED if kind not in self.latest]
         if missing:
             diagnostics.set_status('WARN', 'waiting for ' + ', '.join(missing))
+            return
+        if self._refusal is not None:
+            diagnostics.set_status('ERROR', f'last step commanded 0.0: {self._refusal}')
             return
         result = self.last_result
         if 'slip_estimate' not in self.latest:

@@ -25,8 +25,9 @@ from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodePar
                                    ParamSpec, run_node, sensor_qos, SENSOR_QOS_CHOICES,
                                    StampOrder, StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
-                                        path_to_msg, stamp_to_seconds)
-from lhd_smpc.path import ProjectionSettings, ReferencePath
+                                        path_to_msg, slip_of, stamp_to_seconds)
+from lhd_smpc.path import ReferencePath
+from lhd_smpc.settings import projection_settings
 from lhd_smpc.tracking import DEFINITIONS, Tracker
 from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry, Path
@@ -65,6 +66,9 @@ PARAMETERS = (
               low=1e-3),
     ParamSpec('lost_distance', 3.0, 'farther from the path than this: full search, and WARN',
               'm', low=1e-3),
+    ParamSpec('branch_margin', 1.0,
+              'full search: branches within this of the nearest are told apart by the heading '
+              '(a figure eight crossing)', 'm', low=1e-3),
     ParamSpec('joint_name', 'articulation_joint', 'articulation joint in joint_states'),
     ParamSpec('sensor_qos', 'reliable',
               'QoS of the odom and joint_states subscriptions: reliable or best_effort',
@@ -112,9 +116,7 @@ class TrackingError(Node):
     @staticmethod
     def _models(values):
         vehicle = VehicleParams(l_f=float(values['l_f']), l_r=float(values['l_r']))
-        settings = ProjectionSettings(window_behind=float(values['window_behind']),
-                                      window_ahead=float(values['window_ahead']),
-                                      lost_distance=float(values['lost_distance']))
+        settings = projection_settings(values)
         return vehicle, settings
 
     @staticmethod
@@ -215,9 +217,10 @@ class TrackingError(Node):
 
     def _on_slip(self, msg):
         stamp = stamp_to_seconds(msg.header.stamp)
-        beta, alpha = msg.vector.x, msg.vector.y
-        if not _finite(beta, alpha):
-            self.diagnostics.reject('slip_estimate', f'non-finite value: x={beta}, y={alpha}')
+        try:
+            beta, alpha = slip_of(msg)
+        except ValueError as error:
+            self.diagnostics.reject('slip_estimate', str(error))
             return
         if not self._accept_stamp('slip_estimate', stamp):
             return

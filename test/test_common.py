@@ -1,6 +1,7 @@
-"""StampSync, without a node: pairing by stamp, with and without a history."""
+"""StampSync and Diagnostics' log throttle, without a node."""
 
-from lhd_smpc.nodes.common import StampSync
+from lhd_smpc.nodes import common
+from lhd_smpc.nodes.common import Diagnostics, StampSync
 
 
 def _sync(**kwargs):
@@ -61,3 +62,52 @@ def test_with_a_tolerance_the_newest_values_are_paired_as_without_a_history():
         sync.update('odom', 0.12, 'o2')
         sync.update('joints', 0.12, 'j2')
         assert fired == [(0.0, 'o0', 'j0'), (0.12, 'o2', 'j2')], history
+
+
+class _Logger:
+    """A logger that keeps the warnings."""
+
+    def __init__(self):
+        self.warnings = []
+
+    def warn(self, message, **_):
+        self.warnings.append(message)
+
+
+class _Node:
+    """What Diagnostics needs of a node, with the log kept."""
+
+    def __init__(self):
+        self.logger = _Logger()
+
+    def get_logger(self):
+        return self.logger
+
+    def create_publisher(self, *_):
+        return None
+
+    def create_timer(self, *_):
+        return None
+
+    def get_namespace(self):
+        return '/'
+
+    def get_name(self):
+        return 'node'
+
+
+def test_rejections_are_logged_throttled_per_kind(monkeypatch):
+    clock = [100.0]
+    monkeypatch.setattr(common.time, 'monotonic', lambda: clock[0])
+    node = _Node()
+    diagnostics = Diagnostics(node)
+    for _ in range(50):
+        diagnostics.reject('gate', 'innovation too large')
+    diagnostics.reject('odom', 'non-finite pose.pose.position.x: nan')
+    assert node.logger.warnings == ['rejected gate: innovation too large',
+                                    'rejected odom: non-finite pose.pose.position.x: nan']
+    clock[0] += common.REJECT_LOG_PERIOD
+    diagnostics.reject('gate', 'innovation too large')
+    assert node.logger.warnings[-1] == \
+        'rejected gate: innovation too large (49 more gate rejected since the last such log)'
+    assert diagnostics.rejected == {'gate': 51, 'odom': 1}
