@@ -28,7 +28,7 @@ from typing import Tuple
 
 from lhd_smpc import prediction, vehicle
 from lhd_smpc.validation import (finite_number, MAX_ARTICULATION, MAX_CURVATURE,
-                                 MAX_LATERAL_ERROR, MAX_SLIP, MAX_SPEED, plausible)
+                                 MAX_LATERAL_ERROR, MAX_SLIP_ESTIMATE, MAX_SPEED, plausible)
 import numpy as np
 import osqp
 from scipy import sparse
@@ -181,8 +181,8 @@ def step_inputs(errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_
                          f'1/m, got {values}')
     return (errors, plausible('gamma', gamma, MAX_ARTICULATION),
             plausible('speed', speed, MAX_SPEED), preview,
-            plausible('alpha_hat', alpha_hat, MAX_SLIP),
-            plausible('beta_hat', beta_hat, MAX_SLIP),
+            plausible('alpha_hat', alpha_hat, MAX_SLIP_ESTIMATE),
+            plausible('beta_hat', beta_hat, MAX_SLIP_ESTIMATE),
             plausible('u_prev', u_prev, math.inf))
 
 
@@ -294,9 +294,11 @@ class Mpc:
         :raises ValueError: naming a non-finite, implausible or wrongly shaped argument
             (:func:`step_inputs`)
         """
-        errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev = step_inputs(
-            errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev,
-            self.settings.prediction_horizon)
+        return self._qp(*step_inputs(errors, gamma, speed, curvature_preview, alpha_hat,
+                                     beta_hat, u_prev, self.settings.prediction_horizon))
+
+    def _qp(self, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev):
+        """:meth:`qp` on inputs that :func:`step_inputs` has checked."""
         self._maybe_rebuild(speed)
         model = self.model
         x0 = model.initial_state(errors, gamma)
@@ -358,9 +360,16 @@ class Mpc:
         :raises ValueError: naming a non-finite, implausible or wrongly shaped argument
         """
         start = time.perf_counter()
+        return self._solve(start, *step_inputs(errors, gamma, speed, curvature_preview,
+                                               alpha_hat, beta_hat, u_prev,
+                                               self.settings.prediction_horizon))
+
+    def _solve(self, start, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat,
+               u_prev):
+        """:meth:`solve` on inputs that :func:`step_inputs` has checked (timed from ``start``)."""
         n_c = self.settings.control_horizon
-        _, q, _, lower, upper = self.qp(errors, gamma, speed, curvature_preview, alpha_hat,
-                                        beta_hat, u_prev)
+        _, q, _, lower, upper = self._qp(errors, gamma, speed, curvature_preview, alpha_hat,
+                                         beta_hat, u_prev)
         raw = self._raw
         status, status_val, iterations, z = REFUSED_STATUS, -1, 0, None
         if raw is not None:

@@ -689,7 +689,8 @@ class ReferencePath:
         its branch. Without a hint, when the window's answer is farther than ``lost_distance``
         or lies on the window's edge, the whole path is searched; there, given ``heading``, of
         the local minima within ``branch_margin`` of the nearest the one whose tangent is
-        nearest the heading is taken, so that a pose on a crossing finds its own branch. The
+        nearest the heading is taken, so that a pose on a crossing finds its own branch (a
+        vehicle driving forward along the path; rear-first, pass the heading plus pi). The
         chord result is refined by Newton steps on the curve (exact on circles).
 
         :param xy: position ``(x, y)`` [m]

@@ -16,7 +16,7 @@ import math
 
 from lhd_smpc import vehicle
 from lhd_smpc.geometry import wrap_angle
-from lhd_smpc.validation import finite_number, MAX_SLIP, plausible
+from lhd_smpc.validation import finite_number, MAX_SLIP_ESTIMATE, plausible
 import numpy as np
 
 
@@ -106,14 +106,14 @@ class PurePursuit:
 
         :param reference_xy: the preview points (K, 2) in the pose's frame [m]
         :raises ValueError: a non-finite argument, or a slip beyond
-            :data:`~lhd_smpc.validation.MAX_SLIP`
+            :data:`~lhd_smpc.validation.MAX_SLIP_ESTIMATE`
         """
         x, y, theta = (float(v) for v in pose)
         values = (x, y, theta, float(gamma), float(alpha_hat), float(beta_hat))
         if not all(math.isfinite(v) for v in values):
             raise ValueError(f'pose, gamma, alpha_hat, beta_hat: must be finite, got {values}')
-        plausible('alpha_hat', alpha_hat, MAX_SLIP)
-        plausible('beta_hat', beta_hat, MAX_SLIP)
+        plausible('alpha_hat', alpha_hat, MAX_SLIP_ESTIMATE)
+        plausible('beta_hat', beta_hat, MAX_SLIP_ESTIMATE)
         s, p = self.settings, self.params
         target = lookahead_point((x, y), reference_xy, s.lookahead)
         dx, dy = target[0] - x, target[1] - y

@@ -17,6 +17,7 @@ non-switching controller.
 
 from dataclasses import dataclass, field
 import math
+import time
 from typing import Optional, Tuple
 
 from lhd_smpc import vehicle
@@ -211,9 +212,10 @@ class SwitchingController:
         :return: :class:`ControlResult`
         :raises ValueError: naming a non-finite, implausible or wrongly shaped argument
         """
-        errors, gamma, speed, preview, alpha_hat, beta_hat, _ = step_inputs(
+        errors, gamma, speed, preview, alpha_hat, beta_hat, u_prev = step_inputs(
             errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, self.u_prev,
             self.mpc_settings.prediction_horizon)
+        start = time.perf_counter()
         if now is None:
             now = self.steps * self.mpc_settings.period
         previous = self.selector.mode
@@ -221,8 +223,9 @@ class SwitchingController:
         controller = self.controllers[index]
         if switched and previous is not None:
             controller.warm_start_from(self.controllers[previous].plan)
-        solution = controller.solve(errors, gamma, speed, preview, alpha_hat, beta_hat,
-                                    self.u_prev)
+        # Checked above: the mode's MPC skips step_inputs (Mpc._solve).
+        solution = controller._solve(start, errors, gamma, speed, preview, alpha_hat, beta_hat,
+                                     u_prev)
         self.u_prev = solution.u
         self.steps += 1
         return ControlResult(

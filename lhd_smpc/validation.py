@@ -33,7 +33,7 @@ def finite_number(name, value, low=None, strict=False, types=REALS):
 # it would overflow, stall or be dropped without a word.
 MAX_SPEED = 50.0            # |v| [m/s]
 MAX_POSITION = 1e8          # |x|, |y| [m]; UTM coordinates fit
-MAX_SLIP = 0.5              # |alpha|, |beta| [rad]; the paper's last slip set ends at 0.09
+MAX_SLIP_ESTIMATE = 1.0     # |alpha_hat|, |beta_hat| [rad]; the simulator's slip.MAX_SLIP is 0.5
 MAX_ARTICULATION = math.pi  # |gamma| [rad]
 MAX_LATERAL_ERROR = 1e3     # |e_d| [m]
 MAX_CURVATURE = 1e3         # |e_c|, |kappa_p| [1/m]

@@ -284,6 +284,8 @@ def steady_articulation(curvature, alpha, beta, params, iterations=4):
         sensitivity = (np.cos(turn) * denominator
                        + sin_turn * l_f * np.sin(hinge)) / denominator ** 2
         gamma = gamma - residual / sensitivity
+    if (abs(residual) < 1e-6).all():
+        return gamma  # converged (quadratically: the last step is far smaller still)
     sharpest, reachable = _closed_form(curvature, alpha, beta, params)
     return gamma if reachable else np.where(np.abs(sharpest[1]) <= 1.0, gamma, sharpest[0])
 

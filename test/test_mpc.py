@@ -4,6 +4,8 @@ import math
 
 from lhd_smpc import prediction, vehicle
 from lhd_smpc.mpc import Mpc, MpcSettings
+from lhd_smpc.slip import MAX_SLIP
+from lhd_smpc.validation import MAX_SLIP_ESTIMATE
 import numpy as np
 import pytest
 from scipy.optimize import minimize
@@ -282,3 +284,10 @@ def test_the_fast_path_and_the_public_osqp_api_give_the_same_plans():
         np.testing.assert_allclose(a.plan, b.plan, atol=1e-9)
         assert a.iterations == b.iterations and a.status == b.status
         u_fast, u_public = a.u, b.u
+
+
+def test_a_slip_estimate_past_the_largest_simulated_slip_is_still_solved():
+    """The EKF's estimate of the largest slip the simulator makes (0.5 rad) passes it."""
+    assert MAX_SLIP_ESTIMATE >= 2.0 * MAX_SLIP
+    solution = Mpc(MpcSettings(), PARAMS).solve(np.zeros(3), 0.1, 2.0, PREVIEW, 0.55, 0.55, 0.0)
+    assert solution.status == 'solved' and math.isfinite(solution.u)

@@ -81,6 +81,11 @@ def test_parameter_change_republishes_and_bad_change_keeps_the_path(context, exe
         refused = planner.set_parameters_atomically([
             Parameter('path.type', value='circle'), Parameter('path.radius', value=1e12)])
         assert not refused.successful and 'knots' in refused.reason
+        # Too many poses for a consumer (200 001 on a 20 km line at 0.1 m): named as such.
+        refused = planner.set_parameters_atomically([
+            Parameter('path.end', value=[19999.99, 0.0]),
+            Parameter('path.knot_spacing', value=1.0), Parameter('sample_spacing', value=0.1)])
+        assert not refused.successful and '200001 poses' in refused.reason
         refused = planner.set_parameters([Parameter('frame_id', value='  ')])[0]
         assert not refused.successful and 'frame_id' in refused.reason
         assert planner.published == 2

@@ -79,7 +79,7 @@ def test_closed_loop_on_a_circle_with_known_slip_has_under_5mm_steady_offset():
 
 
 @pytest.mark.parametrize('kwargs, match', [({'beta_hat': math.pi / 2}, 'beta_hat'),
-                                           ({'alpha_hat': -1.0}, 'alpha_hat'),
+                                           ({'alpha_hat': -1.5}, 'alpha_hat'),
                                            ({'gamma': math.nan}, 'finite')])
 def test_step_refuses_non_finite_or_implausible_input(kwargs, match):
     args = {'pose': (0.0, 0.1, 0.0), 'gamma': 0.0,

@@ -5,7 +5,7 @@ import math
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from lhd_smpc.geometry import quaternion_to_yaw, yaw_to_quaternion
-from lhd_smpc.validation import MAX_POSITION, MAX_SLIP, MAX_SPEED, plausible
+from lhd_smpc.validation import MAX_POSITION, MAX_SLIP_ESTIMATE, MAX_SPEED, plausible
 from nav_msgs.msg import Path
 import numpy as np
 
@@ -103,10 +103,10 @@ def slip_of(msg):
     ``geometry_msgs/Vector3Stamped`` slip estimate -> ``(beta, alpha)`` [rad]: x = beta, y = alpha.
 
     :raises ValueError: naming the field, for a non-finite or implausible slip (beyond
-        :data:`~lhd_smpc.validation.MAX_SLIP`)
+        :data:`~lhd_smpc.validation.MAX_SLIP_ESTIMATE`)
     """
-    return (plausible('vector.x (beta)', msg.vector.x, MAX_SLIP),
-            plausible('vector.y (alpha)', msg.vector.y, MAX_SLIP))
+    return (plausible('vector.x (beta)', msg.vector.x, MAX_SLIP_ESTIMATE),
+            plausible('vector.y (alpha)', msg.vector.y, MAX_SLIP_ESTIMATE))
 
 
 def joint_state_of(msg, name, velocity=False):

@@ -15,12 +15,11 @@ import math
 from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, NodeParameters, ParamSpec,
                                    run_node)
 from lhd_smpc.nodes.conversions import path_to_msg
-from lhd_smpc.path import build_path, DIRECTIONS, PATH_TYPES, resampling_error
+from lhd_smpc.path import build_path, DIRECTIONS, MAX_KNOTS, PATH_TYPES, resampling_error
 from lhd_smpc.settings import path_spec
 from nav_msgs.msg import Path
 from rclpy.node import Node
 
-MAX_POSES = 200_000
 # The published poses must give the path back within this [m] (far below the position noise).
 MAX_RESAMPLING_ERROR = 0.01
 
@@ -76,9 +75,13 @@ class PathPlanner(Node):
             return self._cache[1]
         path = build_path(path_spec(values))
         spacing = values['sample_spacing']
-        if path.length / spacing > MAX_POSES:
-            raise ValueError(f'sample_spacing: {spacing} m gives more than {MAX_POSES} poses on '
-                             f'a {path.length:.1f} m path')
+        poses = max(1, math.ceil(path.length / spacing - 1e-9)) + 1  # as path.sample gives
+        if poses > MAX_KNOTS:
+            raise ValueError(f'sample_spacing: {spacing} m gives {poses} poses on a '
+                             f'{path.length:.1f} m path, more than the {MAX_KNOTS} a path may '
+                             'have')
+        # The rebuild that tracking_error does, once per change: a few ms for the paper's
+        # circle, about 2 s for a 19 km circle at 0.1 m (this machine).
         xy, yaw, error = resampling_error(path, spacing)
         if error > MAX_RESAMPLING_ERROR:
             raise ValueError(
