@@ -3,6 +3,7 @@
 import math
 
 from lhd_smpc.benchmarks.ekf import circle_run, metrics, Noise, PAPER_SCHEDULE
+from lhd_smpc.benchmarks.ekf_seeds import settle_by_size
 from lhd_smpc.ekf import (ALPHA, BETA, derivative_and_jacobian, EkfSettings, residual,
                           SLIP, SlipEKF, transition, transition_batch)
 from lhd_smpc.geometry import wrap_angle
@@ -656,3 +657,17 @@ def test_vectorised_bank_equals_one_filterpy_filter_per_hypothesis(settings, per
 def test_unknown_bank_is_refused():
     with pytest.raises(ValueError, match='bank'):
         SlipEKF(PARAMS, EkfSettings(), bank='loop')
+
+
+def test_the_seeds_benchmark_sorts_each_step_by_its_size():
+    by_size, rms, coverage = settle_by_size(seeds=(3,), measurement_period=0.2, jitter=0.0)
+    assert sorted(by_size) == [0.02, 0.04, 0.06]
+    assert [by_size[size].size for size in (0.02, 0.04, 0.06)] == [3, 2, 2]
+    found = metrics(circle_run(measurement_period=0.2, schedule=PAPER_SCHEDULE, duration=400.0,
+                               seed=3))
+    # The paper's steps: 0.02, 0.04, 0.04, 0.02, 0.06, 0.06, 0.02 rad.
+    order = [0.02, 0.04, 0.04, 0.02, 0.06, 0.06, 0.02]
+    for size in (0.02, 0.04, 0.06):
+        expected = [s for s, step in zip(found.settle, order) if step == size]
+        np.testing.assert_array_equal(by_size[size], expected)
+    assert rms[0] == found.rms_beta and coverage[0] == found.coverage
