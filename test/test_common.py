@@ -1,7 +1,10 @@
-"""StampSync and Diagnostics' log throttle, without a node."""
+"""StampSync and Diagnostics' log throttle without a node; run_node on the default context."""
 
 from lhd_smpc.nodes import common
-from lhd_smpc.nodes.common import Diagnostics, StampSync
+from lhd_smpc.nodes.common import Diagnostics, run_node, StampSync
+import pytest
+import rclpy
+from rclpy.node import Node
 
 
 def _sync(**kwargs):
@@ -111,3 +114,28 @@ def test_rejections_are_logged_throttled_per_kind(monkeypatch):
     assert node.logger.warnings[-1] == \
         'rejected gate: innovation too large (49 more gate rejected since the last such log)'
     assert diagnostics.rejected == {'gate': 51, 'odom': 1}
+
+
+class _Ticking(Node):
+    """A node whose first timer tick raises, after shutting rclpy down when ``shutdown``."""
+
+    def __init__(self, shutdown, **kwargs):
+        super().__init__('ticking', **kwargs)
+        self._shutdown = shutdown
+        self.create_timer(0.01, self._tick)
+
+    def _tick(self):
+        if self._shutdown:
+            rclpy.shutdown()  # what the SIGINT handler does first
+        raise RuntimeError("Unable to convert call argument '0' to Python object")
+
+
+def test_run_node_takes_the_runtime_error_of_an_interrupted_take_as_a_clean_exit():
+    run_node(_Ticking, args=[], shutdown=True)
+    assert not rclpy.ok()
+
+
+def test_run_node_raises_any_other_runtime_error_and_still_shuts_down():
+    with pytest.raises(RuntimeError, match='convert'):
+        run_node(_Ticking, args=[], shutdown=False)
+    assert not rclpy.ok()

@@ -322,14 +322,18 @@ def test_tracking_error_rejects_non_finite_paths_and_keeps_the_last_good_one(
             path = line_path_msg()
             set_field(path.poses[len(path.poses) // 2], field, value)
             before, count = node.path, node.diagnostics.rejected['reference_path']
+            taken = node.paths_received
             harness.pub['reference_path'].publish(path)
             if used:
                 if not spin_until(lambda: node.diagnostics.rejected['reference_path'] > count):
                     problems.append(f'{field}={label}: not rejected')
-                elif node.path is not before:
+                elif node.path is not before or node.paths_received != taken:
                     problems.append(f'{field}={label}: the path was replaced')
-            elif not spin_until(lambda: node.path is not before):
+            # Not read: taken, and the same path as before (so the progress is kept).
+            elif not spin_until(lambda: node.paths_received > taken):
                 problems.append(f'{field}={label} (not read): the path was not taken')
+            elif node.path is not before or node.diagnostics.rejected['reference_path'] > count:
+                problems.append(f'{field}={label} (not read): not the same path')
         assert not problems, '\n'.join(problems)
         assert 'non-finite' in node.diagnostics.reasons['reference_path'] or \
             'quaternion' in node.diagnostics.reasons['reference_path']

@@ -222,3 +222,27 @@ def test_malformed_inputs_are_rejected_with_reasons(context, executor, spin_unti
         assert node.get_parameter('horizon').value == 10
     finally:
         destroy(executor, driver.node, node)
+
+
+def test_the_same_path_again_keeps_the_progress_and_a_new_one_replaces_it(
+        context, executor, spin_until):
+    node = TrackingError(context=context)
+    executor.add_node(node)
+    driver = Driver(context, executor)
+    try:
+        driver.path_pub.publish(circle_path_msg())
+        assert spin_until(lambda: driver.connected() and node.paths_received == 1, 5.0)
+        driver.send(1.0, 11.0, -13.0, 0.0, 0.14)
+        assert spin_until(lambda: driver.errors, 5.0)
+        tracker = node.tracker
+        assert tracker.progress == pytest.approx(0.0, abs=1e-6)
+        driver.path_pub.publish(circle_path_msg())
+        assert spin_until(lambda: node.paths_received == 2, 5.0)
+        assert node.tracker is tracker and tracker.progress == pytest.approx(0.0, abs=1e-6)
+        xy, yaw = ReferencePath.circle(CENTER, RADIUS + 1.0).sample(0.1)
+        driver.path_pub.publish(path_to_msg(xy, yaw, 'odom', seconds_to_stamp(0.0)))
+        assert spin_until(lambda: node.paths_received == 3, 5.0)
+        assert node.tracker is not tracker and node.tracker.progress is None
+        assert node.path.length == pytest.approx(2.0 * math.pi * (RADIUS + 1.0), abs=1e-6)
+    finally:
+        destroy(executor, driver.node, node)

@@ -395,6 +395,9 @@ def run_node(node_class, args=None, **kwargs):
     Run one node the Jazzy way: init, spin, clean shutdown on Ctrl-C or external shutdown.
 
     A :class:`ParameterError` at start is printed as one line and the process exits with 2.
+    A Ctrl-C that lands inside rclpy's C++ take surfaces as pybind11's ``RuntimeError`` (unable
+    to convert a call argument) instead of ``KeyboardInterrupt``; once rclpy has shut down on
+    the signal, that is a clean exit too. Any other ``RuntimeError`` is raised.
     """
     rclpy.init(args=args)
     node = None
@@ -403,6 +406,9 @@ def run_node(node_class, args=None, **kwargs):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        if rclpy.ok():
+            raise
     except ParameterError as error:
         print(f'[{node_class.__name__}] refusing to start: {error}', file=sys.stderr)
         sys.exit(2)

@@ -92,6 +92,8 @@ class TrackingError(Node):
         self._vehicle, self._settings = self._models(values)
         self.path = None
         self.path_frame = None
+        self._poses = None         # (xy, yaw) of the path message in force
+        self.paths_received = 0    # valid reference_path messages, the same again included
         self.tracker = None
         self.fired = 0  # synchronised input sets handled
         self.published = 0
@@ -167,6 +169,14 @@ class TrackingError(Node):
         except ValueError as error:
             self.diagnostics.reject('reference_path', str(error))
             return
+        self.paths_received += 1
+        self.diagnostics.values['paths_received'] = self.paths_received
+        if self.path is not None and frame == self.path_frame and \
+                np.array_equal(xy, self._poses[0]) and np.array_equal(yaw, self._poses[1]):
+            # The same path again (a planner restart or a change it does not use): the
+            # progress stays on its branch.
+            self.get_logger().info('reference path: the same again, progress kept')
+            return
         note = 'from poses'
         try:
             path = ReferencePath.from_poses(xy, yaw)
@@ -183,6 +193,7 @@ class TrackingError(Node):
             self.get_logger().warn(f'reference_path: {note}')
         self.path = path
         self.path_frame = frame
+        self._poses = (xy, yaw)
         self.tracker = Tracker(path, self._vehicle, self._params['definition'], self._settings)
         self.diagnostics.values.update({'path_length_m': f'{path.length:.3f}',
                                         'path_closed': path.closed, 'path_frame': frame,
