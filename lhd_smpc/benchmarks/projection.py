@@ -3,9 +3,10 @@ Projection benchmark: 10 000 projections onto a 2 000-pose path, wall time.
 
 The path is a figure eight (it crosses itself) rebuilt from 2 000 sampled poses, as the
 tracking_error node rebuilds it from ``reference_path``. The poses drive along it 0.4 m per step
-(2 m/s at T_s = 0.2 s) with a lateral offset of up to 0.5 m, several laps. Three ways: the
-windowed search the Tracker uses, the full search (no hint), and the full error computation
-``Tracker.update``. The progress error is checked against the truth.
+(2 m/s at T_s = 0.2 s) with a lateral offset of up to 0.5 m, several laps. Four ways: the
+windowed search the Tracker uses, the full search (no hint) by distance alone and given the
+pose's heading (the branch nearest the heading where branches are about as near), and the full
+error computation ``Tracker.update``. The progress error is checked against the truth.
 """
 
 import math
@@ -52,7 +53,12 @@ def main():
 
     start = time.perf_counter()
     found = [path.project(point).s for point in points]
-    rows.append(('full search (no hint)', time.perf_counter() - start,
+    rows.append(('full search (no hint), by distance', time.perf_counter() - start,
+                 _s_error(path, found, s_true)))
+
+    start = time.perf_counter()
+    found = [path.project(point, heading=theta).s for point, theta in zip(points, heading)]
+    rows.append(('full search (no hint), given the heading', time.perf_counter() - start,
                  _s_error(path, found, s_true)))
 
     tracker = Tracker(path)
