@@ -1,5 +1,10 @@
 """StampSync and Diagnostics' log throttle without a node; run_node on the default context."""
 
+import os
+from pathlib import Path
+import subprocess
+import sys
+
 from lhd_smpc.nodes import common
 from lhd_smpc.nodes.common import Diagnostics, run_node, StampSync
 import pytest
@@ -139,3 +144,43 @@ def test_run_node_raises_any_other_runtime_error_and_still_shuts_down():
     with pytest.raises(RuntimeError, match='convert'):
         run_node(_Ticking, args=[], shutdown=False)
     assert not rclpy.ok()
+
+
+# A node whose timer callback is interrupted by a real SIGINT and turns the KeyboardInterrupt
+# into pybind11's RuntimeError, as an interrupted take does; run by run_node in a process.
+_INTERRUPTED_TAKE = """
+import os, signal, threading, time
+from lhd_smpc.nodes.common import run_node
+from rclpy.node import Node
+
+
+class Taking(Node):
+    def __init__(self):
+        super().__init__('taking')
+        self.create_timer(0.01, self.take)
+        threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+
+    def take(self):
+        try:
+            start = time.monotonic()
+            while time.monotonic() - start < 5.0:
+                pass
+        except KeyboardInterrupt:
+            raise RuntimeError("Unable to convert call argument '0' to Python object") from None
+
+
+run_node(Taking, args=[])
+print('clean exit')
+"""
+
+
+def test_a_sigint_inside_rclpy_exits_cleanly_even_before_rclpy_has_shut_down():
+    # Four at once on two cores: the signal thread shuts the context down late (before the
+    # grace period, about half of such runs raised).
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    processes = [subprocess.Popen([sys.executable, '-c', _INTERRUPTED_TAKE], env=env,
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                 for _ in range(4)]
+    for process in processes:
+        output, _ = process.communicate(timeout=60)
+        assert process.returncode == 0 and 'clean exit' in output, output

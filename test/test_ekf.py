@@ -660,11 +660,11 @@ def test_unknown_bank_is_refused():
 
 
 def test_the_seeds_benchmark_sorts_each_step_by_its_size():
-    by_size, rms, coverage = settle_by_size(seeds=(3,), measurement_period=0.2, jitter=0.0)
+    by_size, rms, coverage = settle_by_size(seeds=(3,), measurement_period=0.1, jitter=0.1)
     assert sorted(by_size) == [0.02, 0.04, 0.06]
     assert [by_size[size].size for size in (0.02, 0.04, 0.06)] == [3, 2, 2]
-    found = metrics(circle_run(measurement_period=0.2, schedule=PAPER_SCHEDULE, duration=400.0,
-                               seed=3))
+    found = metrics(circle_run(measurement_period=0.1, jitter=0.1, schedule=PAPER_SCHEDULE,
+                               duration=400.0, seed=3))
     # The paper's steps: 0.02, 0.04, 0.04, 0.02, 0.06, 0.06, 0.02 rad.
     order = [0.02, 0.04, 0.04, 0.02, 0.06, 0.06, 0.02]
     for size in (0.02, 0.04, 0.06):

@@ -239,6 +239,12 @@ def test_the_same_path_again_keeps_the_progress_and_a_new_one_replaces_it(
         driver.path_pub.publish(circle_path_msg())
         assert spin_until(lambda: node.paths_received == 2, 5.0)
         assert node.tracker is tracker and tracker.progress == pytest.approx(0.0, abs=1e-6)
+        # A refused path is not counted and changes nothing.
+        single = circle_path_msg()
+        single.poses = single.poses[:1]
+        driver.path_pub.publish(single)
+        assert spin_until(lambda: node.diagnostics.rejected['reference_path'] == 1, 5.0)
+        assert node.paths_received == 2 and node.tracker is tracker
         xy, yaw = ReferencePath.circle(CENTER, RADIUS + 1.0).sample(0.1)
         driver.path_pub.publish(path_to_msg(xy, yaw, 'odom', seconds_to_stamp(0.0)))
         assert spin_until(lambda: node.paths_received == 3, 5.0)

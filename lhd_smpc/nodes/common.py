@@ -390,14 +390,19 @@ class StampOrder:
         self._accepted.clear()
 
 
+# How long run_node waits for rclpy's shutdown after a RuntimeError out of spin [s].
+SHUTDOWN_GRACE = 1.0
+
+
 def run_node(node_class, args=None, **kwargs):
     """
     Run one node the Jazzy way: init, spin, clean shutdown on Ctrl-C or external shutdown.
 
     A :class:`ParameterError` at start is printed as one line and the process exits with 2.
     A Ctrl-C that lands inside rclpy's C++ take surfaces as pybind11's ``RuntimeError`` (unable
-    to convert a call argument) instead of ``KeyboardInterrupt``; once rclpy has shut down on
-    the signal, that is a clean exit too. Any other ``RuntimeError`` is raised.
+    to convert a call argument) instead of ``KeyboardInterrupt``. rclpy's signal handler shuts
+    the context down from its own thread a moment after the interrupt: when that happens within
+    :data:`SHUTDOWN_GRACE`, the exit is clean too. Any other ``RuntimeError`` is raised.
     """
     rclpy.init(args=args)
     node = None
@@ -407,6 +412,9 @@ def run_node(node_class, args=None, **kwargs):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
+        deadline = time.monotonic() + SHUTDOWN_GRACE
+        while rclpy.ok() and time.monotonic() < deadline:
+            time.sleep(0.005)
         if rclpy.ok():
             raise
     except ParameterError as error:

@@ -93,7 +93,7 @@ class TrackingError(Node):
         self.path = None
         self.path_frame = None
         self._poses = None         # (xy, yaw) of the path message in force
-        self.paths_received = 0    # valid reference_path messages, the same again included
+        self.paths_received = 0    # accepted reference_path messages, the same again too
         self.tracker = None
         self.fired = 0  # synchronised input sets handled
         self.published = 0
@@ -169,12 +169,11 @@ class TrackingError(Node):
         except ValueError as error:
             self.diagnostics.reject('reference_path', str(error))
             return
-        self.paths_received += 1
-        self.diagnostics.values['paths_received'] = self.paths_received
         if self.path is not None and frame == self.path_frame and \
                 np.array_equal(xy, self._poses[0]) and np.array_equal(yaw, self._poses[1]):
             # The same path again (a planner restart or a change it does not use): the
             # progress stays on its branch.
+            self._count_path()
             self.get_logger().info('reference path: the same again, progress kept')
             return
         note = 'from poses'
@@ -194,6 +193,7 @@ class TrackingError(Node):
         self.path = path
         self.path_frame = frame
         self._poses = (xy, yaw)
+        self._count_path()
         self.tracker = Tracker(path, self._vehicle, self._params['definition'], self._settings)
         self.diagnostics.values.update({'path_length_m': f'{path.length:.3f}',
                                         'path_closed': path.closed, 'path_frame': frame,
@@ -202,6 +202,10 @@ class TrackingError(Node):
                                f'{"closed" if path.closed else "open"}, frame {frame}')
         self._update_status()
         self._sync.try_fire()  # a pose that waited for the path is answered now
+
+    def _count_path(self):
+        self.paths_received += 1
+        self.diagnostics.values['paths_received'] = self.paths_received
 
     def _on_odom(self, msg):
         stamp = stamp_to_seconds(msg.header.stamp)
