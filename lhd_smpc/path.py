@@ -661,6 +661,11 @@ class ReferencePath:
         position, heading, curvature = self._evaluate(s_k)
         return s_k, position, wrap_angle(heading), curvature
 
+    def pose_count(self, spacing):
+        """Return how many poses :meth:`sample` gives at ``spacing`` [m], both ends included."""
+        spacing = _as_number(spacing, 'spacing', positive=True)
+        return max(1, math.ceil(self.length / spacing - 1e-9)) + 1
+
     def sample(self, spacing):
         """
         Return poses at equal arc-length steps of at most ``spacing`` [m], both ends included.
@@ -668,10 +673,15 @@ class ReferencePath:
         A closed path's last pose repeats its first, which :meth:`from_poses` recognises.
 
         :return: ``(xy (M, 2), yaw (M,))``, yaw wrapped to (-pi, pi]
+        :raises ValueError: more than :data:`MAX_KNOTS` poses (a consumer could not rebuild the
+            path from them), checked before they are computed
         """
-        spacing = _as_number(spacing, 'spacing', positive=True)
-        steps = max(1, math.ceil(self.length / spacing - 1e-9))
-        s = np.linspace(0.0, self.length, steps + 1)
+        count = self.pose_count(spacing)
+        if count > MAX_KNOTS:
+            raise ValueError(f'spacing: {spacing:g} m gives {count} poses on a '
+                             f'{self.length:.1f} m path, more than the {MAX_KNOTS} a path may '
+                             'have')
+        s = np.linspace(0.0, self.length, count)
         position, heading, _ = self._evaluate(s)
         if self.closed:
             position[-1] = position[0]
@@ -871,6 +881,7 @@ def resampling_error(path, spacing):
 
     :return: ``(xy, yaw, error [m])``; ``error`` is ``inf`` when the poses do not rebuild a path
         (too few, or headings that turn too much between them)
+    :raises ValueError: too many poses (:meth:`ReferencePath.sample`)
     """
     xy, yaw = path.sample(spacing)
     try:

@@ -215,7 +215,6 @@ class SwitchingController:
         errors, gamma, speed, preview, alpha_hat, beta_hat, u_prev = step_inputs(
             errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, self.u_prev,
             self.mpc_settings.prediction_horizon)
-        start = time.perf_counter()
         if now is None:
             now = self.steps * self.mpc_settings.period
         previous = self.selector.mode
@@ -224,8 +223,8 @@ class SwitchingController:
         if switched and previous is not None:
             controller.warm_start_from(self.controllers[previous].plan)
         # Checked above: the mode's MPC skips step_inputs (Mpc._solve).
-        solution = controller._solve(start, errors, gamma, speed, preview, alpha_hat, beta_hat,
-                                     u_prev)
+        solution = controller._solve(time.perf_counter(), errors, gamma, speed, preview,
+                                     alpha_hat, beta_hat, u_prev)
         self.u_prev = solution.u
         self.steps += 1
         return ControlResult(

@@ -286,8 +286,8 @@ def steady_articulation(curvature, alpha, beta, params, iterations=4):
         gamma = gamma - residual / sensitivity
     if (abs(residual) < 1e-6).all():
         return gamma  # converged (quadratically: the last step is far smaller still)
-    sharpest, reachable = _closed_form(curvature, alpha, beta, params)
-    return gamma if reachable else np.where(np.abs(sharpest[1]) <= 1.0, gamma, sharpest[0])
+    closed_form, reachable = _closed_form(curvature, alpha, beta, params)
+    return np.where(reachable, gamma, closed_form)
 
 
 def steady_articulation_closed_form(curvature, alpha, beta, params):
@@ -302,16 +302,15 @@ def steady_articulation_closed_form(curvature, alpha, beta, params):
     of that sign, the nearest curvature it can reach. Accepts arrays; not clipped to the
     articulation bounds.
     """
-    (gamma, _), _ = _closed_form(curvature, alpha, beta, params)
-    return gamma
+    return _closed_form(curvature, alpha, beta, params)[0]
 
 
 def _closed_form(curvature, alpha, beta, params):
     """
-    Return ``((gamma*, C / hypot(A, B)), every |ratio| <= 1)``.
+    Return ``(gamma*, reachable)``: the closed-form articulation and where ``|C| <= hypot(A, B)``.
 
-    Where ``|ratio| > 1`` gamma* is the articulation of the sharpest steady turn of the sign of
-    the curvature: ``d kappa_ss / d phi`` has the numerator ``l_f cos(beta) + l_r cos(alpha)
+    Where the curvature is not reachable, gamma* is the articulation of the sharpest steady turn
+    of its sign: ``d kappa_ss / d phi`` has the numerator ``l_f cos(beta) + l_r cos(alpha)
     cos(phi)``, zero at ``cos(phi) = -l_f cos(beta) / (l_r cos(alpha))``.
     """
     kappa = np.asarray(curvature, dtype=float)
@@ -320,14 +319,13 @@ def _closed_form(curvature, alpha, beta, params):
     a = 1.0 - reach * trig.sin(beta)
     b = reach * trig.cos(beta)
     ratio = kappa * (params.l_r * trig.cos(alpha)) / np.hypot(a, b)
-    reachable = bool((np.abs(ratio) <= 1.0).all())
-    if reachable:
-        return (np.arctan2(b, a) + np.arcsin(ratio) - (beta - alpha), ratio), True
+    reachable = np.abs(ratio) <= 1.0
+    if reachable.all():
+        return np.arctan2(b, a) + np.arcsin(ratio) - (beta - alpha), reachable
     turn = np.arctan2(b, a) + np.arcsin(np.clip(ratio, -1.0, 1.0))
     sharpest = np.sign(kappa) * np.arccos(np.clip(
         -params.l_f * np.cos(beta) / (params.l_r * np.cos(alpha)), -1.0, 1.0))
-    turn = np.where(np.abs(ratio) <= 1.0, turn, sharpest)
-    return (turn - (beta - alpha), ratio), False
+    return np.where(reachable, turn, sharpest) - (beta - alpha), reachable
 
 
 def _zero_slip(t, x, y, distance):

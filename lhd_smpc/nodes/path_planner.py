@@ -75,7 +75,7 @@ class PathPlanner(Node):
             return self._cache[1]
         path = build_path(path_spec(values))
         spacing = values['sample_spacing']
-        poses = max(1, math.ceil(path.length / spacing - 1e-9)) + 1  # as path.sample gives
+        poses = path.pose_count(spacing)
         if poses > MAX_KNOTS:
             raise ValueError(f'sample_spacing: {spacing} m gives {poses} poses on a '
                              f'{path.length:.1f} m path, more than the {MAX_KNOTS} a path may '

@@ -27,9 +27,8 @@ from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodePar
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
                                         path_to_msg, slip_of, stamp_to_seconds)
 from lhd_smpc.path import ReferencePath
-from lhd_smpc.settings import projection_settings
+from lhd_smpc.settings import projection_settings, vehicle_params
 from lhd_smpc.tracking import DEFINITIONS, Tracker
-from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 from rclpy.node import Node
@@ -117,9 +116,7 @@ class TrackingError(Node):
     # ------------------------------------------------------------------------------ parameters
     @staticmethod
     def _models(values):
-        vehicle = VehicleParams(l_f=float(values['l_f']), l_r=float(values['l_r']))
-        settings = projection_settings(values)
-        return vehicle, settings
+        return vehicle_params(values), projection_settings(values)
 
     @staticmethod
     def _sync_inputs(values):
