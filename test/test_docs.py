@@ -6,12 +6,15 @@ from the ``ParamSpec`` declarations; these tests fail when a table is stale, and
 generator itself and the links between the pages.
 """
 
+import importlib
+import inspect
 from pathlib import Path
 import re
 
 from lhd_smpc.nodes import slip_estimator
 from lhd_smpc.tools import param_docs
 import pytest
+from rclpy.node import Node
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,6 +76,33 @@ def test_every_parameter_is_documented_with_its_default_and_nothing_else(node):
         assert unit == (spec.unit.replace('|', '\\|') if spec.unit else '-'), f'{node}: {name}'
         words = ' '.join(spec.description.split()).replace('|', '\\|')
         assert words in rest, f'{node}: {name} does not say what it means: {spec.description!r}'
+
+
+def node_classes(node):
+    """Return the ``rclpy`` node classes defined in the module of ``node``."""
+    module = importlib.import_module(f'{param_docs.NODE_PACKAGE}.{node}')
+    return [cls for _, cls in inspect.getmembers(module, inspect.isclass)
+            if issubclass(cls, Node) and cls.__module__ == module.__name__]
+
+
+@pytest.mark.parametrize('node', sorted(NODES))
+def test_every_parameter_the_running_node_declares_is_documented(node, context):
+    classes = node_classes(node)
+    assert classes, f'lhd_smpc.nodes.{node} defines no rclpy node'
+    plain = Node('plain', context=context)
+    try:
+        own = set(plain.list_parameters([], 0).names)  # what rclpy declares on every node
+    finally:
+        plain.destroy_node()
+    rows = documented(node)
+    for cls in classes:
+        instance = cls(context=context)
+        try:
+            declared = set(instance.list_parameters([], 0).names) - own
+        finally:
+            instance.destroy_node()
+        missing = sorted(declared - set(rows))
+        assert not missing, f'{cls.__name__} declares parameters not on its page: {missing}'
 
 
 def test_the_generated_tables_are_up_to_date():
