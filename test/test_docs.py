@@ -156,14 +156,30 @@ def test_values_are_written_as_in_a_yaml_parameter_file():
         assert same_value(yaml.safe_load(param_docs.format_value(value)), value), value
 
 
-def test_every_relative_link_of_the_docs_resolves():
+def anchors(page):
+    """Return the anchors GitHub gives the headings of ``page`` (code blocks left out)."""
+    found, fenced = set(), False
+    for line in page.read_text().splitlines():
+        if line.startswith('```'):
+            fenced = not fenced
+        elif not fenced and line.startswith('#'):
+            title = line.lstrip('#').strip().lower()
+            found.add(re.sub(r'[^\w\- ]', '', title).replace(' ', '-'))
+    return found
+
+
+def test_every_relative_link_of_the_docs_resolves_to_a_page_and_heading():
     pages = [ROOT / 'README.md', *sorted((ROOT / 'doc').rglob('*.md'))]
     for page in pages:
         for target in LINK.findall(page.read_text()):
-            if re.match(r'[a-z]+:', target) or target.startswith('#'):
+            if re.match(r'[a-z]+:', target):
                 continue
-            path = (page.parent / target.split('#')[0]).resolve()
+            name, _, anchor = target.partition('#')
+            path = (page.parent / name).resolve() if name else page
             assert path.exists(), f'{page.relative_to(ROOT)}: broken link {target}'
+            if anchor:
+                assert anchor in anchors(path), \
+                    f'{page.relative_to(ROOT)}: no heading #{anchor} in {name or page.name}'
 
 
 def test_the_readme_is_short_and_keeps_the_two_commands():
