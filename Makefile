@@ -22,8 +22,12 @@ demo: $(STAMP)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --config config/figure_eight.yaml \
 		--output output/figure_eight
 
+# The tests run in parallel (pytest-xdist), one worker per core unless PYTEST_WORKERS says how
+# many (PYTEST_WORKERS=0: one process); test/conftest.py puts each worker on a DDS domain of its
+# own, and --dist loadfile keeps the tests of one file in one worker (module fixtures shared).
+PYTEST_WORKERS ?= auto
 test: $(STAMP)
-	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m pytest -q test
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile test
 
 bench: $(STAMP)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.benchmarks

@@ -4,7 +4,9 @@ Prove the `ros2 run` route on a colcon install: resolve, start, observe, SIGINT.
 `ros2 run lhd_smpc <exe>` runs `<prefix>/lib/lhd_smpc/<exe>` where `<prefix>` is the package's
 ament index prefix; this script resolves each executable the same way, starts the five nodes
 one process each with the installed parameter files, waits until the loop is seen on its topics,
-then stops every process with SIGINT and requires a clean exit.
+then stops every process with SIGINT and requires a clean exit. Each process leads a process
+group of its own and the whole group is ended (SIGINT, then SIGKILL after a bounded wait), also
+when the check fails.
 """
 
 import math
@@ -41,9 +43,10 @@ def main():
     param_args = []
     for name in PARAMS:
         param_args += ['--params-file', os.path.join(share, 'config', name)]
-    processes = {exe: subprocess.Popen([paths[exe], '--ros-args', *param_args])
-                 for exe in NODES}
+    processes = {}
     try:
+        for exe in NODES:
+            processes[exe] = start([paths[exe], '--ros-args', *param_args])
         seen = observe(TOPICS, timeout=90.0)
     finally:
         codes = stop(processes)
@@ -63,9 +66,15 @@ def main():
           f'last e_d {errors[-1]:+.3f} m); all {len(NODES)} exited cleanly on SIGINT')
 
     # The all-in-one executable: the paper scenario in lockstep, ended by its duration.
-    result = subprocess.run([paths['bringup'], '--duration', '20'], timeout=120)
-    if result.returncode != 0:
-        sys.exit(f'ros2_run_check: bringup --duration 20 exited with {result.returncode}')
+    bringup = start([paths['bringup'], '--duration', '20'])
+    try:
+        code = bringup.wait(timeout=120.0)
+    except subprocess.TimeoutExpired:
+        code = 'still running after 120 s'
+    finally:
+        stop({'bringup': bringup})
+    if code != 0:
+        sys.exit(f'ros2_run_check: bringup --duration 20 exited with {code}')
     print('ros2_run_check: bringup ran 20 s of the paper scenario and exited cleanly')
 
 
@@ -103,17 +112,38 @@ def observe(topics, timeout):
     return seen
 
 
-def stop(processes):
+def start(args):
+    """Start ``args`` as the leader of a process group of its own."""
+    return subprocess.Popen(args, start_new_session=True)
+
+
+def _signal_group(process, signum):
+    try:
+        os.killpg(process.pid, signum)
+    except ProcessLookupError:
+        pass  # the whole group has exited already
+
+
+def stop(processes, grace=15.0):
+    """
+    End the process group of each process: SIGINT, SIGKILL after ``grace`` s; return the codes.
+
+    A process that has exited already keeps its exit code; the rest of its group, if any, gets
+    SIGKILL (on Linux a group's id is not reused while the group has members).
+    """
     for process in processes.values():
         if process.poll() is None:
-            process.send_signal(signal.SIGINT)
+            _signal_group(process, signal.SIGINT)
     codes = {}
+    deadline = time.monotonic() + grace
     for exe, process in processes.items():
         try:
-            codes[exe] = process.wait(timeout=15.0)
+            codes[exe] = process.wait(timeout=max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
-            process.kill()
-            codes[exe] = 'killed after 15 s'
+            _signal_group(process, signal.SIGKILL)
+            process.wait()
+            codes[exe] = f'killed after {grace:.0f} s'
+        _signal_group(process, signal.SIGKILL)
     return codes
 
 

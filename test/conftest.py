@@ -1,20 +1,43 @@
 """
-Hermetic tests: DDS discovery stays on loopback, each session on a random domain.
+Hermetic tests: DDS discovery stays on loopback, each session (and each worker) on its domain.
 
 The environment is fixed here, before anything imports rclpy, so no test can multicast
-discovery on the machine's network interfaces.
+discovery on the machine's network interfaces. ``make test`` runs the suite in parallel with
+pytest-xdist: every worker process (``PYTEST_XDIST_WORKER`` = ``gw0``, ``gw1``, ...) takes the
+session's domain plus its index, so the nodes of two workers never hear each other, and the
+processes a test starts inherit the worker's domain.
 """
 
 import os
 import random
+import re
 import tempfile
 import time
+
+MAX_DOMAIN_ID = 232  # the largest Fast DDS domain whose ports fit in 16 bits (REP-2005)
+
+
+def worker_domain_id(session_domain, worker):
+    """
+    Return the ``ROS_DOMAIN_ID`` of an xdist ``worker`` (``'gw3'``; ``''`` without xdist).
+
+    Worker ``gwK`` takes ``session_domain + K``, wrapped into ``1..MAX_DOMAIN_ID``: distinct
+    for every worker of a session.
+    """
+    match = re.fullmatch(r'gw(\d+)', worker or '')
+    if match is None:
+        return int(session_domain)
+    return (int(session_domain) - 1 + int(match.group(1))) % MAX_DOMAIN_ID + 1
+
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_STATIC_PEERS', None)
 os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)))
+os.environ['ROS_DOMAIN_ID'] = str(worker_domain_id(os.environ['ROS_DOMAIN_ID'],
+                                                   os.environ.get('PYTEST_XDIST_WORKER')))
 os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='lhd_smpc_ros_log_'))
 
+from lhd_smpc.benchmarks.processes import start_process, stop_process  # noqa: E402
 import pytest  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -52,3 +75,25 @@ def spin_until(executor):
             executor.spin_once(timeout_sec=0.01)
         return True
     return spin
+
+
+@pytest.fixture
+def spawn():
+    """
+    Start processes, each in a process group of its own; end every group after the test.
+
+    ``spawn(args, **popen_keywords)`` returns the ``subprocess.Popen``; at teardown each group
+    gets SIGINT, then SIGKILL after a bounded wait (:func:`lhd_smpc.benchmarks.processes.
+    stop_process`), whether the test passed or not.
+    """
+    started = []
+
+    def start(args, **kwargs):
+        process = start_process(args, **kwargs)
+        started.append(process)
+        return process
+    try:
+        yield start
+    finally:
+        for process in started:
+            stop_process(process)

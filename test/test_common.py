@@ -174,12 +174,12 @@ print('clean exit')
 """
 
 
-def test_a_sigint_inside_rclpy_exits_cleanly_even_before_rclpy_has_shut_down():
+def test_a_sigint_inside_rclpy_exits_cleanly_even_before_rclpy_has_shut_down(spawn):
     # Four at once on two cores: the signal thread shuts the context down late (before the
     # grace period, about half of such runs raised).
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
-    processes = [subprocess.Popen([sys.executable, '-c', _INTERRUPTED_TAKE], env=env,
-                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    processes = [spawn([sys.executable, '-c', _INTERRUPTED_TAKE], env=env,
+                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
                  for _ in range(4)]
     for process in processes:
         output, _ = process.communicate(timeout=60)

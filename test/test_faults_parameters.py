@@ -19,6 +19,7 @@ import subprocess
 import sys
 
 from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.benchmarks.processes import start_process, stop_process
 from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.nodes import (kinematic_sim, path_planner, slip_estimator, switching_mpc,
                             tracking_error)
@@ -440,7 +441,7 @@ SUBPROCESS_CASES = [
 
 @pytest.fixture(scope='module')
 def processes():
-    """Start every subprocess case at once (they run in parallel); return them by id."""
+    """Start every subprocess case at once, each in its own process group; return them by id."""
     environment = dict(os.environ)
     environment['PYTHONPATH'] = os.pathsep.join(
         [str(ROOT)] + [p for p in environment.get('PYTHONPATH', '').split(os.pathsep) if p])
@@ -450,16 +451,14 @@ def processes():
     for case in SUBPROCESS_CASES:
         command, arguments = case.values[0], case.values[1]
         ros_args = ['--ros-args'] + [item for argument in arguments for item in ('-p', argument)]
-        started[case.id] = subprocess.Popen(
+        started[case.id] = start_process(
             [sys.executable, *command, *ros_args], cwd=ROOT, env=environment,
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         yield started
     finally:
         for process in started.values():
-            if process.poll() is None:
-                process.kill()
-                process.wait()
+            stop_process(process)
 
 
 @pytest.mark.parametrize('command, arguments, node_class, word', SUBPROCESS_CASES)
@@ -469,7 +468,7 @@ def test_an_executable_with_a_bad_parameter_exits_2_with_one_line(processes, req
     try:
         _, stderr = process.communicate(timeout=60.0)
     except subprocess.TimeoutExpired:
-        process.kill()
+        stop_process(process)
         process.communicate()
         pytest.fail('the node started and ran instead of refusing')
     lines = [line for line in stderr.splitlines() if line.strip()]
