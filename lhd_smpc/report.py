@@ -47,6 +47,7 @@ from std_msgs.msg import Float64, UInt8
 PAPER_ERRORS = {'tracking_error': {'definition': 'paper'},
                 'switching_mpc': {'model': 'paper', 'error_definition': 'paper'}}
 
+RECORDER_WAIT = 30.0  # [s] of wall time the last messages of a run may take to be recorded
 FAST_ODOMETRY = 'slip-aware switching MPC, 50 Hz odometry'
 # label, file-system name, parameter overrides per node
 RUNS = (
@@ -87,11 +88,12 @@ def run_once(config, overrides, duration, progress=None):
 
     with isolated_loop(config, overrides, recorder_of) as (loop, (recorder,)):
         wall = loop.run(duration, progress=progress)
-        # Let the last state, and the command answering it, reach the recorder (bounded).
+        # Let the last state, and the command answering it, reach the recorder (bounded; on a
+        # busy machine the recorder's backlog of ten states per period can take seconds).
         sim = loop.nodes['kinematic_sim'].parameters
         steps = int(round(duration / sim['control_period']))
         states = sim['measurements_per_command'] * steps + 1
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + RECORDER_WAIT
         while time.monotonic() < deadline and (
                 len(_stamps(recorder.messages['ground_truth/odom'], duration)) < states
                 or len(recorder.messages['cmd_articulation_rate']) < steps + 1):

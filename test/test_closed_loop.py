@@ -30,6 +30,24 @@ def _parameters(overrides):
     return {node: {**values, **overrides.get(node, {})} for node, values in base.items()}
 
 
+@pytest.fixture(scope='module')
+def core_metrics():
+    """
+    Give ``core_metrics(overrides)``: the metrics of the 400 s core loop with ``overrides``.
+
+    The core loop is deterministic: each set of overrides runs once per module, however many
+    tests read its metrics.
+    """
+    runs = {}
+
+    def metrics(overrides):
+        key = repr(sorted((node, sorted(values.items())) for node, values in overrides.items()))
+        if key not in runs:
+            runs[key] = summarize(run(_parameters(overrides)).trace)
+        return runs[key]
+    return metrics
+
+
 def _ros_trace(overrides, duration):
     recorder, _ = run_once(CONFIG, overrides, duration)
     trace, _ = trace_of(recorder, _parameters(overrides), duration)
@@ -43,13 +61,19 @@ def _ros_trace(overrides, duration):
 # per period tracking_error also projects at the in-between stamps it pairs, which the core
 # does not), so the bound cases compare to 1e-6.
 BOUND = {'kinematic_sim': {'gamma_max': 0.15}, 'switching_mpc': {'gamma_max': 0.15}}
+# The simulator re-publishes a state nobody answered within resend_period wall seconds, and the
+# MPC answers a state received three times itself (the recovery after a restart). On a busy
+# machine one step of the ten-measurement loop took that long, and the answer came from the
+# recovery instead of the step; here the comparison must not depend on the machine's speed, so
+# the recovery stays out of it (it has its own tests: test_faults_restart.py).
+NO_RESEND = {'kinematic_sim': {'resend_period': 600.0}}
 
 
 @pytest.mark.parametrize('per_command, extra', [(1, {}), (10, {}), (1, BOUND), (10, BOUND)])
 def test_ros_lockstep_loop_equals_the_core_loop(per_command, extra):
     duration = 20.0
     overrides = _merge({'kinematic_sim': {'measurements_per_command': per_command}}, extra)
-    ros = _ros_trace(overrides, duration)
+    ros = _ros_trace(_merge(overrides, NO_RESEND), duration)
     core = run(_parameters(overrides), duration=duration).trace
     assert ros.t.size == core.t.size == 101
     for name in ('x', 'y', 'gamma', 'u', 'beta_hat', 'alpha_hat', 'e_d', 'e_h', 'e_c'):
@@ -74,11 +98,11 @@ def test_over_ros_slip_aware_holds_the_bound_where_the_paper_mpc_keeps_an_offset
 
 
 @pytest.mark.parametrize('controller', ['slip_aware', 'pure_pursuit'])
-def test_paper_scenario_meets_the_issue_targets_without_ros(controller):
+def test_paper_scenario_meets_the_issue_targets_without_ros(core_metrics, controller):
     overrides = {'switching_mpc': {'controller': 'pure_pursuit'}} \
         if controller == 'pure_pursuit' else {}
-    result = summarize(run(_parameters(overrides)).trace)
-    paper = summarize(run(_parameters(PAPER_ERRORS)).trace)
+    result = core_metrics(overrides)
+    paper = core_metrics(PAPER_ERRORS)
     assert result['duration_s'] == pytest.approx(400.0)
     assert result['non_finite_commands'] == 0 and result['gamma_violations'] == 0
     if controller == 'slip_aware':
@@ -92,10 +116,9 @@ def test_paper_scenario_meets_the_issue_targets_without_ros(controller):
         assert result['rms_e_d_m'] < paper['rms_e_d_m']
 
 
-def test_faster_odometry_sharpens_the_slip_estimate_and_the_tracking():
-    control_rate = summarize(run(_parameters({})).trace)
-    odometry = summarize(run(_parameters(
-        {'kinematic_sim': {'measurements_per_command': 10}})).trace)
+def test_faster_odometry_sharpens_the_slip_estimate_and_the_tracking(core_metrics):
+    control_rate = core_metrics({})
+    odometry = core_metrics({'kinematic_sim': {'measurements_per_command': 10}})
     assert odometry['rms_beta_error_rad'] < 0.85 * control_rate['rms_beta_error_rad'], (
         odometry['rms_beta_error_rad'], control_rate['rms_beta_error_rad'])
     assert odometry['rms_e_d_m'] < 0.9 * control_rate['rms_e_d_m'], (
