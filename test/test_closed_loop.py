@@ -33,7 +33,7 @@ def _parameters(overrides):
 @pytest.fixture(scope='module')
 def core_metrics():
     """
-    Give ``core_metrics(overrides)``: the metrics of the 400 s core loop with ``overrides``.
+    Give the metrics of the 400 s core loop, by the overrides: ``metrics(overrides)``.
 
     The core loop is deterministic: each set of overrides runs once per module, however many
     tests read its metrics.

@@ -4,8 +4,8 @@ Faults: the soak (``python -m lhd_smpc.soak``), short: a minute of the lockstep 
 The full hour runs as a separate command (README); here the same code runs 60 simulated
 seconds through the five real nodes and must pass: no failure, the tracking bound held, memory
 flat. Wall times (the real-time factor, the longest gap between two states) depend on the
-machine and are printed, not asserted. The slip schedule of the soak and the refusal to run without local-only discovery are
-checked too.
+machine and are printed, not asserted. The slip schedule of the soak and the refusal to run
+without local-only discovery are checked too.
 """
 
 from lhd_smpc import soak

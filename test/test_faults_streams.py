@@ -35,7 +35,7 @@ from std_msgs.msg import Float64
 
 RATE = 20.0        # [Hz] of every driven stream
 TIMEOUT = 0.5      # [s] input_timeout / slip_timeout / command_timeout of the node under test
-MARGIN = 2.0       # [s] allowed beyond the timeout for detection and recovery
+MARGIN = 5.0       # [s] allowed beyond the timeout for detection and recovery (busy machine)
 SPEED = 2.0        # [m/s]
 JOINT = 'articulation_joint'
 

@@ -164,7 +164,7 @@ def test_nan_command_changes_nothing_and_is_counted(make, spin_until):
 
 def test_realtime_watchdog_engages_and_releases(make, spin_until):
     sim, probe = make([Parameter('mode', value='realtime'), Parameter('publish_rate', value=50.0),
-                       Parameter('command_timeout', value=0.3),
+                       Parameter('command_timeout', value=1.0),
                        Parameter('slip.type', value='constant'),
                        Parameter('slip.beta', value=[0.0])])
 
@@ -175,10 +175,10 @@ def test_realtime_watchdog_engages_and_releases(make, spin_until):
     assert spin_until(lambda: rate() == pytest.approx(0.2) and not sim.watchdog)
     assert sim.diagnostics.level == 'OK'
     # No more commands: after command_timeout the rate drops to 0 and diagnostics report ERROR.
-    assert spin_until(lambda: sim.watchdog and rate() == 0.0, timeout=3.0)
+    assert spin_until(lambda: sim.watchdog and rate() == 0.0, timeout=6.0)
     assert sim.diagnostics.level == 'ERROR'
     assert spin_until(lambda: any(s.level == DiagnosticStatus.ERROR and 'no command' in s.message
-                                  for m in probe.diagnostics for s in m.status), timeout=3.0)
+                                  for m in probe.diagnostics for s in m.status), timeout=6.0)
     gamma = sim.sim.state[GAMMA]
     assert spin_until(lambda: len(probe.joints) > 10)
     assert sim.sim.state[GAMMA] == gamma

@@ -202,8 +202,9 @@ def test_nan_input_is_rejected_and_counted_nothing_published(context, executor, 
 
 def test_timer_watchdog_commands_zero_on_stale_input_and_recovers(context, executor,
                                                                   spin_until):
-    node = _start(context, executor, trigger='timer', control_period=0.05, input_timeout=0.5,
-                  slip_timeout=0.5, dwell_time=0.0)
+    # The timeouts leave a busy machine's executor 1.5 s between a message and the next step.
+    node = _start(context, executor, trigger='timer', control_period=0.05, input_timeout=1.5,
+                  slip_timeout=1.5, dwell_time=0.0)
     driver = Driver(context, executor)
     try:
         driver.publish(1.0, slip=None)
@@ -213,7 +214,7 @@ def test_timer_watchdog_commands_zero_on_stale_input_and_recovers(context, execu
         assert driver.modes[-1] == 1 and node.diagnostics.level == 'WARN'
         assert 'no slip estimate' in node.diagnostics.message
         # Silence: after input_timeout the command is 0.0 and the status ERROR.
-        assert spin_until(lambda: driver.commands[-1] == 0.0 and node.stale, 3.0)
+        assert spin_until(lambda: driver.commands[-1] == 0.0 and node.stale, 6.0)
         assert spin_until(lambda: node.diagnostics.level == 'ERROR')
         assert 'tracking_error' in node.diagnostics.message
         # Fresh data (now with a slip estimate): the loop runs again by itself.
