@@ -14,7 +14,9 @@ import re
 import tempfile
 import time
 
-MAX_DOMAIN_ID = 232  # the largest Fast DDS domain whose ports fit in 16 bits (REP-2005)
+# The largest domain whose DDS ports stay below Linux's ephemeral port range (the ROS 2 docs'
+# 'choose a domain ID between 0 and 101').
+MAX_DOMAIN_ID = 101
 
 
 def worker_domain_id(session_domain, worker):
