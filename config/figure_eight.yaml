@@ -6,6 +6,15 @@
 /**:
   ros__parameters:
     use_sim_time: true
+    # Shared by the nodes, written once (the paper's vehicle and loop).
+    l_f: 0.6                     # [m]
+    l_r: 0.8                     # [m]
+    gamma_min: -0.785            # [rad]
+    gamma_max: 0.785             # [rad]
+    gamma_rate_max: 0.5          # [rad/s]
+    speed: 2.0                   # [m/s]
+    control_period: 0.2          # T_s [s]
+    prediction_horizon: 10       # N_p
 
 bringup:
   ros__parameters:
@@ -27,8 +36,6 @@ kinematic_sim:
     mode: lockstep
     publish_clock: true
     start_time: 0.0
-    control_period: 0.2          # [s]
-    speed: 2.0                   # [m/s]
     initial:                     # the crossing at the center, heading along the path
       x: 0.0
       y: 0.0

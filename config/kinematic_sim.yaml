@@ -1,9 +1,10 @@
 # kinematic_sim defaults (README "kinematic_sim"): the paper plant (l_f 0.6 m, l_r 0.8 m,
 # v 2 m/s) in lockstep, with the Fig. 7 "harsh switching" slip (alpha = beta) and no noise.
+# The quantities the nodes share (l_f, l_r, gamma_*, speed, control_period, prediction_horizon)
+# are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
 kinematic_sim:
   ros__parameters:
     mode: lockstep
-    control_period: 0.2
     measurements_per_command: 1
     integration_step: 0.01
     publish_rate: 50.0
@@ -15,12 +16,6 @@ kinematic_sim:
     base_frame: base_link
     joint_name: articulation_joint
     sensor_qos: reliable
-    speed: 2.0
-    l_f: 0.6
-    l_r: 0.8
-    gamma_min: -0.785
-    gamma_max: 0.785
-    gamma_rate_max: 0.5
     initial:
       x: 0.0
       y: 0.0

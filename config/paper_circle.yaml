@@ -8,6 +8,15 @@
 /**:
   ros__parameters:
     use_sim_time: true           # the simulator's /clock; kinematic_sim itself sets false
+    # Shared by the nodes, written once: the vehicle (simulated and modelled alike) and the loop.
+    l_f: 0.6                     # front body length [m]
+    l_r: 0.8                     # rear body length [m]
+    gamma_min: -0.785            # [rad]
+    gamma_max: 0.785             # [rad]
+    gamma_rate_max: 0.5          # [rad/s]
+    speed: 2.0                   # [m/s]
+    control_period: 0.2          # T_s [s]
+    prediction_horizon: 10       # N_p
 
 bringup:
   ros__parameters:
@@ -29,8 +38,6 @@ kinematic_sim:
     mode: lockstep
     publish_clock: true
     start_time: 0.0              # [s]: stamps are the scenario time
-    control_period: 0.2          # T_s [s]
-    speed: 2.0                   # [m/s]
     initial:
       x: 11.0                    # on the path's start point, heading along it [m]
       y: -13.0
@@ -54,8 +61,6 @@ slip_estimator:
 tracking_error:
   ros__parameters:
     definition: slip_aware
-    horizon: 10                  # N_p
-    control_period: 0.2          # T_s [s]
     wait_for_slip: true          # lockstep: use the slip estimate of the same stamp
     sync_tolerance: 0.0
 
@@ -67,8 +72,6 @@ switching_mpc:
     trigger: input               # lockstep: answer each tracking_error
     wait_for_slip: true
     sync_tolerance: 0.0
-    control_period: 0.2          # T_s [s]
-    prediction_horizon: 10       # N_p
     control_horizon: 5           # N_c
     error_bounds: [0.2, 0.2, 0.2]
     switching: true

@@ -1,5 +1,7 @@
 # slip_estimator defaults (README "slip_estimator"): the slip EKF tuned for the paper plant
 # (l_f 0.6 m, l_r 0.8 m) and the localisation / encoder noise of paper_circle.yaml.
+# The quantities the nodes share (l_f, l_r, gamma_*, speed, control_period, prediction_horizon)
+# are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
 slip_estimator:
   ros__parameters:
     # measurement noise (standard deviations)
@@ -30,8 +32,6 @@ slip_estimator:
     slip_model: independent           # independent | tied (alpha = beta, the paper)
     input_timing: interval_end        # interval_end | interval_start
     # node
-    l_f: 0.6                          # [m]
-    l_r: 0.8                          # [m]
     sync_tolerance: 0.05              # [s] 0.0 in lockstep configs
     restart_timeout: 1.0              # [s]
     input_timeout: 1.0                # [s] odom / joint_states silence -> ERROR

@@ -1,13 +1,13 @@
 # switching_mpc defaults (deployed, real time: trigger timer). The lockstep simulation configs
 # set trigger: input, wait_for_slip: true and sync_tolerance: 0.0.
+# The quantities the nodes share (l_f, l_r, gamma_*, speed, control_period, prediction_horizon)
+# are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
 switching_mpc:
   ros__parameters:
     controller: mpc              # mpc | pure_pursuit (geometric baseline)
     model: slip_aware            # slip_aware | paper (eqs. 20-21 as printed)
     error_definition: slip_aware # heading error of tracking_error: slip_aware (course) | paper (body)
     trigger: timer               # timer (every control_period) | input (per tracking_error stamp)
-    control_period: 0.2          # T_s [s]
-    prediction_horizon: 10       # N_p [steps]
     control_horizon: 5           # N_c [steps], <= N_p
     q_weights: [10.0, 10.0, 1.0] # Q on [e_d, e_h, e_c] [1/m^2, 1/rad^2, m^2]
     r_weight: 1.0                # R on du [s^2/rad^2]
@@ -19,12 +19,6 @@ switching_mpc:
     speed_tolerance: 0.1         # speed change that rebuilds the QPs [m/s]
     solver_tolerance: 1.0e-06    # OSQP eps_abs = eps_rel
     max_iterations: 4000         # OSQP iteration limit
-    l_f: 0.6                     # front body length [m]
-    l_r: 0.8                     # rear body length [m]
-    gamma_min: -0.785            # [rad]
-    gamma_max: 0.785             # [rad]
-    gamma_rate_max: 0.5          # [rad/s]
-    speed: 2.0                   # nominal speed of the first build [m/s]
     switching: true              # false: mode 1 only (non-switching MPC)
     slip_set_bounds: [0.02, 0.04, 0.09]  # upper |beta_hat| of each set [rad]
     mode_alpha: [0.01, 0.03, 0.065]      # nominal rear slip per mode [rad]

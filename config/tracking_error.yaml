@@ -1,14 +1,12 @@
 # tracking_error defaults (deployed, real time). The lockstep simulation configs set
 # wait_for_slip: true and sync_tolerance: 0.0.
+# The quantities the nodes share (l_f, l_r, gamma_*, speed, control_period, prediction_horizon)
+# are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
 tracking_error:
   ros__parameters:
     definition: slip_aware       # slip_aware (e_h = theta_f + beta_hat - theta_p) | paper
-    horizon: 10                  # N_p: tracking_reference has N_p + 1 poses
-    control_period: 0.2          # T_s [s]
     preview_speed: 2.0           # preview speed while stopped [m/s]
     min_speed: 0.05              # |v| below this counts as stopped [m/s]
-    l_f: 0.6                     # front body length [m]
-    l_r: 0.8                     # rear body length [m]
     wait_for_slip: false         # fire only with a slip_estimate of the odometry stamp
     sync_tolerance: 0.05         # [s]
     input_timeout: 1.0           # odom / joint_states silence -> ERROR [s]

@@ -52,7 +52,7 @@ class MpcSettings:
         ``'paper'`` (body); must match the tracking_error node
     :param prediction_horizon: ``N_p`` [steps]
     :param control_horizon: ``N_c`` [steps], ``1 <= N_c <= N_p``
-    :param period: ``T_s`` [s]
+    :param control_period: ``T_s`` [s]
     :param q_weights: output weights ``Q`` of ``[e_d, e_h, e_c]`` [1/m^2, 1/rad^2, m^2]
     :param r_weight: input-rate weight ``R`` on ``du`` [s^2/rad^2]
     :param n_weight: input weight ``N`` on ``u - s`` [s^2/rad^2]
@@ -61,9 +61,8 @@ class MpcSettings:
     :param slack_linear_weight: linear slack penalty ``rho_1``
     :param linearization_curvature: ``kappa_l`` of the slip-aware model [1/m]
     :param speed_tolerance: speed change that rebuilds the matrices [m/s]
-    :param eps_abs: OSQP absolute tolerance
-    :param eps_rel: OSQP relative tolerance
-    :param max_iter: OSQP iteration limit
+    :param solver_tolerance: OSQP ``eps_abs`` and ``eps_rel``
+    :param max_iterations: OSQP iteration limit
     :param inaccurate_tolerance: a 'solved inaccurate' result is used when its primal and dual
         residuals are below this; otherwise the fallback applies
     :raises ValueError: naming the field
@@ -73,7 +72,7 @@ class MpcSettings:
     error_definition: str = 'slip_aware'
     prediction_horizon: int = 10
     control_horizon: int = 5
-    period: float = 0.2
+    control_period: float = 0.2
     q_weights: Tuple[float, float, float] = (10.0, 10.0, 1.0)
     r_weight: float = 1.0
     n_weight: float = 0.1
@@ -82,9 +81,8 @@ class MpcSettings:
     slack_linear_weight: float = 100.0
     linearization_curvature: float = 0.0
     speed_tolerance: float = 0.1
-    eps_abs: float = 1e-6
-    eps_rel: float = 1e-6
-    max_iter: int = 4000
+    solver_tolerance: float = 1e-6
+    max_iterations: int = 4000
     inaccurate_tolerance: float = 1e-3
 
     def __post_init__(self):
@@ -93,14 +91,14 @@ class MpcSettings:
         if self.error_definition not in prediction.ERROR_DEFINITIONS:
             raise ValueError(f'error_definition: expected one of '
                              f'{prediction.ERROR_DEFINITIONS}, got {self.error_definition!r}')
-        for name in ('prediction_horizon', 'control_horizon', 'max_iter'):
+        for name in ('prediction_horizon', 'control_horizon', 'max_iterations'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f'{name}: expected an integer >= 1, got {value!r}')
         if self.control_horizon > self.prediction_horizon:
             raise ValueError(f'control_horizon: must be <= prediction_horizon, got '
                              f'{self.control_horizon} > {self.prediction_horizon}')
-        finite_number('period', self.period, 0.0, strict=True)
+        finite_number('control_period', self.control_period, 0.0, strict=True)
         for name in ('q_weights', 'error_bounds'):
             values = tuple(getattr(self, name))
             if len(values) != prediction.OUTPUT_SIZE:
@@ -114,8 +112,7 @@ class MpcSettings:
         if self.r_weight + self.n_weight <= 0.0 and not any(self.q_weights):
             raise ValueError('q_weights, r_weight, n_weight: all zero, the cost is empty')
         finite_number('slack_weight', self.slack_weight, 0.0, strict=True)
-        for name in ('eps_abs', 'eps_rel'):
-            finite_number(name, getattr(self, name), 0.0, strict=True)
+        finite_number('solver_tolerance', self.solver_tolerance, 0.0, strict=True)
         finite_number('linearization_curvature', self.linearization_curvature)
 
 
@@ -215,7 +212,7 @@ class Mpc:
         s = self.settings
         n_p, n_c = s.prediction_horizon, s.control_horizon
         self.model = prediction.ErrorModel(
-            s.model, speed, self.alpha, self.beta, s.period, n_p, n_c, self.params,
+            s.model, speed, self.alpha, self.beta, s.control_period, n_p, n_c, self.params,
             s.error_definition, s.linearization_curvature)
         self.speed = float(speed)
         cond = self.model.condensed
@@ -265,7 +262,7 @@ class Mpc:
         self._negative_bounds = -self._bounds
         self._upper_rows, self._lower_rows, self._gamma_rows = (
             self._rows['upper'], self._rows['lower'], self._rows['gamma'])
-        self._reach = s.period * u_max * np.arange(1, n_p + 1)
+        self._reach = s.control_period * u_max * np.arange(1, n_p + 1)
         self._first_reach = float(self._reach[0])
         self._f = f
         self._g = g
@@ -275,8 +272,9 @@ class Mpc:
         self._solver = osqp.OSQP()
         self._solver.setup(sparse.triu(sparse.csc_matrix(p), format='csc'), self._q,
                            sparse.csc_matrix(a), self._l, self._u, verbose=False,
-                           polishing=False, warm_starting=True, eps_abs=s.eps_abs,
-                           eps_rel=s.eps_rel, max_iter=s.max_iter, check_termination=5)
+                           polishing=False, warm_starting=True, eps_abs=s.solver_tolerance,
+                           eps_rel=s.solver_tolerance, max_iter=s.max_iterations,
+                           check_termination=5)
         raw = getattr(self._solver, '_solver', None)
         fast = self._fast and all(hasattr(raw, name) for name in (
             'update_data_vec', 'warm_start', 'solve', 'info', 'solution'))
@@ -409,7 +407,7 @@ class Mpc:
             slack = np.zeros(3)
             self._z = None
         x0, free = self._step_cache
-        u = vehicle.saturate_rate(gamma, float(plan[0]), self.settings.period, self.params)
+        u = vehicle.saturate_rate(gamma, float(plan[0]), self.settings.control_period, self.params)
         if not math.isfinite(u):
             u, plan, fallback = 0.0, np.zeros(n_c), 'zero'
         plan[0] = u

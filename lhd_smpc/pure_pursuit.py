@@ -26,17 +26,17 @@ class PurePursuitSettings:
     Tuning of the pure-pursuit baseline.
 
     :param lookahead: lookahead distance ``L_d`` [m]
-    :param gain: articulation gain ``k_gamma`` of ``u = k_gamma (gamma* - gamma)`` [1/s]
-    :param period: control period the command is held for [s]
+    :param pursuit_gain: articulation gain ``k_gamma`` of ``u = k_gamma (gamma* - gamma)`` [1/s]
+    :param control_period: control period the command is held for [s]
     :raises ValueError: naming the field
     """
 
     lookahead: float = 2.0
-    gain: float = 2.0
-    period: float = 0.2
+    pursuit_gain: float = 2.0
+    control_period: float = 0.2
 
     def __post_init__(self):
-        for name in ('lookahead', 'gain', 'period'):
+        for name in ('lookahead', 'pursuit_gain', 'control_period'):
             finite_number(name, getattr(self, name), 0.0, strict=True)
 
 
@@ -126,8 +126,8 @@ class PurePursuit:
         gamma_star = float(vehicle.steady_articulation(clipped_curvature, alpha_hat, beta_hat,
                                                        p))
         clipped = min(max(gamma_star, p.gamma_min), p.gamma_max)
-        raw = s.gain * (clipped - gamma)
-        u = vehicle.saturate_rate(gamma, raw, s.period, p)
+        raw = s.pursuit_gain * (clipped - gamma)
+        u = vehicle.saturate_rate(gamma, raw, s.control_period, p)
         saturated = clipped_curvature != curvature or abs(u - raw) > 1e-12
         return PursuitResult(u=float(u), curvature=curvature, gamma_target=clipped,
                              lookahead_point=target, saturated=bool(saturated))

@@ -90,7 +90,7 @@ def run(parameters, duration=None):
     truth = Tracker(path, plant, 'paper', projection)
     controller, pursuit = controllers(mpc_values)
     use_pursuit = mpc_values['controller'] == 'pure_pursuit'
-    horizon = int(tracking_values['horizon'])
+    horizon = int(tracking_values['prediction_horizon'])
     min_speed, preview_speed = tracking_values['min_speed'], tracking_values['preview_speed']
 
     records = []

@@ -8,7 +8,6 @@ without ROS.
 """
 
 from dataclasses import fields
-import re
 
 from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.mpc import MpcSettings
@@ -73,13 +72,20 @@ def ekf_settings(values):
                           if item.name in values})
 
 
-# Core settings fields -> the switching_mpc parameters that set them (for refusal messages).
-_MPC_FIELD_NAMES = {'set_bounds': 'slip_set_bounds', 'nominal_alpha': 'mode_alpha',
-                    'nominal_beta': 'mode_beta', 'period': 'control_period',
-                    'eps_abs': 'solver_tolerance', 'eps_rel': 'solver_tolerance',
-                    'max_iter': 'max_iterations', 'enabled': 'switching',
-                    'gain': 'pursuit_gain'}
-_MPC_FIELD_PATTERN = re.compile(r'(?<![\w.])(' + '|'.join(_MPC_FIELD_NAMES) + r')\b')
+def _settings(cls, values):
+    """
+    Return ``cls`` (a settings dataclass) of the ``values`` its fields name.
+
+    The fields are the node parameters of the same name (one vocabulary), so a refusal names
+    the parameter to fix; lists become tuples, fields missing from ``values`` keep the
+    dataclass default.
+    """
+    given = {}
+    for item in fields(cls):
+        if item.name in values:
+            value = values[item.name]
+            given[item.name] = tuple(value) if isinstance(value, (list, tuple)) else value
+    return cls(**given)
 
 
 def controllers(values):
@@ -89,37 +95,10 @@ def controllers(values):
     :return: ``(SwitchingController, PurePursuit)``
     :raises ValueError: naming the node parameter of a bad value or combination
     """
-    try:
-        return _controllers(values)
-    except ValueError as error:
-        raise ValueError(_MPC_FIELD_PATTERN.sub(lambda m: _MPC_FIELD_NAMES[m.group(1)],
-                                                str(error))) from None
-
-
-def _controllers(values):
     params = vehicle_params(values)
-    tolerance = float(values['solver_tolerance'])
-    mpc = MpcSettings(model=values['model'], error_definition=values['error_definition'],
-                      prediction_horizon=int(values['prediction_horizon']),
-                      control_horizon=int(values['control_horizon']),
-                      period=float(values['control_period']),
-                      q_weights=tuple(values['q_weights']), r_weight=float(values['r_weight']),
-                      n_weight=float(values['n_weight']),
-                      error_bounds=tuple(values['error_bounds']),
-                      slack_weight=float(values['slack_weight']),
-                      slack_linear_weight=float(values['slack_linear_weight']),
-                      linearization_curvature=float(values['linearization_curvature']),
-                      speed_tolerance=float(values['speed_tolerance']), eps_abs=tolerance,
-                      eps_rel=tolerance, max_iter=int(values['max_iterations']))
-    switching = SwitchingSettings(set_bounds=tuple(values['slip_set_bounds']),
-                                  nominal_alpha=tuple(values['mode_alpha']),
-                                  nominal_beta=tuple(values['mode_beta']),
-                                  hysteresis=float(values['hysteresis']),
-                                  dwell_time=float(values['dwell_time']),
-                                  enabled=bool(values['switching']))
-    pursuit = PurePursuitSettings(lookahead=float(values['lookahead']),
-                                  gain=float(values['pursuit_gain']),
-                                  period=float(values['control_period']))
+    mpc = _settings(MpcSettings, values)
+    switching = _settings(SwitchingSettings, values)
+    pursuit = _settings(PurePursuitSettings, values)
     return SwitchingController(mpc, switching, params), PurePursuit(pursuit, params)
 
 

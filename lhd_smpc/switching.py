@@ -11,7 +11,7 @@ Against chattering, a mode is left only when ``|beta_hat|`` passes the boundary 
 more than the hysteresis band, and not before the minimum dwell time in the mode has passed.
 Transfer is bumpless: all modes share the last applied input (the ``du_0`` of eq. 22) and the
 new mode is warm-started from the previous mode's plan. Slip beyond the last set selects the
-last mode and raises ``beyond_last_set``. One set, or ``enabled=False`` (mode 1 always), is the
+last mode and raises ``beyond_last_set``. One set, or ``switching=False`` (mode 1 always), is the
 non-switching controller.
 """
 
@@ -31,36 +31,36 @@ class SwitchingSettings:
     """
     Slip sets, nominal slip per mode and the switching rule.
 
-    :param set_bounds: increasing upper bounds of ``|beta_hat|`` per set [rad]
-    :param nominal_alpha: nominal rear slip of each mode [rad]
-    :param nominal_beta: nominal front slip of each mode [rad]
+    :param slip_set_bounds: increasing upper bounds of ``|beta_hat|`` per set [rad]
+    :param mode_alpha: nominal rear slip of each mode [rad]
+    :param mode_beta: nominal front slip of each mode [rad]
     :param hysteresis: band beyond a set's boundary before its mode is left [rad]
     :param dwell_time: minimum time in a mode before the next switch [s]
-    :param enabled: ``False``: always mode 1 (the non-switching controller)
+    :param switching: ``False``: always mode 1 (the non-switching controller)
     :raises ValueError: naming the field
     """
 
-    set_bounds: Tuple[float, ...] = (0.02, 0.04, 0.09)
-    nominal_alpha: Tuple[float, ...] = (0.01, 0.03, 0.065)
-    nominal_beta: Tuple[float, ...] = (0.01, 0.03, 0.065)
+    slip_set_bounds: Tuple[float, ...] = (0.02, 0.04, 0.09)
+    mode_alpha: Tuple[float, ...] = (0.01, 0.03, 0.065)
+    mode_beta: Tuple[float, ...] = (0.01, 0.03, 0.065)
     hysteresis: float = 0.005
     dwell_time: float = 1.0
-    enabled: bool = True
+    switching: bool = True
 
     def __post_init__(self):
-        for name in ('set_bounds', 'nominal_alpha', 'nominal_beta'):
+        for name in ('slip_set_bounds', 'mode_alpha', 'mode_beta'):
             values = tuple(getattr(self, name))
             for index, value in enumerate(values):
                 finite_number(f'{name}[{index}]', value)
             object.__setattr__(self, name, tuple(float(v) for v in values))
-        bounds = self.set_bounds
+        bounds = self.slip_set_bounds
         if not bounds:
-            raise ValueError('set_bounds: at least one set is needed')
+            raise ValueError('slip_set_bounds: at least one set is needed')
         if bounds[0] <= 0.0:
-            raise ValueError(f'set_bounds: must be > 0, got {bounds[0]!r}')
+            raise ValueError(f'slip_set_bounds: must be > 0, got {bounds[0]!r}')
         if any(b <= a for a, b in zip(bounds, bounds[1:])):
-            raise ValueError(f'set_bounds: must be strictly increasing, got {list(bounds)}')
-        for name in ('nominal_alpha', 'nominal_beta'):
+            raise ValueError(f'slip_set_bounds: must be strictly increasing, got {list(bounds)}')
+        for name in ('mode_alpha', 'mode_beta'):
             if len(getattr(self, name)) != len(bounds):
                 raise ValueError(f'{name}: expected one value per set ({len(bounds)}), got '
                                  f'{len(getattr(self, name))}')
@@ -70,13 +70,13 @@ class SwitchingSettings:
         if 2.0 * self.hysteresis >= gaps.min():
             raise ValueError(f'hysteresis: must be below half the narrowest set '
                              f'({gaps.min() / 2.0:g}), got {self.hysteresis!r}')
-        if not isinstance(self.enabled, bool):
-            raise ValueError(f'enabled: expected a bool, got {self.enabled!r}')
+        if not isinstance(self.switching, bool):
+            raise ValueError(f'switching: expected a bool, got {self.switching!r}')
 
     @property
     def modes(self):
         """Return the number of modes that are built: the sets, or 1 when disabled."""
-        return len(self.set_bounds) if self.enabled else 1
+        return len(self.slip_set_bounds) if self.switching else 1
 
 
 def slip_set(beta_abs, bounds):
@@ -111,10 +111,10 @@ class ModeSelector:
         """
         s = self.settings
         beta_abs = abs(beta_hat)
-        candidate, beyond = slip_set(beta_abs, s.set_bounds)
-        if not s.enabled:
+        candidate, beyond = slip_set(beta_abs, s.slip_set_bounds)
+        if not s.switching:
             self.mode = 0
-            return 0, False, beta_abs > s.set_bounds[-1]
+            return 0, False, beta_abs > s.slip_set_bounds[-1]
         if self.mode is None:
             self.mode, self.entered = candidate, now
             return candidate, False, beyond
@@ -122,9 +122,9 @@ class ModeSelector:
         if candidate == current or now - self.entered < s.dwell_time - 1e-9:
             return current, False, beyond
         if candidate > current:
-            leave = beta_abs > s.set_bounds[current] + s.hysteresis
+            leave = beta_abs > s.slip_set_bounds[current] + s.hysteresis
         else:
-            leave = beta_abs < s.set_bounds[current - 1] - s.hysteresis
+            leave = beta_abs < s.slip_set_bounds[current - 1] - s.hysteresis
         if not leave:
             return current, False, beyond
         self.mode, self.entered = candidate, now
@@ -186,8 +186,8 @@ class SwitchingController:
         self.params = params if params is not None else vehicle.VehicleParams()
         self.controllers = [
             Mpc(self.mpc_settings, self.params, alpha, beta)
-            for alpha, beta in list(zip(self.switching.nominal_alpha,
-                                        self.switching.nominal_beta))[:self.switching.modes]]
+            for alpha, beta in list(zip(self.switching.mode_alpha,
+                                        self.switching.mode_beta))[:self.switching.modes]]
         self.selector = ModeSelector(self.switching)
         self.u_prev = 0.0
         self.steps = 0
@@ -216,7 +216,7 @@ class SwitchingController:
             errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, self.u_prev,
             self.mpc_settings.prediction_horizon)
         if now is None:
-            now = self.steps * self.mpc_settings.period
+            now = self.steps * self.mpc_settings.control_period
         previous = self.selector.mode
         index, switched, beyond = self.selector.select(beta_hat, now)
         controller = self.controllers[index]

@@ -94,7 +94,8 @@ def flood(duration, rate, input_rate):
             error.header.stamp = stamp
             error.vector.x = 0.1 + 0.05 * np.sin(elapsed)
             error_pub.publish(error)
-            reference_pub.publish(path_to_msg(xy + (x, 0.0), np.zeros(11), 'odom', stamp))
+            reference_pub.publish(path_to_msg(xy + (x, 0.0), np.zeros(11), 'odom', stamp,
+                                              spacing=PERIOD))
             slip.header.stamp = stamp
             slip_pub.publish(slip)
         count += 1

@@ -141,7 +141,7 @@ def vector_msg(stamp, x=0.0, y=0.0, z=0.0, frame='odom'):
 def line_reference(stamp, x0, count=11):
     """Return a straight tracking_reference along x from ``x0``, 0.4 m apart."""
     xy = np.column_stack((x0 + 0.4 * np.arange(count), np.zeros(count)))
-    return path_to_msg(xy, np.zeros(count), 'odom', seconds_to_stamp(stamp))
+    return path_to_msg(xy, np.zeros(count), 'odom', seconds_to_stamp(stamp), spacing=0.2)
 
 
 def line_path_msg():
@@ -561,7 +561,7 @@ def test_switching_mpc_reference_garbage(context, executor, spin_until):
             stamp, x = step.advance()
             xy = np.column_stack((x + 0.4 * np.minimum(np.arange(11), 10 - repeated + 1),
                                   np.zeros(11)))
-            msg = path_to_msg(xy, np.zeros(11), 'odom', seconds_to_stamp(stamp))
+            msg = path_to_msg(xy, np.zeros(11), 'odom', seconds_to_stamp(stamp), spacing=0.2)
             _send_mpc_set(harness, stamp, x, ('tracking_reference', msg))
             assert spin_until(lambda: harness.answered('predicted_path', stamp)), repeated
         assert all(math.isfinite(m.data) for m in harness.out['cmd_articulation_rate'])

@@ -261,7 +261,7 @@ class Driver:
         self.slip_pub.publish(estimate)
         xy = np.column_stack((0.4 * np.arange(11), np.zeros(11)))
         self.reference_pub.publish(path_to_msg(xy, np.zeros(11), 'odom',
-                                               seconds_to_stamp(stamp)))
+                                               seconds_to_stamp(stamp), spacing=0.2))
         error = Vector3Stamped()
         error.header.stamp = seconds_to_stamp(stamp)
         error.header.frame_id = 'odom'
@@ -428,8 +428,8 @@ SUBPROCESS_CASES = [
                  'waypoints', id='path_planner'),
     pytest.param(['-m', 'lhd_smpc.nodes.slip_estimator'], ['heading_std:=small'],
                  'SlipEstimator', 'heading_std', id='slip_estimator'),
-    pytest.param(['-m', 'lhd_smpc.nodes.tracking_error'], ['horizon:=0'], 'TrackingError',
-                 'horizon', id='tracking_error'),
+    pytest.param(['-m', 'lhd_smpc.nodes.tracking_error'], ['prediction_horizon:=0'],
+                 'TrackingError', 'prediction_horizon', id='tracking_error'),
     pytest.param(['-m', 'lhd_smpc.nodes.switching_mpc'], ['control_horizon:=11'],
                  'SwitchingMpc', 'control_horizon', id='switching_mpc'),
     pytest.param(['-c', 'from lhd_smpc.nodes.switching_mpc import main; main()'],

@@ -37,6 +37,7 @@ RATE = 20.0        # [Hz] of every driven stream
 TIMEOUT = 0.5      # [s] input_timeout / slip_timeout / command_timeout of the node under test
 MARGIN = 2.0       # [s] allowed beyond the timeout for detection and recovery
 SPEED = 2.0        # [m/s]
+MPC_PERIOD = 0.05  # the MPC's control_period, the tracking_reference pose spacing [s]
 JOINT = 'articulation_joint'
 
 TOPICS = {
@@ -84,7 +85,7 @@ def _error(stamp, t0):
 def _reference(stamp, t0):
     x = SPEED * (stamp - t0)
     xy = np.column_stack((x + 0.4 * np.arange(11), np.zeros(11)))
-    return path_to_msg(xy, np.zeros(11), 'odom', seconds_to_stamp(stamp))
+    return path_to_msg(xy, np.zeros(11), 'odom', seconds_to_stamp(stamp), spacing=MPC_PERIOD)
 
 
 def _command(stamp, t0):
@@ -170,7 +171,7 @@ MPC_STREAMS = ('slip_estimate', 'joint_states', 'odom', 'tracking_reference', 't
 def test_switching_mpc_commands_zero_while_a_stream_is_stopped_and_recovers(
         context, executor, spin_until, stream):
     node = SwitchingMpc(context=context, parameter_overrides=[
-        Parameter('trigger', value='timer'), Parameter('control_period', value=0.05),
+        Parameter('trigger', value='timer'), Parameter('control_period', value=MPC_PERIOD),
         Parameter('input_timeout', value=TIMEOUT), Parameter('slip_timeout', value=TIMEOUT),
         Parameter('dwell_time', value=0.0)])
     executor.add_node(node)

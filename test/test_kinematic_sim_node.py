@@ -5,7 +5,7 @@ import os
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
-from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos
+from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos, SHARED_PARAMETERS
 from lhd_smpc.nodes.conversions import pose_yaw, stamp_to_seconds
 from lhd_smpc.nodes.kinematic_sim import KinematicSim, SPECS
 from lhd_smpc.vehicle import GAMMA, integrate, THETA, VehicleParams, X, Y, yaw_rate
@@ -255,8 +255,9 @@ def test_config_file_holds_the_defaults_and_loads(context):
             else:
                 yield f'{prefix}{key}', value
     flat = dict(flatten('', tree))
-    assert flat == {spec.name: spec.default for spec in SPECS}
-    for spec in SPECS:
+    own = [spec for spec in SPECS if spec.name not in SHARED_PARAMETERS]  # in a scenario's /**
+    assert flat == {spec.name: spec.default for spec in own}
+    for spec in own:
         assert type(flat[spec.name]) is type(spec.default), spec.name
     sim = KinematicSim(context=context, cli_args=['--ros-args', '--params-file', CONFIG])
     try:

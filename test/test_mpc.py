@@ -171,7 +171,7 @@ def test_articulation_beyond_its_bound_is_steered_back_at_the_full_rate():
 
 
 def test_a_failed_solve_falls_back_to_the_shifted_plan_then_to_zero():
-    mpc = Mpc(MpcSettings(max_iter=1), PARAMS)
+    mpc = Mpc(MpcSettings(max_iterations=1), PARAMS)
     plan = np.array([0.1, 0.2, 0.3, 0.4, 0.45])
     mpc.warm_start_from(plan)
     args = (np.array([0.1, 0.0, 0.0]), 0.0, 2.0, np.zeros(10), 0.0, 0.0, 0.0)
@@ -258,8 +258,8 @@ def test_speed_change_rebuilds_the_matrices():
 
 @pytest.mark.parametrize('field, value, match', [
     ('control_horizon', 11, 'control_horizon'),
-    ('period', 0.0, 'period'),
-    ('period', -0.2, 'period'),
+    ('control_period', 0.0, 'control_period'),
+    ('control_period', -0.2, 'control_period'),
     ('r_weight', -1.0, 'r_weight'),
     ('q_weights', (1.0, -1.0, 1.0), r'q_weights\[1\]'),
     ('q_weights', (1.0, 1.0), 'q_weights'),

@@ -23,7 +23,7 @@ def test_lookahead_point_is_on_the_polyline_at_the_distance():
 
 
 def test_target_articulation_is_the_steady_articulation_of_the_pursuit_arc():
-    pursuit = PurePursuit(PurePursuitSettings(lookahead=2.0, gain=1.0), PARAMS)
+    pursuit = PurePursuit(PurePursuitSettings(lookahead=2.0, pursuit_gain=1.0), PARAMS)
     # A point 2 m ahead and 0.4 m to the left of the course.
     target = np.array([[math.sqrt(4.0 - 0.16), 0.4]])
     result = pursuit.step((0.0, 0.0, -0.05), 0.0, target, alpha_hat=0.02, beta_hat=0.05)
@@ -35,7 +35,7 @@ def test_target_articulation_is_the_steady_articulation_of_the_pursuit_arc():
 
 
 def test_command_saturates_at_the_rate_and_articulation_bounds():
-    pursuit = PurePursuit(PurePursuitSettings(lookahead=1.0, gain=10.0), PARAMS)
+    pursuit = PurePursuit(PurePursuitSettings(lookahead=1.0, pursuit_gain=10.0), PARAMS)
     behind_left = np.array([[-0.5, 0.8]])
     result = pursuit.step((0.0, 0.0, 0.0), 0.0, behind_left)
     assert result.saturated and result.u == pytest.approx(PARAMS.gamma_rate_max)
@@ -46,7 +46,7 @@ def test_command_saturates_at_the_rate_and_articulation_bounds():
         pursuit.step((0.0, math.nan, 0.0), 0.0, behind_left)
 
 
-@pytest.mark.parametrize('field', ['lookahead', 'gain', 'period'])
+@pytest.mark.parametrize('field', ['lookahead', 'pursuit_gain', 'control_period'])
 def test_settings_refuse_non_positive_values(field):
     with pytest.raises(ValueError, match=field):
         PurePursuitSettings(**{field: 0.0})

@@ -6,7 +6,7 @@ import os
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.ekf import EkfSettings
-from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos
+from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos, SHARED_PARAMETERS
 from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp, stamp_to_seconds
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.slip_estimator import (FILTER_PARAMETERS, PARAMETERS, SETTINGS_FIELDS,
@@ -324,8 +324,9 @@ def test_parameters_mirror_the_filter_settings_and_the_config_file(context):
         assert spec.default == getattr(default, spec.name), spec.name
     with open(CONFIG) as stream:
         tree = yaml.safe_load(stream)['slip_estimator']['ros__parameters']
-    assert tree == {spec.name: spec.default for spec in PARAMETERS}
-    for spec in PARAMETERS:
+    own = [spec for spec in PARAMETERS if spec.name not in SHARED_PARAMETERS]  # a scenario's
+    assert tree == {spec.name: spec.default for spec in own}
+    for spec in own:
         assert type(tree[spec.name]) is type(spec.default), spec.name
     node = SlipEstimator(context=context, cli_args=['--ros-args', '--params-file', CONFIG])
     try:

@@ -60,21 +60,21 @@ def test_slip_beyond_the_last_set_selects_the_last_mode_and_raises_the_flag():
 
 
 def test_one_mode_is_the_non_switching_controller():
-    controller = SwitchingController(MpcSettings(), SwitchingSettings(enabled=False), PARAMS)
+    controller = SwitchingController(MpcSettings(), SwitchingSettings(switching=False), PARAMS)
     assert len(controller.controllers) == 1
     result = controller.step(np.zeros(3), 0.0, 2.0, np.zeros(10), 0.0, 0.08)
     assert result.mode == 1 and not result.switched and not result.beyond_last_set
     single = SwitchingController(MpcSettings(), SwitchingSettings(
-        set_bounds=(0.09,), nominal_alpha=(0.0,), nominal_beta=(0.0,)), PARAMS)
+        slip_set_bounds=(0.09,), mode_alpha=(0.0,), mode_beta=(0.0,)), PARAMS)
     assert single.step(np.zeros(3), 0.0, 2.0, np.zeros(10), 0.0, 0.1).beyond_last_set
 
 
 @pytest.mark.parametrize('kwargs, match', [
-    ({'set_bounds': (0.04, 0.02, 0.09)}, 'increasing'),
-    ({'set_bounds': ()}, 'set_bounds'),
-    ({'set_bounds': (0.0, 0.04, 0.09)}, 'set_bounds'),
-    ({'nominal_beta': (0.01, 0.03)}, 'nominal_beta'),
-    ({'nominal_alpha': (0.01, float('nan'), 0.05)}, r'nominal_alpha\[1\]'),
+    ({'slip_set_bounds': (0.04, 0.02, 0.09)}, 'increasing'),
+    ({'slip_set_bounds': ()}, 'slip_set_bounds'),
+    ({'slip_set_bounds': (0.0, 0.04, 0.09)}, 'slip_set_bounds'),
+    ({'mode_beta': (0.01, 0.03)}, 'mode_beta'),
+    ({'mode_alpha': (0.01, float('nan'), 0.05)}, r'mode_alpha\[1\]'),
     ({'hysteresis': -0.001}, 'hysteresis'),
     ({'hysteresis': 0.015}, 'hysteresis'),
     ({'dwell_time': -1.0}, 'dwell_time'),

@@ -19,7 +19,8 @@ from std_msgs.msg import Float64, UInt8
 class Driver:
     """Publish synthetic inputs of the node and collect its outputs."""
 
-    def __init__(self, context, executor):
+    def __init__(self, context, executor, spacing=0.2):
+        self.spacing = spacing  # of the tracking_reference poses' stamps [s]
         self.node = Node('switching_mpc_driver', context=context)
         node = self.node
         self.error_pub = node.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
@@ -55,7 +56,8 @@ class Driver:
             estimate.vector.x, estimate.vector.y = slip
             self.slip_pub.publish(estimate)
         xy = np.column_stack((x + 0.4 * np.arange(poses), np.zeros(poses)))
-        self.reference_pub.publish(path_to_msg(xy, np.zeros(poses), 'odom', stamp))
+        self.reference_pub.publish(path_to_msg(xy, np.zeros(poses), 'odom', stamp,
+                                               spacing=self.spacing))
         error = Vector3Stamped()
         error.header.stamp = stamp
         error.header.frame_id = 'odom'
@@ -179,6 +181,27 @@ def test_wait_for_slip_holds_the_step_until_the_slip_of_that_stamp(context, exec
         _stop(executor, node)
 
 
+def test_a_preview_spaced_by_another_period_is_refused_naming_both(context, executor,
+                                                                   spin_until):
+    node = _start(context, executor, trigger='input', sync_tolerance=0.0, control_period=0.2)
+    driver = Driver(context, executor, spacing=0.1)  # tracking_error with T_s 0.1 s
+    try:
+        driver.publish(1.0)
+        assert spin_until(lambda: node.diagnostics.rejected['tracking_reference'] == 1)
+        reason = node.diagnostics.reasons['tracking_reference']
+        assert '0.1 s apart' in reason and 'control_period is 0.2 s' in reason, reason
+        assert spin_until(lambda: node.diagnostics.level == 'ERROR')
+        assert 'control_period is 0.2 s' in node.diagnostics.message
+        assert not spin_until(lambda: driver.commands, 0.3)
+        driver.spacing = 0.2
+        driver.publish(1.2)
+        assert spin_until(lambda: driver.commands)
+        assert node.diagnostics.level != 'ERROR'
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
 def test_nan_input_is_rejected_and_counted_nothing_published(context, executor, spin_until):
     node = _start(context, executor, trigger='input')
     driver = Driver(context, executor)
@@ -204,7 +227,7 @@ def test_timer_watchdog_commands_zero_on_stale_input_and_recovers(context, execu
                                                                   spin_until):
     node = _start(context, executor, trigger='timer', control_period=0.05, input_timeout=0.5,
                   slip_timeout=0.5, dwell_time=0.0)
-    driver = Driver(context, executor)
+    driver = Driver(context, executor, spacing=0.05)
     try:
         driver.publish(1.0, slip=None)
         assert spin_until(lambda: driver.modes and driver.commands

@@ -217,9 +217,9 @@ def test_malformed_inputs_are_rejected_with_reasons(context, executor, spin_unti
         driver.slip_pub.publish(slip)
         assert spin_until(lambda: node.diagnostics.rejected['slip_estimate'] == 1, 5.0)
         assert node.published == 0
-        refused = node.set_parameters([Parameter('horizon', value=0)])[0]
+        refused = node.set_parameters([Parameter('prediction_horizon', value=0)])[0]
         assert not refused.successful
-        assert node.get_parameter('horizon').value == 10
+        assert node.get_parameter('prediction_horizon').value == 10
     finally:
         destroy(executor, driver.node, node)
 

@@ -6,13 +6,15 @@ publishes ``/diagnostics``, and starts and stops a node the Jazzy way.
 """
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 import sys
 import time
 from typing import Any, Callable, Dict, Iterable, Optional, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from lhd_smpc.mpc import MpcSettings
+from lhd_smpc.vehicle import VehicleParams
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 import rclpy
@@ -190,6 +192,32 @@ class NodeParameters:
         self.values.update({p.name: p.value for p in parameters if p.name in self._specs})
         if self._apply is not None:
             self._apply(dict(self.values), changed)
+
+
+_VEHICLE = VehicleParams()
+_MPC = MpcSettings()
+# The quantities several nodes share, one spec each with the core's default: every node reads
+# them under these names, and a scenario file writes them once, in its ``/**:`` block.
+SHARED_PARAMETERS = {spec.name: spec for spec in (
+    ParamSpec('l_f', _VEHICLE.l_f, 'front body length, front axle to hinge', 'm', low=1e-3),
+    ParamSpec('l_r', _VEHICLE.l_r, 'rear body length, hinge to rear axle', 'm', low=1e-3),
+    ParamSpec('gamma_min', _VEHICLE.gamma_min, 'lower articulation bound', 'rad'),
+    ParamSpec('gamma_max', _VEHICLE.gamma_max, 'upper articulation bound', 'rad'),
+    ParamSpec('gamma_rate_max', _VEHICLE.gamma_rate_max, 'articulation rate bound |u|',
+              'rad/s', low=1e-6),
+    ParamSpec('speed', _VEHICLE.speed, 'front speed v (the simulator drives it; the MPC first '
+              'builds its QPs for it)', 'm/s', low=-20.0, high=20.0),
+    ParamSpec('control_period', _MPC.control_period, 'T_s: the control period (the MPC timer '
+              'and discretisation, the preview spacing, one lockstep step)', 's', low=1e-3,
+              high=10.0),
+    ParamSpec('prediction_horizon', _MPC.prediction_horizon, 'N_p: prediction steps '
+              '(tracking_reference has N_p + 1 poses)', low=1, high=200),
+)}
+
+
+def shared_parameters(*names, read_only=False):
+    """Return the :data:`SHARED_PARAMETERS` specs of ``names`` (``read_only`` for this node)."""
+    return tuple(replace(SHARED_PARAMETERS[name], read_only=read_only) for name in names)
 
 
 def parameter_table(specs: Iterable[ParamSpec]):

@@ -17,7 +17,11 @@ def stamp_to_seconds(stamp):
 
 def seconds_to_stamp(seconds):
     """Seconds -> ``builtin_interfaces/Time`` (rounded to the nanosecond)."""
-    nanoseconds = int(round(seconds * 1e9))
+    return nanoseconds_to_stamp(int(round(seconds * 1e9)))
+
+
+def nanoseconds_to_stamp(nanoseconds):
+    """Integer nanoseconds -> ``builtin_interfaces/Time``."""
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
@@ -37,19 +41,34 @@ def fill_pose(pose, x, y, yaw):
     return pose
 
 
-def path_to_msg(xy, yaw, frame_id, stamp):
-    """Arrays of positions ``(N, 2)`` and headings ``(N,)`` -> ``nav_msgs/Path``."""
+def path_to_msg(xy, yaw, frame_id, stamp, spacing=None):
+    """
+    Arrays of positions ``(N, 2)`` and headings ``(N,)`` -> ``nav_msgs/Path``.
+
+    :param spacing: time between the poses' stamps [s]: pose ``i`` is stamped ``stamp + i
+        spacing`` (a preview at the prediction instants); ``None``: every pose ``stamp``
+    """
     msg = Path()
     msg.header.frame_id = frame_id
     msg.header.stamp = stamp
+    start = stamp.sec * 1_000_000_000 + stamp.nanosec
+    step = 0 if spacing is None else int(round(spacing * 1e9))
     poses = []
-    for (x, y), heading in zip(np.asarray(xy, dtype=float), np.asarray(yaw, dtype=float)):
+    for index, ((x, y), heading) in enumerate(zip(np.asarray(xy, dtype=float),
+                                                  np.asarray(yaw, dtype=float))):
         pose = PoseStamped()
-        pose.header = msg.header
+        pose.header.frame_id = frame_id
+        pose.header.stamp = stamp if not step else nanoseconds_to_stamp(start + index * step)
         fill_pose(pose.pose, x, y, heading)
         poses.append(pose)
     msg.poses = poses
     return msg
+
+
+def pose_spacing(msg):
+    """Return the stamp differences of successive poses of a ``nav_msgs/Path`` [ns] (int)."""
+    stamps = [p.header.stamp.sec * 1_000_000_000 + p.header.stamp.nanosec for p in msg.poses]
+    return [later - earlier for earlier, later in zip(stamps, stamps[1:])]
 
 
 def msg_to_path(msg):

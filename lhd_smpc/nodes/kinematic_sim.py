@@ -34,7 +34,8 @@ import math
 
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
-                                   run_node, SENSOR_DEPTH, sensor_qos, SENSOR_QOS_CHOICES)
+                                   run_node, SENSOR_DEPTH, sensor_qos, SENSOR_QOS_CHOICES,
+                                   shared_parameters)
 from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp
 from lhd_smpc.settings import measurement_noise, slip_profile_of, vehicle_params
 from lhd_smpc.slip import MAX_SLIP, paper_harsh_switching
@@ -54,11 +55,10 @@ MIN_PIECE = 1e-5
 MAX_TICK = 1.0
 _PAPER = paper_harsh_switching()
 
-SPECS = (
+SPECS = shared_parameters('control_period', 'speed') + shared_parameters(
+    'l_f', 'l_r', 'gamma_min', 'gamma_max', 'gamma_rate_max', read_only=True) + (
     ParamSpec('mode', 'lockstep', 'lockstep: one control_period per command; realtime: '
               'integrate on a timer at publish_rate', choices=MODES, read_only=True),
-    ParamSpec('control_period', 0.2, 'time advanced per command in lockstep (T_s)', 's',
-              low=1e-4, high=10.0),
     ParamSpec('measurements_per_command', 1, 'lockstep: states published per command, evenly '
               'spaced over control_period, the last at the new control instant (10 at T_s 0.2 '
               's: 50 Hz odometry); the odom and joint_states history holds at least that many',
@@ -80,15 +80,6 @@ SPECS = (
     ParamSpec('joint_name', 'articulation_joint', 'JointState name of the articulation'),
     ParamSpec('sensor_qos', 'reliable', 'QoS of odom and joint_states',
               choices=SENSOR_QOS_CHOICES, read_only=True),
-    ParamSpec('speed', 2.0, 'front speed v', 'm/s', low=-20.0, high=20.0),
-    ParamSpec('l_f', 0.6, 'front body length, front axle to hinge', 'm', low=1e-3,
-              read_only=True),
-    ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle', 'm', low=1e-3,
-              read_only=True),
-    ParamSpec('gamma_min', -0.785, 'lower articulation bound', 'rad', read_only=True),
-    ParamSpec('gamma_max', 0.785, 'upper articulation bound', 'rad', read_only=True),
-    ParamSpec('gamma_rate_max', 0.5, 'articulation rate bound |u|', 'rad/s', low=1e-6,
-              read_only=True),
     ParamSpec('initial.x', 0.0, 'initial front axle x in odom', 'm', read_only=True),
     ParamSpec('initial.y', 0.0, 'initial front axle y in odom', 'm', read_only=True),
     ParamSpec('initial.yaw', 0.0, 'initial front body heading theta_f', 'rad',

@@ -29,8 +29,8 @@ import math
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.ekf import EkfSettings, INPUT_TIMINGS, SLIP_MODELS, SlipEKF
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
-                                   run_node, sensor_qos, SENSOR_QOS_CHOICES, StampOrder,
-                                   StampSync)
+                                   run_node, sensor_qos, SENSOR_QOS_CHOICES,
+                                   shared_parameters, StampOrder, StampSync)
 from lhd_smpc.nodes.conversions import joint_state_of, odometry_planar, stamp_to_seconds
 from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry
@@ -99,11 +99,7 @@ FILTER_PARAMETERS = (
               'interval_end: the inputs of a measurement were held over the interval ending at '
               'it; interval_start: those of the previous measurement', choices=INPUT_TIMINGS),
 )
-NODE_PARAMETERS = (
-    ParamSpec('l_f', 0.6, 'front body length, front axle to hinge', 'm', low=1e-3,
-              read_only=True),
-    ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle', 'm', low=1e-3,
-              read_only=True),
+NODE_PARAMETERS = shared_parameters('l_f', 'l_r', read_only=True) + (
     ParamSpec('sync_tolerance', 0.05,
               'largest stamp difference between odom and joint_states', 's', low=0.0),
     ParamSpec('restart_timeout', 1.0, 'only stamps older than the last for this long (wall '

@@ -4,12 +4,13 @@ The switching_mpc node: the articulation-rate command from the tracking errors (
 Glue only: the switching MPC is :class:`lhd_smpc.switching.SwitchingController`, the geometric
 baseline :class:`lhd_smpc.pure_pursuit.PurePursuit` (``controller: pure_pursuit``).
 
-Inputs: ``tracking_error`` (x = e_d, y = e_h, z = e_c), ``tracking_reference`` (N_p + 1 poses;
-the curvature preview by :func:`lhd_smpc.path.curvature_from_poses`), ``slip_estimate``
-(x = beta_hat, y = alpha_hat), ``joint_states`` (gamma) and ``odom`` (speed twist.linear.x; the
-pose for pure pursuit). Outputs: ``cmd_articulation_rate``, ``switching_mode`` (1-based),
-``predicted_path`` (the predicted errors laid along the reference preview, in its frame) and
-``/diagnostics``.
+Inputs: ``tracking_error`` (x = e_d, y = e_h, z = e_c), ``tracking_reference`` (N_p + 1 poses
+stamped ``control_period`` apart, checked: a preview spaced otherwise is refused with an ERROR
+naming both periods; the curvature preview by :func:`lhd_smpc.path.curvature_from_poses`),
+``slip_estimate`` (x = beta_hat, y = alpha_hat), ``joint_states`` (gamma) and ``odom`` (speed
+twist.linear.x; the pose for pure pursuit). Outputs: ``cmd_articulation_rate``,
+``switching_mode`` (1-based), ``predicted_path`` (the predicted errors laid along the reference
+preview, in its frame, its poses stamped ``control_period`` apart) and ``/diagnostics``.
 
 ``trigger: input`` (lockstep) fires once per new ``tracking_error`` stamp when the
 ``tracking_reference``, ``joint_states`` and ``odom`` of that stamp (within ``sync_tolerance``)
@@ -48,10 +49,10 @@ import time
 
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
-                                   run_node, sensor_qos, SENSOR_QOS_CHOICES, StampOrder,
-                                   StampSync)
+                                   run_node, sensor_qos, SENSOR_QOS_CHOICES,
+                                   shared_parameters, StampOrder, StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
-                                        path_to_msg, seconds_to_stamp, slip_of,
+                                        path_to_msg, pose_spacing, seconds_to_stamp, slip_of,
                                         stamp_to_seconds)
 from lhd_smpc.path import curvature_from_poses
 from lhd_smpc.prediction import ERROR_DEFINITIONS, MODELS, predicted_poses
@@ -76,7 +77,8 @@ STAMP_TOLERANCE = 1e-6
 # Distance to a bound that counts as on it [rad/s, rad].
 SATURATION_TOLERANCE = 1e-4
 
-PARAMETERS = (
+PARAMETERS = shared_parameters('control_period', 'prediction_horizon', 'l_f', 'l_r', 'gamma_min',
+                               'gamma_max', 'gamma_rate_max', 'speed') + (
     ParamSpec('controller', 'mpc', 'mpc (the switching MPC) or pure_pursuit (the baseline)',
               choices=CONTROLLERS),
     ParamSpec('model', 'slip_aware', 'prediction model: slip_aware or paper (eqs. 20-21)',
@@ -88,10 +90,6 @@ PARAMETERS = (
               'inputs) or input (once per new tracking_error stamp at least control_period '
               'after the last answered: lockstep)',
               choices=TRIGGERS),
-    ParamSpec('control_period', 0.2, 'T_s: control and discretisation period', 's',
-              low=1e-3),
-    ParamSpec('prediction_horizon', 10, 'N_p: prediction steps (tracking_reference needs '
-              'N_p + 1 poses)', low=1, high=200),
     ParamSpec('control_horizon', 5, 'N_c: free moves, held to N_p; <= N_p', low=1, high=200),
     ParamSpec('q_weights', [10.0, 10.0, 1.0], 'Q of eq. 22 on [e_d, e_h, e_c]',
               '1/m^2, 1/rad^2, m^2', low=0.0),
@@ -109,12 +107,6 @@ PARAMETERS = (
               low=0.0),
     ParamSpec('solver_tolerance', 1e-6, 'OSQP eps_abs and eps_rel', '', low=1e-12, high=1.0),
     ParamSpec('max_iterations', 4000, 'OSQP iteration limit', low=1, high=1000000),
-    ParamSpec('l_f', 0.6, 'front body length, front axle to hinge', 'm', low=1e-3),
-    ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle', 'm', low=1e-3),
-    ParamSpec('gamma_min', -0.785, 'lower articulation bound (hard)', 'rad'),
-    ParamSpec('gamma_max', 0.785, 'upper articulation bound (hard)', 'rad'),
-    ParamSpec('gamma_rate_max', 0.5, 'articulation rate bound |u|', 'rad/s', low=1e-6),
-    ParamSpec('speed', 2.0, 'nominal speed the QPs are first built for', 'm/s'),
     ParamSpec('switching', True, 'switch between the slip sets; false: mode 1 only'),
     ParamSpec('slip_set_bounds', [0.02, 0.04, 0.09],
               'increasing upper bounds of |beta_hat| of the slip sets', 'rad', low=1e-9),
@@ -208,6 +200,7 @@ class SwitchingMpc(Node):
         self.skipped = 0           # input trigger: stamps between two control instants
         self._resynced = None      # stamp of the last resync, until the next regular step
         self._refusal = None       # why the last step commanded 0.0, until a step succeeds
+        self._mismatch = None      # a tracking_reference not at the prediction instants
         self._answered = -math.inf  # input trigger: stamp of the last state answered
         self._skipped = None       # input trigger: stamp of the last state skipped
         self._odom_stamp = None    # stamp of the newest odom and how often it came
@@ -301,6 +294,7 @@ class SwitchingMpc(Node):
         try:
             if len(msg.poses) < needed:
                 raise ValueError(f'{len(msg.poses)} poses, need N_p + 1 = {needed}')
+            self._check_spacing(pose_spacing(msg)[:needed - 1])
             xy, yaw = msg_to_path(msg)
             xy, yaw = xy[:needed], yaw[:needed]
             curvature = curvature_from_poses(xy, yaw)
@@ -312,6 +306,19 @@ class SwitchingMpc(Node):
             return
         self._store('tracking_reference', stamp_to_seconds(msg.header.stamp),
                     (xy, yaw, curvature, msg.header.frame_id.strip()))
+
+    def _check_spacing(self, spacing):
+        """Refuse a preview not spaced by control_period: a model error across processes."""
+        period = self._params['control_period']
+        expected = int(round(period * 1e9))
+        wrong = [ns for ns in spacing if abs(ns - expected) > STAMP_TOLERANCE * 1e9]
+        if wrong:
+            self._mismatch = (f'tracking_reference: poses stamped {wrong[0] * 1e-9:.9g} s apart '
+                              f'but control_period is {period:g} s (the preview must be at the '
+                              'prediction instants: set one control_period for both nodes, in '
+                              "the scenario's /** block)")
+            raise ValueError(self._mismatch)
+        self._mismatch = None
 
     def _on_slip(self, msg):
         try:
@@ -441,7 +448,8 @@ class SwitchingMpc(Node):
                 poses, headings = predicted_poses(xy, yaw, result.predicted, beta,
                                                   self._params['error_definition'])
                 if np.all(np.isfinite(poses)) and np.all(np.isfinite(headings)):
-                    self._path_pub.publish(path_to_msg(poses, headings, frame, stamp_msg))
+                    self._path_pub.publish(path_to_msg(
+                        poses, headings, frame, stamp_msg, spacing=self._params['control_period']))
                 else:
                     self.diagnostics.reject('output', 'non-finite predicted path, not published')
                 self.last_result = result
@@ -518,6 +526,9 @@ class SwitchingMpc(Node):
             zero = self._params['trigger'] == 'timer' or self._resynced is not None
             diagnostics.set_status('ERROR', 'stale input: ' + ', '.join(stale)
                                    + ('; commanding 0.0' if zero else '; waiting'))
+            return
+        if self._mismatch is not None:
+            diagnostics.set_status('ERROR', self._mismatch)
             return
         missing = [kind for kind in REQUIRED if kind not in self.latest]
         if missing:

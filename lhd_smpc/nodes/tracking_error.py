@@ -3,7 +3,9 @@ The tracking_error node: the pose in error coordinates, and the reference previe
 
 Translates the planar pose into the displacement, heading and curvature errors of the paper
 (§II.C, via :class:`lhd_smpc.tracking.Tracker`) and samples the reference at the MPC's
-prediction instants (:meth:`lhd_smpc.path.ReferencePath.preview`).
+prediction instants (:meth:`lhd_smpc.path.ReferencePath.preview`). Pose ``i`` of
+``tracking_reference`` is stamped ``t + i control_period`` (``t``: the odometry stamp), so the
+MPC can check that the preview is spaced by its own ``control_period``.
 
 It fires once per new odometry stamp (``StampSync``) when ``joint_states`` of the same stamp
 (within ``sync_tolerance``) is there, and also the ``slip_estimate`` of that stamp when
@@ -23,7 +25,7 @@ import math
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodeParameters,
                                    ParamSpec, run_node, sensor_qos, SENSOR_QOS_CHOICES,
-                                   StampOrder, StampSync)
+                                   shared_parameters, StampOrder, StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
                                         path_to_msg, slip_of, stamp_to_seconds)
 from lhd_smpc.path import ReferencePath
@@ -34,21 +36,14 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-PARAMETERS = (
+PARAMETERS = shared_parameters('prediction_horizon', 'control_period', 'l_f', 'l_r') + (
     ParamSpec('definition', 'slip_aware',
               'error definition: slip_aware (course heading theta_f + beta_hat) or paper '
               '(body heading theta_f)', choices=DEFINITIONS),
-    ParamSpec('horizon', 10, 'preview length N_p: tracking_reference has N_p + 1 poses',
-              low=1, high=1000),
-    ParamSpec('control_period', 0.2, 'MPC period T_s: preview poses are v T_s apart in time',
-              's', low=1e-3),
     ParamSpec('preview_speed', 2.0, 'speed for the preview while the vehicle is stopped',
               'm/s', low=1e-3),
     ParamSpec('min_speed', 0.05, 'the vehicle counts as stopped while the magnitude of odom '
               'twist linear.x is below this', 'm/s', low=0.0),
-    ParamSpec('l_f', 0.6, 'front body length, front axle to hinge (for kappa_ss)', 'm',
-              low=1e-3),
-    ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle (for kappa_ss)', 'm', low=1e-3),
     ParamSpec('wait_for_slip', False,
               'fire only when a slip_estimate of the odometry stamp is there (lockstep)'),
     ParamSpec('sync_tolerance', 0.05,
@@ -269,7 +264,8 @@ class TrackingError(Node):
         step = speed * self._params['control_period']
         try:
             errors = self.tracker.update(x, y, theta, gamma, alpha, beta)
-            _, xy, heading, _ = self.path.preview(errors.s, step, self._params['horizon'])
+            _, xy, heading, _ = self.path.preview(errors.s, step,
+                                                  self._params['prediction_horizon'])
         except (ValueError, ArithmeticError) as error:
             # Finite but absurd input (a position of 1e300 m overflows the projection).
             self.diagnostics.reject('odom', f'{type(error).__name__}: {error}')
@@ -285,7 +281,8 @@ class TrackingError(Node):
             self.diagnostics.reject('output', 'non-finite tracking error, not published')
             return
         self._error_pub.publish(output)
-        self._reference_pub.publish(path_to_msg(xy, heading, self.path_frame, stamp_msg))
+        self._reference_pub.publish(path_to_msg(xy, heading, self.path_frame, stamp_msg,
+                                                spacing=self._params['control_period']))
         self.published += 1
         self.diagnostics.values.update({
             'progress_m': f'{errors.s:.3f}', 'e_d_m': f'{errors.e_d:.4f}',
