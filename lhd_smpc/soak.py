@@ -218,7 +218,7 @@ class SoakResult:
     rss_warm_mb: float
     rss_end_mb: float
     max_gap_s: float
-    resyncs: int
+    resent: int
     worst_levels: dict
     failures: List[str] = field(default_factory=list)
 
@@ -240,7 +240,7 @@ class SoakResult:
                 f'{self.max_abs_gamma:.3f} rad, max |u| {self.max_abs_command:.3f} rad/s, RSS '
                 f'{self.rss_warm_mb:.1f} -> {self.rss_end_mb:.1f} MB '
                 f'({self.rss_growth_mb:+.1f} MB), longest gap {self.max_gap_s:.2f} s, '
-                f'{self.resyncs} resyncs')
+                f'{self.resent} commands sent again')
 
 
 def run_soak(hours=1.0, config=None, progress_period=300.0, warmup=60.0, max_growth_mb=20.0,
@@ -310,7 +310,7 @@ def run_soak(hours=1.0, config=None, progress_period=300.0, warmup=60.0, max_gro
             max_abs_e_d=monitor.max_abs_e_d, bound=bound, max_abs_gamma=monitor.max_abs_gamma,
             max_abs_command=monitor.max_abs_command, rss_start_mb=rss_start,
             rss_warm_mb=rss_warm, rss_end_mb=rss_end, max_gap_s=monitor.max_gap,
-            resyncs=loop.nodes['switching_mpc'].resyncs,
+            resent=loop.nodes['switching_mpc'].resent,
             worst_levels={name: LEVEL_NAMES.get(level, level)
                           for name, level in sorted(monitor.worst.items())},
             failures=failures)

@@ -19,7 +19,8 @@ import math
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, sensor_qos
-from lhd_smpc.nodes.conversions import fill_pose, path_to_msg, seconds_to_stamp, stamp_to_seconds
+from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
+                                        seconds_to_stamp, stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.path_planner import PathPlanner
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
@@ -138,6 +139,11 @@ def vector_msg(stamp, x=0.0, y=0.0, z=0.0, frame='odom'):
     return msg
 
 
+def command(u, stamp):
+    """Return the articulation command ``u`` answering the state stamped ``stamp`` [s]."""
+    return articulation_command(u, seconds_to_stamp(stamp), JOINT)
+
+
 def line_reference(stamp, x0, count=11):
     """Return a straight tracking_reference along x from ``x0``, 0.4 m apart."""
     xy = np.column_stack((x0 + 0.4 * np.arange(count), np.zeros(count)))
@@ -158,7 +164,7 @@ TOPICS = {
     'tracking_error': (Vector3Stamped, LATEST_QOS),
     'tracking_reference': (Path, LATEST_QOS),
     'reference_path': (Path, LATCHED_QOS),
-    'cmd_articulation_rate': (Float64, LATEST_QOS),
+    'cmd_articulation': (JointState, LATEST_QOS),
 }
 OUTPUTS = {
     'tracking_error': (('tracking_error', Vector3Stamped, LATEST_QOS),
@@ -466,18 +472,18 @@ def test_kinematic_sim_rejects_non_finite_commands_and_saturates_huge_ones(
         context, executor, spin_until):
     node = KinematicSim(context=context, parameter_overrides=[
         Parameter('start_time', value=5.0), Parameter('resend_period', value=0.05)])
-    harness = Harness(context, executor, node, ('cmd_articulation_rate',))
+    harness = Harness(context, executor, node, ('cmd_articulation',))
     try:
         assert spin_until(lambda: harness.connected() and harness.out['odom'])
         state = node.sim.state
         for count, (_, value) in enumerate(BAD, start=1):
-            harness.pub['cmd_articulation_rate'].publish(Float64(data=value))
+            harness.pub['cmd_articulation'].publish(command(value, 5.0))
             assert spin_until(lambda: node.diagnostics.rejected['command'] == count)
         assert 'non-finite' in node.diagnostics.reasons['command']
         np.testing.assert_array_equal(node.sim.state, state)
         assert node.steps == 0 and node.sim.time == 0.0
         # A huge but finite command is no garbage: saturated at gamma_rate_max.
-        harness.pub['cmd_articulation_rate'].publish(Float64(data=1e308))
+        harness.pub['cmd_articulation'].publish(command(1e308, 5.0))
         assert spin_until(lambda: harness.answered('joint_states', 5.2))
         joints = [m for m in harness.out['joint_states'] if m.header.stamp ==
                   seconds_to_stamp(5.2)][0]
@@ -832,7 +838,7 @@ def test_joint_states_velocity_is_the_mean_rate_so_the_ekf_does_not_gate_at_the_
         Parameter('start_time', value=0.0), Parameter('resend_period', value=0.05),
         Parameter('slip.type', value='constant'), Parameter('slip.beta', value=[0.02]),
         Parameter('initial.articulation', value=0.7)])
-    harness = Harness(context, executor, sim, ('cmd_articulation_rate',))
+    harness = Harness(context, executor, sim, ('cmd_articulation',))
     estimator = SlipEstimator(context=context, parameter_overrides=[
         Parameter('sync_tolerance', value=0.0)])
     executor.add_node(estimator)
@@ -840,7 +846,7 @@ def test_joint_states_velocity_is_the_mean_rate_so_the_ekf_does_not_gate_at_the_
         assert spin_until(lambda: harness.connected() and estimator.published > 0)
         # 0.5 rad/s from 0.7 rad hits the bound 0.785 after 0.17 s of the 0.2 s period.
         for k in range(1, 6):
-            harness.pub['cmd_articulation_rate'].publish(Float64(data=0.5))
+            harness.pub['cmd_articulation'].publish(command(0.5, 0.2 * (k - 1)))
             assert spin_until(lambda: harness.answered('joint_states', 0.2 * k)
                               and estimator.published > k), k
         truth = {round(stamp_to_seconds(m.header.stamp), 6): m.position[0]

@@ -24,7 +24,8 @@ from lhd_smpc.nodes import (kinematic_sim, path_planner, slip_estimator, switchi
                             tracking_error)
 from lhd_smpc.nodes.common import (LATCHED_QOS, LATEST_QOS, NodeParameters, ParameterError,
                                    sensor_qos)
-from lhd_smpc.nodes.conversions import fill_pose, path_to_msg, seconds_to_stamp
+from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
+                                        seconds_to_stamp)
 from lhd_smpc.path import ReferencePath
 from lhd_smpc.slip import paper_harsh_switching
 from lhd_smpc.vehicle import integrate, VehicleParams
@@ -224,7 +225,7 @@ class Driver:
         self.slip_pub = node.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
         self.error_pub = node.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
         self.reference_pub = node.create_publisher(Path, 'tracking_reference', LATEST_QOS)
-        self.cmd_pub = node.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
+        self.cmd_pub = node.create_publisher(JointState, 'cmd_articulation', LATEST_QOS)
         self.received = {key: [] for key in ('odom', 'joint_states', 'slip_estimate',
                                              'tracking_error', 'tracking_reference',
                                              'cmd_articulation_rate', 'predicted_path',
@@ -273,8 +274,8 @@ def _works_kinematic_sim(node, driver, spin_until):
     # Lockstep from start_time 5.0: one command advances control_period = 0.2 s exactly as the
     # core integrates the default slip (beta = alpha = 0.01 before t = 50 s).
     assert spin_until(lambda: node.count_subscribers('odom') and node.count_publishers(
-        'cmd_articulation_rate'))
-    driver.cmd_pub.publish(Float64(data=0.1))
+        'cmd_articulation'))
+    driver.cmd_pub.publish(articulation_command(0.1, seconds_to_stamp(5.0), 'articulation_joint'))
     assert spin_until(lambda: any(m.header.stamp == seconds_to_stamp(5.2)
                                   for m in driver.received['odom']))
     odom = [m for m in driver.received['odom'] if m.header.stamp == seconds_to_stamp(5.2)][0]

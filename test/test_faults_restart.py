@@ -75,18 +75,20 @@ def _check_recovered(loop, monitor, restart_time):
     assert all(level < 2 for level in monitor.worst.values()), monitor.errors
 
 
-def test_restarted_mpc_after_its_tracking_error_was_sent_resyncs_the_loop(loop):
+def test_restarted_mpc_after_its_tracking_error_was_sent_gets_it_again_by_stamp(loop):
     loop, monitor = loop
     loop.run(duration=20.0, laps=0.0, wall_timeout=30.0)
     tracking = loop.nodes['tracking_error']
     published = tracking.published
-    # The worst moment: tracking_error has answered the state, the MPC has not read it yet. Nobody
-    # upstream answers that state again, however often the simulator re-publishes it.
+    # The worst moment: tracking_error has answered the state, the MPC has not read it yet. When
+    # the simulator re-publishes that state, tracking_error (which answered its stamp) and the
+    # estimator send their answers again, and the new MPC answers it.
     _spin_until(loop, lambda: tracking.published > published)
     restart_time = loop.sim_time
     mpc = _restart(loop, 'switching_mpc', SwitchingMpc)
     _check_recovered(loop, monitor, restart_time)
-    assert mpc.resyncs == 1            # the state without inputs was answered once, with 0.0
+    assert tracking.resent >= 1        # the missed tracking_error, sent again for its stamp
+    assert mpc.period_mismatches == 0
     assert mpc.commands >= round(AFTER / 0.2)
     assert mpc.last_result is not None and mpc.last_result.mode in (1, 2, 3)
 
@@ -105,4 +107,5 @@ def test_restarted_slip_estimator_rejoins_the_loop(loop, moment):
     _check_recovered(loop, monitor, restart_time)
     assert fresh.published >= round(AFTER / 0.2) - 1
     assert fresh.last_estimate is not None and abs(fresh.last_estimate.beta - 0.01) < 0.01
-    assert loop.nodes['switching_mpc'].resyncs == 0    # the simulator's resend was enough
+    # The simulator's resend was enough: the state was answered as a regular step.
+    assert loop.nodes['switching_mpc'].period_mismatches == 0

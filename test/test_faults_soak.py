@@ -32,7 +32,7 @@ def test_one_minute_soak_passes():
     assert 0.0 < result.max_abs_e_d < result.bound == 0.2
     assert 0.0 < result.max_abs_command <= 0.5 and result.max_abs_gamma < 0.785
     assert result.rss_growth_mb < 20.0
-    assert result.resyncs == 0 and result.max_gap_s < 1.0
+    assert result.resent == 0 and result.max_gap_s < 1.0
     assert 'ERROR' not in result.worst_levels.values()
     assert lines[0].startswith('soak: 60 s simulated') and 'RSS' in lines[-1]
 

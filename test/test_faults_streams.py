@@ -17,8 +17,8 @@ silence for the node.
 
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, sensor_qos
-from lhd_smpc.nodes.conversions import (fill_pose, path_to_msg, seconds_to_stamp,
-                                        stamp_to_seconds)
+from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
+                                        seconds_to_stamp, stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.path_planner import PathPlanner
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
@@ -47,6 +47,7 @@ TOPICS = {
     'tracking_error': (Vector3Stamped, LATEST_QOS),
     'tracking_reference': (Path, LATEST_QOS),
     'cmd_articulation_rate': (Float64, LATEST_QOS),
+    'cmd_articulation': (JointState, LATEST_QOS),
 }
 
 
@@ -89,12 +90,12 @@ def _reference(stamp, t0):
 
 
 def _command(stamp, t0):
-    return Float64(data=0.2)
+    return articulation_command(0.2, seconds_to_stamp(stamp), JOINT)
 
 
 MAKERS = {'odom': _odom, 'joint_states': _joints, 'slip_estimate': _slip,
           'tracking_error': _error, 'tracking_reference': _reference,
-          'cmd_articulation_rate': _command}
+          'cmd_articulation': _command}
 
 
 class Streamer:
@@ -111,6 +112,7 @@ class Streamer:
         self.enabled = set(streams)
         self.pub = {topic: self.node.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
                     for topic in streams}
+        self.makers = dict(MAKERS)  # topic -> (driver time, t0) -> message
         self.last_sent = {}
         self.sent = dict.fromkeys(streams, 0)
         self.received = {}
@@ -135,7 +137,7 @@ class Streamer:
         now = self.now()
         for topic in self.streams:
             if topic in self.enabled:
-                self.pub[topic].publish(MAKERS[topic](now, self.t0))
+                self.pub[topic].publish(self.makers[topic](now, self.t0))
                 self.last_sent[topic] = now
                 self.sent[topic] += 1
 
@@ -333,19 +335,19 @@ def test_kinematic_sim_holds_the_articulation_while_commands_stop_and_recovers(
         Parameter('command_timeout', value=TIMEOUT), Parameter('slip.type', value='constant'),
         Parameter('slip.beta', value=[0.0])])
     executor.add_node(node)
-    driver = Streamer(context, executor, ('cmd_articulation_rate',),
+    driver = Streamer(context, executor, ('cmd_articulation',),
                       [('joint_states', JointState, sensor_qos('reliable'))])
     joints = driver.received['joint_states']
     try:
-        driver.stop('cmd_articulation_rate')  # nothing yet: waiting, gamma_dot = 0, WARN
+        driver.stop('cmd_articulation')  # nothing yet: waiting, gamma_dot = 0, WARN
         assert spin_until(lambda: node.watchdog, TIMEOUT + MARGIN)
         assert node.diagnostics.level == 'WARN' and 'no command yet' in node.diagnostics.message
         assert joints and all(m.velocity[0] == 0.0 for _, m in joints)
-        driver.resume('cmd_articulation_rate')
+        driver.resume('cmd_articulation')
         assert spin_until(lambda: joints and joints[-1][1].velocity[0] == pytest.approx(0.2)
                           and node.diagnostics.level == 'OK')
-        last = driver.stop('cmd_articulation_rate')
-        assert spin_until(lambda: node.commands == driver.sent['cmd_articulation_rate']
+        last = driver.stop('cmd_articulation')
+        assert spin_until(lambda: node.commands == driver.sent['cmd_articulation']
                           and node.diagnostics.level == 'ERROR'
                           and joints[-1][1].velocity[0] == 0.0, TIMEOUT + MARGIN)
         assert driver.now() - last > TIMEOUT
@@ -355,7 +357,7 @@ def test_kinematic_sim_holds_the_articulation_while_commands_stop_and_recovers(
         assert spin_until(lambda: len(joints) > held + 5)
         assert node.sim.state[GAMMA] == gamma
         assert all(m.velocity[0] == 0.0 and m.position[0] == gamma for _, m in joints[held:])
-        driver.resume('cmd_articulation_rate')
+        driver.resume('cmd_articulation')
         assert spin_until(lambda: joints[-1][1].velocity[0] == pytest.approx(0.2)
                           and node.diagnostics.level == 'OK', MARGIN)
     finally:
@@ -367,12 +369,15 @@ def test_lockstep_simulator_freezes_while_no_command_comes(context, executor, sp
     node = KinematicSim(context=context, parameter_overrides=[
         Parameter('start_time', value=5.0), Parameter('resend_period', value=0.05)])
     executor.add_node(node)
-    driver = Streamer(context, executor, ('cmd_articulation_rate',),
+    driver = Streamer(context, executor, ('cmd_articulation',),
                       [('odom', Odometry, sensor_qos('reliable'))])
     odom = driver.received['odom']
+    # Lockstep pairs a command with its state by stamp: each answers the newest state.
+    driver.makers['cmd_articulation'] = lambda now, t0: articulation_command(
+        0.2, odom[-1][1].header.stamp if odom else seconds_to_stamp(5.0), JOINT)
     try:
         assert spin_until(lambda: any(stamp_to_seconds(m.header.stamp) > 5.3 for _, m in odom))
-        last = driver.stop('cmd_articulation_rate')
+        last = driver.stop('cmd_articulation')
         assert spin_until(lambda: len(driver.since('odom', last + 0.1)) >= 3)
         state, steps = node.sim.state, node.steps
         resent = driver.since('odom', last + 0.1)
@@ -380,7 +385,7 @@ def test_lockstep_simulator_freezes_while_no_command_comes(context, executor, sp
         assert len({m.pose.pose.position.x for _, m in resent}) == 1
         np.testing.assert_array_equal(node.sim.state, state)
         assert node.steps == steps
-        driver.resume('cmd_articulation_rate')
+        driver.resume('cmd_articulation')
         assert spin_until(lambda: node.steps > steps + 2)
     finally:
         driver.destroy()

@@ -6,7 +6,8 @@ import os
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos, SHARED_PARAMETERS
-from lhd_smpc.nodes.conversions import pose_yaw, stamp_to_seconds
+from lhd_smpc.nodes.conversions import (articulation_command, pose_yaw, seconds_to_stamp,
+                                        stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim, SPECS
 from lhd_smpc.vehicle import GAMMA, integrate, THETA, VehicleParams, X, Y, yaw_rate
 from nav_msgs.msg import Odometry
@@ -15,7 +16,6 @@ import pytest
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
 import yaml
 
 CONFIG = os.path.join(os.path.dirname(__file__), '..', 'config', 'kinematic_sim.yaml')
@@ -34,7 +34,7 @@ class Probe:
     def __init__(self, context, executor):
         from rclpy.node import Node
         self.node = Node('probe', context=context)
-        self.cmd = self.node.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
+        self.cmd = self.node.create_publisher(JointState, 'cmd_articulation', LATEST_QOS)
         self.odom, self.joints, self.slip, self.clock, self.diagnostics = [], [], [], [], []
         qos = sensor_qos('reliable')
         self.node.create_subscription(Odometry, 'odom', self.odom.append, qos)
@@ -46,8 +46,11 @@ class Probe:
                                       10)
         executor.add_node(self.node)
 
-    def send(self, value):
-        self.cmd.publish(Float64(data=float(value)))
+    def send(self, value, stamp=None):
+        """Command ``value`` stamped ``stamp`` [s]; default the newest state's (it answers it)."""
+        stamp = seconds_to_stamp(stamp) if stamp is not None else (
+            self.odom[-1].header.stamp if self.odom else seconds_to_stamp(0.0))
+        self.cmd.publish(articulation_command(value, stamp, 'articulation_joint'))
 
     def stamps(self):
         return [stamp_to_seconds(m.header.stamp) for m in self.odom]
@@ -162,6 +165,22 @@ def test_nan_command_changes_nothing_and_is_counted(make, spin_until):
     assert 'non-finite' in sim.diagnostics.reasons['command']
 
 
+def test_lockstep_pairs_a_command_with_its_state_by_stamp(make, spin_until):
+    sim, probe = make(LOCKSTEP)
+    assert spin_until(lambda: probe.at(5.0, probe.odom))
+    for count, stamp in enumerate((4.8, 5.2), start=1):  # a late duplicate; a state not sent
+        probe.send(0.3, stamp=stamp)
+        assert spin_until(lambda: sim.diagnostics.rejected['command'] == count), stamp
+        assert 'answers another state' in sim.diagnostics.reasons['command']
+    assert sim.steps == 0 and sim.sim.time == 0.0
+    probe.send(0.3, stamp=5.0)
+    assert spin_until(lambda: probe.at(5.2, probe.odom))
+    assert sim.steps == 1
+    probe.send(0.3, stamp=5.0)  # answered already: refused, one step per state
+    assert spin_until(lambda: sim.diagnostics.rejected['command'] == 3)
+    assert sim.steps == 1 and sim.sim.time == pytest.approx(0.2)
+
+
 def test_realtime_watchdog_engages_and_releases(make, spin_until):
     sim, probe = make([Parameter('mode', value='realtime'), Parameter('publish_rate', value=50.0),
                        Parameter('command_timeout', value=0.3),
@@ -237,6 +256,7 @@ def test_invalid_live_parameters_are_refused_valid_ones_applied(make, spin_until
     assert sim.set_parameters([Parameter('speed', value=1.0)])[0].successful
     assert sim.set_parameters([Parameter('slip.beta', value=[0.05])])[0].successful
     assert sim.sim.speed == 1.0 and sim.sim.beta == 0.05
+    assert spin_until(lambda: probe.at(5.0, probe.odom))  # the state the command answers
     probe.send(0.0)
     # true_slip goes out before odom: wait for both.
     assert spin_until(lambda: probe.at(5.2, probe.slip) and probe.at(5.2, probe.odom))

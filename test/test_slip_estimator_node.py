@@ -7,7 +7,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos, SHARED_PARAMETERS
-from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp, stamp_to_seconds
+from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, seconds_to_stamp,
+                                        stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.slip_estimator import (FILTER_PARAMETERS, PARAMETERS, SETTINGS_FIELDS,
                                            SlipEstimator)
@@ -18,7 +19,7 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Empty, Float64
+from std_msgs.msg import Empty
 import yaml
 
 CONFIG = os.path.join(os.path.dirname(__file__), '..', 'config', 'slip_estimator.yaml')
@@ -34,7 +35,7 @@ class Probe:
         qos = sensor_qos('reliable')
         self.odom_pub = self.node.create_publisher(Odometry, 'odom', qos)
         self.joint_pub = self.node.create_publisher(JointState, 'joint_states', qos)
-        self.cmd_pub = self.node.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
+        self.cmd_pub = self.node.create_publisher(JointState, 'cmd_articulation', LATEST_QOS)
         self.reset_pub = self.node.create_publisher(Empty, 'slip_estimator/reset', 10)
         self.estimates, self.joints, self.diagnostics = [], [], []
         self.node.create_subscription(Vector3Stamped, 'slip_estimate', self.estimates.append,
@@ -160,7 +161,9 @@ def test_converges_to_the_constant_slip_of_kinematic_sim(make, spin_until):
             return
         answered.add(stamp)
         gamma = joints[-1].position[0]
-        probe.cmd_pub.publish(Float64(data=float(np.clip((target - gamma) / 0.4, -0.5, 0.5))))
+        u = float(np.clip((target - gamma) / 0.4, -0.5, 0.5))
+        probe.cmd_pub.publish(articulation_command(u, joints[-1].header.stamp,
+                                                   'articulation_joint'))
 
     steps = 100  # 20 s of driving
     assert spin_until(lambda: answer() or len(answered) >= steps, 60.0)

@@ -29,9 +29,11 @@ class Driver:
         self.joint_pub = node.create_publisher(JointState, 'joint_states',
                                                sensor_qos('reliable'))
         self.odom_pub = node.create_publisher(Odometry, 'odom', sensor_qos('reliable'))
-        self.commands, self.modes, self.paths = [], [], []
+        self.commands, self.modes, self.paths, self.stamped = [], [], [], []
         node.create_subscription(Float64, 'cmd_articulation_rate',
                                  lambda m: self.commands.append(m.data), LATEST_QOS)
+        node.create_subscription(JointState, 'cmd_articulation', self.stamped.append,
+                                 LATEST_QOS)
         node.create_subscription(UInt8, 'switching_mode', lambda m: self.modes.append(m.data),
                                  LATEST_QOS)
         node.create_subscription(Path, 'predicted_path', self.paths.append, LATEST_QOS)
@@ -97,10 +99,10 @@ def test_input_trigger_answers_each_stamp_once_with_command_mode_and_path(contex
         assert driver.paths[0].header.frame_id == 'odom' and len(xy) == 11
         np.testing.assert_allclose(xy[0], [0.0, 0.1], atol=1e-12)
         assert abs(xy[-1, 1]) < 0.1, 'the prediction approaches the path'
-        # The same stamp again: ignored (lockstep answers once per stamp).
+        # The same stamp again: answered once; the same command is sent again, not solved again.
         driver.publish(1.0)
-        executor.spin_once(timeout_sec=0.05)
-        assert not spin_until(lambda: len(driver.commands) > 1, 0.3)
+        assert spin_until(lambda: len(driver.commands) == 2)
+        assert driver.commands[1] == u and node.commands == 1 and node.resent == 1
         # Slip 0.06 selects mode 3.
         driver.publish(1.2, slip=(0.06, 0.06))
         assert spin_until(lambda: len(driver.modes) >= 2)
@@ -135,30 +137,49 @@ def test_input_trigger_answers_the_control_instants_only(context, executor, spin
         _stop(executor, node)
 
 
-def test_a_skipped_state_the_simulator_waits_on_is_answered_by_the_resync(context, executor,
-                                                                          spin_until):
-    # The simulator's control period (0.1 s) shorter than the MPC's (0.2 s): it re-publishes
-    # the state the MPC skipped, and the resync answers it instead of stalling the loop.
+def test_a_repeated_state_gets_the_same_stamped_command_again(context, executor, spin_until):
+    # The lockstep simulator re-publishes a state nobody answered (its command was lost, or
+    # the simulator restarted): tracking_error sends its answer again, and so does the MPC.
     node = _start(context, executor, trigger='input', sync_tolerance=0.0, control_period=0.2)
     driver = Driver(context, executor)
-    planner = driver.node.create_publisher(Path, 'reference_path', LATEST_QOS)
     try:
-        assert spin_until(lambda: node.count_publishers('reference_path') == 1)
+        driver.publish(1.0)
+        assert spin_until(lambda: driver.commands and driver.stamped)
+        first = driver.stamped[-1]
+        assert first.header.stamp == seconds_to_stamp(1.0)
+        assert list(first.name) == ['articulation_joint'] and len(first.position) == 0
+        assert first.velocity[0] == driver.commands[-1]
+        driver.publish(1.0)
+        assert spin_until(lambda: len(driver.stamped) == 2)
+        assert driver.stamped[-1] == first and node.resent == 1
+        assert node.last_result is not None and node.commands == 1  # not solved again
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
+def test_a_skipped_state_the_simulator_waits_on_is_answered_and_the_periods_named(
+        context, executor, spin_until):
+    # The simulator's control period (0.1 s) shorter than the MPC's (0.2 s): the state the MPC
+    # skipped comes again (the simulator waits on it), and is answered instead of stalling.
+    node = _start(context, executor, trigger='input', sync_tolerance=0.0, control_period=0.2)
+    driver = Driver(context, executor)
+    try:
         driver.publish(1.0)
         assert spin_until(lambda: driver.commands)
         driver.publish(1.1)
         assert spin_until(lambda: node.skipped == 1)
-        for receptions in (2, 3):
-            driver.publish(1.1)
-            assert spin_until(lambda: node._odom_receptions == receptions)
-        assert spin_until(lambda: len(driver.commands) == 2)
-        assert node.resyncs == 1 and math.isfinite(driver.commands[-1])
+        driver.publish(1.1)
+        assert spin_until(lambda: len(driver.commands) == 2 and len(driver.stamped) == 2)
+        assert node.period_mismatches == 1 and math.isfinite(driver.commands[-1])
+        assert driver.stamped[-1].header.stamp == seconds_to_stamp(1.1)
         # Answered with the controller (its inputs were there), not with 0.0.
         assert driver.commands[-1] != 0.0
+        assert spin_until(lambda: node.diagnostics.level == 'WARN'
+                          and 'control_period = 0.2 s' in node.diagnostics.message)
         driver.publish(1.3)
         assert spin_until(lambda: len(driver.commands) == 3)
     finally:
-        driver.node.destroy_publisher(planner)
         driver.destroy(executor)
         _stop(executor, node)
 

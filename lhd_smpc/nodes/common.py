@@ -317,14 +317,19 @@ class StampSync:
     streams interleave between processes); ``values`` then holds the partners of that stamp.
     A primary stamp passed by a later one that fired is dropped (counted in ``passed``). With a
     tolerance the newest values are paired, as with ``history = 1``.
+
+    ``repeat(stamp)``, if given, runs when the primary comes again with the stamp last fired:
+    the lockstep simulator re-publishes a state nobody answered, and a node that answered it
+    already sends its answer again (the one downstream may have restarted and missed it).
     """
 
-    def __init__(self, primary, others, fire, tolerance=0.0, history=1):
+    def __init__(self, primary, others, fire, tolerance=0.0, history=1, repeat=None):
         self.primary = primary
         self.required = set(others)
         self.tolerance = tolerance
         self.history = int(history)
         self._fire = fire
+        self._repeat = repeat
         self.latest = {}
         self._recent = {}  # key -> {stamp: value}, insertion ordered, at most history
         self.last_fired = -math.inf
@@ -332,6 +337,8 @@ class StampSync:
 
     def update(self, key, stamp, value):
         """Store ``value`` of input ``key`` at ``stamp`` [s]; fire if the set is complete."""
+        if key == self.primary and stamp == self.last_fired and self._repeat is not None:
+            self._repeat(stamp)
         self.latest[key] = (stamp, value)
         if self.history > 1:
             recent = self._recent.setdefault(key, {})

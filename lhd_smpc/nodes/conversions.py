@@ -1,4 +1,17 @@
-"""Message <-> numpy conversions used by several nodes. No model lives here."""
+"""
+Message <-> numpy conversions used by several nodes. No model lives here.
+
+The articulation command is a ``sensor_msgs/JointState`` (:func:`articulation_command`): one
+``name`` (the articulation joint), ``velocity`` = [u] (the commanded articulation rate
+[rad/s]), ``position`` and ``effort`` empty, and ``header.stamp`` = the stamp of the state it
+answers. Why this message: it is the standard stamped joint message (common_interfaces, as
+``joint_states``, so the joint is named the same way in the measurement and in the command),
+it is what topic-based joint drivers (e.g. ros2_control's topic_based_ros2_control) take as
+their command, and its header says which measurement produced the command, which a lockstep
+simulator pairs by, a bag shows, and delay compensation needs. A bare ``std_msgs/Float64``
+carries none of that; switching_mpc still publishes one for drivers that take a bare rate
+(``publish_rate_command``).
+"""
 
 import math
 
@@ -8,6 +21,7 @@ from lhd_smpc.geometry import quaternion_to_yaw, yaw_to_quaternion
 from lhd_smpc.validation import MAX_POSITION, MAX_SLIP_ESTIMATE, MAX_SPEED, plausible
 from nav_msgs.msg import Path
 import numpy as np
+from sensor_msgs.msg import JointState
 
 
 def stamp_to_seconds(stamp):
@@ -128,7 +142,23 @@ def slip_of(msg):
             plausible('vector.y (alpha)', msg.vector.y, MAX_SLIP_ESTIMATE))
 
 
-def joint_state_of(msg, name, velocity=False):
+def articulation_command(u, stamp, joint_name):
+    """Return the stamped articulation command (module docstring): a ``JointState``."""
+    msg = JointState(name=[joint_name], velocity=[float(u)])
+    msg.header.stamp = stamp
+    return msg
+
+
+def command_of(msg, name):
+    """
+    Articulation command -> ``u`` [rad/s]: the ``velocity`` of the joint ``name``.
+
+    :raises ValueError: as :func:`joint_state_of`, naming the problem
+    """
+    return joint_state_of(msg, name, velocity=True, position=False)[1]
+
+
+def joint_state_of(msg, name, velocity=False, position=True):
     """
     Position (and velocity) of the joint ``name`` in a ``sensor_msgs/JointState``.
 
@@ -137,7 +167,8 @@ def joint_state_of(msg, name, velocity=False):
     be matched to the names), as is one naming the joint twice.
 
     :param velocity: the velocity is needed too (it must be there and finite)
-    :return: ``(position, velocity)`` floats; ``velocity`` is ``None`` unless asked for
+    :param position: the position is needed (a command carries the velocity only)
+    :return: ``(position, velocity)`` floats; each is ``None`` unless asked for
     :raises ValueError: naming the problem: joint missing or repeated, array lengths that do
         not match ``name``, a missing or non-finite value
     """
@@ -153,17 +184,19 @@ def joint_state_of(msg, name, velocity=False):
             raise ValueError(f'{count} names but {len(values)} {field} values (each array '
                              'must be empty or hold one value per name)')
     index = names.index(name)
-    if not len(msg.position):
-        raise ValueError(f'no position of {name!r} (empty position array)')
-    position = float(msg.position[index])
-    if not math.isfinite(position):
-        raise ValueError(f'non-finite position of {name!r}: {position!r}')
+    value = None
+    if position:
+        if not len(msg.position):
+            raise ValueError(f'no position of {name!r} (empty position array)')
+        value = float(msg.position[index])
+        if not math.isfinite(value):
+            raise ValueError(f'non-finite position of {name!r}: {value!r}')
     if not velocity:
-        return position, None
+        return value, None
     if not len(msg.velocity):
         raise ValueError(f'no velocity of {name!r} (the articulation rate; empty velocity '
                          'array)')
     rate = float(msg.velocity[index])
     if not math.isfinite(rate):
         raise ValueError(f'non-finite velocity of {name!r}: {rate!r}')
-    return position, rate
+    return value, rate

@@ -1,7 +1,9 @@
 """
 kinematic_sim: the articulated vehicle with slip, simulated, on ROS topics.
 
-Subscribes ``cmd_articulation_rate`` (std_msgs/Float64, u [rad/s]); publishes ``odom``
+Subscribes ``cmd_articulation`` (the stamped command, sensor_msgs/JointState: velocity [u]
+[rad/s] of ``joint_name``, stamped with the state it answers; :mod:`lhd_smpc.nodes.conversions`);
+publishes ``odom``
 (nav_msgs/Odometry of the front axle), ``joint_states`` (``articulation_joint``: gamma, gamma_dot),
 ``true_slip`` (geometry_msgs/Vector3Stamped, x = beta, y = alpha), the noise-free
 ``ground_truth/odom`` and ``ground_truth/joint_states`` (for evaluation only: a real vehicle has
@@ -10,12 +12,15 @@ neither), and, with ``publish_clock``, ``/clock``. The model and the slip profil
 
 Two modes (``mode``):
 
-- ``lockstep``: every accepted command advances the vehicle exactly ``control_period`` seconds,
-  then odom, joint_states and true_slip go out with the one stamp ``t0 + t_sim``. With
+- ``lockstep``: a command is paired with the state it answers by its stamp: one stamped with
+  the current state's stamp advances the vehicle exactly ``control_period`` seconds, then
+  odom, joint_states and true_slip go out with the one stamp ``t0 + t_sim``. With
   ``measurements_per_command`` N > 1 the period is advanced in N equal pieces and each piece's
   state goes out with its own stamp, the last at the new control instant: odometry N times
   faster than the control loop, as on a vehicle (the slip estimator fuses every one; the
-  switching MPC answers the control instants only). At start, and whenever ``resend_period``
+  switching MPC answers the control instants only). A command stamped otherwise answers
+  another state (a late duplicate, or a state never published) and is refused, counted in the
+  diagnostics (``command``), the state unchanged. At start, and whenever ``resend_period``
   wall seconds pass without a command, the current state is published again with the same
   stamp, so a loop started in any order gets going.
 - ``realtime``: a timer at ``publish_rate`` on the node clock integrates the time elapsed with
@@ -36,7 +41,7 @@ from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, SENSOR_DEPTH, sensor_qos, SENSOR_QOS_CHOICES,
                                    shared_parameters)
-from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp
+from lhd_smpc.nodes.conversions import command_of, fill_pose, seconds_to_stamp, stamp_to_seconds
 from lhd_smpc.settings import measurement_noise, slip_profile_of, vehicle_params
 from lhd_smpc.slip import MAX_SLIP, paper_harsh_switching
 from lhd_smpc.vehicle import GAMMA, Simulator, THETA, X, Y
@@ -45,7 +50,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
 
 MODES = ('lockstep', 'realtime')
 # Shortest piece of a lockstep period between two published states [s]: the switching MPC
@@ -194,7 +198,7 @@ class KinematicSim(Node):
         self._timer = None
         self._resend_timer = None
         self._create_timers(values)
-        self._cmd_sub = self.create_subscription(Float64, 'cmd_articulation_rate',
+        self._cmd_sub = self.create_subscription(JointState, 'cmd_articulation',
                                                  self._on_command, LATEST_QOS)
         self.diagnostics.set_status('OK', f'{values["mode"]}: ready')
         self._publish_state()
@@ -243,11 +247,20 @@ class KinematicSim(Node):
 
     # -- input ----------------------------------------------------------------------------
     def _on_command(self, msg):
-        u = msg.data
-        if not math.isfinite(u):
-            self.diagnostics.reject('command', f'non-finite cmd_articulation_rate {u!r}: '
-                                    'ignored, state unchanged')
+        try:
+            u = command_of(msg, self.parameters['joint_name'])
+        except ValueError as error:
+            self.diagnostics.reject('command', f'cmd_articulation: {error}: ignored, state '
+                                    'unchanged')
             return
+        if self.lockstep:
+            current = seconds_to_stamp(self.stamp)
+            if (msg.header.stamp.sec, msg.header.stamp.nanosec) != (current.sec, current.nanosec):
+                self.diagnostics.reject('command', f'cmd_articulation stamped '
+                                        f'{stamp_to_seconds(msg.header.stamp):.9f} s answers '
+                                        f'another state than the current {self.stamp:.9f} s: '
+                                        'ignored, state unchanged')
+                return
         if abs(u) > self.sim.params.gamma_rate_max:
             self.saturated += 1
         self.command = float(u)

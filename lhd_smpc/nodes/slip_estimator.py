@@ -20,7 +20,9 @@ came out non-finite is never published (the filter starts over).
 
 Stopped streams: no ``odom`` or no ``joint_states`` for ``input_timeout`` seconds (node clock)
 is an ERROR (no estimate is published meanwhile: the measurement set is incomplete); the status
-recovers by itself with the next estimate.
+recovers by itself with the next estimate. An odometry stamp that comes again after it was
+answered (the lockstep simulator re-publishing a state nobody answered) gets the same estimate
+again (``resent``).
 """
 
 from dataclasses import fields
@@ -148,7 +150,10 @@ class SlipEstimator(Node):
         # In lockstep (sync_tolerance 0) pairs odom and joint_states by stamp over the last
         # queue_size of each, so that a burst whose two streams interleave loses nothing.
         self._sync = StampSync('odom', ['joint_states'], self._fire,
-                               tolerance=values['sync_tolerance'], history=values['queue_size'])
+                               tolerance=values['sync_tolerance'], history=values['queue_size'],
+                               repeat=self._on_repeat)
+        self._last_output = None  # the last slip_estimate published
+        self.resent = 0  # estimates sent again for a repeated odometry stamp
         self.last_estimate = None
         self.published = 0
         self._order = StampOrder()
@@ -249,8 +254,17 @@ class SlipEstimator(Node):
         output.vector.x = estimate.beta
         output.vector.y = estimate.alpha
         self._estimate_pub.publish(output)
+        self._last_output = output
         self.published += 1
         self._set_status(estimate)
+
+    def _on_repeat(self, stamp):
+        """Send the estimate of a repeated odometry stamp again (a restarted reader missed it)."""
+        if self._last_output is not None and \
+                stamp_to_seconds(self._last_output.header.stamp) == stamp:
+            self._estimate_pub.publish(self._last_output)
+            self.resent += 1
+            self.diagnostics.values['resent'] = self.resent
 
     def _stale_inputs(self):
         now = self._now()

@@ -8,7 +8,10 @@ Inputs: ``tracking_error`` (x = e_d, y = e_h, z = e_c), ``tracking_reference`` (
 stamped ``control_period`` apart, checked: a preview spaced otherwise is refused with an ERROR
 naming both periods; the curvature preview by :func:`lhd_smpc.path.curvature_from_poses`),
 ``slip_estimate`` (x = beta_hat, y = alpha_hat), ``joint_states`` (gamma) and ``odom`` (speed
-twist.linear.x; the pose for pure pursuit). Outputs: ``cmd_articulation_rate``,
+twist.linear.x; the pose for pure pursuit). Outputs: ``cmd_articulation`` (the stamped command,
+``sensor_msgs/JointState``: velocity [u] of ``joint_name``, stamped with the tracking_error
+stamp it answers; see :mod:`lhd_smpc.nodes.conversions`), with ``publish_rate_command`` also
+``cmd_articulation_rate`` (``std_msgs/Float64``, the bare rate, for drivers that take one),
 ``switching_mode`` (1-based), ``predicted_path`` (the predicted errors laid along the reference
 preview, in its frame, its poses stamped ``control_period`` apart) and ``/diagnostics``.
 
@@ -22,15 +25,13 @@ runs every ``control_period`` on the node clock with the newest inputs; any inpu
 timeout gives the command 0.0 and an ERROR diagnostic until fresh data returns. No slip estimate
 yet: zero slip, mode 1 and a WARN. A non-finite command is never published.
 
-Lockstep resync (``trigger: input``): the simulator re-publishes a state nobody answered every
-``resend_period``, but an upstream node that already consumed that stamp does not answer it again
-(a restarted switching_mpc never gets the ``tracking_error`` that went to its predecessor). When
-the ``odom`` of a state arrives for the ``RESYNC_RECEPTIONS``-th time unanswered while a path
-planner is up, the node answers it anyway: with the controller when the ``tracking_error`` and
-``tracking_reference`` of that stamp are there (the newest slip estimate standing in for a missing
-one), else with 0.0; a WARN diagnostic says so until the next regular step. A state skipped as
-between two control instants that the simulator keeps re-publishing (its ``control_period``
-shorter than this node's) is answered the same way, with a WARN log naming the likely cause.
+Lockstep repeats (``trigger: input``), by stamp: the simulator re-publishes a state nobody
+answered every ``resend_period``, and every node that answered that stamp already sends its
+answer again (``StampSync`` ``repeat``), so a node restarted mid-step gets the inputs it missed.
+A ``tracking_error`` of the stamp this node answered re-sends the same command (``resent``); one
+of a stamp it skipped as between two control instants means the simulator waits on it (its
+``control_period`` is shorter than this node's): it is answered with the controller, counted
+(``period_mismatches``) and reported as a WARN naming both periods until the next regular step.
 
 Saturation: a step whose command sits on the rate bound or whose next articulation sits on its
 bound is counted (``saturated_steps``), flagged (``saturated`` true, ``saturation``: ``rate``,
@@ -51,9 +52,9 @@ from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, sensor_qos, SENSOR_QOS_CHOICES,
                                    shared_parameters, StampOrder, StampSync)
-from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
-                                        path_to_msg, pose_spacing, seconds_to_stamp, slip_of,
-                                        stamp_to_seconds)
+from lhd_smpc.nodes.conversions import (articulation_command, joint_state_of, msg_to_path,
+                                        odometry_planar, path_to_msg, pose_spacing,
+                                        seconds_to_stamp, slip_of, stamp_to_seconds)
 from lhd_smpc.path import curvature_from_poses
 from lhd_smpc.prediction import ERROR_DEFINITIONS, MODELS, predicted_poses
 from lhd_smpc.settings import controllers
@@ -67,8 +68,6 @@ from std_msgs.msg import Float64, UInt8
 CONTROLLERS = ('mpc', 'pure_pursuit')
 TRIGGERS = ('timer', 'input')
 REQUIRED = ('tracking_error', 'tracking_reference', 'joint_states', 'odom')
-# Lockstep resync: answer a state whose odom came this many times without being answered.
-RESYNC_RECEPTIONS = 3
 # Steps whose period and latency are kept for the statistics.
 TIMING_WINDOW = 600
 # Input trigger: a stamp this much short of control_period after the last answered one still
@@ -126,7 +125,11 @@ PARAMETERS = shared_parameters('control_period', 'prediction_horizon', 'l_f', 'l
               'odom older than this: command 0.0 and ERROR', 's', low=1e-3),
     ParamSpec('slip_timeout', 1.0, 'slip_estimate older than this (once received): command '
               '0.0 and ERROR', 's', low=1e-3),
-    ParamSpec('joint_name', 'articulation_joint', 'articulation joint in joint_states'),
+    ParamSpec('joint_name', 'articulation_joint', 'articulation joint in joint_states and in '
+              'the cmd_articulation command'),
+    ParamSpec('publish_rate_command', True, 'also publish cmd_articulation_rate '
+              '(std_msgs/Float64, no stamp) for drivers that take a bare rate',
+              read_only=True),
     ParamSpec('sensor_qos', 'reliable', 'QoS of odom and joint_states subscriptions',
               choices=SENSOR_QOS_CHOICES, read_only=True),
 )
@@ -196,18 +199,20 @@ class SwitchingMpc(Node):
         self.timing = StepTiming()
         self.saturated_steps = 0
         self.saturation = ''       # 'rate', 'articulation', 'rate, articulation' or ''
-        self.resyncs = 0           # lockstep states answered by the resync
+        self.resent = 0            # lockstep: commands sent again for a repeated state
+        self.period_mismatches = 0  # lockstep: skipped states the simulator waited on
         self.skipped = 0           # input trigger: stamps between two control instants
-        self._resynced = None      # stamp of the last resync, until the next regular step
+        self._waited = None        # stamp of the last period mismatch, until a regular step
+        self._last_command_msg = None  # the last stamped command (re-sent on a repeat)
         self._refusal = None       # why the last step commanded 0.0, until a step succeeds
         self._mismatch = None      # a tracking_reference not at the prediction instants
         self._answered = -math.inf  # input trigger: stamp of the last state answered
         self._skipped = None       # input trigger: stamp of the last state skipped
-        self._odom_stamp = None    # stamp of the newest odom and how often it came
-        self._odom_receptions = 0
         self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
-                               float(values['sync_tolerance']))
-        self._cmd_pub = self.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
+                               float(values['sync_tolerance']), repeat=self._on_repeat)
+        self._command_pub = self.create_publisher(JointState, 'cmd_articulation', LATEST_QOS)
+        self._rate_pub = (self.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
+                          if values['publish_rate_command'] else None)
         self._mode_pub = self.create_publisher(UInt8, 'switching_mode', LATEST_QOS)
         self._path_pub = self.create_publisher(Path, 'predicted_path', LATEST_QOS)
         qos = sensor_qos(values['sensor_qos'])
@@ -342,17 +347,8 @@ class SwitchingMpc(Node):
         except ValueError as error:
             self.diagnostics.reject('odom', str(error))
             return
-        stamp = stamp_to_seconds(msg.header.stamp)
-        if stamp == self._odom_stamp:
-            self._odom_receptions += 1
-        else:
-            self._odom_stamp, self._odom_receptions = stamp, 1
-        self._store('odom', stamp, (x, y, theta, speed, msg.header.frame_id.strip()))
-        # A state re-published unanswered: not yet fired, or skipped as between two control
-        # instants while the simulator waits on it (its control_period shorter than ours).
-        if self._params['trigger'] == 'input' and \
-                self._odom_receptions >= RESYNC_RECEPTIONS and stamp > self._answered:
-            self._resync(stamp)
+        self._store('odom', stamp_to_seconds(msg.header.stamp),
+                    (x, y, theta, speed, msg.header.frame_id.strip()))
 
     # ---------------------------------------------------------------------------------- control
     def _on_sync(self, stamp, values):
@@ -361,39 +357,38 @@ class SwitchingMpc(Node):
             self._skipped = stamp
             return  # a measurement between two control instants: consumed, not answered
         self._answered = stamp
-        self._resynced = None
+        self._waited = None
         self._control(values, values['tracking_error'][1], stamp, time.perf_counter())
 
-    def _resync(self, stamp):
-        """Answer a lockstep state the simulator re-published and nobody upstream answered."""
-        if self.count_publishers('reference_path') == 0:
-            return  # no path planner up yet: the loop is still starting, keep waiting
-        self._sync.last_fired = max(self._sync.last_fired, stamp)  # answered once only
-        self._answered = stamp
-        self.resyncs += 1
-        self._resynced = stamp
-        self.diagnostics.values['lockstep_resyncs'] = self.resyncs
-        tolerance = self._params['sync_tolerance']
-        inputs = ('tracking_error', 'tracking_reference', 'joint_states')
-        if stamp == self._skipped:
-            self.get_logger().warn(
-                f'lockstep: state {stamp:.3f} s, skipped as less than control_period = '
-                f'{self._params["control_period"]} s after the last answered, is waiting for a '
-                "command: is the simulator's control_period shorter? Answered",
-                throttle_duration_sec=5.0)
-        if all(kind in self.latest and abs(self.latest[kind][0] - stamp) <= tolerance
-               for kind in inputs):
-            self.get_logger().warn(f'lockstep: state {stamp:.3f} s re-published '
-                                   f'{self._odom_receptions - 1} times without an answer; '
-                                   'answered with the newest slip estimate')
-            values = {kind: value for kind, (_, value) in self.latest.items()}
-            self._control(values, values['tracking_error'][1], stamp, time.perf_counter())
+    def _on_repeat(self, stamp):
+        """
+        Answer a ``tracking_error`` that came again with the stamp last fired (lockstep).
+
+        Answered already: the same command again. Skipped as between two control instants: the
+        simulator waits on it, so its control_period is shorter than ours; answered and
+        reported.
+        """
+        if stamp == self._answered and self._last_command_msg is not None and \
+                stamp_to_seconds(self._last_command_msg.header.stamp) == stamp:
+            self._command_pub.publish(self._last_command_msg)
+            if self._rate_pub is not None:
+                self._rate_pub.publish(Float64(data=self.last_command))
+            self.resent += 1
+            self.diagnostics.values['resent_commands'] = self.resent
             return
-        self.get_logger().warn(f'lockstep: state {stamp:.3f} s re-published '
-                               f'{self._odom_receptions - 1} times without its tracking_error; '
-                               'answered with 0.0 (an upstream node restarted?)')
-        self._publish_command(0.0)
-        self._update_status()
+        if stamp != self._skipped:
+            return
+        self.period_mismatches += 1
+        self.diagnostics.values['period_mismatches'] = self.period_mismatches
+        self._answered = stamp
+        self._waited = stamp
+        self.get_logger().warn(
+            f'lockstep: state {stamp:.3f} s, skipped as less than control_period = '
+            f'{self._params["control_period"]} s after the last answered, is waiting for a '
+            "command: is the simulator's control_period shorter? Answered",
+            throttle_duration_sec=5.0)
+        values = {kind: value for kind, (_, value) in self.latest.items()}
+        self._control(values, values['tracking_error'][1], stamp, time.perf_counter())
 
     def _on_timer(self):
         start = time.perf_counter()
@@ -401,7 +396,7 @@ class SwitchingMpc(Node):
         self.timing.start(now)
         self.stale = self._stale_inputs()
         if self.stale or any(kind not in self.latest for kind in REQUIRED):
-            self._publish_command(0.0)
+            self._publish_command(0.0, seconds_to_stamp(now))  # answers no state: stamped now
             self.timing.latencies.append(time.perf_counter() - start)
             self._update_status()
             return
@@ -419,7 +414,7 @@ class SwitchingMpc(Node):
         return stale
 
     def _control(self, values, stamp_msg, now, start):
-        errors, _ = values['tracking_error']
+        errors, answered = values['tracking_error']  # the command carries the state's stamp
         xy, yaw, curvature, frame = values['tracking_reference']
         gamma = values['joint_states']
         x, y, theta, speed, odom_frame = values['odom']
@@ -432,7 +427,7 @@ class SwitchingMpc(Node):
                     raise ValueError(f'frame mismatch: tracking_reference in {frame!r}, odom in '
                                      f'{odom_frame!r}')
                 result = self.pursuit.step((x, y, theta), gamma, xy, alpha, beta)
-                self._publish_command(result.u)
+                self._publish_command(result.u, answered)
                 self.timing.latencies.append(time.perf_counter() - start)
                 self.last_result = result
                 self.diagnostics.values.update({
@@ -442,7 +437,7 @@ class SwitchingMpc(Node):
             else:
                 result = self.controller.step(errors, gamma, speed, curvature, alpha, beta,
                                               now=now)
-                self._publish_command(result.u)
+                self._publish_command(result.u, answered)
                 self.timing.latencies.append(time.perf_counter() - start)
                 self._mode_pub.publish(UInt8(data=int(result.mode)))
                 poses, headings = predicted_poses(xy, yaw, result.predicted, beta,
@@ -467,7 +462,7 @@ class SwitchingMpc(Node):
         except (ValueError, ArithmeticError, osqp.OSQPException) as error:
             self._refusal = f'{type(error).__name__}: {error}'
             self.diagnostics.reject('control', self._refusal)
-            self._publish_command(0.0)
+            self._publish_command(0.0, answered)
             self.saturation = ''
         self._update_status()
 
@@ -496,13 +491,17 @@ class SwitchingMpc(Node):
             self.get_logger().warn(f'saturated at the {self.saturation} bound: the path asks '
                                    'for more than the vehicle can turn', throttle_duration_sec=5.0)
 
-    def _publish_command(self, u):
+    def _publish_command(self, u, stamp):
+        """Publish ``u`` stamped ``stamp`` (the state it answers); 0.0 instead of non-finite."""
         u = float(u)
         if not math.isfinite(u):
             self._refusal = f'non-finite command {u}; 0.0 published'
             self.diagnostics.reject('command', self._refusal)
             u = 0.0
-        self._cmd_pub.publish(Float64(data=u))
+        self._last_command_msg = articulation_command(u, stamp, self._params['joint_name'])
+        self._command_pub.publish(self._last_command_msg)
+        if self._rate_pub is not None:
+            self._rate_pub.publish(Float64(data=u))
         self.last_command = u
         self.commands += 1
         self.diagnostics.values['commands'] = self.commands
@@ -523,7 +522,7 @@ class SwitchingMpc(Node):
         stale = self._stale_inputs()
         diagnostics = self.diagnostics
         if stale:
-            zero = self._params['trigger'] == 'timer' or self._resynced is not None
+            zero = self._params['trigger'] == 'timer'
             diagnostics.set_status('ERROR', 'stale input: ' + ', '.join(stale)
                                    + ('; commanding 0.0' if zero else '; waiting'))
             return
@@ -544,9 +543,11 @@ class SwitchingMpc(Node):
         if result is not None and getattr(result, 'fallback', ''):
             diagnostics.set_status('WARN', f'solver {result.status}: {result.fallback} used')
             return
-        if self._resynced is not None:
-            diagnostics.set_status('WARN', f'lockstep: answered the re-published state '
-                                           f'{self._resynced:.3f} s without all its inputs')
+        if self._waited is not None:
+            diagnostics.set_status('WARN', f'lockstep: the simulator waited on state '
+                                           f'{self._waited:.3f} s, less than control_period = '
+                                           f'{self._params["control_period"]} s after the last '
+                                           'answered: is its control_period shorter?')
             return
         if result is not None and getattr(result, 'beyond_last_set', False):
             diagnostics.set_status('WARN', 'slip beyond the last set: last mode')

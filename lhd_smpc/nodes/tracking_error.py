@@ -12,7 +12,8 @@ It fires once per new odometry stamp (``StampSync``) when ``joint_states`` of th
 ``wait_for_slip`` is true; otherwise the newest slip estimate is used (zero before any). It
 publishes nothing until it has a path and a pose, and never mixes frames: a path in another frame
 than the odometry is an error in its diagnostics. Non-finite, malformed or out-of-order input is
-dropped and counted.
+dropped and counted. An odometry stamp that comes again after it was answered (the lockstep
+simulator re-publishing a state nobody answered) gets the same outputs again (``resent``).
 
 Stopped streams: no ``odom`` or ``joint_states`` for ``input_timeout`` (node clock) is an ERROR
 (nothing is published then: the set is incomplete); a ``slip_estimate`` more than
@@ -97,7 +98,9 @@ class TrackingError(Node):
         self._last_stamp = self._order.last  # newest accepted stamp per input
         self._received = {}  # node clock time [s] of the last accepted message, per input
         self._sync = StampSync('odom', self._sync_inputs(values), self._fire,
-                               values['sync_tolerance'])
+                               values['sync_tolerance'], repeat=self._on_repeat)
+        self._last_output = None  # (stamp [s], tracking_error, tracking_reference) published
+        self.resent = 0  # outputs sent again for a repeated odometry stamp
         self._error_pub = self.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
         self._reference_pub = self.create_publisher(Path, 'tracking_reference', LATEST_QOS)
         qos = sensor_qos(values['sensor_qos'])
@@ -280,9 +283,11 @@ class TrackingError(Node):
         if not _finite(errors.e_d, errors.e_h, errors.e_c):
             self.diagnostics.reject('output', 'non-finite tracking error, not published')
             return
+        reference = path_to_msg(xy, heading, self.path_frame, stamp_msg,
+                                spacing=self._params['control_period'])
         self._error_pub.publish(output)
-        self._reference_pub.publish(path_to_msg(xy, heading, self.path_frame, stamp_msg,
-                                                spacing=self._params['control_period']))
+        self._reference_pub.publish(reference)
+        self._last_output = (stamp, output, reference)
         self.published += 1
         self.diagnostics.values.update({
             'progress_m': f'{errors.s:.3f}', 'e_d_m': f'{errors.e_d:.4f}',
@@ -293,6 +298,14 @@ class TrackingError(Node):
             self.diagnostics.values['full_searches'] = \
                 int(self.diagnostics.values.get('full_searches', 0)) + 1
         self._update_status()
+
+    def _on_repeat(self, stamp):
+        """Send the outputs of a repeated odometry stamp again (a restarted reader missed them)."""
+        if self._last_output is not None and self._last_output[0] == stamp:
+            self._error_pub.publish(self._last_output[1])
+            self._reference_pub.publish(self._last_output[2])
+            self.resent += 1
+            self.diagnostics.values['resent'] = self.resent
 
     def _update_status(self):
         """Set the diagnostic level and message from the node's state (worst first)."""
