@@ -72,12 +72,12 @@ def main():
 def observe(topics, timeout):
     import rclpy
     from rclpy.qos import qos_profile_sensor_data
-    from geometry_msgs.msg import Vector3Stamped
+    from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
     from nav_msgs.msg import Odometry, Path
     from std_msgs.msg import Float64
     from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS
     types = {'odom': (Odometry, qos_profile_sensor_data), 'reference_path': (Path, LATCHED_QOS),
-             'slip_estimate': (Vector3Stamped, LATEST_QOS),
+             'slip_estimate': (TwistWithCovarianceStamped, LATEST_QOS),
              'tracking_error': (Vector3Stamped, LATEST_QOS),
              'cmd_articulation_rate': (Float64, LATEST_QOS)}
     values = {'cmd_articulation_rate': lambda m: m.data, 'tracking_error': lambda m: m.vector.x}

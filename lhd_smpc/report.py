@@ -27,7 +27,7 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.bag import write_mcap
 from lhd_smpc.metrics import markdown_table, summarize, Trace
 from lhd_smpc.nodes.bringup import config_path, isolated_loop
@@ -64,7 +64,7 @@ RUNS = (
 TOPICS = {
     'reference_path': PathMsg, 'odom': Odometry, 'joint_states': JointState,
     'true_slip': Vector3Stamped, 'ground_truth/odom': Odometry,
-    'ground_truth/joint_states': JointState, 'slip_estimate': Vector3Stamped,
+    'ground_truth/joint_states': JointState, 'slip_estimate': TwistWithCovarianceStamped,
     'tracking_error': Vector3Stamped, 'tracking_reference': PathMsg,
     'cmd_articulation_rate': Float64, 'switching_mode': UInt8, 'predicted_path': PathMsg,
     '/diagnostics': DiagnosticArray, '/clock': Clock,
@@ -148,7 +148,8 @@ def trace_of(recorder, parameters, duration):
                                        pose_yaw(m.pose.pose)))
     gamma = _by_stamp(messages['ground_truth/joint_states'], lambda m: m.position[0])
     slip = _by_stamp(messages['true_slip'], lambda m: (m.vector.y, m.vector.x))
-    estimate = _by_stamp(messages['slip_estimate'], lambda m: (m.vector.y, m.vector.x))
+    estimate = _by_stamp(messages['slip_estimate'],
+                         lambda m: (m.twist.twist.linear.y, m.twist.twist.linear.x))
     odom_wall = {}
     for wall, msg in messages['odom']:
         odom_wall.setdefault(stamp_to_seconds(msg.header.stamp), wall)

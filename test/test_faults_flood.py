@@ -38,9 +38,9 @@ STALL = 0.02             # the flood process not run for this long: the machine 
 
 def flood(duration, rate, input_rate):
     """Publish the inputs of switching_mpc, odom at ``rate`` (runs in its own process)."""
-    from geometry_msgs.msg import Vector3Stamped
+    from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
     from lhd_smpc.nodes.common import LATEST_QOS, sensor_qos
-    from lhd_smpc.nodes.conversions import fill_pose, path_to_msg
+    from lhd_smpc.nodes.conversions import fill_pose, path_to_msg, slip_estimate_msg
     from nav_msgs.msg import Odometry, Path as PathMsg
     import rclpy
     from sensor_msgs.msg import JointState
@@ -51,7 +51,7 @@ def flood(duration, rate, input_rate):
     joint_pub = node.create_publisher(JointState, 'joint_states', sensor_qos('reliable'))
     error_pub = node.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
     reference_pub = node.create_publisher(PathMsg, 'tracking_reference', LATEST_QOS)
-    slip_pub = node.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
+    slip_pub = node.create_publisher(TwistWithCovarianceStamped, 'slip_estimate', LATEST_QOS)
     publishers = (odom_pub, joint_pub, error_pub, reference_pub, slip_pub)
     deadline = time.monotonic() + 20.0
     while any(p.get_subscription_count() == 0 for p in publishers):
@@ -65,8 +65,7 @@ def flood(duration, rate, input_rate):
     joints = JointState(name=['articulation_joint'], position=[0.0], velocity=[0.0])
     error = Vector3Stamped()
     error.header.frame_id = 'odom'
-    slip = Vector3Stamped()
-    slip.vector.x = slip.vector.y = 0.01
+    slip = slip_estimate_msg(0.01, 0.01, None, node.get_clock().now().to_msg(), 'base_link')
     xy = np.column_stack((0.4 * np.arange(11), np.zeros(11)))
     every = max(1, int(round(rate / input_rate)))
     print('flood: start', flush=True)

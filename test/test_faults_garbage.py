@@ -17,10 +17,10 @@ measurement when the articulation reaches its bound within a period.
 import math
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, sensor_qos
 from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
-                                        seconds_to_stamp, stamp_to_seconds)
+                                        seconds_to_stamp, slip_estimate_msg, stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.path_planner import PathPlanner
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
@@ -48,7 +48,7 @@ POSE_USED = {'pose.position.x', 'pose.position.y'} | ORIENTATION
 USED = {
     ('tracking_error', 'odom'): ODOM_USED,
     ('tracking_error', 'joint_states'): {'position[]'},
-    ('tracking_error', 'slip_estimate'): {'vector.x', 'vector.y'},
+    ('tracking_error', 'slip_estimate'): {'twist.twist.linear.x', 'twist.twist.linear.y'},
     ('tracking_error', 'reference_path'): POSE_USED,
     ('slip_estimator', 'odom'): ODOM_USED,
     ('slip_estimator', 'joint_states'): {'position[]', 'velocity[]'},
@@ -56,7 +56,7 @@ USED = {
     ('switching_mpc', 'tracking_reference'): POSE_USED,
     ('switching_mpc', 'joint_states'): {'position[]'},
     ('switching_mpc', 'odom'): ODOM_USED,
-    ('switching_mpc', 'slip_estimate'): {'vector.x', 'vector.y'},
+    ('switching_mpc', 'slip_estimate'): {'twist.twist.linear.x', 'twist.twist.linear.y'},
 }
 
 
@@ -130,6 +130,12 @@ def joint_msg(stamp, gamma=0.0, rate=0.0, names=(JOINT,), effort=True):
     return msg
 
 
+def slip_msg(stamp, beta, alpha):
+    """Return a slip estimate at ``stamp`` [s]."""
+    return slip_estimate_msg(beta, alpha, [[1e-4, 0.0], [0.0, 1e-4]], seconds_to_stamp(stamp),
+                             'base_link')
+
+
 def vector_msg(stamp, x=0.0, y=0.0, z=0.0, frame='odom'):
     """Return a Vector3Stamped at ``stamp`` [s]."""
     msg = Vector3Stamped()
@@ -160,7 +166,7 @@ def line_path_msg():
 TOPICS = {
     'odom': (Odometry, sensor_qos('reliable')),
     'joint_states': (JointState, sensor_qos('reliable')),
-    'slip_estimate': (Vector3Stamped, LATEST_QOS),
+    'slip_estimate': (TwistWithCovarianceStamped, LATEST_QOS),
     'tracking_error': (Vector3Stamped, LATEST_QOS),
     'tracking_reference': (Path, LATEST_QOS),
     'reference_path': (Path, LATCHED_QOS),
@@ -169,7 +175,7 @@ TOPICS = {
 OUTPUTS = {
     'tracking_error': (('tracking_error', Vector3Stamped, LATEST_QOS),
                        ('tracking_reference', Path, LATEST_QOS)),
-    'slip_estimator': (('slip_estimate', Vector3Stamped, LATEST_QOS),),
+    'slip_estimator': (('slip_estimate', TwistWithCovarianceStamped, LATEST_QOS),),
     'switching_mpc': (('cmd_articulation_rate', Float64, LATEST_QOS),
                       ('switching_mode', UInt8, LATEST_QOS),
                       ('predicted_path', Path, LATEST_QOS)),
@@ -268,7 +274,7 @@ def _tracking_error(context, executor, spin_until):
 
 def _send_tracking_set(harness, stamp, x, garbage=None):
     """Publish slip, joint_states and odom at ``stamp``; ``garbage = (topic, msg)`` replaces."""
-    messages = {'slip_estimate': vector_msg(stamp, 0.01, 0.01),
+    messages = {'slip_estimate': slip_msg(stamp, 0.01, 0.01),
                 'joint_states': joint_msg(stamp), 'odom': odom_msg(stamp, x, 0.2, 0.0)}
     if garbage is not None:
         messages[garbage[0]] = garbage[1]
@@ -278,7 +284,7 @@ def _send_tracking_set(harness, stamp, x, garbage=None):
 
 TEMPLATES = {'odom': lambda t, x: odom_msg(t, x, 0.2, 0.0),
              'joint_states': lambda t, x: joint_msg(t),
-             'slip_estimate': lambda t, x: vector_msg(t, 0.01, 0.01)}
+             'slip_estimate': lambda t, x: slip_msg(t, 0.01, 0.01)}
 
 
 @pytest.mark.parametrize('topic', ['odom', 'joint_states', 'slip_estimate'])
@@ -417,7 +423,7 @@ MPC_TEMPLATES = {'tracking_error': lambda t, x: vector_msg(t, 0.2, 0.0, 0.0),
                  'tracking_reference': lambda t, x: line_reference(t, x),
                  'joint_states': lambda t, x: joint_msg(t),
                  'odom': lambda t, x: odom_msg(t, x, 0.2, 0.0),
-                 'slip_estimate': lambda t, x: vector_msg(t, 0.01, 0.01)}
+                 'slip_estimate': lambda t, x: slip_msg(t, 0.01, 0.01)}
 MPC_ORDER = ('slip_estimate', 'joint_states', 'odom', 'tracking_reference', 'tracking_error')
 
 
@@ -708,7 +714,7 @@ def test_an_implausible_slip_estimate_is_rejected(context, executor, spin_until,
     try:
         for beta, alpha in ((math.pi / 2, 0.0), (0.01, -10.0)):
             count = node.diagnostics.rejected['slip_estimate']
-            harness.pub['slip_estimate'].publish(vector_msg(1.0, beta, alpha))
+            harness.pub['slip_estimate'].publish(slip_msg(1.0, beta, alpha))
             assert spin_until(lambda: node.diagnostics.rejected['slip_estimate'] > count)
             assert 'implausible' in node.diagnostics.reasons['slip_estimate']
     finally:

@@ -18,14 +18,14 @@ from pathlib import Path as FilePath
 import subprocess
 import sys
 
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.nodes import (kinematic_sim, path_planner, slip_estimator, switching_mpc,
                             tracking_error)
 from lhd_smpc.nodes.common import (LATCHED_QOS, LATEST_QOS, NodeParameters, ParameterError,
                                    sensor_qos)
 from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
-                                        seconds_to_stamp)
+                                        seconds_to_stamp, slip_estimate_msg)
 from lhd_smpc.path import ReferencePath
 from lhd_smpc.slip import paper_harsh_switching
 from lhd_smpc.vehicle import integrate, VehicleParams
@@ -222,7 +222,8 @@ class Driver:
         self.path_pub = node.create_publisher(Path, 'reference_path', LATCHED_QOS)
         self.odom_pub = node.create_publisher(Odometry, 'odom', qos)
         self.joint_pub = node.create_publisher(JointState, 'joint_states', qos)
-        self.slip_pub = node.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
+        self.slip_pub = node.create_publisher(TwistWithCovarianceStamped, 'slip_estimate',
+                                              LATEST_QOS)
         self.error_pub = node.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
         self.reference_pub = node.create_publisher(Path, 'tracking_reference', LATEST_QOS)
         self.cmd_pub = node.create_publisher(JointState, 'cmd_articulation', LATEST_QOS)
@@ -232,7 +233,7 @@ class Driver:
                                              'reference_path')}
         for topic, kind, qos_profile in (
                 ('odom', Odometry, qos), ('joint_states', JointState, qos),
-                ('slip_estimate', Vector3Stamped, LATEST_QOS),
+                ('slip_estimate', TwistWithCovarianceStamped, LATEST_QOS),
                 ('tracking_error', Vector3Stamped, LATEST_QOS),
                 ('tracking_reference', Path, LATEST_QOS),
                 ('cmd_articulation_rate', Float64, LATEST_QOS),
@@ -256,10 +257,8 @@ class Driver:
     def send_mpc_inputs(self, stamp, y=0.1):
         """Publish a full switching_mpc input set at ``stamp`` on a straight path along x."""
         self.send_pose(stamp, 0.0, y, 0.0)
-        estimate = Vector3Stamped()
-        estimate.header.stamp = seconds_to_stamp(stamp)
-        estimate.vector.x = estimate.vector.y = 0.01
-        self.slip_pub.publish(estimate)
+        self.slip_pub.publish(slip_estimate_msg(0.01, 0.01, None, seconds_to_stamp(stamp),
+                                                'base_link'))
         xy = np.column_stack((0.4 * np.arange(11), np.zeros(11)))
         self.reference_pub.publish(path_to_msg(xy, np.zeros(11), 'odom',
                                                seconds_to_stamp(stamp), spacing=0.2))

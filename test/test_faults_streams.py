@@ -15,10 +15,10 @@ a stall of the executor makes the node miss messages the driver did send, which 
 silence for the node.
 """
 
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, sensor_qos
 from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
-                                        seconds_to_stamp, stamp_to_seconds)
+                                        seconds_to_stamp, slip_estimate_msg, stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.path_planner import PathPlanner
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
@@ -43,7 +43,7 @@ JOINT = 'articulation_joint'
 TOPICS = {
     'odom': (Odometry, sensor_qos('reliable')),
     'joint_states': (JointState, sensor_qos('reliable')),
-    'slip_estimate': (Vector3Stamped, LATEST_QOS),
+    'slip_estimate': (TwistWithCovarianceStamped, LATEST_QOS),
     'tracking_error': (Vector3Stamped, LATEST_QOS),
     'tracking_reference': (Path, LATEST_QOS),
     'cmd_articulation_rate': (Float64, LATEST_QOS),
@@ -69,10 +69,7 @@ def _joints(stamp, t0):
 
 
 def _slip(stamp, t0):
-    msg = Vector3Stamped()
-    msg.header.stamp = seconds_to_stamp(stamp)
-    msg.vector.x = msg.vector.y = 0.01
-    return msg
+    return slip_estimate_msg(0.01, 0.01, None, seconds_to_stamp(stamp), 'base_link')
 
 
 def _error(stamp, t0):
@@ -302,7 +299,7 @@ def test_slip_estimator_reports_a_stopped_stream_and_recovers(context, executor,
         Parameter('input_timeout', value=TIMEOUT)])
     executor.add_node(node)
     driver = Streamer(context, executor, ('joint_states', 'odom'),
-                      [('slip_estimate', Vector3Stamped, LATEST_QOS)])
+                      [('slip_estimate', TwistWithCovarianceStamped, LATEST_QOS)])
     try:
         assert spin_until(lambda: len(driver.received['slip_estimate']) > 3
                           and node.diagnostics.level != 'ERROR')

@@ -4,11 +4,11 @@ import math
 import os
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped
 from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos, SHARED_PARAMETERS
 from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, seconds_to_stamp,
-                                        stamp_to_seconds)
+                                        slip_covariance_of, slip_of, stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.slip_estimator import (FILTER_PARAMETERS, PARAMETERS, SETTINGS_FIELDS,
                                            SlipEstimator)
@@ -38,8 +38,8 @@ class Probe:
         self.cmd_pub = self.node.create_publisher(JointState, 'cmd_articulation', LATEST_QOS)
         self.reset_pub = self.node.create_publisher(Empty, 'slip_estimator/reset', 10)
         self.estimates, self.joints, self.diagnostics = [], [], []
-        self.node.create_subscription(Vector3Stamped, 'slip_estimate', self.estimates.append,
-                                      LATEST_QOS)
+        self.node.create_subscription(TwistWithCovarianceStamped, 'slip_estimate',
+                                      self.estimates.append, LATEST_QOS)
         self.node.create_subscription(JointState, 'joint_states', self.joints.append, qos)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
                                       10)
@@ -170,7 +170,7 @@ def test_converges_to_the_constant_slip_of_kinematic_sim(make, spin_until):
     stamps = [stamp_to_seconds(m.header.stamp) for m in probe.estimates]
     assert stamps == sorted(set(stamps)), 'one estimate per simulator stamp, in order'
     assert stamps[0] == pytest.approx(100.0)
-    late = np.array([(m.vector.x, m.vector.y) for m in probe.estimates[-25:]])  # last 5 s
+    late = np.array([slip_of(m) for m in probe.estimates[-25:]])  # last 5 s
     print(f'\nbehind kinematic_sim, constant beta {beta}, alpha {alpha}: last 5 s '
           f'beta_hat {late[:, 0].mean():.4f} (max error {np.abs(late[:, 0] - beta).max():.4f}),'
           f' alpha_hat {late[:, 1].mean():.4f} (max error '
@@ -191,13 +191,20 @@ def test_converges_on_messages_from_the_core_plant(make, spin_until):
         assert spin_until(lambda: len(probe.estimates) > k, 5.0)
         assert probe.estimates[-1].header.stamp == sent.header.stamp
         assert probe.estimates[-1].header.frame_id == 'base_link'
-    late = np.array([(m.vector.x, m.vector.y) for m in probe.estimates[-15:]])
+    late = np.array([slip_of(m) for m in probe.estimates[-15:]])
     assert np.max(np.abs(late - 0.04)) < 0.005
     assert spin_until(lambda: (probe.status() or (0, '', {}))[2].get('published') == '75', 3.0)
     level, message, values = probe.status()
     assert level == DiagnosticStatus.OK and 'beta' in message
-    assert float(values['beta']) == pytest.approx(probe.estimates[-1].vector.x, abs=1e-5)
+    assert float(values['beta']) == pytest.approx(slip_of(probe.estimates[-1])[0], abs=1e-5)
     assert 0.0 < float(values['std_beta']) < 0.005
+    # The estimate carries the filter's covariance of [alpha, beta]; the other axes: -1.
+    covariance = slip_covariance_of(probe.estimates[-1])
+    assert math.sqrt(covariance[1, 1]) == pytest.approx(float(values['std_beta']), rel=1e-2)
+    assert math.sqrt(covariance[0, 0]) == pytest.approx(float(values['std_alpha']), rel=1e-2)
+    assert covariance[0, 1] == covariance[1, 0]
+    unused = np.diag(np.reshape(probe.estimates[-1].twist.covariance, (6, 6)))[2:]
+    assert list(unused) == [-1.0] * 4
     assert values['frozen'] == 'False'
     assert {'std_alpha', 'cov_alpha_beta', 'change_probability', 'nis'} <= set(values)
 
@@ -227,7 +234,7 @@ def test_bad_input_is_dropped_and_counted(make, spin_until):
     level, message, values = probe.status()
     assert level == DiagnosticStatus.WARN and 'gate' in message
     assert {'rejected.odom', 'rejected.joint_states', 'rejected.out_of_order'} <= set(values)
-    assert all(math.isfinite(m.vector.x) and math.isfinite(m.vector.y)
+    assert all(all(math.isfinite(v) for v in slip_of(m))
                for m in probe.estimates)
 
 
@@ -257,7 +264,7 @@ def test_frozen_at_standstill_is_reported(make, spin_until):
     for k in range(3):
         probe.send(0.2 * k, vehicle.measure(), speed=0.0)
         assert spin_until(lambda: len(probe.estimates) > k, 5.0)
-    assert len({(m.vector.x, m.vector.y) for m in probe.estimates[1:]}) == 1
+    assert len({slip_of(m) for m in probe.estimates[1:]}) == 1
     assert spin_until(lambda: (probe.status() or (0, '', {}))[2].get('frozen') == 'True', 3.0)
     level, message, _ = probe.status()
     assert level == DiagnosticStatus.WARN and 'frozen' in message
@@ -271,13 +278,13 @@ def test_reset_topic_reinitialises_the_filter(make, spin_until):
             vehicle.advance(0.2)
         probe.send(0.2 * k, vehicle.measure())
         assert spin_until(lambda: len(probe.estimates) > k, 5.0)
-    assert abs(probe.estimates[-1].vector.x - 0.05) < 0.01
+    assert abs(slip_of(probe.estimates[-1])[0] - 0.05) < 0.01
     probe.reset_pub.publish(Empty())
     assert spin_until(lambda: not estimator.ekf.initialised, 5.0)
     vehicle.advance(0.2)
     probe.send(8.0, vehicle.measure())
     assert spin_until(lambda: len(probe.estimates) == 41, 5.0)
-    assert probe.estimates[-1].vector.x == 0.0 and probe.estimates[-1].vector.y == 0.0
+    assert slip_of(probe.estimates[-1])[0] == 0.0 and slip_of(probe.estimates[-1])[1] == 0.0
 
 
 @pytest.mark.parametrize('overrides, reason', [

@@ -2,10 +2,10 @@
 
 import math
 
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos
 from lhd_smpc.nodes.conversions import (fill_pose, msg_to_path, path_to_msg,
-                                        seconds_to_stamp)
+                                        seconds_to_stamp, slip_estimate_msg)
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 from nav_msgs.msg import Odometry, Path
 import numpy as np
@@ -25,7 +25,8 @@ class Driver:
         node = self.node
         self.error_pub = node.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
         self.reference_pub = node.create_publisher(Path, 'tracking_reference', LATEST_QOS)
-        self.slip_pub = node.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
+        self.slip_pub = node.create_publisher(TwistWithCovarianceStamped, 'slip_estimate',
+                                              LATEST_QOS)
         self.joint_pub = node.create_publisher(JointState, 'joint_states',
                                                sensor_qos('reliable'))
         self.odom_pub = node.create_publisher(Odometry, 'odom', sensor_qos('reliable'))
@@ -53,10 +54,8 @@ class Driver:
         odom.twist.twist.linear.x = 2.0
         self.odom_pub.publish(odom)
         if slip is not None:
-            estimate = Vector3Stamped()
-            estimate.header.stamp = stamp
-            estimate.vector.x, estimate.vector.y = slip
-            self.slip_pub.publish(estimate)
+            beta, alpha = slip
+            self.slip_pub.publish(slip_estimate_msg(beta, alpha, None, stamp, 'base_link'))
         xy = np.column_stack((x + 0.4 * np.arange(poses), np.zeros(poses)))
         self.reference_pub.publish(path_to_msg(xy, np.zeros(poses), 'odom', stamp,
                                                spacing=self.spacing))
@@ -191,10 +190,8 @@ def test_wait_for_slip_holds_the_step_until_the_slip_of_that_stamp(context, exec
     try:
         driver.publish(2.0, slip=None)
         assert not spin_until(lambda: driver.commands, 0.3)
-        estimate = Vector3Stamped()
-        estimate.header.stamp = seconds_to_stamp(2.0)
-        estimate.vector.x = estimate.vector.y = 0.03
-        driver.slip_pub.publish(estimate)
+        driver.slip_pub.publish(slip_estimate_msg(0.03, 0.03, None, seconds_to_stamp(2.0),
+                                                  'base_link'))
         assert spin_until(lambda: driver.commands and driver.modes)
         assert driver.modes[-1] == 2
     finally:

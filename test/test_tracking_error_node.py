@@ -3,9 +3,10 @@
 import math
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, sensor_qos
-from lhd_smpc.nodes.conversions import fill_pose, msg_to_path, path_to_msg, seconds_to_stamp
+from lhd_smpc.nodes.conversions import (fill_pose, msg_to_path, path_to_msg, seconds_to_stamp,
+                                        slip_estimate_msg)
 from lhd_smpc.nodes.path_planner import PathPlanner
 from lhd_smpc.nodes.tracking_error import TrackingError
 from lhd_smpc.path import curvature_from_poses, ReferencePath
@@ -30,7 +31,8 @@ class Driver:
         self.odom_pub = node.create_publisher(Odometry, 'odom', sensor_qos('reliable'))
         self.joint_pub = node.create_publisher(JointState, 'joint_states',
                                                sensor_qos('reliable'))
-        self.slip_pub = node.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
+        self.slip_pub = node.create_publisher(TwistWithCovarianceStamped, 'slip_estimate',
+                                              LATEST_QOS)
         self.errors, self.references, self.diagnostics = [], [], []
         node.create_subscription(Vector3Stamped, 'tracking_error', self.errors.append,
                                  LATEST_QOS)
@@ -57,10 +59,9 @@ class Driver:
         joints.position = [gamma]
         joints.velocity = [0.0]
         if slip is not None:
-            estimate = Vector3Stamped()
-            estimate.header.stamp = odom.header.stamp
-            estimate.vector.x, estimate.vector.y = slip  # beta, alpha
-            self.slip_pub.publish(estimate)
+            beta, alpha = slip
+            self.slip_pub.publish(slip_estimate_msg(beta, alpha, None, odom.header.stamp,
+                                                    'base_link'))
         self.joint_pub.publish(joints)
         self.odom_pub.publish(odom)
         return odom
@@ -212,9 +213,8 @@ def test_malformed_inputs_are_rejected_with_reasons(context, executor, spin_unti
         driver.odom_pub.publish(odom)
         assert spin_until(lambda: node.diagnostics.rejected['odom'] == 1, 5.0)
         assert 'orientation' in node.diagnostics.reasons['odom']
-        slip = Vector3Stamped()
-        slip.vector.x = math.inf
-        driver.slip_pub.publish(slip)
+        driver.slip_pub.publish(slip_estimate_msg(math.inf, 0.0, None, seconds_to_stamp(0.0),
+                                                  'base_link'))
         assert spin_until(lambda: node.diagnostics.rejected['slip_estimate'] == 1, 5.0)
         assert node.published == 0
         refused = node.set_parameters([Parameter('prediction_horizon', value=0)])[0]

@@ -11,12 +11,22 @@ their command, and its header says which measurement produced the command, which
 simulator pairs by, a bag shows, and delay compensation needs. A bare ``std_msgs/Float64``
 carries none of that; switching_mpc still publishes one for drivers that take a bare rate
 (``publish_rate_command``).
+
+The slip estimate is a ``geometry_msgs/TwistWithCovarianceStamped`` (:func:`slip_estimate_msg`):
+``twist.linear.x`` = beta_hat (front), ``twist.linear.y`` = alpha_hat (rear) [rad], and the 6 x 6
+``covariance`` (row-major over x, y, z, rot x, rot y, rot z) holds the filter's 2 x 2 covariance
+of (beta, alpha) in its x-y block [rad^2]; the other four variances are -1 (not estimated) and
+their correlations 0. Why this message: common_interfaces has no stamped vector with a
+covariance but the ``*WithCovarianceStamped`` geometry types, and of those a twist is where slip
+belongs (a slip angle is the direction of an axle's velocity relative to its body, tan beta =
+v_lateral / v_longitudinal); the entries are the angles themselves, so the mapping x = beta,
+y = alpha of the former ``Vector3Stamped`` is kept.
 """
 
 import math
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TwistWithCovarianceStamped
 from lhd_smpc.geometry import quaternion_to_yaw, yaw_to_quaternion
 from lhd_smpc.validation import MAX_POSITION, MAX_SLIP_ESTIMATE, MAX_SPEED, plausible
 from nav_msgs.msg import Path
@@ -131,15 +141,49 @@ def odometry_planar(msg):
     return pose.position.x, pose.position.y, yaw, msg.twist.twist.linear.x
 
 
+# Variance of the twist axes a slip estimate does not estimate (module docstring).
+NOT_ESTIMATED = -1.0
+
+
+def slip_estimate_msg(beta, alpha, covariance, stamp, frame_id):
+    """
+    Return the slip estimate message (module docstring): ``TwistWithCovarianceStamped``.
+
+    :param covariance: 2 x 2 covariance of ``[alpha, beta]`` [rad^2] (the EKF's order), or
+        ``None``: not known (every variance -1)
+    """
+    msg = TwistWithCovarianceStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.twist.twist.linear.x = float(beta)
+    msg.twist.twist.linear.y = float(alpha)
+    matrix = np.zeros((6, 6))
+    np.fill_diagonal(matrix, NOT_ESTIMATED)
+    if covariance is not None:
+        (aa, ab), (_, bb) = np.asarray(covariance, dtype=float)
+        matrix[:2, :2] = ((bb, ab), (ab, aa))
+    msg.twist.covariance = matrix.ravel().tolist()
+    return msg
+
+
 def slip_of(msg):
     """
-    ``geometry_msgs/Vector3Stamped`` slip estimate -> ``(beta, alpha)`` [rad]: x = beta, y = alpha.
+    Slip estimate (``TwistWithCovarianceStamped``) -> ``(beta, alpha)`` [rad].
+
+    Only ``twist.linear.x`` (beta) and ``twist.linear.y`` (alpha) are read.
 
     :raises ValueError: naming the field, for a non-finite or implausible slip (beyond
         :data:`~lhd_smpc.validation.MAX_SLIP_ESTIMATE`)
     """
-    return (plausible('vector.x (beta)', msg.vector.x, MAX_SLIP_ESTIMATE),
-            plausible('vector.y (alpha)', msg.vector.y, MAX_SLIP_ESTIMATE))
+    linear = msg.twist.twist.linear
+    return (plausible('twist.twist.linear.x (beta)', linear.x, MAX_SLIP_ESTIMATE),
+            plausible('twist.twist.linear.y (alpha)', linear.y, MAX_SLIP_ESTIMATE))
+
+
+def slip_covariance_of(msg):
+    """Return the 2 x 2 covariance of ``[alpha, beta]`` [rad^2] of a slip estimate message."""
+    block = np.asarray(msg.twist.covariance, dtype=float).reshape(6, 6)[:2, :2]
+    return np.array(((block[1, 1], block[0, 1]), (block[1, 0], block[0, 0])))
 
 
 def articulation_command(u, stamp, joint_name):

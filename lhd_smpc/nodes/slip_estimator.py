@@ -4,13 +4,14 @@ The slip_estimator node: the tyre slip angles from odometry and the articulation
 Runs the slip EKF of :mod:`lhd_smpc.ekf` (state ``[x_f, y_f, theta_f, gamma, alpha, beta]``,
 measurements pose and articulation, known inputs wheel speed and articulation rate) once per new
 ``odom`` stamp when ``joint_states`` of the same stamp (within ``sync_tolerance``) is there
-(``StampSync``), and publishes ``slip_estimate`` (geometry_msgs/Vector3Stamped, x = beta_hat,
-y = alpha_hat [rad]) stamped with the measurement's stamp, for every stamp it fires on: a
-measurement the filter rejects (gate) still gets the predicted estimate, so a lockstep loop that
-waits for the estimate never stalls. The inputs: the speed is ``odom`` twist ``linear.x`` (the
-wheel speed), the articulation rate the ``joint_states`` velocity of ``joint_name`` (the rate
-applied over the interval that ends at the stamp, as kinematic_sim reports it; see the
-``input_timing`` parameter), not ``cmd_articulation_rate``.
+(``StampSync``), and publishes ``slip_estimate`` (geometry_msgs/TwistWithCovarianceStamped:
+twist.linear x = beta_hat, y = alpha_hat [rad], their covariance in the x-y block; see
+:mod:`lhd_smpc.nodes.conversions`) stamped with the measurement's stamp, for every stamp it
+fires on: a measurement the filter rejects (gate) still gets the predicted estimate, so a
+lockstep loop that waits for the estimate never stalls. The inputs: the speed is ``odom``
+twist ``linear.x`` (the wheel speed), the articulation rate the ``joint_states`` velocity of
+``joint_name`` (the rate applied over the interval that ends at the stamp, as kinematic_sim
+reports it; see the ``input_timing`` parameter), not the command.
 
 A ``std_msgs/Empty`` on ``~/reset`` re-initialises the filter (the next measurement sets the
 pose; the slip restarts from ``initial_alpha``/``initial_beta``). Tuning is validated as a whole
@@ -28,12 +29,13 @@ again (``resent``).
 from dataclasses import fields
 import math
 
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped
 from lhd_smpc.ekf import EkfSettings, INPUT_TIMINGS, SLIP_MODELS, SlipEKF
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, sensor_qos, SENSOR_QOS_CHOICES,
                                    shared_parameters, StampOrder, StampSync)
-from lhd_smpc.nodes.conversions import joint_state_of, odometry_planar, stamp_to_seconds
+from lhd_smpc.nodes.conversions import (joint_state_of, odometry_planar, slip_estimate_msg,
+                                        stamp_to_seconds)
 from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -161,7 +163,8 @@ class SlipEstimator(Node):
         self._received = {}  # node clock time [s] of the last accepted message, per input
         self.stale = []
         qos = sensor_qos(values['sensor_qos'], depth=values['queue_size'])
-        self._estimate_pub = self.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
+        self._estimate_pub = self.create_publisher(TwistWithCovarianceStamped, 'slip_estimate',
+                                                   LATEST_QOS)
         self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, qos)
         self._joint_sub = self.create_subscription(JointState, 'joint_states',
                                                    self._on_joint_states, qos)
@@ -248,11 +251,8 @@ class SlipEstimator(Node):
             kind, _, reason = estimate.reason.partition(': ')
             self.diagnostics.reject(kind, reason)
         self.last_estimate = estimate
-        output = Vector3Stamped()
-        output.header.stamp = stamp_msg
-        output.header.frame_id = frame
-        output.vector.x = estimate.beta
-        output.vector.y = estimate.alpha
+        output = slip_estimate_msg(estimate.beta, estimate.alpha, estimate.covariance, stamp_msg,
+                                   frame)
         self._estimate_pub.publish(output)
         self._last_output = output
         self.published += 1

@@ -48,7 +48,7 @@ from collections import Counter, deque
 import math
 import time
 
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, sensor_qos, SENSOR_QOS_CHOICES,
                                    shared_parameters, StampOrder, StampSync)
@@ -218,7 +218,8 @@ class SwitchingMpc(Node):
         qos = sensor_qos(values['sensor_qos'])
         self.create_subscription(Vector3Stamped, 'tracking_error', self._on_error, LATEST_QOS)
         self.create_subscription(Path, 'tracking_reference', self._on_reference, LATEST_QOS)
-        self.create_subscription(Vector3Stamped, 'slip_estimate', self._on_slip, LATEST_QOS)
+        self.create_subscription(TwistWithCovarianceStamped, 'slip_estimate', self._on_slip,
+                                 LATEST_QOS)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, qos)
         self.create_subscription(Odometry, 'odom', self._on_odom, qos)
         self._timer = None

@@ -23,7 +23,7 @@ commands 0 on its own slip timeout). The status returns to OK by itself when dat
 
 import math
 
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodeParameters,
                                    ParamSpec, run_node, sensor_qos, SENSOR_QOS_CHOICES,
                                    shared_parameters, StampOrder, StampSync)
@@ -107,7 +107,8 @@ class TrackingError(Node):
         self.create_subscription(Path, 'reference_path', self._on_path, LATCHED_QOS)
         self.create_subscription(Odometry, 'odom', self._on_odom, qos)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, qos)
-        self.create_subscription(Vector3Stamped, 'slip_estimate', self._on_slip, LATEST_QOS)
+        self.create_subscription(TwistWithCovarianceStamped, 'slip_estimate', self._on_slip,
+                                 LATEST_QOS)
         self.create_timer(0.25, self._update_status)
         self._update_status()
 
