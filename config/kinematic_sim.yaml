@@ -4,6 +4,7 @@
 # are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
 kinematic_sim:
   ros__parameters:
+    autostart: true              # configure and activate at start (false: a lifecycle manager does)
     mode: lockstep
     measurements_per_command: 1
     integration_step: 0.01
@@ -15,7 +16,6 @@ kinematic_sim:
     odom_frame: odom
     base_frame: base_link
     joint_name: articulation_joint
-    sensor_qos: reliable
     initial:
       x: 0.0
       y: 0.0

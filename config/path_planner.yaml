@@ -2,6 +2,7 @@
 # counter-clockwise, starting at the bottom (11, -13) heading +x.
 path_planner:
   ros__parameters:
+    autostart: true              # configure and activate at start (false: a lifecycle manager does)
     path.type: circle            # circle | line | figure_eight | s_curve | waypoints | csv
     path.center: [11.0, -3.0]    # circle, figure_eight [m]
     path.radius: 10.0            # circle [m]

@@ -4,6 +4,7 @@
 # are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
 slip_estimator:
   ros__parameters:
+    autostart: true              # configure and activate at start (false: a lifecycle manager does)
     # measurement noise (standard deviations)
     position_std: 0.02                # [m]
     heading_std: 0.005                # [rad]
@@ -36,5 +37,4 @@ slip_estimator:
     restart_timeout: 1.0              # [s]
     input_timeout: 1.0                # [s] odom / joint_states silence -> ERROR
     joint_name: articulation_joint
-    sensor_qos: reliable              # reliable | best_effort
     queue_size: 10                    # >= kinematic_sim measurements_per_command

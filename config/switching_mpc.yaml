@@ -4,6 +4,7 @@
 # are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
 switching_mpc:
   ros__parameters:
+    autostart: true              # configure and activate at start (false: a lifecycle manager does)
     controller: mpc              # mpc | pure_pursuit (geometric baseline)
     model: slip_aware            # slip_aware | paper (eqs. 20-21 as printed)
     error_definition: slip_aware # heading error of tracking_error: slip_aware (course) | paper (body)
@@ -32,4 +33,3 @@ switching_mpc:
     input_timeout: 1.0           # required input silence -> command 0.0, ERROR [s]
     slip_timeout: 1.0            # slip_estimate silence (once received) -> 0.0, ERROR [s]
     joint_name: articulation_joint
-    sensor_qos: reliable         # reliable | best_effort (read-only)

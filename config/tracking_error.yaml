@@ -4,6 +4,7 @@
 # are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
 tracking_error:
   ros__parameters:
+    autostart: true              # configure and activate at start (false: a lifecycle manager does)
     definition: slip_aware       # slip_aware (e_h = theta_f + beta_hat - theta_p) | paper
     preview_speed: 2.0           # preview speed while stopped [m/s]
     min_speed: 0.05              # |v| below this counts as stopped [m/s]
@@ -16,4 +17,3 @@ tracking_error:
     lost_distance: 3.0           # beyond this from the path: full search and WARN [m]
     branch_margin: 1.0           # full search: branches this near told apart by heading [m]
     joint_name: articulation_joint
-    sensor_qos: reliable         # reliable | best_effort (read-only)

@@ -19,7 +19,7 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Empty
+from std_srvs.srv import Trigger
 import yaml
 
 CONFIG = os.path.join(os.path.dirname(__file__), '..', 'config', 'slip_estimator.yaml')
@@ -36,7 +36,7 @@ class Probe:
         self.odom_pub = self.node.create_publisher(Odometry, 'odom', qos)
         self.joint_pub = self.node.create_publisher(JointState, 'joint_states', qos)
         self.cmd_pub = self.node.create_publisher(JointState, 'cmd_articulation', LATEST_QOS)
-        self.reset_pub = self.node.create_publisher(Empty, 'slip_estimator/reset', 10)
+        self.reset = self.node.create_client(Trigger, 'slip_estimator/reset')
         self.estimates, self.joints, self.diagnostics = [], [], []
         self.node.create_subscription(TwistWithCovarianceStamped, 'slip_estimate',
                                       self.estimates.append, LATEST_QOS)
@@ -48,7 +48,7 @@ class Probe:
     def connected(self):
         return (self.odom_pub.get_subscription_count() > 0
                 and self.joint_pub.get_subscription_count() > 0
-                and self.reset_pub.get_subscription_count() > 0)
+                and self.reset.service_is_ready())
 
     def send(self, stamp, z, speed=2.0, rate=0.0, joint='articulation_joint',
              parts=('joint_states', 'odom')):
@@ -270,7 +270,7 @@ def test_frozen_at_standstill_is_reported(make, spin_until):
     assert level == DiagnosticStatus.WARN and 'frozen' in message
 
 
-def test_reset_topic_reinitialises_the_filter(make, spin_until):
+def test_reset_service_reinitialises_the_filter(make, spin_until):
     estimator, probe = _lockstep(make, spin_until)
     vehicle = Vehicle(beta=0.05, alpha=0.05, seed=2)
     for k in range(40):
@@ -279,8 +279,9 @@ def test_reset_topic_reinitialises_the_filter(make, spin_until):
         probe.send(0.2 * k, vehicle.measure())
         assert spin_until(lambda: len(probe.estimates) > k, 5.0)
     assert abs(slip_of(probe.estimates[-1])[0] - 0.05) < 0.01
-    probe.reset_pub.publish(Empty())
-    assert spin_until(lambda: not estimator.ekf.initialised, 5.0)
+    future = probe.reset.call_async(Trigger.Request())
+    assert spin_until(future.done, 5.0)
+    assert future.result().success and not estimator.ekf.initialised
     vehicle.advance(0.2)
     probe.send(8.0, vehicle.measure())
     assert spin_until(lambda: len(probe.estimates) == 41, 5.0)

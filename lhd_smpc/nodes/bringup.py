@@ -27,6 +27,7 @@ from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 from lhd_smpc.nodes.tracking_error import TrackingError
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
@@ -72,6 +73,10 @@ class Loop:
     """
     The five nodes of one closed loop, created in ``context`` and spun on one executor.
 
+    The loop is their lifecycle manager: each node is created with ``autostart`` false, then
+    configured and activated in :data:`NODE_TYPES` order (the path latched first, the simulator
+    last), as Nav2's lifecycle_manager brings a stack up.
+
     :param overrides: ``{node_name: [rclpy.parameter.Parameter, ...]}`` applied over the
         parameter files of the context
     :param extra_nodes: more nodes to spin on the same executor (a recorder, say)
@@ -85,8 +90,13 @@ class Loop:
             self.bringup = Bringup(context=context,
                                    parameter_overrides=overrides.get('bringup', []))
             for name, node_type in NODE_TYPES:
-                self.nodes[name] = node_type(context=context,
-                                             parameter_overrides=overrides.get(name, []))
+                self.nodes[name] = node_type(
+                    context=context, parameter_overrides=[
+                        *overrides.get(name, []), Parameter('autostart', value=False)])
+            for name, node in self.nodes.items():
+                for transition in (node.trigger_configure, node.trigger_activate):
+                    if transition() != TransitionCallbackReturn.SUCCESS:
+                        raise RuntimeError(f'{name}: {transition.__name__} failed')
         except Exception:
             self.destroy()
             raise

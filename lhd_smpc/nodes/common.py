@@ -1,8 +1,23 @@
 """
-Plumbing shared by every lhd_smpc node: parameters, diagnostics, QoS, input sync, main().
+Plumbing shared by every lhd_smpc node: lifecycle, parameters, diagnostics, QoS, sync, main().
 
 Nothing here computes a model: it declares and validates parameters, counts rejected input,
-publishes ``/diagnostics``, and starts and stops a node the Jazzy way.
+publishes ``/diagnostics``, manages the node's lifecycle, and starts and stops a node the Jazzy
+way.
+
+Every node is a managed node (:class:`ManagedNode`, an ``rclpy.lifecycle`` node): its
+parameters are declared and validated when it is created (a bad value refuses to start), its
+publishers are lifecycle publishers, and its subscriptions and working timers exist only while
+it is active. ``autostart`` (default true) configures and activates it at once, so ``ros2 run``
+just works; a lifecycle manager (``bringup``, ``ros2 lifecycle set``, Nav2's
+lifecycle_manager) starts it with ``autostart: false`` and drives the transitions through the
+standard ``~/change_state`` and ``~/get_state`` services. ``/diagnostics`` is published in every
+state (the status says ``inactive``).
+
+QoS: odometry and joint states are reliable by default; a vehicle driver that publishes with the
+sensor-data profile is matched with rclpy's QoS overrides (``QoSOverridingOptions``), e.g.
+``qos_overrides./odom.subscription.reliability: best_effort`` (``/odom`` is the resolved topic
+name, with the node's namespace).
 """
 
 from collections import Counter
@@ -21,8 +36,10 @@ import rclpy
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import ExternalShutdownException
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 # reference_path: late joiners (RViz, a restarted tracking_error) get the last path.
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
@@ -41,9 +58,15 @@ RELIABLE_SENSOR_QOS = QoSProfile(depth=SENSOR_DEPTH, history=HistoryPolicy.KEEP_
 SENSOR_QOS_CHOICES = ('reliable', 'best_effort')
 
 
-def sensor_qos(kind, depth=None):
+# The QoS overrides the nodes accept for odometry and joint states (history, depth, reliability).
+SENSOR_QOS_OVERRIDES = QoSOverridingOptions.with_default_policies
+
+
+def sensor_qos(kind='reliable', depth=None):
     """
-    Return the QoS for odometry and joint states: ``reliable`` or ``best_effort``.
+    Return a new QoS profile for odometry and joint states: ``reliable`` or ``best_effort``.
+
+    A new object each call: rclpy's QoS overrides change the profile they are given.
 
     :param depth: history depth instead of the profile's (``None``: keep it)
     """
@@ -53,10 +76,9 @@ def sensor_qos(kind, depth=None):
         profile = RELIABLE_SENSOR_QOS
     else:
         raise ValueError(f'sensor_qos: expected one of {SENSOR_QOS_CHOICES}, got {kind!r}')
-    if depth is None or depth == profile.depth:
-        return profile
-    return QoSProfile(depth=int(depth), history=HistoryPolicy.KEEP_LAST,
-                      reliability=profile.reliability, durability=profile.durability)
+    return QoSProfile(depth=profile.depth if depth is None else int(depth),
+                      history=HistoryPolicy.KEEP_LAST, reliability=profile.reliability,
+                      durability=profile.durability)
 
 
 class ParameterError(ValueError):
@@ -218,6 +240,94 @@ SHARED_PARAMETERS = {spec.name: spec for spec in (
 def shared_parameters(*names, read_only=False):
     """Return the :data:`SHARED_PARAMETERS` specs of ``names`` (``read_only`` for this node)."""
     return tuple(replace(SHARED_PARAMETERS[name], read_only=read_only) for name in names)
+
+
+# Every node's lifecycle parameter.
+LIFECYCLE_PARAMETERS = (
+    ParamSpec('autostart', True, 'configure and activate at start (ros2 run just works); false: '
+              'stay unconfigured until a lifecycle manager (bringup, ros2 lifecycle set) '
+              'drives the transitions', read_only=True),
+)
+
+
+class ManagedNode(LifecycleNode):
+    """
+    A lifecycle node whose subscriptions and working timers exist only while it is active.
+
+    A subclass declares its parameters (with :data:`LIFECYCLE_PARAMETERS`) and creates its
+    lifecycle publishers and status timers in ``__init__``, then calls :meth:`start`. It
+    implements ``_activate()`` (create its subscriptions and timers with
+    :meth:`managed_subscription` and :meth:`managed_timer`, publish what a new subscriber needs)
+    and may implement ``_deactivate()`` (a last message while the publishers are still enabled);
+    the managed subscriptions and timers are destroyed after it.
+    """
+
+    def __init__(self, node_name, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.active = False
+        self._managed = []  # subscriptions and timers of the active state
+
+    def start(self):
+        """Configure and activate now when ``autostart`` is set (end of ``__init__``)."""
+        if self.get_parameter('autostart').value:
+            self.trigger_configure()
+            self.trigger_activate()
+
+    def managed_subscription(self, *args, **kwargs):
+        """Create a subscription that is destroyed when the node is deactivated."""
+        subscription = self.create_subscription(*args, **kwargs)
+        self._managed.append(subscription)
+        return subscription
+
+    def managed_timer(self, *args, **kwargs):
+        """Create a timer that is destroyed when the node is deactivated."""
+        timer = self.create_timer(*args, **kwargs)
+        self._managed.append(timer)
+        return timer
+
+    def destroy_managed_timer(self, timer):
+        """Destroy a timer made by :meth:`managed_timer` before the deactivation."""
+        if timer in self._managed:
+            self._managed.remove(timer)
+        self.destroy_timer(timer)
+
+    def _activate(self):
+        """Create the subscriptions and timers of the active state."""
+
+    def _deactivate(self):
+        """Send what must go out before the publishers are disabled."""
+
+    def on_activate(self, state):
+        """Enable the lifecycle publishers, then start the inputs and timers."""
+        result = super().on_activate(state)
+        if result == TransitionCallbackReturn.SUCCESS:
+            self.active = True
+            self._activate()
+            self.get_logger().info('active')
+        return result
+
+    def on_deactivate(self, state):
+        """Stop the inputs and timers, then disable the lifecycle publishers."""
+        self._stop()
+        self.get_logger().info('inactive')
+        return super().on_deactivate(state)
+
+    def on_shutdown(self, state):
+        """Stop as a deactivation does when shut down from the active state."""
+        self._stop()
+        return super().on_shutdown(state)
+
+    def _stop(self):
+        if not self.active:
+            return
+        self._deactivate()
+        self.active = False
+        for entity in self._managed:
+            if hasattr(entity, 'cancel'):
+                self.destroy_timer(entity)
+            else:
+                self.destroy_subscription(entity)
+        self._managed = []
 
 
 def parameter_table(specs: Iterable[ParamSpec]):

@@ -38,16 +38,15 @@ A non-finite command is rejected, counted in diagnostics and never integrated.
 import math
 
 from geometry_msgs.msg import Vector3Stamped
-from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
-                                   run_node, SENSOR_DEPTH, sensor_qos, SENSOR_QOS_CHOICES,
-                                   shared_parameters)
+from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, LIFECYCLE_PARAMETERS, ManagedNode,
+                                   NodeParameters, ParamSpec, run_node, SENSOR_DEPTH,
+                                   sensor_qos, SENSOR_QOS_OVERRIDES, shared_parameters)
 from lhd_smpc.nodes.conversions import command_of, fill_pose, seconds_to_stamp, stamp_to_seconds
 from lhd_smpc.settings import measurement_noise, slip_profile_of, vehicle_params
 from lhd_smpc.slip import MAX_SLIP, paper_harsh_switching
 from lhd_smpc.vehicle import GAMMA, Simulator, THETA, X, Y
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
@@ -59,7 +58,7 @@ MIN_PIECE = 1e-5
 MAX_TICK = 1.0
 _PAPER = paper_harsh_switching()
 
-SPECS = shared_parameters('control_period', 'speed') + shared_parameters(
+SPECS = LIFECYCLE_PARAMETERS + shared_parameters('control_period', 'speed') + shared_parameters(
     'l_f', 'l_r', 'gamma_min', 'gamma_max', 'gamma_rate_max', read_only=True) + (
     ParamSpec('mode', 'lockstep', 'lockstep: one control_period per command; realtime: '
               'integrate on a timer at publish_rate', choices=MODES, read_only=True),
@@ -82,8 +81,6 @@ SPECS = shared_parameters('control_period', 'speed') + shared_parameters(
     ParamSpec('base_frame', 'base_link', 'front body frame (odom child_frame_id, true_slip '
               'frame_id)'),
     ParamSpec('joint_name', 'articulation_joint', 'JointState name of the articulation'),
-    ParamSpec('sensor_qos', 'reliable', 'QoS of odom and joint_states',
-              choices=SENSOR_QOS_CHOICES, read_only=True),
     ParamSpec('initial.x', 0.0, 'initial front axle x in odom', 'm', read_only=True),
     ParamSpec('initial.y', 0.0, 'initial front axle y in odom', 'm', read_only=True),
     ParamSpec('initial.yaw', 0.0, 'initial front body heading theta_f', 'rad',
@@ -156,7 +153,7 @@ def validate(values):
     measurement_noise(values)
 
 
-class KinematicSim(Node):
+class KinematicSim(ManagedNode):
     """Simulate the articulated vehicle; lockstep or real time; see the module docstring."""
 
     def __init__(self, **kwargs):
@@ -170,15 +167,19 @@ class KinematicSim(Node):
                              slip=slip_profile_of(values), dt=values['integration_step'])
         self.noise = measurement_noise(values)
         # Deep enough for a lockstep burst.
-        qos = sensor_qos(values['sensor_qos'],
-                         depth=max(SENSOR_DEPTH, values['measurements_per_command']))
-        self._odom_pub = self.create_publisher(Odometry, 'odom', qos)
-        self._joint_pub = self.create_publisher(JointState, 'joint_states', qos)
-        self._slip_pub = self.create_publisher(Vector3Stamped, 'true_slip', LATEST_QOS)
-        self._truth_odom_pub = self.create_publisher(Odometry, 'ground_truth/odom', qos)
-        self._truth_joint_pub = self.create_publisher(JointState, 'ground_truth/joint_states',
-                                                      qos)
-        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', 10)
+        depth = max(SENSOR_DEPTH, values['measurements_per_command'])
+
+        def sensor_publisher(msg_type, topic):
+            return self.create_lifecycle_publisher(
+                msg_type, topic, sensor_qos(depth=depth),
+                qos_overriding_options=SENSOR_QOS_OVERRIDES())
+        self._odom_pub = sensor_publisher(Odometry, 'odom')
+        self._joint_pub = sensor_publisher(JointState, 'joint_states')
+        self._slip_pub = self.create_lifecycle_publisher(Vector3Stamped, 'true_slip',
+                                                         LATEST_QOS)
+        self._truth_odom_pub = sensor_publisher(Odometry, 'ground_truth/odom')
+        self._truth_joint_pub = sensor_publisher(JointState, 'ground_truth/joint_states')
+        self._clock_pub = (self.create_lifecycle_publisher(ClockMsg, '/clock', 10)
                            if values['publish_clock'] else None)
         self.diagnostics = Diagnostics(self)
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -197,11 +198,24 @@ class KinematicSim(Node):
         self._messages = None
         self._timer = None
         self._resend_timer = None
-        self._create_timers(values)
-        self._cmd_sub = self.create_subscription(JointState, 'cmd_articulation',
-                                                 self._on_command, LATEST_QOS)
-        self.diagnostics.set_status('OK', f'{values["mode"]}: ready')
-        self._publish_state()
+        self.diagnostics.set_status('OK', f'{values["mode"]}: unconfigured')
+        self.start()
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def _activate(self):
+        now = self._now()
+        if not self.lockstep:  # the stamps follow the clock over an inactive time
+            self.t0 += now - self._last_tick
+        self._last_tick = self._last_command = now
+        self._create_timers(self.parameters.values)
+        self.managed_subscription(JointState, 'cmd_articulation', self._on_command, LATEST_QOS)
+        self.diagnostics.set_status('OK', f'{self.parameters["mode"]}: ready')
+        self._publish_state()  # the current state: a loop started in any order gets going
+
+    def _deactivate(self):
+        self._timer = self._resend_timer = None  # destroyed with the managed timers
+        self.diagnostics.set_status('OK', 'inactive: the vehicle holds its state, nothing is '
+                                          'published')
 
     # -- time -----------------------------------------------------------------------------
     def _now(self):
@@ -218,17 +232,19 @@ class KinematicSim(Node):
     # -- parameters -----------------------------------------------------------------------
     def _create_timers(self, values):
         if self._timer is not None:
-            self.destroy_timer(self._timer)
+            self.destroy_managed_timer(self._timer)
             self._timer = None
         if self._resend_timer is not None:
-            self.destroy_timer(self._resend_timer)
+            self.destroy_managed_timer(self._resend_timer)
             self._resend_timer = None
+        if not self.active:
+            return
         if self.lockstep:
             # Polled on the steady clock: the resend works whatever the node clock does.
-            self._resend_timer = self.create_timer(0.25 * values['resend_period'],
-                                                   self._on_resend, clock=self._wall)
+            self._resend_timer = self.managed_timer(0.25 * values['resend_period'],
+                                                    self._on_resend, clock=self._wall)
         else:
-            self._timer = self.create_timer(1.0 / values['publish_rate'], self._on_tick)
+            self._timer = self.managed_timer(1.0 / values['publish_rate'], self._on_tick)
 
     def _apply(self, values, changed):
         if 'speed' in changed:

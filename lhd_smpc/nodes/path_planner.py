@@ -12,18 +12,17 @@ published. A closed path's last pose repeats its first.
 
 import math
 
-from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, NodeParameters, ParamSpec,
-                                   run_node)
+from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LIFECYCLE_PARAMETERS, ManagedNode,
+                                   NodeParameters, ParamSpec, run_node)
 from lhd_smpc.nodes.conversions import path_to_msg
 from lhd_smpc.path import build_path, DIRECTIONS, MAX_KNOTS, PATH_TYPES, resampling_error
 from lhd_smpc.settings import path_spec
 from nav_msgs.msg import Path
-from rclpy.node import Node
 
 # The published poses must give the path back within this [m] (far below the position noise).
 MAX_RESAMPLING_ERROR = 0.01
 
-PARAMETERS = (
+PARAMETERS = LIFECYCLE_PARAMETERS + (
     ParamSpec('path.type', 'circle', 'path shape: ' + ', '.join(PATH_TYPES), choices=PATH_TYPES),
     ParamSpec('path.center', [11.0, -3.0],
               'center (x, y) of a circle or figure_eight, in frame_id', 'm'),
@@ -51,21 +50,30 @@ PARAMETERS = (
 )
 
 
-class PathPlanner(Node):
+class PathPlanner(ManagedNode):
     """Publish ``reference_path`` from parameters, latched; re-publish on a change."""
 
     def __init__(self, **kwargs):
         super().__init__('path_planner', **kwargs)
         self.diagnostics = Diagnostics(self)
-        self._publisher = self.create_publisher(Path, 'reference_path', LATCHED_QOS)
+        self._publisher = self.create_lifecycle_publisher(Path, 'reference_path', LATCHED_QOS)
         self._cache = None
         self.path = None
+        self._msg = None
         self.published = 0
         self._started = False  # at start a refusal is the ParameterError, not a count
         self._params = NodeParameters(self, PARAMETERS, validate=self._validate,
                                       apply=self._apply)
         self._started = True
         self._apply(dict(self._params.values), set())
+        self.start()
+
+    def _activate(self):
+        self._publish(set())
+
+    def _deactivate(self):
+        self.diagnostics.set_status('OK', 'inactive: the last path stays latched, no change '
+                                          'is published')
 
     def _build(self, values):
         """Return ``(path, (xy, yaw))`` for a parameter set; ``ValueError`` if it is bad."""
@@ -106,7 +114,12 @@ class PathPlanner(Node):
     def _apply(self, values, changed):
         path, (xy, yaw) = self._build(values)
         self.path = path
-        msg = path_to_msg(xy, yaw, values['frame_id'], self.get_clock().now().to_msg())
+        self._msg = path_to_msg(xy, yaw, values['frame_id'], self.get_clock().now().to_msg())
+        if self.active:
+            self._publish(changed)
+
+    def _publish(self, changed):
+        values, msg, path = self._params.values, self._msg, self.path
         self._publisher.publish(msg)
         self.published += 1
         kind = values['path.type']

@@ -13,11 +13,11 @@ twist ``linear.x`` (the wheel speed), the articulation rate the ``joint_states``
 ``joint_name`` (the rate applied over the interval that ends at the stamp, as kinematic_sim
 reports it; see the ``input_timing`` parameter), not the command.
 
-A ``std_msgs/Empty`` on ``~/reset`` re-initialises the filter (the next measurement sets the
-pose; the slip restarts from ``initial_alpha``/``initial_beta``). Tuning is validated as a whole
-(at start: the node refuses to start; live: the change is refused with the reason). Malformed,
-non-finite or out-of-order input is dropped and counted in ``/diagnostics``; an estimate that
-came out non-finite is never published (the filter starts over).
+A call of the ``~/reset`` service (std_srvs/Trigger) re-initialises the filter (the next
+measurement sets the pose; the slip restarts from ``initial_alpha``/``initial_beta``). Tuning is
+validated as a whole (at start: the node refuses to start; live: the change is refused with the
+reason). Malformed, non-finite or out-of-order input is dropped and counted in ``/diagnostics``; an
+estimate that came out non-finite is never published (the filter starts over).
 
 Stopped streams: no ``odom`` or no ``joint_states`` for ``input_timeout`` seconds (node clock)
 is an ERROR (no estimate is published meanwhile: the measurement set is incomplete); the status
@@ -31,16 +31,16 @@ import math
 
 from geometry_msgs.msg import TwistWithCovarianceStamped
 from lhd_smpc.ekf import EkfSettings, INPUT_TIMINGS, SLIP_MODELS, SlipEKF
-from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
-                                   run_node, sensor_qos, SENSOR_QOS_CHOICES,
-                                   shared_parameters, StampOrder, StampSync)
+from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, LIFECYCLE_PARAMETERS, ManagedNode,
+                                   NodeParameters, ParamSpec, run_node, sensor_qos,
+                                   SENSOR_QOS_OVERRIDES, shared_parameters, StampOrder,
+                                   StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, odometry_planar, slip_estimate_msg,
                                         stamp_to_seconds)
 from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Empty
+from std_srvs.srv import Trigger
 
 _DEFAULT = EkfSettings()
 
@@ -103,7 +103,7 @@ FILTER_PARAMETERS = (
               'interval_end: the inputs of a measurement were held over the interval ending at '
               'it; interval_start: those of the previous measurement', choices=INPUT_TIMINGS),
 )
-NODE_PARAMETERS = shared_parameters('l_f', 'l_r', read_only=True) + (
+NODE_PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters('l_f', 'l_r', read_only=True) + (
     ParamSpec('sync_tolerance', 0.05,
               'largest stamp difference between odom and joint_states', 's', low=0.0),
     ParamSpec('restart_timeout', 1.0, 'only stamps older than the last for this long (wall '
@@ -112,9 +112,6 @@ NODE_PARAMETERS = shared_parameters('l_f', 'l_r', read_only=True) + (
               'ERROR diagnostic until they return', 's', low=1e-3),
     ParamSpec('joint_name', 'articulation_joint', 'articulation joint in joint_states',
               read_only=True),
-    ParamSpec('sensor_qos', 'reliable',
-              'QoS of the odom and joint_states subscriptions: reliable or best_effort',
-              choices=SENSOR_QOS_CHOICES, read_only=True),
     ParamSpec('queue_size', 10, "odom and joint_states kept: the subscriptions' depth and "
               'the stamps paired; in lockstep at least kinematic_sim measurements_per_command, '
               'so that a burst is fused whole', low=1, high=1000, read_only=True),
@@ -140,7 +137,7 @@ def _validate(values):
         raise ValueError('joint_name: must not be empty')
 
 
-class SlipEstimator(Node):
+class SlipEstimator(ManagedNode):
     """Publish ``slip_estimate`` from ``odom`` and ``joint_states``; see the module docstring."""
 
     def __init__(self, **kwargs):
@@ -162,15 +159,23 @@ class SlipEstimator(Node):
         self._last_stamp = self._order.last  # newest accepted stamp per input
         self._received = {}  # node clock time [s] of the last accepted message, per input
         self.stale = []
-        qos = sensor_qos(values['sensor_qos'], depth=values['queue_size'])
-        self._estimate_pub = self.create_publisher(TwistWithCovarianceStamped, 'slip_estimate',
-                                                   LATEST_QOS)
-        self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, qos)
-        self._joint_sub = self.create_subscription(JointState, 'joint_states',
-                                                   self._on_joint_states, qos)
-        self._reset_sub = self.create_subscription(Empty, '~/reset', self._on_reset, 10)
+        self._estimate_pub = self.create_lifecycle_publisher(
+            TwistWithCovarianceStamped, 'slip_estimate', LATEST_QOS)
+        self._reset_service = self.create_service(Trigger, '~/reset', self._on_reset)
         self._status_timer = self.create_timer(0.1, self._update_status)
+        self.start()
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def _activate(self):
+        for msg_type, topic, callback in ((Odometry, 'odom', self._on_odom),
+                                          (JointState, 'joint_states', self._on_joint_states)):
+            self.managed_subscription(msg_type, topic, callback,
+                                      sensor_qos(depth=self._params['queue_size']),
+                                      qos_overriding_options=SENSOR_QOS_OVERRIDES())
         self.diagnostics.set_status('WARN', 'waiting for odom and joint_states')
+
+    def _deactivate(self):
+        self.diagnostics.set_status('OK', 'inactive: publishing nothing')
 
     # -- parameters -----------------------------------------------------------------------
     def _apply(self, values, changed):
@@ -222,11 +227,16 @@ class SlipEstimator(Node):
             return
         self._sync.update('joint_states', stamp, (gamma, rate))
 
-    def _on_reset(self, _msg):
+    def _on_reset(self, _request, response):
+        """Serve ``~/reset`` (std_srvs/Trigger): the filter starts over."""
         self.ekf.reset()
         self.last_estimate = None
         self.get_logger().info('reset: the filter starts over with the next measurement')
-        self.diagnostics.set_status('WARN', 'reset: waiting for the next measurement')
+        if self.active:
+            self.diagnostics.set_status('WARN', 'reset: waiting for the next measurement')
+        response.success = True
+        response.message = 'the slip filter starts over with the next measurement'
+        return response
 
     def _restart(self):
         self.ekf.reset()
@@ -274,6 +284,8 @@ class SlipEstimator(Node):
 
     def _update_status(self):
         """Report a stopped input as ERROR; otherwise the status of the last estimate."""
+        if not self.active:
+            return  # the deactivation set the status
         stale = self._stale_inputs()
         was_stale = bool(self.stale)
         self.stale = [kind for kind, _ in stale]

@@ -49,9 +49,10 @@ import math
 import time
 
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
-from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
-                                   run_node, sensor_qos, SENSOR_QOS_CHOICES,
-                                   shared_parameters, StampOrder, StampSync)
+from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, LIFECYCLE_PARAMETERS, ManagedNode,
+                                   NodeParameters, ParamSpec, run_node, sensor_qos,
+                                   SENSOR_QOS_OVERRIDES, shared_parameters, StampOrder,
+                                   StampSync)
 from lhd_smpc.nodes.conversions import (articulation_command, joint_state_of, msg_to_path,
                                         odometry_planar, path_to_msg, pose_spacing,
                                         seconds_to_stamp, slip_of, stamp_to_seconds)
@@ -61,7 +62,6 @@ from lhd_smpc.settings import controllers
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 import osqp
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, UInt8
 
@@ -76,8 +76,9 @@ STAMP_TOLERANCE = 1e-6
 # Distance to a bound that counts as on it [rad/s, rad].
 SATURATION_TOLERANCE = 1e-4
 
-PARAMETERS = shared_parameters('control_period', 'prediction_horizon', 'l_f', 'l_r', 'gamma_min',
-                               'gamma_max', 'gamma_rate_max', 'speed') + (
+PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
+    'control_period', 'prediction_horizon', 'l_f', 'l_r', 'gamma_min', 'gamma_max',
+    'gamma_rate_max', 'speed') + (
     ParamSpec('controller', 'mpc', 'mpc (the switching MPC) or pure_pursuit (the baseline)',
               choices=CONTROLLERS),
     ParamSpec('model', 'slip_aware', 'prediction model: slip_aware or paper (eqs. 20-21)',
@@ -130,8 +131,6 @@ PARAMETERS = shared_parameters('control_period', 'prediction_horizon', 'l_f', 'l
     ParamSpec('publish_rate_command', True, 'also publish cmd_articulation_rate '
               '(std_msgs/Float64, no stamp) for drivers that take a bare rate',
               read_only=True),
-    ParamSpec('sensor_qos', 'reliable', 'QoS of odom and joint_states subscriptions',
-              choices=SENSOR_QOS_CHOICES, read_only=True),
 )
 
 
@@ -178,7 +177,7 @@ class StepTiming:
         return values
 
 
-class SwitchingMpc(Node):
+class SwitchingMpc(ManagedNode):
     """Publish ``cmd_articulation_rate``, ``switching_mode`` and ``predicted_path``."""
 
     def __init__(self, **kwargs):
@@ -210,22 +209,37 @@ class SwitchingMpc(Node):
         self._skipped = None       # input trigger: stamp of the last state skipped
         self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
                                float(values['sync_tolerance']), repeat=self._on_repeat)
-        self._command_pub = self.create_publisher(JointState, 'cmd_articulation', LATEST_QOS)
-        self._rate_pub = (self.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
+        self._command_pub = self.create_lifecycle_publisher(JointState, 'cmd_articulation',
+                                                            LATEST_QOS)
+        self._rate_pub = (self.create_lifecycle_publisher(Float64, 'cmd_articulation_rate',
+                                                          LATEST_QOS)
                           if values['publish_rate_command'] else None)
-        self._mode_pub = self.create_publisher(UInt8, 'switching_mode', LATEST_QOS)
-        self._path_pub = self.create_publisher(Path, 'predicted_path', LATEST_QOS)
-        qos = sensor_qos(values['sensor_qos'])
-        self.create_subscription(Vector3Stamped, 'tracking_error', self._on_error, LATEST_QOS)
-        self.create_subscription(Path, 'tracking_reference', self._on_reference, LATEST_QOS)
-        self.create_subscription(TwistWithCovarianceStamped, 'slip_estimate', self._on_slip,
-                                 LATEST_QOS)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states, qos)
-        self.create_subscription(Odometry, 'odom', self._on_odom, qos)
+        self._mode_pub = self.create_lifecycle_publisher(UInt8, 'switching_mode', LATEST_QOS)
+        self._path_pub = self.create_lifecycle_publisher(Path, 'predicted_path', LATEST_QOS)
         self._timer = None
-        self._configure_timer(values)
         self.create_timer(0.25, self._on_status_timer)
         self._update_status()
+        self.start()
+
+    # ------------------------------------------------------------------------------- lifecycle
+    def _activate(self):
+        self.managed_subscription(Vector3Stamped, 'tracking_error', self._on_error, LATEST_QOS)
+        self.managed_subscription(Path, 'tracking_reference', self._on_reference, LATEST_QOS)
+        self.managed_subscription(TwistWithCovarianceStamped, 'slip_estimate', self._on_slip,
+                                  LATEST_QOS)
+        for msg_type, topic, callback in ((JointState, 'joint_states', self._on_joint_states),
+                                          (Odometry, 'odom', self._on_odom)):
+            self.managed_subscription(msg_type, topic, callback, sensor_qos(),
+                                      qos_overriding_options=SENSOR_QOS_OVERRIDES())
+        self._configure_timer(self._params.values)
+        self._update_status()
+
+    def _deactivate(self):
+        """Command 0.0 once (stamped now: it answers no state), then nothing until active."""
+        self._publish_command(0.0, self.get_clock().now().to_msg())
+        self._timer = None  # destroyed with the managed timers
+        self.timing.reset()
+        self.diagnostics.set_status('OK', 'inactive: commanded 0.0 once, publishing nothing')
 
     # ------------------------------------------------------------------------------ parameters
     @staticmethod
@@ -259,10 +273,10 @@ class SwitchingMpc(Node):
     def _configure_timer(self, values):
         self.timing.reset()
         if self._timer is not None:
-            self.destroy_timer(self._timer)
+            self.destroy_managed_timer(self._timer)
             self._timer = None
-        if values['trigger'] == 'timer':
-            self._timer = self.create_timer(float(values['control_period']), self._on_timer)
+        if values['trigger'] == 'timer' and self.active:
+            self._timer = self.managed_timer(float(values['control_period']), self._on_timer)
 
     # ---------------------------------------------------------------------------------- inputs
     def _store(self, kind, stamp, value):
@@ -516,6 +530,8 @@ class SwitchingMpc(Node):
         self._update_status()
 
     def _update_status(self):
+        if not self.active:
+            return  # the deactivation set the status
         now = self._now()
         for kind in REQUIRED + ('slip_estimate',):
             if kind in self._received:

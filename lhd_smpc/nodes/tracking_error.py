@@ -24,9 +24,10 @@ commands 0 on its own slip timeout). The status returns to OK by itself when dat
 import math
 
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
-from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodeParameters,
-                                   ParamSpec, run_node, sensor_qos, SENSOR_QOS_CHOICES,
-                                   shared_parameters, StampOrder, StampSync)
+from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, LIFECYCLE_PARAMETERS,
+                                   ManagedNode, NodeParameters, ParamSpec, run_node,
+                                   sensor_qos, SENSOR_QOS_OVERRIDES, shared_parameters,
+                                   StampOrder, StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
                                         path_to_msg, slip_of, stamp_to_seconds)
 from lhd_smpc.path import ReferencePath
@@ -34,10 +35,10 @@ from lhd_smpc.settings import projection_settings, vehicle_params
 from lhd_smpc.tracking import DEFINITIONS, Tracker
 from nav_msgs.msg import Odometry, Path
 import numpy as np
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-PARAMETERS = shared_parameters('prediction_horizon', 'control_period', 'l_f', 'l_r') + (
+PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
+    'prediction_horizon', 'control_period', 'l_f', 'l_r') + (
     ParamSpec('definition', 'slip_aware',
               'error definition: slip_aware (course heading theta_f + beta_hat) or paper '
               '(body heading theta_f)', choices=DEFINITIONS),
@@ -65,9 +66,6 @@ PARAMETERS = shared_parameters('prediction_horizon', 'control_period', 'l_f', 'l
               'full search: branches within this of the nearest are told apart by the heading '
               '(a figure eight crossing)', 'm', low=1e-3),
     ParamSpec('joint_name', 'articulation_joint', 'articulation joint in joint_states'),
-    ParamSpec('sensor_qos', 'reliable',
-              'QoS of the odom and joint_states subscriptions: reliable or best_effort',
-              choices=SENSOR_QOS_CHOICES, read_only=True),
 )
 
 
@@ -75,7 +73,7 @@ def _finite(*values):
     return all(math.isfinite(value) for value in values)
 
 
-class TrackingError(Node):
+class TrackingError(ManagedNode):
     """Publish ``tracking_error`` and ``tracking_reference`` from the pose and the path."""
 
     def __init__(self, **kwargs):
@@ -101,16 +99,27 @@ class TrackingError(Node):
                                values['sync_tolerance'], repeat=self._on_repeat)
         self._last_output = None  # (stamp [s], tracking_error, tracking_reference) published
         self.resent = 0  # outputs sent again for a repeated odometry stamp
-        self._error_pub = self.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
-        self._reference_pub = self.create_publisher(Path, 'tracking_reference', LATEST_QOS)
-        qos = sensor_qos(values['sensor_qos'])
-        self.create_subscription(Path, 'reference_path', self._on_path, LATCHED_QOS)
-        self.create_subscription(Odometry, 'odom', self._on_odom, qos)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states, qos)
-        self.create_subscription(TwistWithCovarianceStamped, 'slip_estimate', self._on_slip,
-                                 LATEST_QOS)
+        self._error_pub = self.create_lifecycle_publisher(Vector3Stamped, 'tracking_error',
+                                                          LATEST_QOS)
+        self._reference_pub = self.create_lifecycle_publisher(Path, 'tracking_reference',
+                                                              LATEST_QOS)
         self.create_timer(0.25, self._update_status)
         self._update_status()
+        self.start()
+
+    # ------------------------------------------------------------------------------- lifecycle
+    def _activate(self):
+        self.managed_subscription(Path, 'reference_path', self._on_path, LATCHED_QOS)
+        for msg_type, topic, callback in ((Odometry, 'odom', self._on_odom),
+                                          (JointState, 'joint_states', self._on_joint_states)):
+            self.managed_subscription(msg_type, topic, callback, sensor_qos(),
+                                      qos_overriding_options=SENSOR_QOS_OVERRIDES())
+        self.managed_subscription(TwistWithCovarianceStamped, 'slip_estimate', self._on_slip,
+                                  LATEST_QOS)
+        self._update_status()
+
+    def _deactivate(self):
+        self.diagnostics.set_status('OK', 'inactive: publishing nothing')
 
     # ------------------------------------------------------------------------------ parameters
     @staticmethod
@@ -310,6 +319,8 @@ class TrackingError(Node):
 
     def _update_status(self):
         """Set the diagnostic level and message from the node's state (worst first)."""
+        if not self.active:
+            return  # the deactivation set the status
         diagnostics = self.diagnostics
         if self._frame_error is not None:
             diagnostics.set_status('ERROR', self._frame_error)
