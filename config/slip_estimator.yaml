@@ -1,7 +1,10 @@
 # slip_estimator defaults (README "slip_estimator"): the slip EKF tuned for the paper plant
 # (l_f 0.6 m, l_r 0.8 m) and the localisation / encoder noise of paper_circle.yaml.
+# The quantities the nodes share (l_f, l_r, gamma_*, speed, control_period, prediction_horizon)
+# are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
 slip_estimator:
   ros__parameters:
+    autostart: true              # configure and activate at start (false: a lifecycle manager does)
     # measurement noise (standard deviations)
     position_std: 0.02                # [m]
     heading_std: 0.005                # [rad]
@@ -30,11 +33,8 @@ slip_estimator:
     slip_model: independent           # independent | tied (alpha = beta, the paper)
     input_timing: interval_end        # interval_end | interval_start
     # node
-    l_f: 0.6                          # [m]
-    l_r: 0.8                          # [m]
     sync_tolerance: 0.05              # [s] 0.0 in lockstep configs
     restart_timeout: 1.0              # [s]
     input_timeout: 1.0                # [s] odom / joint_states silence -> ERROR
     joint_name: articulation_joint
-    sensor_qos: reliable              # reliable | best_effort
     queue_size: 10                    # >= kinematic_sim measurements_per_command

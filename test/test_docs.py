@@ -101,7 +101,14 @@ def test_every_parameter_the_running_node_declares_is_documented(node, context):
             declared = set(instance.list_parameters([], 0).names) - own
         finally:
             instance.destroy_node()
-        missing = sorted(declared - set(rows))
+        # QoS overrides (QoSOverridingOptions) are rclpy's: the page names each topic's prefix.
+        overrides = {name.rsplit('.', 2)[0] for name in declared
+                     if name.startswith('qos_overrides.')}
+        page = (param_docs.PAGES / f'{node}.md').read_text()
+        unnamed = sorted(prefix for prefix in overrides if f'`{prefix}`' not in page)
+        assert not unnamed, f'{cls.__name__}: QoS overrides not named on its page: {unnamed}'
+        missing = sorted(name for name in declared - set(rows)
+                         if not name.startswith('qos_overrides.'))
         assert not missing, f'{cls.__name__} declares parameters not on its page: {missing}'
 
 

@@ -36,7 +36,7 @@ def test_one_minute_soak_passes():
     assert result.rss_growth_mb < 20.0
     # No state re-published unanswered. The longest wall time between two states is the
     # machine's figure (in result.summary(), printed), not asserted.
-    assert result.resyncs == 0
+    assert result.resent == 0
     assert 'ERROR' not in result.worst_levels.values()
     assert lines[0].startswith('soak: 60 s simulated') and 'RSS' in lines[-1]
 

@@ -1,26 +1,45 @@
 """
-Plumbing shared by every lhd_smpc node: parameters, diagnostics, QoS, input sync, main().
+Plumbing shared by every lhd_smpc node: lifecycle, parameters, diagnostics, QoS, sync, main().
 
 Nothing here computes a model: it declares and validates parameters, counts rejected input,
-publishes ``/diagnostics``, and starts and stops a node the Jazzy way.
+publishes ``/diagnostics``, manages the node's lifecycle, and starts and stops a node the Jazzy
+way.
+
+Every node is a managed node (:class:`ManagedNode`, an ``rclpy.lifecycle`` node): its
+parameters are declared and validated when it is created (a bad value refuses to start), its
+publishers are lifecycle publishers, and its subscriptions and working timers exist only while
+it is active. ``autostart`` (default true) configures and activates it at once, so ``ros2 run``
+just works; a lifecycle manager (``bringup``, ``ros2 lifecycle set``, Nav2's
+lifecycle_manager) starts it with ``autostart: false`` and drives the transitions through the
+standard ``~/change_state`` and ``~/get_state`` services. ``/diagnostics`` is published in every
+state (the status says ``inactive``).
+
+QoS: odometry and joint states are reliable by default; a vehicle driver that publishes with the
+sensor-data profile is matched with rclpy's QoS overrides (``QoSOverridingOptions``), e.g.
+``qos_overrides./odom.subscription.reliability: best_effort`` (``/odom`` is the resolved topic
+name, with the node's namespace).
 """
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 import sys
 import time
 from typing import Any, Callable, Dict, Iterable, Optional, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from lhd_smpc.mpc import MpcSettings
+from lhd_smpc.vehicle import VehicleParams
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 import rclpy
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import ExternalShutdownException
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 # reference_path: late joiners (RViz, a restarted tracking_error) get the last path.
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
@@ -39,9 +58,15 @@ RELIABLE_SENSOR_QOS = QoSProfile(depth=SENSOR_DEPTH, history=HistoryPolicy.KEEP_
 SENSOR_QOS_CHOICES = ('reliable', 'best_effort')
 
 
-def sensor_qos(kind, depth=None):
+# The QoS overrides the nodes accept for odometry and joint states (history, depth, reliability).
+SENSOR_QOS_OVERRIDES = QoSOverridingOptions.with_default_policies
+
+
+def sensor_qos(kind='reliable', depth=None):
     """
-    Return the QoS for odometry and joint states: ``reliable`` or ``best_effort``.
+    Return a new QoS profile for odometry and joint states: ``reliable`` or ``best_effort``.
+
+    A new object each call: rclpy's QoS overrides change the profile they are given.
 
     :param depth: history depth instead of the profile's (``None``: keep it)
     """
@@ -51,10 +76,9 @@ def sensor_qos(kind, depth=None):
         profile = RELIABLE_SENSOR_QOS
     else:
         raise ValueError(f'sensor_qos: expected one of {SENSOR_QOS_CHOICES}, got {kind!r}')
-    if depth is None or depth == profile.depth:
-        return profile
-    return QoSProfile(depth=int(depth), history=HistoryPolicy.KEEP_LAST,
-                      reliability=profile.reliability, durability=profile.durability)
+    return QoSProfile(depth=profile.depth if depth is None else int(depth),
+                      history=HistoryPolicy.KEEP_LAST, reliability=profile.reliability,
+                      durability=profile.durability)
 
 
 class ParameterError(ValueError):
@@ -192,6 +216,120 @@ class NodeParameters:
             self._apply(dict(self.values), changed)
 
 
+_VEHICLE = VehicleParams()
+_MPC = MpcSettings()
+# The quantities several nodes share, one spec each with the core's default: every node reads
+# them under these names, and a scenario file writes them once, in its ``/**:`` block.
+SHARED_PARAMETERS = {spec.name: spec for spec in (
+    ParamSpec('l_f', _VEHICLE.l_f, 'front body length, front axle to hinge', 'm', low=1e-3),
+    ParamSpec('l_r', _VEHICLE.l_r, 'rear body length, hinge to rear axle', 'm', low=1e-3),
+    ParamSpec('gamma_min', _VEHICLE.gamma_min, 'lower articulation bound', 'rad'),
+    ParamSpec('gamma_max', _VEHICLE.gamma_max, 'upper articulation bound', 'rad'),
+    ParamSpec('gamma_rate_max', _VEHICLE.gamma_rate_max, 'articulation rate bound |u|',
+              'rad/s', low=1e-6),
+    ParamSpec('speed', _VEHICLE.speed, 'front speed v (the simulator drives it; the MPC first '
+              'builds its QPs for it)', 'm/s', low=-20.0, high=20.0),
+    ParamSpec('control_period', _MPC.control_period, 'T_s: the control period (the MPC timer '
+              'and discretisation, the preview spacing, one lockstep step)', 's', low=1e-3,
+              high=10.0),
+    ParamSpec('prediction_horizon', _MPC.prediction_horizon, 'N_p: prediction steps '
+              '(tracking_reference has N_p + 1 poses)', low=1, high=200),
+)}
+
+
+def shared_parameters(*names, read_only=False):
+    """Return the :data:`SHARED_PARAMETERS` specs of ``names`` (``read_only`` for this node)."""
+    return tuple(replace(SHARED_PARAMETERS[name], read_only=read_only) for name in names)
+
+
+# Every node's lifecycle parameter.
+LIFECYCLE_PARAMETERS = (
+    ParamSpec('autostart', True, 'configure and activate at start (ros2 run just works); false: '
+              'stay unconfigured until a lifecycle manager (bringup, ros2 lifecycle set) '
+              'drives the transitions', read_only=True),
+)
+
+
+class ManagedNode(LifecycleNode):
+    """
+    A lifecycle node whose subscriptions and working timers exist only while it is active.
+
+    A subclass declares its parameters (with :data:`LIFECYCLE_PARAMETERS`) and creates its
+    lifecycle publishers and status timers in ``__init__``, then calls :meth:`start`. It
+    implements ``_activate()`` (create its subscriptions and timers with
+    :meth:`managed_subscription` and :meth:`managed_timer`, publish what a new subscriber needs)
+    and may implement ``_deactivate()`` (a last message while the publishers are still enabled);
+    the managed subscriptions and timers are destroyed after it.
+    """
+
+    def __init__(self, node_name, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.active = False
+        self._managed = []  # subscriptions and timers of the active state
+
+    def start(self):
+        """Configure and activate now when ``autostart`` is set (end of ``__init__``)."""
+        if self.get_parameter('autostart').value:
+            self.trigger_configure()
+            self.trigger_activate()
+
+    def managed_subscription(self, *args, **kwargs):
+        """Create a subscription that is destroyed when the node is deactivated."""
+        subscription = self.create_subscription(*args, **kwargs)
+        self._managed.append(subscription)
+        return subscription
+
+    def managed_timer(self, *args, **kwargs):
+        """Create a timer that is destroyed when the node is deactivated."""
+        timer = self.create_timer(*args, **kwargs)
+        self._managed.append(timer)
+        return timer
+
+    def destroy_managed_timer(self, timer):
+        """Destroy a timer made by :meth:`managed_timer` before the deactivation."""
+        if timer in self._managed:
+            self._managed.remove(timer)
+        self.destroy_timer(timer)
+
+    def _activate(self):
+        """Create the subscriptions and timers of the active state."""
+
+    def _deactivate(self):
+        """Send what must go out before the publishers are disabled."""
+
+    def on_activate(self, state):
+        """Enable the lifecycle publishers, then start the inputs and timers."""
+        result = super().on_activate(state)
+        if result == TransitionCallbackReturn.SUCCESS:
+            self.active = True
+            self._activate()
+            self.get_logger().info('active')
+        return result
+
+    def on_deactivate(self, state):
+        """Stop the inputs and timers, then disable the lifecycle publishers."""
+        self._stop()
+        self.get_logger().info('inactive')
+        return super().on_deactivate(state)
+
+    def on_shutdown(self, state):
+        """Stop as a deactivation does when shut down from the active state."""
+        self._stop()
+        return super().on_shutdown(state)
+
+    def _stop(self):
+        if not self.active:
+            return
+        self._deactivate()
+        self.active = False
+        for entity in self._managed:
+            if hasattr(entity, 'cancel'):
+                self.destroy_timer(entity)
+            else:
+                self.destroy_subscription(entity)
+        self._managed = []
+
+
 def parameter_table(specs: Iterable[ParamSpec]):
     """Markdown rows ``| name | default | unit | description |`` for the README."""
     rows = ['| parameter | default | unit | description |', '|---|---|---|---|']
@@ -289,14 +427,19 @@ class StampSync:
     streams interleave between processes); ``values`` then holds the partners of that stamp.
     A primary stamp passed by a later one that fired is dropped (counted in ``passed``). With a
     tolerance the newest values are paired, as with ``history = 1``.
+
+    ``repeat(stamp)``, if given, runs when the primary comes again with the stamp last fired:
+    the lockstep simulator re-publishes a state nobody answered, and a node that answered it
+    already sends its answer again (the one downstream may have restarted and missed it).
     """
 
-    def __init__(self, primary, others, fire, tolerance=0.0, history=1):
+    def __init__(self, primary, others, fire, tolerance=0.0, history=1, repeat=None):
         self.primary = primary
         self.required = set(others)
         self.tolerance = tolerance
         self.history = int(history)
         self._fire = fire
+        self._repeat = repeat
         self.latest = {}
         self._recent = {}  # key -> {stamp: value}, insertion ordered, at most history
         self.last_fired = -math.inf
@@ -304,6 +447,8 @@ class StampSync:
 
     def update(self, key, stamp, value):
         """Store ``value`` of input ``key`` at ``stamp`` [s]; fire if the set is complete."""
+        if key == self.primary and stamp == self.last_fired and self._repeat is not None:
+            self._repeat(stamp)
         self.latest[key] = (stamp, value)
         if self.history > 1:
             recent = self._recent.setdefault(key, {})

@@ -1,7 +1,9 @@
 """
 kinematic_sim: the articulated vehicle with slip, simulated, on ROS topics.
 
-Subscribes ``cmd_articulation_rate`` (std_msgs/Float64, u [rad/s]); publishes ``odom``
+Subscribes ``cmd_articulation`` (the stamped command, sensor_msgs/JointState: velocity [u]
+[rad/s] of ``joint_name``, stamped with the state it answers; :mod:`lhd_smpc.nodes.conversions`);
+publishes ``odom``
 (nav_msgs/Odometry of the front axle), ``joint_states`` (``articulation_joint``: gamma, gamma_dot),
 ``true_slip`` (geometry_msgs/Vector3Stamped, x = beta, y = alpha), the noise-free
 ``ground_truth/odom`` and ``ground_truth/joint_states`` (for evaluation only: a real vehicle has
@@ -10,12 +12,15 @@ neither), and, with ``publish_clock``, ``/clock``. The model and the slip profil
 
 Two modes (``mode``):
 
-- ``lockstep``: every accepted command advances the vehicle exactly ``control_period`` seconds,
-  then odom, joint_states and true_slip go out with the one stamp ``t0 + t_sim``. With
+- ``lockstep``: a command is paired with the state it answers by its stamp: one stamped with
+  the current state's stamp advances the vehicle exactly ``control_period`` seconds, then
+  odom, joint_states and true_slip go out with the one stamp ``t0 + t_sim``. With
   ``measurements_per_command`` N > 1 the period is advanced in N equal pieces and each piece's
   state goes out with its own stamp, the last at the new control instant: odometry N times
   faster than the control loop, as on a vehicle (the slip estimator fuses every one; the
-  switching MPC answers the control instants only). At start, and whenever ``resend_period``
+  switching MPC answers the control instants only). A command stamped otherwise answers
+  another state (a late duplicate, or a state never published) and is refused, counted in the
+  diagnostics (``command``), the state unchanged. At start, and whenever ``resend_period``
   wall seconds pass without a command, the current state is published again with the same
   stamp, so a loop started in any order gets going.
 - ``realtime``: a timer at ``publish_rate`` on the node clock integrates the time elapsed with
@@ -33,18 +38,17 @@ A non-finite command is rejected, counted in diagnostics and never integrated.
 import math
 
 from geometry_msgs.msg import Vector3Stamped
-from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
-                                   run_node, SENSOR_DEPTH, sensor_qos, SENSOR_QOS_CHOICES)
-from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp
+from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, LIFECYCLE_PARAMETERS, ManagedNode,
+                                   NodeParameters, ParamSpec, run_node, SENSOR_DEPTH,
+                                   sensor_qos, SENSOR_QOS_OVERRIDES, shared_parameters)
+from lhd_smpc.nodes.conversions import command_of, fill_pose, seconds_to_stamp, stamp_to_seconds
 from lhd_smpc.settings import measurement_noise, slip_profile_of, vehicle_params
 from lhd_smpc.slip import MAX_SLIP, paper_harsh_switching
 from lhd_smpc.vehicle import GAMMA, Simulator, THETA, X, Y
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
 
 MODES = ('lockstep', 'realtime')
 # Shortest piece of a lockstep period between two published states [s]: the switching MPC
@@ -54,11 +58,10 @@ MIN_PIECE = 1e-5
 MAX_TICK = 1.0
 _PAPER = paper_harsh_switching()
 
-SPECS = (
+SPECS = LIFECYCLE_PARAMETERS + shared_parameters('control_period', 'speed') + shared_parameters(
+    'l_f', 'l_r', 'gamma_min', 'gamma_max', 'gamma_rate_max', read_only=True) + (
     ParamSpec('mode', 'lockstep', 'lockstep: one control_period per command; realtime: '
               'integrate on a timer at publish_rate', choices=MODES, read_only=True),
-    ParamSpec('control_period', 0.2, 'time advanced per command in lockstep (T_s)', 's',
-              low=1e-4, high=10.0),
     ParamSpec('measurements_per_command', 1, 'lockstep: states published per command, evenly '
               'spaced over control_period, the last at the new control instant (10 at T_s 0.2 '
               's: 50 Hz odometry); the odom and joint_states history holds at least that many',
@@ -78,17 +81,6 @@ SPECS = (
     ParamSpec('base_frame', 'base_link', 'front body frame (odom child_frame_id, true_slip '
               'frame_id)'),
     ParamSpec('joint_name', 'articulation_joint', 'JointState name of the articulation'),
-    ParamSpec('sensor_qos', 'reliable', 'QoS of odom and joint_states',
-              choices=SENSOR_QOS_CHOICES, read_only=True),
-    ParamSpec('speed', 2.0, 'front speed v', 'm/s', low=-20.0, high=20.0),
-    ParamSpec('l_f', 0.6, 'front body length, front axle to hinge', 'm', low=1e-3,
-              read_only=True),
-    ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle', 'm', low=1e-3,
-              read_only=True),
-    ParamSpec('gamma_min', -0.785, 'lower articulation bound', 'rad', read_only=True),
-    ParamSpec('gamma_max', 0.785, 'upper articulation bound', 'rad', read_only=True),
-    ParamSpec('gamma_rate_max', 0.5, 'articulation rate bound |u|', 'rad/s', low=1e-6,
-              read_only=True),
     ParamSpec('initial.x', 0.0, 'initial front axle x in odom', 'm', read_only=True),
     ParamSpec('initial.y', 0.0, 'initial front axle y in odom', 'm', read_only=True),
     ParamSpec('initial.yaw', 0.0, 'initial front body heading theta_f', 'rad',
@@ -161,7 +153,7 @@ def validate(values):
     measurement_noise(values)
 
 
-class KinematicSim(Node):
+class KinematicSim(ManagedNode):
     """Simulate the articulated vehicle; lockstep or real time; see the module docstring."""
 
     def __init__(self, **kwargs):
@@ -175,15 +167,19 @@ class KinematicSim(Node):
                              slip=slip_profile_of(values), dt=values['integration_step'])
         self.noise = measurement_noise(values)
         # Deep enough for a lockstep burst.
-        qos = sensor_qos(values['sensor_qos'],
-                         depth=max(SENSOR_DEPTH, values['measurements_per_command']))
-        self._odom_pub = self.create_publisher(Odometry, 'odom', qos)
-        self._joint_pub = self.create_publisher(JointState, 'joint_states', qos)
-        self._slip_pub = self.create_publisher(Vector3Stamped, 'true_slip', LATEST_QOS)
-        self._truth_odom_pub = self.create_publisher(Odometry, 'ground_truth/odom', qos)
-        self._truth_joint_pub = self.create_publisher(JointState, 'ground_truth/joint_states',
-                                                      qos)
-        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', 10)
+        depth = max(SENSOR_DEPTH, values['measurements_per_command'])
+
+        def sensor_publisher(msg_type, topic):
+            return self.create_lifecycle_publisher(
+                msg_type, topic, sensor_qos(depth=depth),
+                qos_overriding_options=SENSOR_QOS_OVERRIDES())
+        self._odom_pub = sensor_publisher(Odometry, 'odom')
+        self._joint_pub = sensor_publisher(JointState, 'joint_states')
+        self._slip_pub = self.create_lifecycle_publisher(Vector3Stamped, 'true_slip',
+                                                         LATEST_QOS)
+        self._truth_odom_pub = sensor_publisher(Odometry, 'ground_truth/odom')
+        self._truth_joint_pub = sensor_publisher(JointState, 'ground_truth/joint_states')
+        self._clock_pub = (self.create_lifecycle_publisher(ClockMsg, '/clock', 10)
                            if values['publish_clock'] else None)
         self.diagnostics = Diagnostics(self)
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -202,11 +198,24 @@ class KinematicSim(Node):
         self._messages = None
         self._timer = None
         self._resend_timer = None
-        self._create_timers(values)
-        self._cmd_sub = self.create_subscription(Float64, 'cmd_articulation_rate',
-                                                 self._on_command, LATEST_QOS)
-        self.diagnostics.set_status('OK', f'{values["mode"]}: ready')
-        self._publish_state()
+        self.diagnostics.set_status('OK', f'{values["mode"]}: unconfigured')
+        self.start()
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def _activate(self):
+        now = self._now()
+        if not self.lockstep:  # the stamps follow the clock over an inactive time
+            self.t0 += now - self._last_tick
+        self._last_tick = self._last_command = now
+        self._create_timers(self.parameters.values)
+        self.managed_subscription(JointState, 'cmd_articulation', self._on_command, LATEST_QOS)
+        self.diagnostics.set_status('OK', f'{self.parameters["mode"]}: ready')
+        self._publish_state()  # the current state: a loop started in any order gets going
+
+    def _deactivate(self):
+        self._timer = self._resend_timer = None  # destroyed with the managed timers
+        self.diagnostics.set_status('OK', 'inactive: the vehicle holds its state, nothing is '
+                                          'published')
 
     # -- time -----------------------------------------------------------------------------
     def _now(self):
@@ -223,17 +232,19 @@ class KinematicSim(Node):
     # -- parameters -----------------------------------------------------------------------
     def _create_timers(self, values):
         if self._timer is not None:
-            self.destroy_timer(self._timer)
+            self.destroy_managed_timer(self._timer)
             self._timer = None
         if self._resend_timer is not None:
-            self.destroy_timer(self._resend_timer)
+            self.destroy_managed_timer(self._resend_timer)
             self._resend_timer = None
+        if not self.active:
+            return
         if self.lockstep:
             # Polled on the steady clock: the resend works whatever the node clock does.
-            self._resend_timer = self.create_timer(0.25 * values['resend_period'],
-                                                   self._on_resend, clock=self._wall)
+            self._resend_timer = self.managed_timer(0.25 * values['resend_period'],
+                                                    self._on_resend, clock=self._wall)
         else:
-            self._timer = self.create_timer(1.0 / values['publish_rate'], self._on_tick)
+            self._timer = self.managed_timer(1.0 / values['publish_rate'], self._on_tick)
 
     def _apply(self, values, changed):
         if 'speed' in changed:
@@ -252,11 +263,20 @@ class KinematicSim(Node):
 
     # -- input ----------------------------------------------------------------------------
     def _on_command(self, msg):
-        u = msg.data
-        if not math.isfinite(u):
-            self.diagnostics.reject('command', f'non-finite cmd_articulation_rate {u!r}: '
-                                    'ignored, state unchanged')
+        try:
+            u = command_of(msg, self.parameters['joint_name'])
+        except ValueError as error:
+            self.diagnostics.reject('command', f'cmd_articulation: {error}: ignored, state '
+                                    'unchanged')
             return
+        if self.lockstep:
+            current = seconds_to_stamp(self.stamp)
+            if (msg.header.stamp.sec, msg.header.stamp.nanosec) != (current.sec, current.nanosec):
+                self.diagnostics.reject('command', f'cmd_articulation stamped '
+                                        f'{stamp_to_seconds(msg.header.stamp):.9f} s answers '
+                                        f'another state than the current {self.stamp:.9f} s: '
+                                        'ignored, state unchanged')
+                return
         if abs(u) > self.sim.params.gamma_rate_max:
             self.saturated += 1
         self.command = float(u)

@@ -3,14 +3,17 @@ The tracking_error node: the pose in error coordinates, and the reference previe
 
 Translates the planar pose into the displacement, heading and curvature errors of the paper
 (§II.C, via :class:`lhd_smpc.tracking.Tracker`) and samples the reference at the MPC's
-prediction instants (:meth:`lhd_smpc.path.ReferencePath.preview`).
+prediction instants (:meth:`lhd_smpc.path.ReferencePath.preview`). Pose ``i`` of
+``tracking_reference`` is stamped ``t + i control_period`` (``t``: the odometry stamp), so the
+MPC can check that the preview is spaced by its own ``control_period``.
 
 It fires once per new odometry stamp (``StampSync``) when ``joint_states`` of the same stamp
 (within ``sync_tolerance``) is there, and also the ``slip_estimate`` of that stamp when
 ``wait_for_slip`` is true; otherwise the newest slip estimate is used (zero before any). It
 publishes nothing until it has a path and a pose, and never mixes frames: a path in another frame
 than the odometry is an error in its diagnostics. Non-finite, malformed or out-of-order input is
-dropped and counted.
+dropped and counted. An odometry stamp that comes again after it was answered (the lockstep
+simulator re-publishing a state nobody answered) gets the same outputs again (``resent``).
 
 Stopped streams: no ``odom`` or ``joint_states`` for ``input_timeout`` (node clock) is an ERROR
 (nothing is published then: the set is incomplete); a ``slip_estimate`` more than
@@ -20,9 +23,10 @@ commands 0 on its own slip timeout). The status returns to OK by itself when dat
 
 import math
 
-from geometry_msgs.msg import Vector3Stamped
-from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodeParameters,
-                                   ParamSpec, run_node, sensor_qos, SENSOR_QOS_CHOICES,
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
+from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, LIFECYCLE_PARAMETERS,
+                                   ManagedNode, NodeParameters, ParamSpec, run_node,
+                                   sensor_qos, SENSOR_QOS_OVERRIDES, shared_parameters,
                                    StampOrder, StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
                                         path_to_msg, slip_of, stamp_to_seconds)
@@ -31,24 +35,17 @@ from lhd_smpc.settings import projection_settings, vehicle_params
 from lhd_smpc.tracking import DEFINITIONS, Tracker
 from nav_msgs.msg import Odometry, Path
 import numpy as np
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-PARAMETERS = (
+PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
+    'prediction_horizon', 'control_period', 'l_f', 'l_r') + (
     ParamSpec('definition', 'slip_aware',
               'error definition: slip_aware (course heading theta_f + beta_hat) or paper '
               '(body heading theta_f)', choices=DEFINITIONS),
-    ParamSpec('horizon', 10, 'preview length N_p: tracking_reference has N_p + 1 poses',
-              low=1, high=1000),
-    ParamSpec('control_period', 0.2, 'MPC period T_s: preview poses are v T_s apart in time',
-              's', low=1e-3),
     ParamSpec('preview_speed', 2.0, 'speed for the preview while the vehicle is stopped',
               'm/s', low=1e-3),
     ParamSpec('min_speed', 0.05, 'the vehicle counts as stopped while the magnitude of odom '
               'twist linear.x is below this', 'm/s', low=0.0),
-    ParamSpec('l_f', 0.6, 'front body length, front axle to hinge (for kappa_ss)', 'm',
-              low=1e-3),
-    ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle (for kappa_ss)', 'm', low=1e-3),
     ParamSpec('wait_for_slip', False,
               'fire only when a slip_estimate of the odometry stamp is there (lockstep)'),
     ParamSpec('sync_tolerance', 0.05,
@@ -69,9 +66,6 @@ PARAMETERS = (
               'full search: branches within this of the nearest are told apart by the heading '
               '(a figure eight crossing)', 'm', low=1e-3),
     ParamSpec('joint_name', 'articulation_joint', 'articulation joint in joint_states'),
-    ParamSpec('sensor_qos', 'reliable',
-              'QoS of the odom and joint_states subscriptions: reliable or best_effort',
-              choices=SENSOR_QOS_CHOICES, read_only=True),
 )
 
 
@@ -79,7 +73,7 @@ def _finite(*values):
     return all(math.isfinite(value) for value in values)
 
 
-class TrackingError(Node):
+class TrackingError(ManagedNode):
     """Publish ``tracking_error`` and ``tracking_reference`` from the pose and the path."""
 
     def __init__(self, **kwargs):
@@ -102,16 +96,30 @@ class TrackingError(Node):
         self._last_stamp = self._order.last  # newest accepted stamp per input
         self._received = {}  # node clock time [s] of the last accepted message, per input
         self._sync = StampSync('odom', self._sync_inputs(values), self._fire,
-                               values['sync_tolerance'])
-        self._error_pub = self.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
-        self._reference_pub = self.create_publisher(Path, 'tracking_reference', LATEST_QOS)
-        qos = sensor_qos(values['sensor_qos'])
-        self.create_subscription(Path, 'reference_path', self._on_path, LATCHED_QOS)
-        self.create_subscription(Odometry, 'odom', self._on_odom, qos)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states, qos)
-        self.create_subscription(Vector3Stamped, 'slip_estimate', self._on_slip, LATEST_QOS)
+                               values['sync_tolerance'], repeat=self._on_repeat)
+        self._last_output = None  # (stamp [s], tracking_error, tracking_reference) published
+        self.resent = 0  # outputs sent again for a repeated odometry stamp
+        self._error_pub = self.create_lifecycle_publisher(Vector3Stamped, 'tracking_error',
+                                                          LATEST_QOS)
+        self._reference_pub = self.create_lifecycle_publisher(Path, 'tracking_reference',
+                                                              LATEST_QOS)
         self.create_timer(0.25, self._update_status)
         self._update_status()
+        self.start()
+
+    # ------------------------------------------------------------------------------- lifecycle
+    def _activate(self):
+        self.managed_subscription(Path, 'reference_path', self._on_path, LATCHED_QOS)
+        for msg_type, topic, callback in ((Odometry, 'odom', self._on_odom),
+                                          (JointState, 'joint_states', self._on_joint_states)):
+            self.managed_subscription(msg_type, topic, callback, sensor_qos(),
+                                      qos_overriding_options=SENSOR_QOS_OVERRIDES())
+        self.managed_subscription(TwistWithCovarianceStamped, 'slip_estimate', self._on_slip,
+                                  LATEST_QOS)
+        self._update_status()
+
+    def _deactivate(self):
+        self.diagnostics.set_status('OK', 'inactive: publishing nothing')
 
     # ------------------------------------------------------------------------------ parameters
     @staticmethod
@@ -269,7 +277,8 @@ class TrackingError(Node):
         step = speed * self._params['control_period']
         try:
             errors = self.tracker.update(x, y, theta, gamma, alpha, beta)
-            _, xy, heading, _ = self.path.preview(errors.s, step, self._params['horizon'])
+            _, xy, heading, _ = self.path.preview(errors.s, step,
+                                                  self._params['prediction_horizon'])
         except (ValueError, ArithmeticError) as error:
             # Finite but absurd input (a position of 1e300 m overflows the projection).
             self.diagnostics.reject('odom', f'{type(error).__name__}: {error}')
@@ -284,8 +293,11 @@ class TrackingError(Node):
         if not _finite(errors.e_d, errors.e_h, errors.e_c):
             self.diagnostics.reject('output', 'non-finite tracking error, not published')
             return
+        reference = path_to_msg(xy, heading, self.path_frame, stamp_msg,
+                                spacing=self._params['control_period'])
         self._error_pub.publish(output)
-        self._reference_pub.publish(path_to_msg(xy, heading, self.path_frame, stamp_msg))
+        self._reference_pub.publish(reference)
+        self._last_output = (stamp, output, reference)
         self.published += 1
         self.diagnostics.values.update({
             'progress_m': f'{errors.s:.3f}', 'e_d_m': f'{errors.e_d:.4f}',
@@ -297,8 +309,18 @@ class TrackingError(Node):
                 int(self.diagnostics.values.get('full_searches', 0)) + 1
         self._update_status()
 
+    def _on_repeat(self, stamp):
+        """Send the outputs of a repeated odometry stamp again (a restarted reader missed them)."""
+        if self._last_output is not None and self._last_output[0] == stamp:
+            self._error_pub.publish(self._last_output[1])
+            self._reference_pub.publish(self._last_output[2])
+            self.resent += 1
+            self.diagnostics.values['resent'] = self.resent
+
     def _update_status(self):
         """Set the diagnostic level and message from the node's state (worst first)."""
+        if not self.active:
+            return  # the deactivation set the status
         diagnostics = self.diagnostics
         if self._frame_error is not None:
             diagnostics.set_status('ERROR', self._frame_error)
