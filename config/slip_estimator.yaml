@@ -24,7 +24,7 @@ slip_estimator:
     initial_slip_std: 0.05            # [rad]
     min_speed: 0.1                    # [m/s] below: slip unobservable, frozen
     gate_probability: 0.9999          # [-] chi-square gate, 4 dof; 1.0: no gate
-    gate_timeout: 1.0                 # [s] everything gated out this long: pose re-initialised
+    gate_timeout: 2.0                 # [s] everything gated out this long: pose re-initialised
     max_interval: 1.0                 # [s] a longer gap re-initialises the pose
     max_substep: 0.1                  # [s] Runge-Kutta step of the prediction
     slip_model: independent           # independent | tied (alpha = beta, the paper)

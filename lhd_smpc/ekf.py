@@ -56,7 +56,7 @@ from typing import Dict, Optional
 from filterpy.kalman import ExtendedKalmanFilter
 from lhd_smpc.geometry import wrap_angle
 from lhd_smpc.validation import finite_number
-from lhd_smpc.vehicle import VehicleParams
+from lhd_smpc.vehicle import VehicleParams, yaw_rate
 import numpy as np
 from scipy.stats import chi2
 
@@ -70,6 +70,8 @@ INPUT_TIMINGS = ('interval_end', 'interval_start')
 REJECTION_KINDS = ('non_finite', 'out_of_order', 'gate')
 # An alternative onset of a change taken over lives this many change_window.
 ALTERNATIVE_LIFETIME = 2.0
+# The track from before a gate-timeout re-initialisation is kept this many gate_timeout.
+HELD_LIFETIME = 2.0
 
 # The measurement picks the first four states: z = H s.
 H = np.hstack((np.eye(MEASUREMENT_SIZE), np.zeros((MEASUREMENT_SIZE, 2))))
@@ -109,7 +111,9 @@ class EkfSettings:
         ``1.0`` disables the gate [-]
     :param gate_timeout: after this long with every measurement gated out the filter
         re-initialises the pose from the measurement and widens the slip covariance to its
-        initial value (a relocalisation jump the filter cannot follow) [s]
+        initial value (a relocalisation jump the filter cannot follow); the track from before
+        is predicted on for twice as long, and a measurement that fits it while the new one
+        gates it out brings it back (the jump was a glitch that outlasted the timeout) [s]
     :param max_interval: a measurement more than this after the previous one re-initialises
         the pose the same way (the held inputs say nothing about a long gap) [s]
     :param max_substep: longest Runge-Kutta step of the prediction [s]
@@ -139,7 +143,7 @@ class EkfSettings:
     initial_slip_std: float = 0.05
     min_speed: float = 0.1
     gate_probability: float = 0.9999
-    gate_timeout: float = 1.0
+    gate_timeout: float = 2.0
     max_interval: float = 1.0
     max_substep: float = 0.1
     slip_model: str = 'independent'
@@ -238,6 +242,8 @@ class SlipEstimate:
     :param nis: normalised innovation squared of this measurement (``nan`` if none)
     :param rejected: rejections so far by kind (``non_finite``, ``out_of_order``, ``gate``)
     :param reinitialised: pose re-initialisations so far (gap or gate timeout)
+    :param reacquired: returns to the track from before a gate-timeout re-initialisation so
+        far (``EkfSettings.gate_timeout``)
     :param change_probability: posterior probability that the slip stepped again (a new change
         hypothesis, started within the last ``change_window``) [-]
     :param changes: slip steps taken over so far
@@ -255,6 +261,7 @@ class SlipEstimate:
     nis: float = math.nan
     rejected: Dict[str, int] = field(default_factory=dict)
     reinitialised: int = 0
+    reacquired: int = 0
     change_probability: float = 0.0
     changes: int = 0
 
@@ -262,6 +269,58 @@ class SlipEstimate:
     def std(self):
         """Return the standard deviations ``(sigma_alpha, sigma_beta)`` [rad]."""
         return tuple(float(s) for s in np.sqrt(np.maximum(np.diag(self.covariance), 0.0)))
+
+
+PLANAR = [X, Y, THETA]
+
+
+@dataclass(frozen=True)
+class FilteredPose:
+    """
+    The filtered pose of the front body at one measurement (what ``odometry/filtered`` carries).
+
+    :param stamp: the measurement's stamp [s]
+    :param x: front axle position ``x_f`` [m]
+    :param y: front axle position ``y_f`` [m]
+    :param yaw: front body heading ``theta_f`` in (-pi, pi] [rad]
+    :param covariance: 3 x 3 covariance of ``[x_f, y_f, theta_f]`` [m², m rad, rad²]
+    :param speed: the wheel speed as measured (signed) [m/s]
+    :param yaw_rate: ``dtheta_f/dt`` of eq. 14 at the estimated state and the measured
+        articulation rate [rad/s]
+    :param accepted: the measurement was fused (else the pose is the model's prediction)
+    """
+
+    stamp: float
+    x: float
+    y: float
+    yaw: float
+    covariance: np.ndarray
+    speed: float
+    yaw_rate: float
+    accepted: bool
+
+
+def filtered_pose(estimate, speed, gamma_rate, params):
+    """
+    Return the :class:`FilteredPose` of a :class:`SlipEstimate`.
+
+    The pose and its covariance are the ``[x_f, y_f, theta_f]`` block of the estimate's state
+    and ``P``: a measurement the gate rejected does not move them (the prediction through it
+    does). The yaw rate is eq. 14 (:func:`lhd_smpc.vehicle.yaw_rate`) at the estimated
+    articulation and slip with the measured ``speed`` and ``gamma_rate``.
+
+    :param estimate: the filter's answer to one measurement
+    :param speed: the wheel speed given with the measurement [m/s]
+    :param gamma_rate: the articulation rate given with it [rad/s]
+    :param params: :class:`~lhd_smpc.vehicle.VehicleParams` of the filter
+    """
+    state = estimate.state
+    covariance = estimate.state_covariance[np.ix_(PLANAR, PLANAR)]
+    rate = yaw_rate(float(state[GAMMA]), float(speed), float(gamma_rate), float(state[ALPHA]),
+                    float(state[BETA]), params)
+    return FilteredPose(stamp=estimate.stamp, x=float(state[X]), y=float(state[Y]),
+                        yaw=float(state[THETA]), covariance=0.5 * (covariance + covariance.T),
+                        speed=float(speed), yaw_rate=float(rate), accepted=estimate.accepted)
 
 
 def derivative_and_jacobian(state, speed, gamma_rate, params):
@@ -855,9 +914,13 @@ class SlipEKF:
                 raise ValueError(f'stamp: expected a finite time with z, got {stamp!r}')
         self.rejected = Counter(dict.fromkeys(REJECTION_KINDS, 0))
         self.reinitialised = 0
+        self.reacquired = 0
         self.changes = 0
         self.stamp = None
         self._last_accepted = None
+        # (re-initialisation stamp, x, P) of the track before a gate-timeout re-initialisation.
+        self._held = None
+        self._held_nis = math.nan
         self._previous_inputs = None
         self._clear_bank()
         self._change_probability = 0.0
@@ -958,11 +1021,15 @@ class SlipEKF:
                                                       propagated)
         weights = self._update_hypotheses(duration, z, held, frozen, log_likelihood,
                                           propagated)
+        if self._held is not None and self._advance_held(duration, z, held, frozen, accepted):
+            return self._estimate(True, frozen, nis=self._held_nis)
         if accepted:
             self._last_accepted = stamp
             return self._estimate(True, frozen, nis=nis, weights=weights)
         if stamp - self._last_accepted > self.settings.gate_timeout:
+            before = (stamp, self._filter.x.copy(), self._filter.P.copy())
             self._reinitialise_pose(stamp, z)
+            self._held = before
             return self._reject('gate', f'innovation {nis:.3g} > {self._gate:.3g} for longer '
                                 'than gate_timeout: pose re-initialised', frozen, nis)
         return self._reject('gate', f'normalised innovation squared {nis:.3g} exceeds '
@@ -998,6 +1065,38 @@ class SlipEKF:
         filt.x[THETA, 0] = _wrap(float(filt.x[THETA, 0]))
         filt.P = 0.5 * (filt.P + filt.P.T)
         return True, nis, log_likelihood
+
+    def _advance_held(self, duration, z, held, frozen, main_accepted):
+        """
+        Predict the track from before a gate-timeout re-initialisation; return to it if it fits.
+
+        The held track is predicted (and fuses ``z`` if ``z`` passes its own gate) for
+        ``HELD_LIFETIME`` times ``gate_timeout`` after the re-initialisation, then dropped.
+        When the main filter gated ``z`` out and the held track took it, the jump the filter
+        was re-initialised to was a glitch that outlasted the timeout: the held track becomes the main filter again (the
+        change hypotheses start over). When both took ``z`` the tracks agree: the held one is
+        dropped.
+
+        :return: whether the filter returned to the held track
+        """
+        start, state, covariance = self._held
+        engine = self._engine
+        engine.x, engine.P = state, covariance
+        fits, self._held_nis, _ = self._advance(engine, duration, z, held, frozen)
+        if main_accepted and fits or \
+                self.stamp - start > HELD_LIFETIME * self.settings.gate_timeout:
+            self._held = None
+            return False
+        if not fits or main_accepted:
+            self._held = (start, engine.x.copy(), engine.P.copy())
+            return False
+        self._filter.x, self._filter.P = engine.x.copy(), engine.P.copy()
+        self._held = None
+        self._clear_bank()
+        self._change_probability = 0.0
+        self._last_accepted = self.stamp
+        self.reacquired += 1
+        return True
 
     # -- the bank of change hypotheses ---------------------------------------------------------
 
@@ -1245,6 +1344,7 @@ class SlipEKF:
         self._filter.P = covariance
         self.stamp = stamp
         self._last_accepted = stamp
+        self._held = None
         self._clear_bank()
         self._change_probability = 0.0
 
@@ -1272,6 +1372,7 @@ class SlipEKF:
             covariance=covariance[SLIP, SLIP].copy(), state=state, state_covariance=covariance,
             accepted=accepted, frozen=frozen, reason=reason, nis=nis,
             rejected=dict(self.rejected), reinitialised=self.reinitialised,
+            reacquired=self.reacquired,
             change_probability=self._change_probability, changes=self.changes)
 
     def _reject(self, kind, reason, frozen=False, nis=math.nan, weights=None):

@@ -4,8 +4,11 @@ The closed loop without ROS: the same core objects and the same order of work as
 One control period ``T_s`` per step, as the lockstep loop over ROS does it:
 
 1. the simulator's state is measured (with its seeded noise) at ``t_k``;
-2. the slip EKF fuses the measurement (``slip_estimator``);
-3. the error coordinates and the reference preview are computed (``tracking_error``);
+2. the slip EKF fuses the measurement (``slip_estimator``, which also publishes the filtered
+   pose, ``odometry/filtered``);
+3. the error coordinates and the reference preview are computed (``tracking_error``) from the
+   filtered pose (``pose_source: filtered``, the default) or the measured one (``raw``), with
+   the measured articulation;
 4. the controller answers (``switching_mpc``: switching MPC or pure pursuit);
 5. the simulator advances ``T_s`` with that articulation rate held (``kinematic_sim``); with
    ``measurements_per_command`` N > 1 it does so in N equal pieces, and the EKF fuses the
@@ -20,7 +23,7 @@ from dataclasses import dataclass
 import math
 import time
 
-from lhd_smpc.ekf import SlipEKF
+from lhd_smpc.ekf import filtered_pose, SlipEKF
 from lhd_smpc.metrics import Trace
 from lhd_smpc.path import build_path, curvature_from_poses
 from lhd_smpc.settings import (controllers, ekf_settings, load_parameters, measurement_noise,
@@ -59,11 +62,14 @@ class ScenarioResult:
         return (self.trace.t[-1] - self.trace.t[0]) / max(self.wall_time, 1e-12)
 
 
-def run(parameters, duration=None):
+def run(parameters, duration=None, measurement_transform=None):
     """
     Run the closed loop of ``parameters`` (``{node_name: {parameter: value}}``).
 
     :param duration: simulated seconds; default the ``bringup`` node's ``duration``
+    :param measurement_transform: ``f(t, z) -> z``, applied to every measurement ``z = [x_f,
+        y_f, theta_f, gamma]`` after the noise (a test's localisation glitch, say); ``None``:
+        the measurements as the simulator's noise leaves them
     :return: :class:`ScenarioResult` with one sample per control period
     """
     sim_values = parameters['kinematic_sim']
@@ -91,6 +97,13 @@ def run(parameters, duration=None):
     controller, pursuit = controllers(mpc_values)
     use_pursuit = mpc_values['controller'] == 'pure_pursuit'
     horizon = int(tracking_values['horizon'])
+    filtered = tracking_values['pose_source'] == 'filtered'
+    if measurement_transform is None:
+        def measure(_t, state):
+            return noise.apply(state)
+    else:
+        def measure(t, state):
+            return np.asarray(measurement_transform(t, noise.apply(state)), dtype=float)
     min_speed, preview_speed = tracking_values['min_speed'], tracking_values['preview_speed']
 
     records = []
@@ -101,12 +114,15 @@ def run(parameters, duration=None):
     for k in range(steps + 1):
         t = sim.time
         state = sim.state
-        measured = noise.apply(state)
+        measured = measure(t, state)
         stamp = stamp_of(t)  # what the nodes see (the paper scenario's stamps start at 0)
         estimate = estimator.step(stamp, measured, sim.speed, applied)
         beta_hat, alpha_hat = estimate.beta, estimate.alpha
         # The measurement as Python floats (the same values, cheaper to pass on one by one).
         x, y, theta, gamma = measured.tolist()
+        if filtered:
+            pose = filtered_pose(estimate, sim.speed, applied, plant)
+            x, y, theta = pose.x, pose.y, pose.yaw
         errors = tracker.update(x, y, theta, gamma, alpha_hat, beta_hat)
         speed = sim.speed if abs(sim.speed) >= min_speed else preview_speed
         _, xy, heading, _ = tracker.preview(speed, period, horizon)
@@ -123,7 +139,8 @@ def run(parameters, duration=None):
         if k < steps:
             for _ in range(pieces - 1):
                 applied = sim.advance(result.u, piece)
-                estimator.step(stamp_of(sim.time), noise.apply(sim.state), sim.speed, applied)
+                estimator.step(stamp_of(sim.time), measure(sim.time, sim.state), sim.speed,
+                               applied)
             applied = sim.advance(result.u, piece)
     wall = time.perf_counter() - start
     rows = np.full((steps + 1, 14), math.nan)

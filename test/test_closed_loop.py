@@ -36,16 +36,20 @@ def _ros_trace(overrides, duration):
     return trace
 
 
-# On the articulation bound (0.15 rad, the circle needs about 0.14) the rate of the last RK4
-# step is 0 while the mean applied rate is not: both loops give the EKF the mean (given the
-# last step's rate, the core's beta_hat was 0.008 rad off). There the QPs' active set turns
+# On the articulation bound (0.15 rad, the circle needs about 0.14; 0.145 with 50 Hz odometry,
+# whose filtered pose steers so smoothly that 0.15 is met twice in 20 s, in the first transient
+# only, where the raw pose met it 11 times) the rate of the last RK4 step is 0 while the mean
+# applied rate is not: both loops give the EKF the mean (given the last step's rate,
+# the core's beta_hat was 0.008 rad off). There the QPs' active set turns
 # rounding-level differences into ones up to the solver's tolerance (with ten measurements
 # per period tracking_error also projects at the in-between stamps it pairs, which the core
 # does not), so the bound cases compare to 1e-6.
-BOUND = {'kinematic_sim': {'gamma_max': 0.15}, 'switching_mpc': {'gamma_max': 0.15}}
+def _bound(gamma_max):
+    return {'kinematic_sim': {'gamma_max': gamma_max}, 'switching_mpc': {'gamma_max': gamma_max}}
 
 
-@pytest.mark.parametrize('per_command, extra', [(1, {}), (10, {}), (1, BOUND), (10, BOUND)])
+@pytest.mark.parametrize('per_command, extra', [(1, {}), (10, {}), (1, _bound(0.15)),
+                                                (10, _bound(0.145))])
 def test_ros_lockstep_loop_equals_the_core_loop(per_command, extra):
     duration = 20.0
     overrides = _merge({'kinematic_sim': {'measurements_per_command': per_command}}, extra)
@@ -56,7 +60,8 @@ def test_ros_lockstep_loop_equals_the_core_loop(per_command, extra):
         np.testing.assert_allclose(getattr(ros, name), getattr(core, name), rtol=0,
                                    atol=1e-6 if extra else 1e-9, err_msg=name)
     if extra:
-        assert np.count_nonzero(core.gamma >= 0.15 - 1e-9) >= 5, 'the bound must be reached'
+        gamma_max = extra['kinematic_sim']['gamma_max']
+        assert np.count_nonzero(core.gamma >= gamma_max - 1e-9) >= 5, 'the bound must be reached'
 
 
 def test_over_ros_slip_aware_holds_the_bound_where_the_paper_mpc_keeps_an_offset():

@@ -4,8 +4,8 @@ import math
 
 from lhd_smpc.benchmarks.ekf import circle_run, metrics, Noise, PAPER_SCHEDULE
 from lhd_smpc.benchmarks.ekf_seeds import settle_by_size
-from lhd_smpc.ekf import (ALPHA, BETA, derivative_and_jacobian, EkfSettings, residual,
-                          SLIP, SlipEKF, transition, transition_batch)
+from lhd_smpc.ekf import (ALPHA, BETA, derivative_and_jacobian, EkfSettings, filtered_pose,
+                          residual, SLIP, SlipEKF, THETA, transition, transition_batch)
 from lhd_smpc.geometry import wrap_angle
 from lhd_smpc.vehicle import integrate, state_derivative, steady_articulation, VehicleParams
 import numpy as np
@@ -210,6 +210,83 @@ def test_persistent_gate_failures_reinitialise_the_pose():
     assert results[-1].accepted
     np.testing.assert_allclose(ekf.x[:2], (state + jump)[:2], atol=0.05)
     assert abs(results[-1].beta - 0.03) < 0.01
+
+
+def glitch_run(ekf, glitch_start, glitch_length, size=0.5, duration=8.0, period=0.02, seed=3):
+    """
+    Drive straight at 2 m/s under beta = alpha = 0.03 at 50 Hz; the fixes jump ``size`` in y.
+
+    :return: ``[(t, true state, estimate, glitched)]``
+    """
+    rng = np.random.default_rng(seed)
+    scale = np.array((0.02, 0.02, 0.005, 0.002))
+    state = np.zeros(4)
+    rows = []
+    for k in range(int(round(duration / period)) + 1):
+        t = k * period
+        if k:
+            state, _ = integrate(state, 2.0, 0.0, 0.03, 0.03, period, PARAMS)
+        z = state + rng.normal(0.0, 1.0, 4) * scale
+        glitched = glitch_start - 1e-9 <= t < glitch_start + glitch_length - 1e-9
+        if glitched:
+            z[1] += size
+        rows.append((t, state.copy(), ekf.step(t, z, 2.0, 0.0), glitched))
+    return rows
+
+
+def test_a_glitch_within_gate_timeout_is_gated_out_and_the_true_pose_taken_at_once():
+    ekf = SlipEKF(PARAMS, EkfSettings())
+    rows = glitch_run(ekf, 4.0, 1.0)
+    glitched = [estimate for _, _, estimate, bad in rows if bad]
+    assert len(glitched) == 50
+    assert not any(estimate.accepted for estimate in glitched)
+    after = [estimate for t, _, estimate, _ in rows if t >= 5.0 - 1e-9]
+    assert all(estimate.accepted for estimate in after)
+    assert ekf.reinitialised == 0 and ekf.reacquired == 0
+    # The filtered pose follows the prediction through the glitch.
+    worst = max(abs(estimate.state[1] - state[1]) for t, state, estimate, _ in rows if t >= 2.0)
+    assert worst < 0.03, f'filtered y off the truth by {worst:.3f} m'
+
+
+def test_after_a_glitch_past_gate_timeout_the_track_from_before_is_taken_back():
+    ekf = SlipEKF(PARAMS, EkfSettings(gate_timeout=0.5))
+    rows = glitch_run(ekf, 4.0, 1.0)
+    assert ekf.reinitialised == 1, 're-initialised onto the glitch once, after gate_timeout'
+    first_true = next(estimate for t, _, estimate, _ in rows if t >= 5.0 - 1e-9)
+    assert first_true.accepted and first_true.reacquired == 1
+    for t, state, estimate, _ in rows:
+        if t >= 5.0 - 1e-9:
+            assert estimate.accepted
+            assert abs(estimate.state[1] - state[1]) < 0.03, t
+    assert abs(rows[-1][2].beta - 0.03) < 0.01
+
+
+def test_a_jump_that_stays_is_followed_and_the_track_from_before_dropped():
+    ekf = SlipEKF(PARAMS, EkfSettings(gate_timeout=0.5))
+    rows = glitch_run(ekf, 4.0, 100.0)
+    assert ekf.reinitialised == 1 and ekf.reacquired == 0
+    assert all(estimate.accepted for t, _, estimate, _ in rows if t >= 4.6)
+    np.testing.assert_allclose(rows[-1][2].state[1], rows[-1][1][1] + 0.5, atol=0.03)
+
+
+def test_filtered_pose_is_the_pose_block_of_the_estimate_and_the_yaw_rate_of_eq_14():
+    ekf = SlipEKF(PARAMS, EkfSettings())
+    gamma, rate = 0.2, 0.1
+    state = np.array((1.0, 2.0, 0.3, gamma))
+    for k in range(30):
+        state, _ = integrate(state, 2.0, rate, 0.02, 0.04, 0.1, FREE)
+        estimate = ekf.step(0.1 * k, state, 2.0, rate)
+    pose = filtered_pose(estimate, 2.0, rate, PARAMS)
+    assert (pose.stamp, pose.x, pose.y, pose.yaw) == (estimate.stamp, *estimate.state[:3])
+    np.testing.assert_array_equal(pose.covariance, estimate.state_covariance[:3, :3])
+    assert np.all(np.linalg.eigvalsh(pose.covariance) > 0.0)
+    assert pose.speed == 2.0 and pose.accepted
+    # The yaw rate is the heading's rate of change under the filter's own model.
+    step = 1e-4
+    ahead, _ = transition(estimate.state, step, 2.0, rate, PARAMS)
+    assert pose.yaw_rate == pytest.approx((ahead[THETA] - estimate.state[THETA]) / step,
+                                          abs=1e-5)
+    assert abs(pose.yaw_rate) > 0.1
 
 
 def test_a_long_gap_reinitialises_the_pose_and_keeps_the_slip():

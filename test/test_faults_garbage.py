@@ -252,7 +252,8 @@ def _field_cases(node_name, topic, template):
 # ------------------------------------------------------------------- tracking_error, per field
 def _tracking_error(context, executor, spin_until):
     node = TrackingError(context=context, parameter_overrides=[
-        Parameter('wait_for_slip', value=True), Parameter('sync_tolerance', value=0.0)])
+        Parameter('wait_for_slip', value=True), Parameter('sync_tolerance', value=0.0),
+        Parameter('pose_source', value='raw')])
     harness = Harness(context, executor, node, ('reference_path', 'odom', 'joint_states',
                                                 'slip_estimate'))
     harness.pub['reference_path'].publish(line_path_msg())

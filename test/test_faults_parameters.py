@@ -331,7 +331,7 @@ LIVE_BASE = {
     'path_planner': {},
     'slip_estimator': {},
     'switching_mpc': {'trigger': 'input'},
-    'tracking_error': {},
+    'tracking_error': {'pose_source': 'raw'},  # the driver publishes odom
 }
 WORKS = {'kinematic_sim': _works_kinematic_sim, 'path_planner': _works_path_planner,
          'slip_estimator': _works_slip_estimator, 'switching_mpc': _works_switching_mpc,

@@ -210,7 +210,8 @@ def test_switching_mpc_commands_zero_while_a_stream_is_stopped_and_recovers(
 def tracking(context, executor, spin_until):
     """Give a real-time tracking_error on a straight path, its inputs streamed."""
     node = TrackingError(context=context, parameter_overrides=[
-        Parameter('input_timeout', value=TIMEOUT), Parameter('slip_timeout', value=TIMEOUT)])
+        Parameter('input_timeout', value=TIMEOUT), Parameter('slip_timeout', value=TIMEOUT),
+        Parameter('pose_source', value='raw')])
     executor.add_node(node)
     driver = Streamer(context, executor, ('slip_estimate', 'joint_states', 'odom'),
                       [('tracking_error', Vector3Stamped, LATEST_QOS)])
@@ -269,7 +270,8 @@ def test_the_latched_path_stays_in_force_when_the_planner_stops(context, executo
         Parameter('path.type', value='line'), Parameter('path.start', value=[-10.0, 0.0]),
         Parameter('path.end', value=[200.0, 0.0])])
     node = TrackingError(context=context, parameter_overrides=[
-        Parameter('input_timeout', value=TIMEOUT), Parameter('slip_timeout', value=TIMEOUT)])
+        Parameter('input_timeout', value=TIMEOUT), Parameter('slip_timeout', value=TIMEOUT),
+        Parameter('pose_source', value='raw')])
     executor.add_node(planner)
     executor.add_node(node)
     driver = Streamer(context, executor, ('slip_estimate', 'joint_states', 'odom'),

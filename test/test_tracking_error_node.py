@@ -7,6 +7,7 @@ from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, sensor_qos
 from lhd_smpc.nodes.conversions import fill_pose, msg_to_path, path_to_msg, seconds_to_stamp
 from lhd_smpc.nodes.path_planner import PathPlanner
+from lhd_smpc.nodes.slip_estimator import SlipEstimator
 from lhd_smpc.nodes.tracking_error import TrackingError
 from lhd_smpc.path import curvature_from_poses, ReferencePath
 from nav_msgs.msg import Odometry, Path
@@ -23,11 +24,12 @@ RADIUS = 10.0
 class Driver:
     """Test-side publishers and subscribers around one tracking_error node."""
 
-    def __init__(self, context, executor):
+    def __init__(self, context, executor, pose_topic='odometry/filtered'):
         self.node = Node('tracking_error_driver', context=context)
         node = self.node
         self.path_pub = node.create_publisher(Path, 'reference_path', LATCHED_QOS)
-        self.odom_pub = node.create_publisher(Odometry, 'odom', sensor_qos('reliable'))
+        # The pose the node reads: odometry/filtered by default (pose_source: filtered).
+        self.odom_pub = node.create_publisher(Odometry, pose_topic, sensor_qos('reliable'))
         self.joint_pub = node.create_publisher(JointState, 'joint_states',
                                                sensor_qos('reliable'))
         self.slip_pub = node.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
@@ -44,7 +46,7 @@ class Driver:
                    for pub in (self.odom_pub, self.joint_pub, self.slip_pub))
 
     def send(self, stamp, x, y, theta, gamma, speed=2.0, frame='odom', slip=None):
-        """Publish odom and joint_states (and slip_estimate) at one stamp [s]."""
+        """Publish the pose and joint_states (and slip_estimate) at one stamp [s]."""
         odom = Odometry()
         odom.header.stamp = seconds_to_stamp(stamp)
         odom.header.frame_id = frame
@@ -252,3 +254,85 @@ def test_the_same_path_again_keeps_the_progress_and_a_new_one_replaces_it(
         assert node.path.length == pytest.approx(2.0 * math.pi * (RADIUS + 1.0), abs=1e-6)
     finally:
         destroy(executor, driver.node, node)
+
+
+@pytest.mark.parametrize('pose_source, topic, other', [
+    ('filtered', 'odometry/filtered', 'odom'), ('raw', 'odom', 'odometry/filtered')])
+def test_tracking_error_follows_the_pose_of_its_pose_source_only(
+        context, executor, spin_until, pose_source, topic, other):
+    overrides = [Parameter('wait_for_slip', value=True), Parameter('sync_tolerance', value=0.0)]
+    if pose_source == 'raw':
+        overrides.append(Parameter('pose_source', value='raw'))
+    node = TrackingError(context=context, parameter_overrides=overrides)
+    executor.add_node(node)
+    driver = Driver(context, executor, pose_topic=topic)
+    other_pub = driver.node.create_publisher(Odometry, other, sensor_qos('reliable'))
+    try:
+        driver.path_pub.publish(circle_path_msg())
+        assert spin_until(lambda: driver.connected() and node.path is not None
+                          and other_pub.get_subscription_count() == 0, 5.0)
+        assert node.pose_topic == topic
+        for k, offset in enumerate((0.3, -0.2)):
+            # The other topic carries a pose 1 m further out at the same stamp, first.
+            stamp = 1.0 + 0.2 * k
+            decoy = Odometry()
+            decoy.header.stamp = seconds_to_stamp(stamp)
+            decoy.header.frame_id = 'odom'
+            fill_pose(decoy.pose.pose, 11.0, -13.0 - offset - 1.0, 0.0)
+            other_pub.publish(decoy)
+            driver.send(stamp, 11.0, -13.0 + offset, 0.0, 0.0, slip=(0.0, 0.0))
+            assert spin_until(lambda: len(driver.errors) == k + 1, 5.0)
+            assert driver.errors[-1].vector.x == pytest.approx(offset, abs=1e-6)
+    finally:
+        destroy(executor, driver.node, node)
+
+
+def _straight_chain(context, executor, pose_source):
+    """slip_estimator and tracking_error in lockstep on the x axis; return both."""
+    estimator = SlipEstimator(context=context, parameter_overrides=[
+        Parameter('sync_tolerance', value=0.0)])
+    node = TrackingError(context=context, parameter_overrides=[
+        Parameter('wait_for_slip', value=True), Parameter('sync_tolerance', value=0.0),
+        Parameter('pose_source', value=pose_source)])
+    for each in (estimator, node):
+        executor.add_node(each)
+    return estimator, node
+
+
+@pytest.mark.parametrize('pose_source', ['filtered', 'raw'])
+def test_a_localisation_glitch_hardly_moves_e_d_with_the_filtered_pose(
+        context, executor, spin_until, pose_source):
+    """A 0.5 m jump of the published pose for 1 s at 50 Hz: < 0.04 m in e_d, filtered."""
+    estimator, node = _straight_chain(context, executor, pose_source)
+    driver = Driver(context, executor, pose_topic='odom')
+    xy = np.column_stack((np.linspace(-10.0, 100.0, 1101), np.zeros(1101)))
+    rng = np.random.default_rng(4)
+    period, speed = 0.02, 2.0
+    try:
+        driver.path_pub.publish(path_to_msg(xy, np.zeros(len(xy)), 'odom',
+                                            seconds_to_stamp(0.0)))
+        readers = 2 if pose_source == 'raw' else 1
+        assert spin_until(lambda: driver.odom_pub.get_subscription_count() == readers
+                          and estimator.count_subscribers('odometry/filtered') == 2 - readers
+                          and estimator.count_subscribers('slip_estimate') == 1
+                          and node.path is not None, 5.0)
+        errors = {}
+        for k in range(301):   # 6 s: 3 s settling, the glitch 3-4 s, 2 s after
+            t = 1.0 + period * k
+            y = rng.normal(0.0, 0.02)
+            if 4.0 - 1e-9 <= t < 5.0 - 1e-9:
+                y += 0.5
+            driver.send(t, speed * period * k + rng.normal(0.0, 0.02), y,
+                        rng.normal(0.0, 0.005), rng.normal(0.0, 0.002), speed=speed)
+            assert spin_until(lambda: len(driver.errors) == k + 1, 5.0), (
+                f'no tracking_error for stamp {t:.2f} s')
+            errors[t] = driver.errors[-1].vector.x
+        assert estimator.published == 301 and estimator.ekf.rejected['gate'] == 50
+        settled = [abs(e_d) for t, e_d in errors.items() if 3.0 <= t < 4.0 - 1e-9]
+        moved = max(abs(e_d) for t, e_d in errors.items() if t >= 4.0 - 1e-9) - max(settled)
+        if pose_source == 'filtered':
+            assert moved < 0.04, f'the glitch moved e_d by {moved:.3f} m'
+        else:
+            assert moved > 0.4, f'the raw pose moved e_d by {moved:.3f} m only'
+    finally:
+        destroy(executor, driver.node, node, estimator)

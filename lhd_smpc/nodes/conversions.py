@@ -6,8 +6,14 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from lhd_smpc.geometry import quaternion_to_yaw, yaw_to_quaternion
 from lhd_smpc.validation import MAX_POSITION, MAX_SLIP_ESTIMATE, MAX_SPEED, plausible
-from nav_msgs.msg import Path
+from nav_msgs.msg import Odometry, Path
 import numpy as np
+
+# Variance of a quantity a planar estimate does not estimate (z, roll, pitch, the twist): so
+# large that a consumer fusing the message (robot_localization, say) gives it no weight.
+UNKNOWN_VARIANCE = 1e6
+# Rows of x, y and yaw in the 6 x 6 pose covariance [x, y, z, roll, pitch, yaw] of ROS.
+_PLANAR_ROWS = (0, 1, 5)
 
 
 def stamp_to_seconds(stamp):
@@ -96,6 +102,38 @@ def odometry_planar(msg):
     except ValueError as error:
         raise ValueError(f'pose.pose.orientation: {error}') from None
     return pose.position.x, pose.position.y, yaw, msg.twist.twist.linear.x
+
+
+def planar_covariance(covariance):
+    """
+    3 x 3 covariance of ``[x, y, yaw]`` -> the 36 row-major entries of a ROS pose covariance.
+
+    The ROS layout is ``[x, y, z, roll, pitch, yaw]``; z, roll and pitch, which a planar
+    estimate does not have, get :data:`UNKNOWN_VARIANCE` on the diagonal and no correlation.
+    """
+    full = np.diag(np.full(6, UNKNOWN_VARIANCE))
+    full[np.ix_(_PLANAR_ROWS, _PLANAR_ROWS)] = np.asarray(covariance, dtype=float)
+    return full.reshape(-1)
+
+
+def filtered_odometry_msg(pose, stamp, frame_id, child_frame_id):
+    """
+    :class:`lhd_smpc.ekf.FilteredPose` -> ``nav_msgs/Odometry`` (``odometry/filtered``).
+
+    Pose and its covariance in ``frame_id`` (:func:`planar_covariance`); twist in
+    ``child_frame_id``: ``linear.x`` the speed, ``angular.z`` the yaw rate, their covariance
+    not estimated (:data:`UNKNOWN_VARIANCE` on the diagonal).
+    """
+    msg = Odometry()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    fill_pose(msg.pose.pose, pose.x, pose.y, pose.yaw)
+    msg.pose.covariance = planar_covariance(pose.covariance)
+    msg.twist.twist.linear.x = float(pose.speed)
+    msg.twist.twist.angular.z = float(pose.yaw_rate)
+    msg.twist.covariance = np.diag(np.full(6, UNKNOWN_VARIANCE)).reshape(-1)
+    return msg
 
 
 def slip_of(msg):

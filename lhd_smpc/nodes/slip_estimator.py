@@ -12,6 +12,14 @@ wheel speed), the articulation rate the ``joint_states`` velocity of ``joint_nam
 applied over the interval that ends at the stamp, as kinematic_sim reports it; see the
 ``input_timing`` parameter), not ``cmd_articulation_rate``.
 
+After each ``slip_estimate`` it publishes the filtered pose of the same EKF step as
+``odometry/filtered`` (nav_msgs/Odometry, as robot_localization names it; the same stamp and the
+frames of the incoming ``odom``): pose ``x_f``, ``y_f``, ``theta_f`` with their covariance from
+the filter (z, roll, pitch not estimated: a large variance), twist ``linear.x`` the measured
+speed and ``angular.z`` the yaw rate of eq. 14 (:func:`lhd_smpc.ekf.filtered_pose`). A fix the
+gate rejects moves nothing there: the pose follows the model's prediction through a glitch, so
+``tracking_error`` (``pose_source: filtered``, its default) never passes it to the controller.
+
 A ``std_msgs/Empty`` on ``~/reset`` re-initialises the filter (the next measurement sets the
 pose; the slip restarts from ``initial_alpha``/``initial_beta``). Tuning is validated as a whole
 (at start: the node refuses to start; live: the change is refused with the reason). Malformed,
@@ -27,13 +35,15 @@ from dataclasses import fields
 import math
 
 from geometry_msgs.msg import Vector3Stamped
-from lhd_smpc.ekf import EkfSettings, INPUT_TIMINGS, SLIP_MODELS, SlipEKF
+from lhd_smpc.ekf import EkfSettings, filtered_pose, INPUT_TIMINGS, SLIP_MODELS, SlipEKF
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, sensor_qos, SENSOR_QOS_CHOICES, StampOrder,
                                    StampSync)
-from lhd_smpc.nodes.conversions import joint_state_of, odometry_planar, stamp_to_seconds
+from lhd_smpc.nodes.conversions import (filtered_odometry_msg, joint_state_of,
+                                        odometry_planar, stamp_to_seconds)
 from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry
+import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Empty
@@ -85,8 +95,9 @@ FILTER_PARAMETERS = (
               'chi-square gate (4 dof) on the innovation; 1.0: no gate', '', low=1e-6,
               high=1.0),
     ParamSpec('gate_timeout', _DEFAULT.gate_timeout,
-              'every measurement gated out for this long: the pose is re-initialised', 's',
-              low=1e-3),
+              'every measurement gated out for this long: the pose is re-initialised (the '
+              'track before is kept twice as long and taken back if the fixes return to it)',
+              's', low=1e-3),
     ParamSpec('max_interval', _DEFAULT.max_interval,
               'a gap longer than this between measurements re-initialises the pose', 's',
               low=1e-3),
@@ -155,12 +166,15 @@ class SlipEstimator(Node):
                                tolerance=values['sync_tolerance'], history=values['queue_size'])
         self.last_estimate = None
         self.published = 0
+        self.last_pose = None  # the FilteredPose last published on odometry/filtered
         self._order = StampOrder()
         self._last_stamp = self._order.last  # newest accepted stamp per input
         self._received = {}  # node clock time [s] of the last accepted message, per input
         self.stale = []
         qos = sensor_qos(values['sensor_qos'], depth=values['queue_size'])
         self._estimate_pub = self.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
+        self._pose_pub = self.create_publisher(Odometry, 'odometry/filtered',
+                                               sensor_qos('reliable', values['queue_size']))
         self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, qos)
         self._joint_sub = self.create_subscription(JointState, 'joint_states',
                                                    self._on_joint_states, qos)
@@ -205,7 +219,8 @@ class SlipEstimator(Node):
         if not self._accept_stamp('odom', stamp):
             return
         frame = msg.child_frame_id.strip() or 'base_link'
-        self._sync.update('odom', stamp, (x, y, theta, speed, frame, msg.header.stamp))
+        self._sync.update('odom', stamp, (x, y, theta, speed, frame, msg.header.stamp,
+                                          msg.header.frame_id.strip() or 'odom'))
 
     def _on_joint_states(self, msg):
         stamp = stamp_to_seconds(msg.header.stamp)
@@ -232,12 +247,15 @@ class SlipEstimator(Node):
 
     # -- output ---------------------------------------------------------------------------
     def _fire(self, stamp, values):
-        x, y, theta, speed, frame, stamp_msg = values['odom']
+        x, y, theta, speed, frame, stamp_msg, odom_frame = values['odom']
         gamma, rate = values['joint_states']
         estimate = self.ekf.step(stamp, (x, y, theta, gamma), speed, rate)
         if estimate is None:
             return
-        if not (math.isfinite(estimate.alpha) and math.isfinite(estimate.beta)):
+        pose = filtered_pose(estimate, speed, rate, self.ekf.params)
+        if not (math.isfinite(estimate.alpha) and math.isfinite(estimate.beta)
+                and np.all(np.isfinite(estimate.state))
+                and np.all(np.isfinite(pose.covariance)) and math.isfinite(pose.yaw_rate)):
             self.diagnostics.reject('output', 'the filter produced a non-finite estimate: not '
                                     'published; the filter starts over')
             self.ekf.reset()
@@ -254,6 +272,9 @@ class SlipEstimator(Node):
         output.vector.y = estimate.alpha
         self._estimate_pub.publish(output)
         self.published += 1
+        # The filtered pose of the same step, after the slip estimate of its stamp.
+        self._pose_pub.publish(filtered_odometry_msg(pose, stamp_msg, odom_frame, frame))
+        self.last_pose = pose
         self._set_status(estimate)
 
     def _stale_inputs(self):
@@ -289,6 +310,7 @@ class SlipEstimator(Node):
         values['change_probability'] = f'{estimate.change_probability:.3f}'
         values['slip_steps'] = estimate.changes
         values['pose_reinitialised'] = estimate.reinitialised
+        values['pose_reacquired'] = estimate.reacquired
         values['nis'] = f'{estimate.nis:.3g}'
         values['published'] = self.published
         values['unpaired_odom'] = self._sync.passed

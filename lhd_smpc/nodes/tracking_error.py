@@ -5,6 +5,13 @@ Translates the planar pose into the displacement, heading and curvature errors o
 (§II.C, via :class:`lhd_smpc.tracking.Tracker`) and samples the reference at the MPC's
 prediction instants (:meth:`lhd_smpc.path.ReferencePath.preview`).
 
+The pose comes from ``odometry/filtered`` (``pose_source: filtered``, the default: the slip
+EKF's gated and smoothed pose, which a rejected localisation fix does not move) or from the raw
+``odom`` (``pose_source: raw``); either is "the odometry" below and in the diagnostics (kind
+``odom``); the articulation is always the measured one of ``joint_states``. In lockstep the
+filtered pose of a stamp comes from the same EKF step as its slip estimate, so each stamp
+still gives one set.
+
 It fires once per new odometry stamp (``StampSync``) when ``joint_states`` of the same stamp
 (within ``sync_tolerance``) is there, and also the ``slip_estimate`` of that stamp when
 ``wait_for_slip`` is true; otherwise the newest slip estimate is used (zero before any). It
@@ -34,10 +41,17 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+# pose_source -> the topic the pose is read from.
+POSE_TOPICS = {'filtered': 'odometry/filtered', 'raw': 'odom'}
+
 PARAMETERS = (
     ParamSpec('definition', 'slip_aware',
               'error definition: slip_aware (course heading theta_f + beta_hat) or paper '
               '(body heading theta_f)', choices=DEFINITIONS),
+    ParamSpec('pose_source', 'filtered',
+              'filtered: the pose of odometry/filtered (slip_estimator: gated, so a rejected '
+              'fix moves nothing); raw: the pose of odom', choices=tuple(POSE_TOPICS),
+              read_only=True),
     ParamSpec('horizon', 10, 'preview length N_p: tracking_reference has N_p + 1 poses',
               low=1, high=1000),
     ParamSpec('control_period', 0.2, 'MPC period T_s: preview poses are v T_s apart in time',
@@ -107,7 +121,9 @@ class TrackingError(Node):
         self._reference_pub = self.create_publisher(Path, 'tracking_reference', LATEST_QOS)
         qos = sensor_qos(values['sensor_qos'])
         self.create_subscription(Path, 'reference_path', self._on_path, LATCHED_QOS)
-        self.create_subscription(Odometry, 'odom', self._on_odom, qos)
+        self.pose_topic = POSE_TOPICS[values['pose_source']]
+        self.diagnostics.values['pose_topic'] = self.pose_topic
+        self.create_subscription(Odometry, self.pose_topic, self._on_odom, qos)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, qos)
         self.create_subscription(Vector3Stamped, 'slip_estimate', self._on_slip, LATEST_QOS)
         self.create_timer(0.25, self._update_status)
