@@ -1073,9 +1073,9 @@ class SlipEKF:
         The held track is predicted (and fuses ``z`` if ``z`` passes its own gate) for
         ``HELD_LIFETIME`` times ``gate_timeout`` after the re-initialisation, then dropped.
         When the main filter gated ``z`` out and the held track took it, the jump the filter
-        was re-initialised to was a glitch that outlasted the timeout: the held track becomes the main filter again (the
-        change hypotheses start over). When both took ``z`` the tracks agree: the held one is
-        dropped.
+        was re-initialised to was a glitch that outlasted the timeout: the held track becomes
+        the main filter again (the change hypotheses start over). When both took ``z`` the
+        tracks agree: the held one is dropped.
 
         :return: whether the filter returned to the held track
         """

@@ -6,6 +6,7 @@ numbers), the slip-aware controller holds the tracking bound where the paper's k
 and the paper scenario meets its targets.
 """
 
+from lhd_smpc.benchmarks import glitch
 from lhd_smpc.metrics import summarize
 from lhd_smpc.nodes.bringup import config_path
 from lhd_smpc.report import _control_instants, PAPER_ERRORS, run_once, trace_of
@@ -113,3 +114,15 @@ def test_the_report_samples_the_control_instants_and_refuses_a_lost_one():
     assert _control_instants(stamps, 0.2) == pytest.approx([3.0, 3.2, 3.4, 3.6])
     with pytest.raises(RuntimeError, match='after 3.200 s'):
         _control_instants([s for s in stamps if abs(s - 3.4) > 1e-9], 0.2)
+
+
+@pytest.mark.parametrize('per_command', [1, 10])
+def test_a_localisation_glitch_hardly_moves_the_vehicle_with_the_filtered_pose(per_command):
+    """Issue 16: a 0.5 m glitch for 1 s adds at most 0.04 m to max |e_d| (raw: far more)."""
+    added = {}
+    for source in ('filtered', 'raw'):
+        values = glitch.parameters({'tracking_error': {'pose_source': source},
+                                    'kinematic_sim': {'measurements_per_command': per_command}})
+        _, added[source] = glitch.added_max_error(values, starts=(20.1,), duration=30.0)
+    assert max(added['filtered']) <= glitch.TARGET, added
+    assert min(added['raw']) > 0.2, added

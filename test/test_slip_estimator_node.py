@@ -7,7 +7,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos
-from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp, stamp_to_seconds
+from lhd_smpc.nodes.conversions import fill_pose, pose_yaw, seconds_to_stamp, stamp_to_seconds
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.slip_estimator import (FILTER_PARAMETERS, PARAMETERS, SETTINGS_FIELDS,
                                            SlipEstimator)
@@ -40,6 +40,8 @@ class Probe:
         self.node.create_subscription(Vector3Stamped, 'slip_estimate', self.estimates.append,
                                       LATEST_QOS)
         self.node.create_subscription(JointState, 'joint_states', self.joints.append, qos)
+        self.poses = []
+        self.node.create_subscription(Odometry, 'odometry/filtered', self.poses.append, qos)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
                                       10)
         executor.add_node(self.node)
@@ -197,6 +199,46 @@ def test_converges_on_messages_from_the_core_plant(make, spin_until):
     assert 0.0 < float(values['std_beta']) < 0.005
     assert values['frozen'] == 'False'
     assert {'std_alpha', 'cov_alpha_beta', 'change_probability', 'nis'} <= set(values)
+
+
+def test_the_filtered_pose_is_published_with_its_covariance_and_ignores_a_gated_fix(
+        make, spin_until):
+    estimator, probe = _lockstep(make, spin_until)
+    vehicle = Vehicle(beta=0.03, alpha=0.03, seed=2, gamma=0.1)
+    rate = 0.05
+    for k in range(26):  # 5 s at 5 Hz on a slowly tightening turn; the last fix 0.8 m off
+        if k:
+            vehicle.advance(0.2, rate=rate)
+        z = vehicle.measure()
+        if k == 25:
+            z[1] += 0.8
+        sent = probe.send(10.0 + 0.2 * k, z, rate=rate)
+        assert spin_until(lambda: len(probe.poses) > k and len(probe.estimates) > k, 5.0)
+        pose = probe.poses[-1]
+        assert pose.header.stamp == sent.header.stamp
+        assert (pose.header.frame_id, pose.child_frame_id) == ('odom', 'base_link')
+    estimate = estimator.last_estimate
+    assert not estimate.accepted and estimate.reason.startswith('gate')
+    covariance = np.array(pose.pose.covariance).reshape(6, 6)
+    assert np.all(np.isfinite(covariance))
+    planar = [0, 1, 5]
+    np.testing.assert_allclose(covariance[np.ix_(planar, planar)],
+                               estimate.state_covariance[:3, :3], rtol=1e-12, atol=1e-15)
+    assert np.all(np.linalg.eigvalsh(covariance) > 0.0)
+    assert np.all(np.diag(covariance)[[2, 3, 4]] >= 1e3)  # z, roll, pitch: not estimated
+    # The gated fix moved nothing: the pose is the prediction, near the truth.
+    position = np.array((pose.pose.pose.position.x, pose.pose.pose.position.y))
+    np.testing.assert_allclose(position, estimate.state[:2], atol=1e-12)
+    assert np.linalg.norm(position - vehicle.state[:2]) < 0.05
+    assert pose_yaw(pose.pose.pose) == pytest.approx(estimate.state[2], abs=1e-9)
+    assert pose.twist.twist.linear.x == 2.0
+    # Yaw rate of eq. 14, written out at the true state (alpha = beta: sin(gamma) in the
+    # numerator), which the estimate is near.
+    gamma = vehicle.state[3]
+    truth = (2.0 * math.sin(gamma) + 0.8 * rate * math.cos(0.03)) / (
+        0.6 * math.cos(gamma - 0.03) + 0.8 * math.cos(0.03))
+    assert pose.twist.twist.angular.z == pytest.approx(truth, abs=0.01)
+    assert pose.twist.twist.angular.z == estimator.last_pose.yaw_rate
 
 
 def test_bad_input_is_dropped_and_counted(make, spin_until):
