@@ -54,6 +54,8 @@ slip_estimator:
 
 tracking_error:
   ros__parameters:
+    pose_source: gated           # one fix per period: the fix unless the EKF gated it out (the
+                                 # filtered pose lags a slip step; realtime.yaml: filtered)
     wait_for_slip: true
     sync_tolerance: 0.0
 

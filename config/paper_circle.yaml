@@ -53,6 +53,8 @@ slip_estimator:
 
 tracking_error:
   ros__parameters:
+    pose_source: gated           # one fix per period: the fix unless the EKF gated it out (the
+                                 # filtered pose lags a slip step; realtime.yaml: filtered)
     definition: slip_aware
     horizon: 10                  # N_p
     control_period: 0.2          # T_s [s]

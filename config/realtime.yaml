@@ -19,6 +19,7 @@ slip_estimator:
 
 tracking_error:
   ros__parameters:
+    pose_source: filtered        # 50 Hz odometry: the EKF's filtered pose
     wait_for_slip: false
     sync_tolerance: 0.05         # [s]
 

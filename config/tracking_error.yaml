@@ -3,7 +3,7 @@
 tracking_error:
   ros__parameters:
     definition: slip_aware       # slip_aware (e_h = theta_f + beta_hat - theta_p) | paper
-    pose_source: filtered        # filtered (odometry/filtered of slip_estimator) | raw (odom)
+    pose_source: filtered        # filtered (odometry/filtered) | gated (odometry/gated) | raw (odom)
     horizon: 10                  # N_p: tracking_reference has N_p + 1 poses
     control_period: 0.2          # T_s [s]
     preview_speed: 2.0           # preview speed while stopped [m/s]

@@ -323,6 +323,27 @@ def filtered_pose(estimate, speed, gamma_rate, params):
                         speed=float(speed), yaw_rate=float(rate), accepted=estimate.accepted)
 
 
+def gated_pose(estimate, z, speed, gamma_rate, params, settings):
+    """
+    Return the measured pose where the filter fused ``z``, else the filtered one.
+
+    The fix itself, with its covariance ``R`` (``settings.measurement_covariance``), when the
+    gate took it; the model's prediction (:func:`filtered_pose`) when it rejected it. A glitch
+    moves nothing, as in the filtered pose, but a good fix passes unsmoothed and without the
+    filter's lag: with one fix per control period there is little noise to smooth and the lag
+    after a slip step costs more (README, node ``tracking_error``).
+
+    :param z: the measurement ``[x_f, y_f, theta_f, gamma]`` given with the estimate
+    """
+    pose = filtered_pose(estimate, speed, gamma_rate, params)
+    if not estimate.accepted:
+        return pose
+    covariance = settings.measurement_covariance[np.ix_(PLANAR, PLANAR)]
+    return FilteredPose(stamp=pose.stamp, x=float(z[X]), y=float(z[Y]),
+                        yaw=wrap_angle(float(z[THETA])), covariance=covariance,
+                        speed=pose.speed, yaw_rate=pose.yaw_rate, accepted=True)
+
+
 def derivative_and_jacobian(state, speed, gamma_rate, params):
     """
     Process model ``ds/dt = f(s, v, u)`` and its Jacobian ``A = df/ds`` (analytic).

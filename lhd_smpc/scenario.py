@@ -7,8 +7,9 @@ One control period ``T_s`` per step, as the lockstep loop over ROS does it:
 2. the slip EKF fuses the measurement (``slip_estimator``, which also publishes the filtered
    pose, ``odometry/filtered``);
 3. the error coordinates and the reference preview are computed (``tracking_error``) from the
-   filtered pose (``pose_source: filtered``, the default) or the measured one (``raw``), with
-   the measured articulation;
+   filtered pose (``pose_source: filtered``, the node default), the fix where the gate took it
+   and the prediction where not (``gated``), or the fix (``raw``), with the measured
+   articulation;
 4. the controller answers (``switching_mpc``: switching MPC or pure pursuit);
 5. the simulator advances ``T_s`` with that articulation rate held (``kinematic_sim``); with
    ``measurements_per_command`` N > 1 it does so in N equal pieces, and the EKF fuses the
@@ -23,7 +24,7 @@ from dataclasses import dataclass
 import math
 import time
 
-from lhd_smpc.ekf import filtered_pose, SlipEKF
+from lhd_smpc.ekf import filtered_pose, gated_pose, SlipEKF
 from lhd_smpc.metrics import Trace
 from lhd_smpc.path import build_path, curvature_from_poses
 from lhd_smpc.settings import (controllers, ekf_settings, load_parameters, measurement_noise,
@@ -97,7 +98,7 @@ def run(parameters, duration=None, measurement_transform=None):
     controller, pursuit = controllers(mpc_values)
     use_pursuit = mpc_values['controller'] == 'pure_pursuit'
     horizon = int(tracking_values['horizon'])
-    filtered = tracking_values['pose_source'] == 'filtered'
+    pose_source = tracking_values['pose_source']
     if measurement_transform is None:
         def measure(_t, state):
             return noise.apply(state)
@@ -120,8 +121,12 @@ def run(parameters, duration=None, measurement_transform=None):
         beta_hat, alpha_hat = estimate.beta, estimate.alpha
         # The measurement as Python floats (the same values, cheaper to pass on one by one).
         x, y, theta, gamma = measured.tolist()
-        if filtered:
+        if pose_source == 'filtered':
             pose = filtered_pose(estimate, sim.speed, applied, plant)
+            x, y, theta = pose.x, pose.y, pose.yaw
+        elif pose_source == 'gated':
+            pose = gated_pose(estimate, measured, sim.speed, applied, plant,
+                              estimator.settings)
             x, y, theta = pose.x, pose.y, pose.yaw
         errors = tracker.update(x, y, theta, gamma, alpha_hat, beta_hat)
         speed = sim.speed if abs(sim.speed) >= min_speed else preview_speed

@@ -37,32 +37,32 @@ def _ros_trace(overrides, duration):
     return trace
 
 
-# On the articulation bound (0.15 rad, the circle needs about 0.14; 0.145 with 50 Hz odometry,
-# whose filtered pose steers so smoothly that 0.15 is met twice in 20 s, in the first transient
-# only, where the raw pose met it 11 times) the rate of the last RK4 step is 0 while the mean
-# applied rate is not: both loops give the EKF the mean (given the last step's rate,
-# the core's beta_hat was 0.008 rad off). There the QPs' active set turns
+# On the articulation bound (0.15 rad, the circle needs about 0.14) the rate of the last RK4
+# step is 0 while the mean applied rate is not: both loops give the EKF the mean (given the
+# last step's rate, the core's beta_hat was 0.008 rad off). There the QPs' active set turns
 # rounding-level differences into ones up to the solver's tolerance (with ten measurements
 # per period tracking_error also projects at the in-between stamps it pairs, which the core
 # does not), so the bound cases compare to 1e-6.
-def _bound(gamma_max):
-    return {'kinematic_sim': {'gamma_max': gamma_max}, 'switching_mpc': {'gamma_max': gamma_max}}
+BOUND = {'kinematic_sim': {'gamma_max': 0.15}, 'switching_mpc': {'gamma_max': 0.15}}
+# The paper scenario tracks the gated pose (odometry/gated); the filtered pose
+# (odometry/filtered, the node default and realtime.yaml's) at 5 Hz and 50 Hz too.
+FILTERED = {'tracking_error': {'pose_source': 'filtered'}}
 
 
-@pytest.mark.parametrize('per_command, extra', [(1, {}), (10, {}), (1, _bound(0.15)),
-                                                (10, _bound(0.145))])
+@pytest.mark.parametrize('per_command, extra', [(1, {}), (10, {}), (1, FILTERED),
+                                                (10, FILTERED), (1, BOUND), (10, BOUND)])
 def test_ros_lockstep_loop_equals_the_core_loop(per_command, extra):
     duration = 20.0
     overrides = _merge({'kinematic_sim': {'measurements_per_command': per_command}}, extra)
     ros = _ros_trace(overrides, duration)
     core = run(_parameters(overrides), duration=duration).trace
     assert ros.t.size == core.t.size == 101
+    bound = extra is BOUND
     for name in ('x', 'y', 'gamma', 'u', 'beta_hat', 'alpha_hat', 'e_d', 'e_h', 'e_c'):
         np.testing.assert_allclose(getattr(ros, name), getattr(core, name), rtol=0,
-                                   atol=1e-6 if extra else 1e-9, err_msg=name)
-    if extra:
-        gamma_max = extra['kinematic_sim']['gamma_max']
-        assert np.count_nonzero(core.gamma >= gamma_max - 1e-9) >= 5, 'the bound must be reached'
+                                   atol=1e-6 if bound else 1e-9, err_msg=name)
+    if bound:
+        assert np.count_nonzero(core.gamma >= 0.15 - 1e-9) >= 5, 'the bound must be reached'
 
 
 def test_over_ros_slip_aware_holds_the_bound_where_the_paper_mpc_keeps_an_offset():
@@ -120,9 +120,10 @@ def test_the_report_samples_the_control_instants_and_refuses_a_lost_one():
 def test_a_localisation_glitch_hardly_moves_the_vehicle_with_the_filtered_pose(per_command):
     """Issue 16: a 0.5 m glitch for 1 s adds at most 0.04 m to max |e_d| (raw: far more)."""
     added = {}
-    for source in ('filtered', 'raw'):
+    for source in ('filtered', 'gated', 'raw'):
         values = glitch.parameters({'tracking_error': {'pose_source': source},
                                     'kinematic_sim': {'measurements_per_command': per_command}})
         _, added[source] = glitch.added_max_error(values, starts=(20.1,), duration=30.0)
     assert max(added['filtered']) <= glitch.TARGET, added
+    assert max(added['gated']) <= glitch.TARGET, added
     assert min(added['raw']) > 0.2, added

@@ -40,8 +40,9 @@ class Probe:
         self.node.create_subscription(Vector3Stamped, 'slip_estimate', self.estimates.append,
                                       LATEST_QOS)
         self.node.create_subscription(JointState, 'joint_states', self.joints.append, qos)
-        self.poses = []
+        self.poses, self.gated = [], []
         self.node.create_subscription(Odometry, 'odometry/filtered', self.poses.append, qos)
+        self.node.create_subscription(Odometry, 'odometry/gated', self.gated.append, qos)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
                                       10)
         executor.add_node(self.node)
@@ -213,10 +214,18 @@ def test_the_filtered_pose_is_published_with_its_covariance_and_ignores_a_gated_
         if k == 25:
             z[1] += 0.8
         sent = probe.send(10.0 + 0.2 * k, z, rate=rate)
-        assert spin_until(lambda: len(probe.poses) > k and len(probe.estimates) > k, 5.0)
-        pose = probe.poses[-1]
-        assert pose.header.stamp == sent.header.stamp
-        assert (pose.header.frame_id, pose.child_frame_id) == ('odom', 'base_link')
+        assert spin_until(lambda: len(probe.gated) > k and len(probe.poses) > k
+                          and len(probe.estimates) > k, 5.0)
+        pose, gated = probe.poses[-1], probe.gated[-1]
+        for each in (pose, gated):
+            assert each.header.stamp == sent.header.stamp
+            assert (each.header.frame_id, each.child_frame_id) == ('odom', 'base_link')
+        if k == 24:
+            # A fix the gate took: odometry/gated carries it, with its covariance R.
+            assert estimator.last_estimate.accepted
+            assert (gated.pose.pose.position.x, gated.pose.pose.position.y) == (z[0], z[1])
+            assert gated.pose.covariance[0] == pytest.approx(0.02 ** 2)
+            assert gated.pose.covariance[35] == pytest.approx(0.005 ** 2)
     estimate = estimator.last_estimate
     assert not estimate.accepted and estimate.reason.startswith('gate')
     covariance = np.array(pose.pose.covariance).reshape(6, 6)
@@ -231,6 +240,7 @@ def test_the_filtered_pose_is_published_with_its_covariance_and_ignores_a_gated_
     np.testing.assert_allclose(position, estimate.state[:2], atol=1e-12)
     assert np.linalg.norm(position - vehicle.state[:2]) < 0.05
     assert pose_yaw(pose.pose.pose) == pytest.approx(estimate.state[2], abs=1e-9)
+    assert gated.pose == pose.pose  # the gated pose: the prediction too
     assert pose.twist.twist.linear.x == 2.0
     # Yaw rate of eq. 14, written out at the true state (alpha = beta: sin(gamma) in the
     # numerator), which the estimate is near.

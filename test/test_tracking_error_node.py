@@ -257,12 +257,13 @@ def test_the_same_path_again_keeps_the_progress_and_a_new_one_replaces_it(
 
 
 @pytest.mark.parametrize('pose_source, topic, other', [
-    ('filtered', 'odometry/filtered', 'odom'), ('raw', 'odom', 'odometry/filtered')])
+    ('filtered', 'odometry/filtered', 'odom'), ('gated', 'odometry/gated', 'odometry/filtered'),
+    ('raw', 'odom', 'odometry/filtered')])
 def test_tracking_error_follows_the_pose_of_its_pose_source_only(
         context, executor, spin_until, pose_source, topic, other):
     overrides = [Parameter('wait_for_slip', value=True), Parameter('sync_tolerance', value=0.0)]
-    if pose_source == 'raw':
-        overrides.append(Parameter('pose_source', value='raw'))
+    if pose_source != 'filtered':
+        overrides.append(Parameter('pose_source', value=pose_source))
     node = TrackingError(context=context, parameter_overrides=overrides)
     executor.add_node(node)
     driver = Driver(context, executor, pose_topic=topic)
@@ -299,10 +300,10 @@ def _straight_chain(context, executor, pose_source):
     return estimator, node
 
 
-@pytest.mark.parametrize('pose_source', ['filtered', 'raw'])
+@pytest.mark.parametrize('pose_source', ['filtered', 'gated', 'raw'])
 def test_a_localisation_glitch_hardly_moves_e_d_with_the_filtered_pose(
         context, executor, spin_until, pose_source):
-    """A 0.5 m jump of the published pose for 1 s at 50 Hz: < 0.04 m in e_d, filtered."""
+    """A 0.5 m jump of the published pose for 1 s at 50 Hz: < 0.04 m in e_d, not raw."""
     estimator, node = _straight_chain(context, executor, pose_source)
     driver = Driver(context, executor, pose_topic='odom')
     xy = np.column_stack((np.linspace(-10.0, 100.0, 1101), np.zeros(1101)))
@@ -313,7 +314,8 @@ def test_a_localisation_glitch_hardly_moves_e_d_with_the_filtered_pose(
                                             seconds_to_stamp(0.0)))
         readers = 2 if pose_source == 'raw' else 1
         assert spin_until(lambda: driver.odom_pub.get_subscription_count() == readers
-                          and estimator.count_subscribers('odometry/filtered') == 2 - readers
+                          and (pose_source == 'raw'
+                               or estimator.count_subscribers(node.pose_topic) == 1)
                           and estimator.count_subscribers('slip_estimate') == 1
                           and node.path is not None, 5.0)
         errors = {}
@@ -330,7 +332,7 @@ def test_a_localisation_glitch_hardly_moves_e_d_with_the_filtered_pose(
         assert estimator.published == 301 and estimator.ekf.rejected['gate'] == 50
         settled = [abs(e_d) for t, e_d in errors.items() if 3.0 <= t < 4.0 - 1e-9]
         moved = max(abs(e_d) for t, e_d in errors.items() if t >= 4.0 - 1e-9) - max(settled)
-        if pose_source == 'filtered':
+        if pose_source != 'raw':
             assert moved < 0.04, f'the glitch moved e_d by {moved:.3f} m'
         else:
             assert moved > 0.4, f'the raw pose moved e_d by {moved:.3f} m only'

@@ -7,15 +7,21 @@ Issue 16's target: a 0.5 m glitch for 1 s adds at most 0.04 m to max |e_d|. The 
 measured heading (to its left or right: the worst direction for ``e_d``) for a while, starting
 at each of :data:`STARTS`, and compares max |e_d| (the true error, after :data:`SETTLE` s)
 with the same run without the glitch. ``tracking_error`` reads the EKF's filtered pose
-(``pose_source: filtered``, the default) or the raw one (``raw``); the odometry comes at 5 Hz
-(one measurement per control period, the lockstep default) or 50 Hz. The last rows take the
+(``pose_source: filtered``, the node default), the fix unless the gate rejected it (``gated``,
+the paper scenario's) or the raw one (``raw``); the odometry comes at 5 Hz (one measurement per
+control period, the lockstep default) or 50 Hz. The last rows take the
 EKF's ``gate_timeout`` down to 1 s, below the longer glitches: the filter re-initialises onto
 the glitch and takes the track from before back when the fixes return to it.
+
+A second table runs the whole paper scenario and the figure eight (400 s, no glitch) per pose
+source and odometry rate: what the choice costs or gains on the ideal plant (the report's
+rows are the paper scenario's ``gated``).
 ``python -m lhd_smpc.benchmarks glitch`` prints the table (a few minutes on this machine).
 """
 
 import math
 
+from lhd_smpc.metrics import summarize
 from lhd_smpc.nodes.bringup import config_path
 from lhd_smpc.scenario import run, scenario_parameters
 import numpy as np
@@ -26,6 +32,7 @@ SETTLE = 10.0       # max |e_d| counted from here [s]
 STARTS = (15.0, 20.1, 25.05)
 LENGTHS = (0.6, 1.0, 2.5)
 TARGET = 0.04       # [m] added to max |e_d| at most by a 1 s glitch
+SOURCES = ('filtered', 'gated', 'raw')
 
 
 def lateral_glitch(start, length, size=SIZE):
@@ -82,7 +89,7 @@ def main():
     print('| pose_source | odometry | gate_timeout [s] | glitch [s] | max abs(e_d) without '
           '[m] | added, worst [m] | added, mean [m] |')
     print('|---|---|---|---|---|---|---|')
-    cases = [(source, per_command, None, length) for source in ('filtered', 'raw')
+    cases = [(source, per_command, None, length) for source in SOURCES
              for per_command in (1, 10) for length in LENGTHS]
     cases += [('filtered', per_command, 1.0, length) for per_command in (1, 10)
               for length in (1.01, 1.5)]
@@ -96,3 +103,15 @@ def main():
         timeout = values['slip_estimator']['gate_timeout']
         print(f'| {source} | {5 * per_command} Hz | {timeout:g} | {length:g} | {base:.4f} | '
               f'{max(added):.4f} | {np.mean(added):.4f} |', flush=True)
+    print('\nWithout a glitch, the whole scenario (400 s; the metrics of the report):\n')
+    print('| scenario | pose_source | odometry | RMS e_d [m] | max abs(e_d) [m] |')
+    print('|---|---|---|---|---|')
+    for config in ('paper_circle.yaml', 'figure_eight.yaml'):
+        for per_command in (1, 10):
+            for source in SOURCES:
+                values = parameters({'tracking_error': {'pose_source': source},
+                                     'kinematic_sim': {'measurements_per_command': per_command}},
+                                    config)
+                metrics = summarize(run(values).trace)
+                print(f'| {config} | {source} | {5 * per_command} Hz | '
+                      f'{metrics["rms_e_d_m"]:.4f} | {metrics["max_e_d_m"]:.3f} |', flush=True)

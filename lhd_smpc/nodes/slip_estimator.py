@@ -19,6 +19,10 @@ the filter (z, roll, pitch not estimated: a large variance), twist ``linear.x`` 
 speed and ``angular.z`` the yaw rate of eq. 14 (:func:`lhd_smpc.ekf.filtered_pose`). A fix the
 gate rejects moves nothing there: the pose follows the model's prediction through a glitch, so
 ``tracking_error`` (``pose_source: filtered``, its default) never passes it to the controller.
+Then ``odometry/gated``, the same message with the fix itself (and its covariance ``R``) where
+the gate took it and the prediction where not (:func:`lhd_smpc.ekf.gated_pose`): the source of
+``pose_source: gated``, for one fix per control period, where the filter's lag after a slip step
+costs more than its smoothing gains.
 
 A ``std_msgs/Empty`` on ``~/reset`` re-initialises the filter (the next measurement sets the
 pose; the slip restarts from ``initial_alpha``/``initial_beta``). Tuning is validated as a whole
@@ -35,7 +39,8 @@ from dataclasses import fields
 import math
 
 from geometry_msgs.msg import Vector3Stamped
-from lhd_smpc.ekf import EkfSettings, filtered_pose, INPUT_TIMINGS, SLIP_MODELS, SlipEKF
+from lhd_smpc.ekf import (EkfSettings, filtered_pose, gated_pose, INPUT_TIMINGS, SLIP_MODELS,
+                          SlipEKF)
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, sensor_qos, SENSOR_QOS_CHOICES, StampOrder,
                                    StampSync)
@@ -173,8 +178,9 @@ class SlipEstimator(Node):
         self.stale = []
         qos = sensor_qos(values['sensor_qos'], depth=values['queue_size'])
         self._estimate_pub = self.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
-        self._pose_pub = self.create_publisher(Odometry, 'odometry/filtered',
-                                               sensor_qos('reliable', values['queue_size']))
+        pose_qos = sensor_qos('reliable', values['queue_size'])
+        self._pose_pub = self.create_publisher(Odometry, 'odometry/filtered', pose_qos)
+        self._gated_pub = self.create_publisher(Odometry, 'odometry/gated', pose_qos)
         self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, qos)
         self._joint_sub = self.create_subscription(JointState, 'joint_states',
                                                    self._on_joint_states, qos)
@@ -272,8 +278,11 @@ class SlipEstimator(Node):
         output.vector.y = estimate.alpha
         self._estimate_pub.publish(output)
         self.published += 1
-        # The filtered pose of the same step, after the slip estimate of its stamp.
+        # The filtered and the gated pose of the same step, after the slip estimate of its stamp.
         self._pose_pub.publish(filtered_odometry_msg(pose, stamp_msg, odom_frame, frame))
+        gated = gated_pose(estimate, (x, y, theta, gamma), speed, rate, self.ekf.params,
+                           self.ekf.settings)
+        self._gated_pub.publish(filtered_odometry_msg(gated, stamp_msg, odom_frame, frame))
         self.last_pose = pose
         self._set_status(estimate)
 

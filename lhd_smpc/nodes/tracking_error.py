@@ -6,9 +6,10 @@ Translates the planar pose into the displacement, heading and curvature errors o
 prediction instants (:meth:`lhd_smpc.path.ReferencePath.preview`).
 
 The pose comes from ``odometry/filtered`` (``pose_source: filtered``, the default: the slip
-EKF's gated and smoothed pose, which a rejected localisation fix does not move) or from the raw
-``odom`` (``pose_source: raw``); either is "the odometry" below and in the diagnostics (kind
-``odom``); the articulation is always the measured one of ``joint_states``. In lockstep the
+EKF's gated and smoothed pose, which a rejected localisation fix does not move), from
+``odometry/gated`` (``gated``: the fix where the EKF's gate took it, the EKF's prediction where
+not) or from the raw ``odom`` (``raw``); each is "the odometry" below and in the diagnostics
+(kind ``odom``); the articulation is always the measured one of ``joint_states``. In lockstep the
 filtered pose of a stamp comes from the same EKF step as its slip estimate, so each stamp
 still gives one set.
 
@@ -42,7 +43,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 # pose_source -> the topic the pose is read from.
-POSE_TOPICS = {'filtered': 'odometry/filtered', 'raw': 'odom'}
+POSE_TOPICS = {'filtered': 'odometry/filtered', 'gated': 'odometry/gated', 'raw': 'odom'}
 
 PARAMETERS = (
     ParamSpec('definition', 'slip_aware',
@@ -50,7 +51,8 @@ PARAMETERS = (
               '(body heading theta_f)', choices=DEFINITIONS),
     ParamSpec('pose_source', 'filtered',
               'filtered: the pose of odometry/filtered (slip_estimator: gated, so a rejected '
-              'fix moves nothing); raw: the pose of odom', choices=tuple(POSE_TOPICS),
+              'fix moves nothing); gated: odometry/gated (the fix, or the prediction where the '
+              'gate rejected it); raw: the pose of odom', choices=tuple(POSE_TOPICS),
               read_only=True),
     ParamSpec('horizon', 10, 'preview length N_p: tracking_reference has N_p + 1 poses',
               low=1, high=1000),
