@@ -97,7 +97,7 @@ def run(parameters, duration=None, measurement_transform=None):
     truth = Tracker(path, plant, 'paper', projection)
     controller, pursuit = controllers(mpc_values)
     use_pursuit = mpc_values['controller'] == 'pure_pursuit'
-    horizon = int(tracking_values['horizon'])
+    horizon = int(tracking_values['prediction_horizon'])
     pose_source = tracking_values['pose_source']
     if measurement_transform is None:
         def measure(_t, state):

@@ -4,10 +4,12 @@ import math
 import os
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped
 from lhd_smpc.ekf import EkfSettings
-from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos
-from lhd_smpc.nodes.conversions import fill_pose, pose_yaw, seconds_to_stamp, stamp_to_seconds
+from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos, SHARED_PARAMETERS
+from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, pose_yaw,
+                                        seconds_to_stamp, slip_covariance_of, slip_of,
+                                        stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.slip_estimator import (FILTER_PARAMETERS, PARAMETERS, SETTINGS_FIELDS,
                                            SlipEstimator)
@@ -18,7 +20,7 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Empty, Float64
+from std_msgs.msg import Empty
 import yaml
 
 CONFIG = os.path.join(os.path.dirname(__file__), '..', 'config', 'slip_estimator.yaml')
@@ -34,11 +36,11 @@ class Probe:
         qos = sensor_qos('reliable')
         self.odom_pub = self.node.create_publisher(Odometry, 'odom', qos)
         self.joint_pub = self.node.create_publisher(JointState, 'joint_states', qos)
-        self.cmd_pub = self.node.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
+        self.cmd_pub = self.node.create_publisher(JointState, 'cmd_articulation', LATEST_QOS)
         self.reset_pub = self.node.create_publisher(Empty, 'slip_estimator/reset', 10)
         self.estimates, self.joints, self.diagnostics = [], [], []
-        self.node.create_subscription(Vector3Stamped, 'slip_estimate', self.estimates.append,
-                                      LATEST_QOS)
+        self.node.create_subscription(TwistWithCovarianceStamped, 'slip_estimate',
+                                      self.estimates.append, LATEST_QOS)
         self.node.create_subscription(JointState, 'joint_states', self.joints.append, qos)
         self.poses, self.gated = [], []
         self.node.create_subscription(Odometry, 'odometry/filtered', self.poses.append, qos)
@@ -163,14 +165,16 @@ def test_converges_to_the_constant_slip_of_kinematic_sim(make, spin_until):
             return
         answered.add(stamp)
         gamma = joints[-1].position[0]
-        probe.cmd_pub.publish(Float64(data=float(np.clip((target - gamma) / 0.4, -0.5, 0.5))))
+        u = float(np.clip((target - gamma) / 0.4, -0.5, 0.5))
+        probe.cmd_pub.publish(articulation_command(u, joints[-1].header.stamp,
+                                                   'articulation_joint'))
 
     steps = 100  # 20 s of driving
     assert spin_until(lambda: answer() or len(answered) >= steps, 60.0)
     stamps = [stamp_to_seconds(m.header.stamp) for m in probe.estimates]
     assert stamps == sorted(set(stamps)), 'one estimate per simulator stamp, in order'
     assert stamps[0] == pytest.approx(100.0)
-    late = np.array([(m.vector.x, m.vector.y) for m in probe.estimates[-25:]])  # last 5 s
+    late = np.array([slip_of(m) for m in probe.estimates[-25:]])  # last 5 s
     print(f'\nbehind kinematic_sim, constant beta {beta}, alpha {alpha}: last 5 s '
           f'beta_hat {late[:, 0].mean():.4f} (max error {np.abs(late[:, 0] - beta).max():.4f}),'
           f' alpha_hat {late[:, 1].mean():.4f} (max error '
@@ -191,13 +195,20 @@ def test_converges_on_messages_from_the_core_plant(make, spin_until):
         assert spin_until(lambda: len(probe.estimates) > k, 5.0)
         assert probe.estimates[-1].header.stamp == sent.header.stamp
         assert probe.estimates[-1].header.frame_id == 'base_link'
-    late = np.array([(m.vector.x, m.vector.y) for m in probe.estimates[-15:]])
+    late = np.array([slip_of(m) for m in probe.estimates[-15:]])
     assert np.max(np.abs(late - 0.04)) < 0.005
     assert spin_until(lambda: (probe.status() or (0, '', {}))[2].get('published') == '75', 3.0)
     level, message, values = probe.status()
     assert level == DiagnosticStatus.OK and 'beta' in message
-    assert float(values['beta']) == pytest.approx(probe.estimates[-1].vector.x, abs=1e-5)
+    assert float(values['beta']) == pytest.approx(slip_of(probe.estimates[-1])[0], abs=1e-5)
     assert 0.0 < float(values['std_beta']) < 0.005
+    # The estimate carries the filter's covariance of [alpha, beta]; the other axes: -1.
+    covariance = slip_covariance_of(probe.estimates[-1])
+    assert math.sqrt(covariance[1, 1]) == pytest.approx(float(values['std_beta']), rel=1e-2)
+    assert math.sqrt(covariance[0, 0]) == pytest.approx(float(values['std_alpha']), rel=1e-2)
+    assert covariance[0, 1] == covariance[1, 0]
+    unused = np.diag(np.reshape(probe.estimates[-1].twist.covariance, (6, 6)))[2:]
+    assert list(unused) == [-1.0] * 4
     assert values['frozen'] == 'False'
     assert {'std_alpha', 'cov_alpha_beta', 'change_probability', 'nis'} <= set(values)
 
@@ -249,6 +260,10 @@ def test_the_filtered_pose_is_published_with_its_covariance_and_ignores_a_gated_
         0.6 * math.cos(gamma - 0.03) + 0.8 * math.cos(0.03))
     assert pose.twist.twist.angular.z == pytest.approx(truth, abs=0.01)
     assert pose.twist.twist.angular.z == estimator.last_pose.yaw_rate
+    # The state again (a lockstep simulator nobody answered): the same poses again.
+    probe.send(10.0 + 0.2 * 25, z, rate=rate)
+    assert spin_until(lambda: len(probe.poses) == 27 and len(probe.gated) == 27, 5.0)
+    assert probe.poses[-1] == pose and probe.gated[-1] == gated
 
 
 def test_bad_input_is_dropped_and_counted(make, spin_until):
@@ -276,7 +291,7 @@ def test_bad_input_is_dropped_and_counted(make, spin_until):
     level, message, values = probe.status()
     assert level == DiagnosticStatus.WARN and 'gate' in message
     assert {'rejected.odom', 'rejected.joint_states', 'rejected.out_of_order'} <= set(values)
-    assert all(math.isfinite(m.vector.x) and math.isfinite(m.vector.y)
+    assert all(all(math.isfinite(v) for v in slip_of(m))
                for m in probe.estimates)
 
 
@@ -306,7 +321,7 @@ def test_frozen_at_standstill_is_reported(make, spin_until):
     for k in range(3):
         probe.send(0.2 * k, vehicle.measure(), speed=0.0)
         assert spin_until(lambda: len(probe.estimates) > k, 5.0)
-    assert len({(m.vector.x, m.vector.y) for m in probe.estimates[1:]}) == 1
+    assert len({slip_of(m) for m in probe.estimates[1:]}) == 1
     assert spin_until(lambda: (probe.status() or (0, '', {}))[2].get('frozen') == 'True', 3.0)
     level, message, _ = probe.status()
     assert level == DiagnosticStatus.WARN and 'frozen' in message
@@ -320,13 +335,13 @@ def test_reset_topic_reinitialises_the_filter(make, spin_until):
             vehicle.advance(0.2)
         probe.send(0.2 * k, vehicle.measure())
         assert spin_until(lambda: len(probe.estimates) > k, 5.0)
-    assert abs(probe.estimates[-1].vector.x - 0.05) < 0.01
+    assert abs(slip_of(probe.estimates[-1])[0] - 0.05) < 0.01
     probe.reset_pub.publish(Empty())
     assert spin_until(lambda: not estimator.ekf.initialised, 5.0)
     vehicle.advance(0.2)
     probe.send(8.0, vehicle.measure())
     assert spin_until(lambda: len(probe.estimates) == 41, 5.0)
-    assert probe.estimates[-1].vector.x == 0.0 and probe.estimates[-1].vector.y == 0.0
+    assert slip_of(probe.estimates[-1])[0] == 0.0 and slip_of(probe.estimates[-1])[1] == 0.0
 
 
 @pytest.mark.parametrize('overrides, reason', [
@@ -376,8 +391,9 @@ def test_parameters_mirror_the_filter_settings_and_the_config_file(context):
         assert spec.default == getattr(default, spec.name), spec.name
     with open(CONFIG) as stream:
         tree = yaml.safe_load(stream)['slip_estimator']['ros__parameters']
-    assert tree == {spec.name: spec.default for spec in PARAMETERS}
-    for spec in PARAMETERS:
+    own = [spec for spec in PARAMETERS if spec.name not in SHARED_PARAMETERS]  # a scenario's
+    assert tree == {spec.name: spec.default for spec in own}
+    for spec in own:
         assert type(tree[spec.name]) is type(spec.default), spec.name
     node = SlipEstimator(context=context, cli_args=['--ros-args', '--params-file', CONFIG])
     try:

@@ -1,16 +1,41 @@
-"""Message <-> numpy conversions used by several nodes. No model lives here."""
+"""
+Message <-> numpy conversions used by several nodes. No model lives here.
+
+The articulation command is a ``sensor_msgs/JointState`` (:func:`articulation_command`): one
+``name`` (the articulation joint), ``velocity`` = [u] (the commanded articulation rate
+[rad/s]), ``position`` and ``effort`` empty, and ``header.stamp`` = the stamp of the state it
+answers. Why this message: it is the standard stamped joint message (common_interfaces, as
+``joint_states``, so the joint is named the same way in the measurement and in the command),
+it is what topic-based joint drivers (e.g. ros2_control's topic_based_ros2_control) take as
+their command, and its header says which measurement produced the command, which a lockstep
+simulator pairs by, a bag shows, and delay compensation needs. A bare ``std_msgs/Float64``
+carries none of that; switching_mpc still publishes one for drivers that take a bare rate
+(``publish_rate_command``).
+
+The slip estimate is a ``geometry_msgs/TwistWithCovarianceStamped`` (:func:`slip_estimate_msg`):
+``twist.linear.x`` = beta_hat (front), ``twist.linear.y`` = alpha_hat (rear) [rad], and the 6 x 6
+``covariance`` (row-major over x, y, z, rot x, rot y, rot z) holds the filter's 2 x 2 covariance
+of (beta, alpha) in its x-y block [rad^2]; the other four variances are -1 (not estimated) and
+their correlations 0. Why this message: common_interfaces has no stamped vector with a
+covariance but the ``*WithCovarianceStamped`` geometry types, and of those a twist is where slip
+belongs (a slip angle is the direction of an axle's velocity relative to its body, tan beta =
+v_lateral / v_longitudinal); the entries are the angles themselves, so the mapping x = beta,
+y = alpha of the former ``Vector3Stamped`` is kept.
+"""
 
 import math
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TwistWithCovarianceStamped
 from lhd_smpc.geometry import quaternion_to_yaw, yaw_to_quaternion
 from lhd_smpc.validation import MAX_POSITION, MAX_SLIP_ESTIMATE, MAX_SPEED, plausible
 from nav_msgs.msg import Odometry, Path
 import numpy as np
+from sensor_msgs.msg import JointState
 
-# Variance of a quantity a planar estimate does not estimate (z, roll, pitch, the twist): so
-# large that a consumer fusing the message (robot_localization, say) gives it no weight.
+# Variance of a quantity the filtered pose does not estimate (z, roll, pitch, the twist): so
+# large that a consumer fusing the odometry by its covariance (robot_localization, say) gives
+# it no weight; a -1 (as in the slip estimate) would be a negative variance to such a filter.
 UNKNOWN_VARIANCE = 1e6
 # Rows of x, y and yaw in the 6 x 6 pose covariance [x, y, z, roll, pitch, yaw] of ROS.
 _PLANAR_ROWS = (0, 1, 5)
@@ -23,7 +48,11 @@ def stamp_to_seconds(stamp):
 
 def seconds_to_stamp(seconds):
     """Seconds -> ``builtin_interfaces/Time`` (rounded to the nanosecond)."""
-    nanoseconds = int(round(seconds * 1e9))
+    return nanoseconds_to_stamp(int(round(seconds * 1e9)))
+
+
+def nanoseconds_to_stamp(nanoseconds):
+    """Integer nanoseconds -> ``builtin_interfaces/Time``."""
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
@@ -43,19 +72,34 @@ def fill_pose(pose, x, y, yaw):
     return pose
 
 
-def path_to_msg(xy, yaw, frame_id, stamp):
-    """Arrays of positions ``(N, 2)`` and headings ``(N,)`` -> ``nav_msgs/Path``."""
+def path_to_msg(xy, yaw, frame_id, stamp, spacing=None):
+    """
+    Arrays of positions ``(N, 2)`` and headings ``(N,)`` -> ``nav_msgs/Path``.
+
+    :param spacing: time between the poses' stamps [s]: pose ``i`` is stamped ``stamp + i
+        spacing`` (a preview at the prediction instants); ``None``: every pose ``stamp``
+    """
     msg = Path()
     msg.header.frame_id = frame_id
     msg.header.stamp = stamp
+    start = stamp.sec * 1_000_000_000 + stamp.nanosec
+    step = 0 if spacing is None else int(round(spacing * 1e9))
     poses = []
-    for (x, y), heading in zip(np.asarray(xy, dtype=float), np.asarray(yaw, dtype=float)):
+    for index, ((x, y), heading) in enumerate(zip(np.asarray(xy, dtype=float),
+                                                  np.asarray(yaw, dtype=float))):
         pose = PoseStamped()
-        pose.header = msg.header
+        pose.header.frame_id = frame_id
+        pose.header.stamp = stamp if not step else nanoseconds_to_stamp(start + index * step)
         fill_pose(pose.pose, x, y, heading)
         poses.append(pose)
     msg.poses = poses
     return msg
+
+
+def pose_spacing(msg):
+    """Return the stamp differences of successive poses of a ``nav_msgs/Path`` [ns] (int)."""
+    stamps = [p.header.stamp.sec * 1_000_000_000 + p.header.stamp.nanosec for p in msg.poses]
+    return [later - earlier for earlier, later in zip(stamps, stamps[1:])]
 
 
 def msg_to_path(msg):
@@ -136,18 +180,68 @@ def filtered_odometry_msg(pose, stamp, frame_id, child_frame_id):
     return msg
 
 
+# Variance of the twist axes a slip estimate does not estimate (module docstring).
+NOT_ESTIMATED = -1.0
+
+
+def slip_estimate_msg(beta, alpha, covariance, stamp, frame_id):
+    """
+    Return the slip estimate message (module docstring): ``TwistWithCovarianceStamped``.
+
+    :param covariance: 2 x 2 covariance of ``[alpha, beta]`` [rad^2] (the EKF's order), or
+        ``None``: not known (every variance -1)
+    """
+    msg = TwistWithCovarianceStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.twist.twist.linear.x = float(beta)
+    msg.twist.twist.linear.y = float(alpha)
+    matrix = np.zeros((6, 6))
+    np.fill_diagonal(matrix, NOT_ESTIMATED)
+    if covariance is not None:
+        (aa, ab), (_, bb) = np.asarray(covariance, dtype=float)
+        matrix[:2, :2] = ((bb, ab), (ab, aa))
+    msg.twist.covariance = matrix.ravel().tolist()
+    return msg
+
+
 def slip_of(msg):
     """
-    ``geometry_msgs/Vector3Stamped`` slip estimate -> ``(beta, alpha)`` [rad]: x = beta, y = alpha.
+    Slip estimate (``TwistWithCovarianceStamped``) -> ``(beta, alpha)`` [rad].
+
+    Only ``twist.linear.x`` (beta) and ``twist.linear.y`` (alpha) are read.
 
     :raises ValueError: naming the field, for a non-finite or implausible slip (beyond
         :data:`~lhd_smpc.validation.MAX_SLIP_ESTIMATE`)
     """
-    return (plausible('vector.x (beta)', msg.vector.x, MAX_SLIP_ESTIMATE),
-            plausible('vector.y (alpha)', msg.vector.y, MAX_SLIP_ESTIMATE))
+    linear = msg.twist.twist.linear
+    return (plausible('twist.twist.linear.x (beta)', linear.x, MAX_SLIP_ESTIMATE),
+            plausible('twist.twist.linear.y (alpha)', linear.y, MAX_SLIP_ESTIMATE))
 
 
-def joint_state_of(msg, name, velocity=False):
+def slip_covariance_of(msg):
+    """Return the 2 x 2 covariance of ``[alpha, beta]`` [rad^2] of a slip estimate message."""
+    block = np.asarray(msg.twist.covariance, dtype=float).reshape(6, 6)[:2, :2]
+    return np.array(((block[1, 1], block[0, 1]), (block[1, 0], block[0, 0])))
+
+
+def articulation_command(u, stamp, joint_name):
+    """Return the stamped articulation command (module docstring): a ``JointState``."""
+    msg = JointState(name=[joint_name], velocity=[float(u)])
+    msg.header.stamp = stamp
+    return msg
+
+
+def command_of(msg, name):
+    """
+    Articulation command -> ``u`` [rad/s]: the ``velocity`` of the joint ``name``.
+
+    :raises ValueError: as :func:`joint_state_of`, naming the problem
+    """
+    return joint_state_of(msg, name, velocity=True, position=False)[1]
+
+
+def joint_state_of(msg, name, velocity=False, position=True):
     """
     Position (and velocity) of the joint ``name`` in a ``sensor_msgs/JointState``.
 
@@ -156,7 +250,8 @@ def joint_state_of(msg, name, velocity=False):
     be matched to the names), as is one naming the joint twice.
 
     :param velocity: the velocity is needed too (it must be there and finite)
-    :return: ``(position, velocity)`` floats; ``velocity`` is ``None`` unless asked for
+    :param position: the position is needed (a command carries the velocity only)
+    :return: ``(position, velocity)`` floats; each is ``None`` unless asked for
     :raises ValueError: naming the problem: joint missing or repeated, array lengths that do
         not match ``name``, a missing or non-finite value
     """
@@ -172,17 +267,19 @@ def joint_state_of(msg, name, velocity=False):
             raise ValueError(f'{count} names but {len(values)} {field} values (each array '
                              'must be empty or hold one value per name)')
     index = names.index(name)
-    if not len(msg.position):
-        raise ValueError(f'no position of {name!r} (empty position array)')
-    position = float(msg.position[index])
-    if not math.isfinite(position):
-        raise ValueError(f'non-finite position of {name!r}: {position!r}')
+    value = None
+    if position:
+        if not len(msg.position):
+            raise ValueError(f'no position of {name!r} (empty position array)')
+        value = float(msg.position[index])
+        if not math.isfinite(value):
+            raise ValueError(f'non-finite position of {name!r}: {value!r}')
     if not velocity:
-        return position, None
+        return value, None
     if not len(msg.velocity):
         raise ValueError(f'no velocity of {name!r} (the articulation rate; empty velocity '
                          'array)')
     rate = float(msg.velocity[index])
     if not math.isfinite(rate):
         raise ValueError(f'non-finite velocity of {name!r}: {rate!r}')
-    return position, rate
+    return value, rate
