@@ -65,6 +65,7 @@ TOPICS = {
     'reference_path': PathMsg, 'odom': Odometry, 'joint_states': JointState,
     'true_slip': Vector3Stamped, 'ground_truth/odom': Odometry,
     'ground_truth/joint_states': JointState, 'slip_estimate': TwistWithCovarianceStamped,
+    'odometry/filtered': Odometry, 'odometry/gated': Odometry,
     'tracking_error': Vector3Stamped, 'tracking_reference': PathMsg,
     'cmd_articulation_rate': Float64, 'switching_mode': UInt8, 'predicted_path': PathMsg,
     '/diagnostics': DiagnosticArray, '/clock': Clock,
