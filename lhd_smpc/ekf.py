@@ -39,6 +39,14 @@ changes. A barely supported new change thus does not pull the estimate (a hypoth
 measurements old has a wild slip mean), and its covariance is the mean square error of that mean
 under the whole mixture, so the 3 sigma bound still covers every hypothesis.
 
+The pose the filter tracks is published as well (:func:`filtered_pose`: the state and
+covariance of ``[x_f, y_f, theta_f]``; :func:`gated_pose`: the fix itself where the gate took
+it). A fix the gate rejects moves neither: through a localisation glitch both follow the model's
+prediction. Only when every fix has been gated out for ``gate_timeout`` is the pose
+re-initialised from the fixes (a relocalisation); the track from before is then predicted on
+for a while, and the first fix that fits it again, while the new track rejects it, brings it
+back, so a glitch that outlasts the timeout does not lock the true pose out afterwards.
+
 Cost: the main filter is filterpy's; the hypotheses are the same filter on other states, so
 they are predicted and updated together in one pass of numpy array operations
 (:func:`transition_batch`: all states at once, the main filter's prediction in the same batch;
@@ -65,6 +73,7 @@ MEASUREMENT_SIZE = 4
 X, Y, THETA, GAMMA, ALPHA, BETA = range(STATE_SIZE)
 POSE = slice(0, 4)
 SLIP = slice(4, 6)
+PLANAR = [X, Y, THETA]  # the planar pose of the front body
 SLIP_MODELS = ('independent', 'tied')
 INPUT_TIMINGS = ('interval_end', 'interval_start')
 REJECTION_KINDS = ('non_finite', 'out_of_order', 'gate')
@@ -269,9 +278,6 @@ class SlipEstimate:
     def std(self):
         """Return the standard deviations ``(sigma_alpha, sigma_beta)`` [rad]."""
         return tuple(float(s) for s in np.sqrt(np.maximum(np.diag(self.covariance), 0.0)))
-
-
-PLANAR = [X, Y, THETA]
 
 
 @dataclass(frozen=True)
