@@ -60,6 +60,8 @@ slip_estimator:
 
 tracking_error:
   ros__parameters:
+    pose_source: gated           # one fix per period: the fix unless the EKF gated it out (the
+                                 # filtered pose lags a slip step; realtime.yaml: filtered)
     definition: slip_aware
     wait_for_slip: true          # lockstep: use the slip estimate of the same stamp
     sync_tolerance: 0.0

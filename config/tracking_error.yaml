@@ -6,6 +6,7 @@ tracking_error:
   ros__parameters:
     autostart: true              # configure and activate at start (false: a lifecycle manager does)
     definition: slip_aware       # slip_aware (e_h = theta_f + beta_hat - theta_p) | paper
+    pose_source: filtered        # filtered (odometry/filtered) | gated (odometry/gated) | raw (odom)
     preview_speed: 2.0           # preview speed while stopped [m/s]
     min_speed: 0.05              # |v| below this counts as stopped [m/s]
     wait_for_slip: false         # fire only with a slip_estimate of the odometry stamp

@@ -6,6 +6,7 @@ numbers), the slip-aware controller holds the tracking bound where the paper's k
 and the paper scenario meets its targets.
 """
 
+from lhd_smpc.benchmarks import glitch
 from lhd_smpc.metrics import summarize
 from lhd_smpc.nodes.bringup import config_path
 from lhd_smpc.report import _control_instants, PAPER_ERRORS, run_once, trace_of
@@ -67,19 +68,24 @@ BOUND = {'kinematic_sim': {'gamma_max': 0.15}, 'switching_mpc': {'gamma_max': 0.
 # recovery instead of the step; here the comparison must not depend on the machine's speed, so
 # the recovery stays out of it (it has its own tests: test_faults_restart.py).
 NO_RESEND = {'kinematic_sim': {'resend_period': 600.0}}
+# The paper scenario tracks the gated pose (odometry/gated); the filtered pose
+# (odometry/filtered, the node default and realtime.yaml's) at 5 Hz and 50 Hz too.
+FILTERED = {'tracking_error': {'pose_source': 'filtered'}}
 
 
-@pytest.mark.parametrize('per_command, extra', [(1, {}), (10, {}), (1, BOUND), (10, BOUND)])
+@pytest.mark.parametrize('per_command, extra', [(1, {}), (10, {}), (1, FILTERED),
+                                                (10, FILTERED), (1, BOUND), (10, BOUND)])
 def test_ros_lockstep_loop_equals_the_core_loop(per_command, extra):
     duration = 20.0
     overrides = _merge({'kinematic_sim': {'measurements_per_command': per_command}}, extra)
     ros = _ros_trace(_merge(overrides, NO_RESEND), duration)
     core = run(_parameters(overrides), duration=duration).trace
     assert ros.t.size == core.t.size == 101
+    bound = extra is BOUND
     for name in ('x', 'y', 'gamma', 'u', 'beta_hat', 'alpha_hat', 'e_d', 'e_h', 'e_c'):
         np.testing.assert_allclose(getattr(ros, name), getattr(core, name), rtol=0,
-                                   atol=1e-6 if extra else 1e-9, err_msg=name)
-    if extra:
+                                   atol=1e-6 if bound else 1e-9, err_msg=name)
+    if bound:
         assert np.count_nonzero(core.gamma >= 0.15 - 1e-9) >= 5, 'the bound must be reached'
 
 
@@ -131,3 +137,16 @@ def test_the_report_samples_the_control_instants_and_refuses_a_lost_one():
     assert _control_instants(stamps, 0.2) == pytest.approx([3.0, 3.2, 3.4, 3.6])
     with pytest.raises(RuntimeError, match='after 3.200 s'):
         _control_instants([s for s in stamps if abs(s - 3.4) > 1e-9], 0.2)
+
+
+@pytest.mark.parametrize('per_command', [1, 10])
+def test_a_localisation_glitch_hardly_moves_the_vehicle_with_the_filtered_pose(per_command):
+    """Issue 16: a 0.5 m glitch for 1 s adds at most 0.04 m to max |e_d| (raw: far more)."""
+    added = {}
+    for source in ('filtered', 'gated', 'raw'):
+        values = glitch.parameters({'tracking_error': {'pose_source': source},
+                                    'kinematic_sim': {'measurements_per_command': per_command}})
+        _, added[source] = glitch.added_max_error(values, starts=(20.1,), duration=30.0)
+    assert max(added['filtered']) <= glitch.TARGET, added
+    assert max(added['gated']) <= glitch.TARGET, added
+    assert min(added['raw']) > 0.2, added

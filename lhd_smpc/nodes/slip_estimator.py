@@ -13,6 +13,18 @@ twist ``linear.x`` (the wheel speed), the articulation rate the ``joint_states``
 ``joint_name`` (the rate applied over the interval that ends at the stamp, as kinematic_sim
 reports it; see the ``input_timing`` parameter), not the command.
 
+After each ``slip_estimate`` it publishes the filtered pose of the same EKF step as
+``odometry/filtered`` (nav_msgs/Odometry, as robot_localization names it; the same stamp and the
+frames of the incoming ``odom``): pose ``x_f``, ``y_f``, ``theta_f`` with their covariance from
+the filter (z, roll, pitch not estimated: a large variance), twist ``linear.x`` the measured
+speed and ``angular.z`` the yaw rate of eq. 14 (:func:`lhd_smpc.ekf.filtered_pose`). A fix the
+gate rejects moves nothing there: the pose follows the model's prediction through a glitch, so
+``tracking_error`` (``pose_source: filtered``, its default) never passes it to the controller.
+Then ``odometry/gated``, the same message with the fix itself (and its covariance ``R``) where
+the gate took it and the prediction where not (:func:`lhd_smpc.ekf.gated_pose`): the source of
+``pose_source: gated``, for one fix per control period, where the filter's lag after a slip step
+costs more than its smoothing gains.
+
 A call of the ``~/reset`` service (std_srvs/Trigger) re-initialises the filter (the next
 measurement sets the pose; the slip restarts from ``initial_alpha``/``initial_beta``). Tuning is
 validated as a whole (at start: the node refuses to start; live: the change is refused with the
@@ -23,22 +35,24 @@ Stopped streams: no ``odom`` or no ``joint_states`` for ``input_timeout`` second
 is an ERROR (no estimate is published meanwhile: the measurement set is incomplete); the status
 recovers by itself with the next estimate. An odometry stamp that comes again after it was
 answered (the lockstep simulator re-publishing a state nobody answered) gets the same estimate
-again (``resent``).
+and poses again (``resent``).
 """
 
 from dataclasses import fields
 import math
 
 from geometry_msgs.msg import TwistWithCovarianceStamped
-from lhd_smpc.ekf import EkfSettings, INPUT_TIMINGS, SLIP_MODELS, SlipEKF
+from lhd_smpc.ekf import (EkfSettings, filtered_pose, gated_pose, INPUT_TIMINGS, SLIP_MODELS,
+                          SlipEKF)
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, LIFECYCLE_PARAMETERS, ManagedNode,
                                    NodeParameters, ParamSpec, run_node, sensor_qos,
                                    SENSOR_QOS_OVERRIDES, shared_parameters, StampOrder,
                                    StampSync)
-from lhd_smpc.nodes.conversions import (joint_state_of, odometry_planar, slip_estimate_msg,
-                                        stamp_to_seconds)
+from lhd_smpc.nodes.conversions import (filtered_odometry_msg, joint_state_of,
+                                        odometry_planar, slip_estimate_msg, stamp_to_seconds)
 from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry
+import numpy as np
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -89,8 +103,9 @@ FILTER_PARAMETERS = (
               'chi-square gate (4 dof) on the innovation; 1.0: no gate', '', low=1e-6,
               high=1.0),
     ParamSpec('gate_timeout', _DEFAULT.gate_timeout,
-              'every measurement gated out for this long: the pose is re-initialised', 's',
-              low=1e-3),
+              'every measurement gated out for this long: the pose is re-initialised (the '
+              'track before is kept twice as long and taken back if the fixes return to it)',
+              's', low=1e-3),
     ParamSpec('max_interval', _DEFAULT.max_interval,
               'a gap longer than this between measurements re-initialises the pose', 's',
               low=1e-3),
@@ -152,15 +167,20 @@ class SlipEstimator(ManagedNode):
                                tolerance=values['sync_tolerance'], history=values['queue_size'],
                                repeat=self._on_repeat)
         self._last_output = None  # the last slip_estimate published
+        self._last_poses = None   # with its odometry/filtered and odometry/gated
         self.resent = 0  # estimates sent again for a repeated odometry stamp
         self.last_estimate = None
         self.published = 0
+        self.last_pose = None  # the FilteredPose last published on odometry/filtered
         self._order = StampOrder()
         self._last_stamp = self._order.last  # newest accepted stamp per input
         self._received = {}  # node clock time [s] of the last accepted message, per input
         self.stale = []
         self._estimate_pub = self.create_lifecycle_publisher(
             TwistWithCovarianceStamped, 'slip_estimate', LATEST_QOS)
+        pose_qos = sensor_qos('reliable', values['queue_size'])
+        self._pose_pub = self.create_lifecycle_publisher(Odometry, 'odometry/filtered', pose_qos)
+        self._gated_pub = self.create_lifecycle_publisher(Odometry, 'odometry/gated', pose_qos)
         self._reset_service = self.create_service(Trigger, '~/reset', self._on_reset)
         self._status_timer = self.create_timer(0.1, self._update_status)
         self.start()
@@ -214,7 +234,8 @@ class SlipEstimator(ManagedNode):
         if not self._accept_stamp('odom', stamp):
             return
         frame = msg.child_frame_id.strip() or 'base_link'
-        self._sync.update('odom', stamp, (x, y, theta, speed, frame, msg.header.stamp))
+        self._sync.update('odom', stamp, (x, y, theta, speed, frame, msg.header.stamp,
+                                          msg.header.frame_id.strip() or 'odom'))
 
     def _on_joint_states(self, msg):
         stamp = stamp_to_seconds(msg.header.stamp)
@@ -246,12 +267,15 @@ class SlipEstimator(ManagedNode):
 
     # -- output ---------------------------------------------------------------------------
     def _fire(self, stamp, values):
-        x, y, theta, speed, frame, stamp_msg = values['odom']
+        x, y, theta, speed, frame, stamp_msg, odom_frame = values['odom']
         gamma, rate = values['joint_states']
         estimate = self.ekf.step(stamp, (x, y, theta, gamma), speed, rate)
         if estimate is None:
             return
-        if not (math.isfinite(estimate.alpha) and math.isfinite(estimate.beta)):
+        pose = filtered_pose(estimate, speed, rate, self.ekf.params)
+        if not (math.isfinite(estimate.alpha) and math.isfinite(estimate.beta)
+                and np.all(np.isfinite(estimate.state))
+                and np.all(np.isfinite(pose.covariance)) and math.isfinite(pose.yaw_rate)):
             self.diagnostics.reject('output', 'the filter produced a non-finite estimate: not '
                                     'published; the filter starts over')
             self.ekf.reset()
@@ -266,13 +290,23 @@ class SlipEstimator(ManagedNode):
         self._estimate_pub.publish(output)
         self._last_output = output
         self.published += 1
+        # The filtered and the gated pose of the same step, after the slip estimate of its stamp.
+        gated = gated_pose(estimate, (x, y, theta, gamma), speed, rate, self.ekf.params,
+                           self.ekf.settings)
+        self._last_poses = (filtered_odometry_msg(pose, stamp_msg, odom_frame, frame),
+                            filtered_odometry_msg(gated, stamp_msg, odom_frame, frame))
+        self._pose_pub.publish(self._last_poses[0])
+        self._gated_pub.publish(self._last_poses[1])
+        self.last_pose = pose
         self._set_status(estimate)
 
     def _on_repeat(self, stamp):
-        """Send the estimate of a repeated odometry stamp again (a restarted reader missed it)."""
+        """Send the estimate and poses of a repeated odometry stamp again (a reader missed it)."""
         if self._last_output is not None and \
                 stamp_to_seconds(self._last_output.header.stamp) == stamp:
             self._estimate_pub.publish(self._last_output)
+            self._pose_pub.publish(self._last_poses[0])
+            self._gated_pub.publish(self._last_poses[1])
             self.resent += 1
             self.diagnostics.values['resent'] = self.resent
 
@@ -311,6 +345,7 @@ class SlipEstimator(ManagedNode):
         values['change_probability'] = f'{estimate.change_probability:.3f}'
         values['slip_steps'] = estimate.changes
         values['pose_reinitialised'] = estimate.reinitialised
+        values['pose_reacquired'] = estimate.reacquired
         values['nis'] = f'{estimate.nis:.3g}'
         values['published'] = self.published
         values['unpaired_odom'] = self._sync.passed

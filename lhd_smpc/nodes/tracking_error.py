@@ -7,6 +7,14 @@ prediction instants (:meth:`lhd_smpc.path.ReferencePath.preview`). Pose ``i`` of
 ``tracking_reference`` is stamped ``t + i control_period`` (``t``: the odometry stamp), so the
 MPC can check that the preview is spaced by its own ``control_period``.
 
+The pose comes from ``odometry/filtered`` (``pose_source: filtered``, the default: the slip
+EKF's gated and smoothed pose, which a rejected localisation fix does not move), from
+``odometry/gated`` (``gated``: the fix where the EKF's gate took it, the EKF's prediction where
+not) or from the raw ``odom`` (``raw``); each is "the odometry" below and in the diagnostics
+(kind ``odom``); the articulation is always the measured one of ``joint_states``. In lockstep the
+filtered pose of a stamp comes from the same EKF step as its slip estimate, so each stamp
+still gives one set.
+
 It fires once per new odometry stamp (``StampSync``) when ``joint_states`` of the same stamp
 (within ``sync_tolerance``) is there, and also the ``slip_estimate`` of that stamp when
 ``wait_for_slip`` is true; otherwise the newest slip estimate is used (zero before any). It
@@ -37,11 +45,19 @@ from nav_msgs.msg import Odometry, Path
 import numpy as np
 from sensor_msgs.msg import JointState
 
+# pose_source -> the topic the pose is read from.
+POSE_TOPICS = {'filtered': 'odometry/filtered', 'gated': 'odometry/gated', 'raw': 'odom'}
+
 PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
     'prediction_horizon', 'control_period', 'l_f', 'l_r') + (
     ParamSpec('definition', 'slip_aware',
               'error definition: slip_aware (course heading theta_f + beta_hat) or paper '
               '(body heading theta_f)', choices=DEFINITIONS),
+    ParamSpec('pose_source', 'filtered',
+              'filtered: the pose of odometry/filtered (slip_estimator: gated, so a rejected '
+              'fix moves nothing); gated: odometry/gated (the fix, or the prediction where the '
+              'gate rejected it); raw: the pose of odom', choices=tuple(POSE_TOPICS),
+              read_only=True),
     ParamSpec('preview_speed', 2.0, 'speed for the preview while the vehicle is stopped',
               'm/s', low=1e-3),
     ParamSpec('min_speed', 0.05, 'the vehicle counts as stopped while the magnitude of odom '
@@ -103,6 +119,8 @@ class TrackingError(ManagedNode):
                                                           LATEST_QOS)
         self._reference_pub = self.create_lifecycle_publisher(Path, 'tracking_reference',
                                                               LATEST_QOS)
+        self.pose_topic = POSE_TOPICS[values['pose_source']]
+        self.diagnostics.values['pose_topic'] = self.pose_topic
         self.create_timer(0.25, self._update_status)
         self._update_status()
         self.start()
@@ -110,7 +128,7 @@ class TrackingError(ManagedNode):
     # ------------------------------------------------------------------------------- lifecycle
     def _activate(self):
         self.managed_subscription(Path, 'reference_path', self._on_path, LATCHED_QOS)
-        for msg_type, topic, callback in ((Odometry, 'odom', self._on_odom),
+        for msg_type, topic, callback in ((Odometry, self.pose_topic, self._on_odom),
                                           (JointState, 'joint_states', self._on_joint_states)):
             self.managed_subscription(msg_type, topic, callback, sensor_qos(),
                                       qos_overriding_options=SENSOR_QOS_OVERRIDES())
