@@ -17,5 +17,7 @@ tracking_error:
     window_ahead: 6.0            # projection window ahead of the progress [m]
     lost_distance: 3.0           # beyond this from the path: full search and WARN [m]
     branch_margin: 1.0           # full search: branches this near told apart by heading [m]
+    closed: auto                 # auto (last pose at/near the first) | true | false
+    closed_tolerance: 1.0        # closed: auto, last pose this near the first -> loop [m]
     joint_name: articulation_joint
     sensor_qos: reliable         # reliable | best_effort (read-only)

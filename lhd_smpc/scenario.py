@@ -6,14 +6,18 @@ One control period ``T_s`` per step, as the lockstep loop over ROS does it:
 1. the simulator's state is measured (with its seeded noise) at ``t_k``;
 2. the slip EKF fuses the measurement (``slip_estimator``);
 3. the error coordinates and the reference preview are computed (``tracking_error``);
-4. the controller answers (``switching_mpc``: switching MPC or pure pursuit);
+4. the controller answers (``switching_mpc``: switching MPC or pure pursuit), or commands 0
+   once the vehicle is past the end of an open path (``goal_reached``);
 5. the simulator advances ``T_s`` with that articulation rate held (``kinematic_sim``); with
    ``measurements_per_command`` N > 1 it does so in N equal pieces, and the EKF fuses the
    measurement at the end of each piece but the last (which is step 1 of the next period).
 
 Every object is built by :mod:`lhd_smpc.settings` from the parameter files the nodes read, so
 ``run(load_parameters(...))`` is the ROS scenario without the transport: the tests and the
-benchmarks use it, and the report checks the ROS loop against it.
+benchmarks use it, and the report checks the ROS loop against it. Given ``poses`` (the
+``reference_path`` message's positions and headings), the path is rebuilt from them as
+tracking_error does (its ``closed`` and ``closed_tolerance``) instead of built from the
+path_planner's parameters.
 """
 
 from dataclasses import dataclass
@@ -23,11 +27,22 @@ import time
 from lhd_smpc.ekf import SlipEKF
 from lhd_smpc.metrics import Trace
 from lhd_smpc.path import build_path, curvature_from_poses
+from lhd_smpc.route import DEFAULT_CLOSED_TOLERANCE, passed_end, path_from_poses
 from lhd_smpc.settings import (controllers, ekf_settings, load_parameters, measurement_noise,
                                path_spec, projection_settings, slip_profile_of, vehicle_params)
 from lhd_smpc.tracking import Tracker
 from lhd_smpc.vehicle import Simulator
 import numpy as np
+
+
+@dataclass(frozen=True)
+class _Stop:
+    """The command past the end of an open path: 0 (switching_mpc on ``goal_reached``)."""
+
+    u: float = 0.0
+
+
+_ZERO = _Stop()
 
 NODE_NAMES = ('path_planner', 'kinematic_sim', 'slip_estimator', 'tracking_error',
               'switching_mpc', 'bringup')
@@ -47,11 +62,17 @@ def scenario_parameters(config_dir, *scenario_files):
 
 @dataclass
 class ScenarioResult:
-    """A run of :func:`run`: its trace, the path, and the wall time it took [s]."""
+    """
+    A run of :func:`run`: its trace, the path, the wall time it took [s], and the goal.
+
+    ``goal_reached_at`` is when the vehicle passed the end of an open path [s], ``None`` if it
+    did not.
+    """
 
     trace: Trace
     path: object
     wall_time: float
+    goal_reached_at: object = None
 
     @property
     def real_time_factor(self):
@@ -59,11 +80,13 @@ class ScenarioResult:
         return (self.trace.t[-1] - self.trace.t[0]) / max(self.wall_time, 1e-12)
 
 
-def run(parameters, duration=None):
+def run(parameters, duration=None, poses=None):
     """
     Run the closed loop of ``parameters`` (``{node_name: {parameter: value}}``).
 
     :param duration: simulated seconds; default the ``bringup`` node's ``duration``
+    :param poses: ``(xy, yaw)`` of a published path to rebuild as tracking_error does, or
+        ``None`` (the path_planner's path)
     :return: :class:`ScenarioResult` with one sample per control period
     """
     sim_values = parameters['kinematic_sim']
@@ -82,7 +105,12 @@ def run(parameters, duration=None):
                     speed=sim_values['speed'], slip=slip_profile_of(sim_values),
                     dt=sim_values['integration_step'])
     noise = measurement_noise(sim_values)
-    path = build_path(path_spec(parameters['path_planner']))
+    if poses is None:
+        path = build_path(path_spec(parameters['path_planner']))
+    else:
+        path, _ = path_from_poses(*poses, tracking_values.get('closed', 'auto'),
+                                  tracking_values.get('closed_tolerance',
+                                                      DEFAULT_CLOSED_TOLERANCE))
     estimator = SlipEKF(plant, ekf_settings(parameters['slip_estimator']))
     projection = projection_settings(tracking_values)
     model = vehicle_params(tracking_values)
@@ -94,6 +122,7 @@ def run(parameters, duration=None):
     min_speed, preview_speed = tracking_values['min_speed'], tracking_values['preview_speed']
 
     records = []
+    goal_reached_at = None
     # The articulation rate the EKF is given: the mean applied over the last interval, as
     # kinematic_sim publishes it (not the rate of its last RK4 step, 0 on an articulation bound).
     applied = 0.0
@@ -110,7 +139,12 @@ def run(parameters, duration=None):
         errors = tracker.update(x, y, theta, gamma, alpha_hat, beta_hat)
         speed = sim.speed if abs(sim.speed) >= min_speed else preview_speed
         _, xy, heading, _ = tracker.preview(speed, period, horizon)
-        if use_pursuit:
+        if goal_reached_at is None and passed_end(path, errors.s, x, y):
+            goal_reached_at = t
+        if goal_reached_at is not None:
+            result = _ZERO
+            mode = math.nan
+        elif use_pursuit:
             result = pursuit.step(measured[:3], gamma, xy, alpha_hat, beta_hat)
             mode = math.nan
         else:
@@ -137,4 +171,5 @@ def run(parameters, duration=None):
     names = ('t', 'x', 'y', 'theta', 'gamma', 'u', 'mode', 'alpha', 'beta', 'alpha_hat',
              'beta_hat', 'e_d', 'e_h', 'e_c')
     trace = Trace(**{name: rows[:, index] for index, name in enumerate(names)})
-    return ScenarioResult(trace=trace, path=path, wall_time=wall)
+    return ScenarioResult(trace=trace, path=path, wall_time=wall,
+                          goal_reached_at=goal_reached_at)

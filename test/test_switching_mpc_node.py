@@ -3,7 +3,7 @@
 import math
 
 from geometry_msgs.msg import Vector3Stamped
-from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos
+from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, ParameterError, sensor_qos
 from lhd_smpc.nodes.conversions import (fill_pose, msg_to_path, path_to_msg,
                                         seconds_to_stamp)
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
@@ -13,7 +13,7 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, UInt8
+from std_msgs.msg import Bool, Float64, UInt8
 
 
 class Driver:
@@ -273,6 +273,32 @@ def test_pure_pursuit_controller_steers_back_to_the_path(context, executor, spin
         assert spin_until(lambda: driver.commands)
         assert driver.commands[-1] < -0.1 and node.diagnostics.values['controller'] == \
             'pure_pursuit'
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
+def test_goal_reached_commands_zero_until_it_is_false_again(context, executor, spin_until):
+    node = _start(context, executor, trigger='input', dwell_time=0.0, sync_tolerance=0.0)
+    driver = Driver(context, executor)
+    goal = driver.node.create_publisher(Bool, 'goal_reached', LATCHED_QOS)
+    try:
+        driver.publish(1.0)
+        assert spin_until(lambda: driver.commands)
+        assert driver.commands[-1] < -0.01
+        goal.publish(Bool(data=True))
+        assert spin_until(lambda: node.goal_reached)
+        driver.publish(1.2)
+        assert spin_until(lambda: len(driver.commands) == 2)
+        assert driver.commands[-1] == 0.0
+        assert node.diagnostics.level == 'OK'
+        assert node.diagnostics.message == 'goal reached: commanding 0.0'
+        assert node.diagnostics.values['goal_reached'] is True
+        goal.publish(Bool(data=False))
+        assert spin_until(lambda: not node.goal_reached)
+        driver.publish(1.4)
+        assert spin_until(lambda: len(driver.commands) == 3)
+        assert driver.commands[-1] < -0.01
     finally:
         driver.destroy(executor)
         _stop(executor, node)

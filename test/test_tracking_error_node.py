@@ -15,6 +15,7 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
 
 CENTER = np.array([11.0, -3.0])
 RADIUS = 10.0
@@ -250,5 +251,62 @@ def test_the_same_path_again_keeps_the_progress_and_a_new_one_replaces_it(
         assert spin_until(lambda: node.paths_received == 3, 5.0)
         assert node.tracker is not tracker and node.tracker.progress is None
         assert node.path.length == pytest.approx(2.0 * math.pi * (RADIUS + 1.0), abs=1e-6)
+    finally:
+        destroy(executor, driver.node, node)
+
+
+def test_a_loop_without_its_repeated_pose_is_closed_and_the_parameter_forces_open(
+        context, executor, spin_until):
+    node = TrackingError(context=context)
+    executor.add_node(node)
+    driver = Driver(context, executor)
+    try:
+        msg = circle_path_msg()
+        msg.poses = msg.poses[:-1]  # as many planners publish a loop
+        driver.path_pub.publish(msg)
+        assert spin_until(lambda: driver.connected() and node.path is not None, 5.0)
+        values = node.diagnostics.values
+        assert node.path.closed and values['path_closed'] is True
+        assert 'closed (closed: auto' in values['path_closed_reason']
+        assert node.path.length == pytest.approx(2.0 * math.pi * RADIUS, abs=1e-6)
+        assert node.set_parameters([Parameter('closed', value='false')])[0].successful
+        assert not node.path.closed and values['path_closed'] is False
+        assert values['path_closed_reason'] == 'open (closed: false)'
+        assert not node.set_parameters([Parameter('closed', value='maybe')])[0].successful
+        assert not node.set_parameters([Parameter('closed_tolerance', value=-1.0)])[0].successful
+    finally:
+        destroy(executor, driver.node, node)
+
+
+def test_past_the_end_of_an_open_path_goal_reached_is_latched_and_in_diagnostics(
+        context, executor, spin_until):
+    node = TrackingError(context=context)
+    executor.add_node(node)
+    driver = Driver(context, executor)
+    line = ReferencePath.line((0.0, 0.0), (20.0, 0.0))
+    try:
+        driver.path_pub.publish(path_to_msg(*line.sample(0.1), 'odom', seconds_to_stamp(0.0)))
+        assert spin_until(lambda: driver.connected() and node.path is not None, 5.0)
+        assert not node.path.closed and node.goal_reached is False
+        driver.send(1.0, 18.0, 0.2, 0.0, 0.0)
+        assert spin_until(lambda: len(driver.errors) == 1, 5.0)
+        assert node.goal_reached is False
+        assert node.diagnostics.message == 'tracking'
+        driver.send(2.0, 20.05, 0.2, 0.0, 0.0)
+        assert spin_until(lambda: len(driver.errors) == 2, 5.0)
+        assert node.goal_reached is True
+        assert node.diagnostics.values['goal_reached'] is True
+        assert node.diagnostics.message == 'goal reached: past the end of the path'
+        # A mission layer that subscribes late still gets it (transient local).
+        late = []
+        driver.node.create_subscription(Bool, 'goal_reached', late.append, LATCHED_QOS)
+        assert spin_until(lambda: late, 5.0)
+        assert late[-1].data is True
+        # A new path starts over.
+        longer = ReferencePath.line((0.0, 0.0), (40.0, 0.0))
+        driver.path_pub.publish(path_to_msg(*longer.sample(0.1), 'odom',
+                                            seconds_to_stamp(0.0)))
+        assert spin_until(lambda: late[-1].data is False, 5.0)
+        assert node.goal_reached is False
     finally:
         destroy(executor, driver.node, node)

@@ -18,8 +18,11 @@ are there, and the ``slip_estimate`` too when ``wait_for_slip``; a stamp less th
 (the simulator's ``measurements_per_command``) and is skipped, so the loop gets one command per
 period whatever the odometry rate. ``trigger: timer`` (real time)
 runs every ``control_period`` on the node clock with the newest inputs; any input older than its
-timeout gives the command 0.0 and an ERROR diagnostic until fresh data returns. No slip estimate
-yet: zero slip, mode 1 and a WARN. A non-finite command is never published.
+timeout gives the command 0.0 and an ERROR diagnostic until fresh data returns. While
+``goal_reached`` (std_msgs/Bool from tracking_error, transient local) is true, the vehicle is
+past the end of its open path: every step commands 0.0 and the diagnostics say "goal
+reached". No slip estimate yet: zero slip, mode 1 and a WARN. A non-finite command is never
+published.
 
 Lockstep resync (``trigger: input``): the simulator re-publishes a state nobody answered every
 ``resend_period``, but an upstream node that already consumed that stamp does not answer it again
@@ -47,8 +50,8 @@ import math
 import time
 
 from geometry_msgs.msg import Vector3Stamped
-from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
-                                   run_node, sensor_qos, SENSOR_QOS_CHOICES, StampOrder,
+from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodeParameters,
+                                   ParamSpec, run_node, sensor_qos, SENSOR_QOS_CHOICES, StampOrder,
                                    StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
                                         path_to_msg, seconds_to_stamp, slip_of,
@@ -61,7 +64,7 @@ import numpy as np
 import osqp
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, UInt8
+from std_msgs.msg import Bool, Float64, UInt8
 
 CONTROLLERS = ('mpc', 'pure_pursuit')
 TRIGGERS = ('timer', 'input')
@@ -212,6 +215,7 @@ class SwitchingMpc(Node):
         self._skipped = None       # input trigger: stamp of the last state skipped
         self._odom_stamp = None    # stamp of the newest odom and how often it came
         self._odom_receptions = 0
+        self.goal_reached = False  # tracking_error: the vehicle is past the end of the path
         self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
                                float(values['sync_tolerance']))
         self._cmd_pub = self.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
@@ -223,6 +227,7 @@ class SwitchingMpc(Node):
         self.create_subscription(Vector3Stamped, 'slip_estimate', self._on_slip, LATEST_QOS)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, qos)
         self.create_subscription(Odometry, 'odom', self._on_odom, qos)
+        self.create_subscription(Bool, 'goal_reached', self._on_goal_reached, LATCHED_QOS)
         self._timer = None
         self._configure_timer(values)
         self.create_timer(0.25, self._on_status_timer)
@@ -295,6 +300,13 @@ class SwitchingMpc(Node):
             return
         self._store('tracking_error', stamp_to_seconds(msg.header.stamp),
                     (errors, msg.header.stamp))
+
+    def _on_goal_reached(self, msg):
+        self.goal_reached = bool(msg.data)
+        self.diagnostics.values['goal_reached'] = self.goal_reached
+        self.get_logger().info('goal reached: commanding 0.0' if self.goal_reached
+                               else 'goal_reached false: tracking')
+        self._update_status()
 
     def _on_reference(self, msg):
         needed = self._params['prediction_horizon'] + 1
@@ -419,6 +431,12 @@ class SwitchingMpc(Node):
         slip = values.get('slip_estimate')
         beta, alpha = slip if slip is not None else (0.0, 0.0)
         self._refusal = None
+        if self.goal_reached:
+            self._publish_command(0.0)
+            self.timing.latencies.append(time.perf_counter() - start)
+            self.saturation = ''
+            self._update_status()
+            return
         try:
             if self._params['controller'] == 'pure_pursuit':
                 if odom_frame != frame:
@@ -525,6 +543,9 @@ class SwitchingMpc(Node):
             return
         if self._refusal is not None:
             diagnostics.set_status('ERROR', f'last step commanded 0.0: {self._refusal}')
+            return
+        if self.goal_reached:
+            diagnostics.set_status('OK', 'goal reached: commanding 0.0')
             return
         result = self.last_result
         if 'slip_estimate' not in self.latest:

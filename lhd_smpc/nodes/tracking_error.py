@@ -12,6 +12,16 @@ publishes nothing until it has a path and a pose, and never mixes frames: a path
 than the odometry is an error in its diagnostics. Non-finite, malformed or out-of-order input is
 dropped and counted.
 
+Closed or open (:func:`lhd_smpc.route.closed_of`): ``closed: auto`` takes a path whose last pose
+repeats its first, or lies within ``closed_tolerance`` of it continuing the travel direction, as
+a loop; ``true`` or ``false`` forces either. The choice and its reason are logged and shown in
+the diagnostics (``path_closed``, ``path_closed_reason``).
+
+The end of an open path: once the vehicle is past it (:func:`lhd_smpc.route.passed_end`),
+``goal_reached`` (std_msgs/Bool, transient local: a state a mission layer may read at any time,
+also when it starts late) becomes true, and the diagnostics say "goal reached"; a new path sets it
+false again. switching_mpc commands 0 while it is true.
+
 Stopped streams: no ``odom`` or ``joint_states`` for ``input_timeout`` (node clock) is an ERROR
 (nothing is published then: the set is incomplete); a ``slip_estimate`` more than
 ``slip_timeout`` behind the odometry is an ERROR too (the last estimate is still used, the MPC
@@ -27,12 +37,15 @@ from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodePar
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
                                         path_to_msg, slip_of, stamp_to_seconds)
 from lhd_smpc.path import ReferencePath
+from lhd_smpc.route import (CLOSED_CHOICES, closed_of, DEFAULT_CLOSED_TOLERANCE,
+                            passed_end, path_from_poses)
 from lhd_smpc.settings import projection_settings, vehicle_params
 from lhd_smpc.tracking import DEFINITIONS, Tracker
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
 
 PARAMETERS = (
     ParamSpec('definition', 'slip_aware',
@@ -68,6 +81,13 @@ PARAMETERS = (
     ParamSpec('branch_margin', 1.0,
               'full search: branches within this of the nearest are told apart by the heading '
               '(a figure eight crossing)', 'm', low=1e-3),
+    ParamSpec('closed', 'auto',
+              'reference_path is a loop: auto (its last pose repeats the first or lies within '
+              'closed_tolerance of it, continuing the travel direction), true or false',
+              choices=CLOSED_CHOICES),
+    ParamSpec('closed_tolerance', DEFAULT_CLOSED_TOLERANCE,
+              'closed: auto takes a path whose last pose is this near its first as a loop', 'm',
+              low=0.0),
     ParamSpec('joint_name', 'articulation_joint', 'articulation joint in joint_states'),
     ParamSpec('sensor_qos', 'reliable',
               'QoS of the odom and joint_states subscriptions: reliable or best_effort',
@@ -105,6 +125,9 @@ class TrackingError(Node):
                                values['sync_tolerance'])
         self._error_pub = self.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
         self._reference_pub = self.create_publisher(Path, 'tracking_reference', LATEST_QOS)
+        # A state, not an event: latched, so a mission layer that starts late learns it too.
+        self._goal_pub = self.create_publisher(Bool, 'goal_reached', LATCHED_QOS)
+        self.goal_reached = None  # None until a path; then whether the vehicle passed its end
         qos = sensor_qos(values['sensor_qos'])
         self.create_subscription(Path, 'reference_path', self._on_path, LATCHED_QOS)
         self.create_subscription(Odometry, 'odom', self._on_odom, qos)
@@ -136,6 +159,11 @@ class TrackingError(Node):
         self._sync.required = set(self._sync_inputs(values))
         self._sync.tolerance = float(values['sync_tolerance'])
         self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}')
+        if changed & {'closed', 'closed_tolerance'} and self._poses is not None:
+            try:
+                self._set_path(*self._rebuild(*self._poses))
+            except ValueError as error:
+                self.diagnostics.reject('reference_path', str(error))
 
     # ---------------------------------------------------------------------------------- inputs
     def _accept_stamp(self, kind, stamp):
@@ -173,32 +201,55 @@ class TrackingError(Node):
             self._count_path()
             self.get_logger().info('reference path: the same again, progress kept')
             return
-        note = 'from poses'
         try:
-            path = ReferencePath.from_poses(xy, yaw)
+            path, note, reason = self._rebuild(xy, yaw)
         except ValueError as error:
-            # Orientations that do not follow the positions (e.g. all identity quaternions):
-            # smooth the positions instead, and say so.
-            try:
-                closed = len(xy) >= 4 and math.hypot(*(xy[-1] - xy[0])) < 1e-6
-                path = ReferencePath.from_waypoints(xy, closed=closed)
-            except ValueError:
-                self.diagnostics.reject('reference_path', str(error))
-                return
-            note = f'orientations ignored ({error}); positions smoothed by a spline'
-            self.get_logger().warn(f'reference_path: {note}')
-        self.path = path
+            self.diagnostics.reject('reference_path', str(error))
+            return
         self.path_frame = frame
         self._poses = (xy, yaw)
         self._count_path()
+        self._set_path(path, note, reason)
+        self._sync.try_fire()  # a pose that waited for the path is answered now
+
+    def _rebuild(self, xy, yaw):
+        """Return ``(path, source note, closed reason)`` of received poses; ``ValueError``."""
+        closed, tolerance = self._params['closed'], self._params['closed_tolerance']
+        try:
+            path, reason = path_from_poses(xy, yaw, closed, tolerance)
+            return path, 'from poses', reason
+        except ValueError as error:
+            # Orientations that do not follow the positions (e.g. all identity quaternions):
+            # smooth the positions instead, and say so.
+            is_closed, reason = closed_of(xy, closed, tolerance)
+            try:
+                path = ReferencePath.from_waypoints(xy, closed=is_closed)
+            except ValueError:
+                raise error from None
+            note = f'orientations ignored ({error}); positions smoothed by a spline'
+            self.get_logger().warn(f'reference_path: {note}')
+            return path, note, reason
+
+    def _set_path(self, path, note, reason):
+        self.path = path
+        self._set_goal_reached(False)
         self.tracker = Tracker(path, self._vehicle, self._params['definition'], self._settings)
         self.diagnostics.values.update({'path_length_m': f'{path.length:.3f}',
-                                        'path_closed': path.closed, 'path_frame': frame,
-                                        'path_source': note})
-        self.get_logger().info(f'reference path: {path.length:.2f} m, '
-                               f'{"closed" if path.closed else "open"}, frame {frame}')
+                                        'path_closed': path.closed, 'path_closed_reason': reason,
+                                        'path_frame': self.path_frame, 'path_source': note})
+        self.get_logger().info(f'reference path: {path.length:.2f} m, {reason}, '
+                               f'frame {self.path_frame}')
         self._update_status()
-        self._sync.try_fire()  # a pose that waited for the path is answered now
+
+    def _set_goal_reached(self, reached):
+        if reached == self.goal_reached:
+            return
+        self.goal_reached = reached
+        self._goal_pub.publish(Bool(data=reached))
+        self.diagnostics.values['goal_reached'] = reached
+        if reached:
+            self.get_logger().info(f'goal reached: past the end of the {self.path.length:.2f} m '
+                                   'path')
 
     def _count_path(self):
         self.paths_received += 1
@@ -284,6 +335,8 @@ class TrackingError(Node):
         if not _finite(errors.e_d, errors.e_h, errors.e_c):
             self.diagnostics.reject('output', 'non-finite tracking error, not published')
             return
+        if not self.goal_reached and passed_end(self.path, errors.s, x, y):
+            self._set_goal_reached(True)
         self._error_pub.publish(output)
         self._reference_pub.publish(path_to_msg(xy, heading, self.path_frame, stamp_msg))
         self.published += 1
@@ -334,6 +387,9 @@ class TrackingError(Node):
         last = self.tracker.last if self.tracker is not None else None
         if last is not None and last.lost:
             diagnostics.set_status('WARN', f'lost: {last.distance:.2f} m from the path')
+            return
+        if self.goal_reached:
+            diagnostics.set_status('OK', 'goal reached: past the end of the path')
             return
         diagnostics.set_status('OK', 'tracking')
 
