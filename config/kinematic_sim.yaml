@@ -16,6 +16,11 @@ kinematic_sim:
     joint_name: articulation_joint
     sensor_qos: reliable
     speed: 2.0
+    speed_profile:               # the plant's signed speed; constant: speed
+      type: constant             # constant | time | distance
+      breaks: [0.0]              # time [s] or travelled distance [m] of each value
+      values: [2.0]              # signed speed at each break [m/s]
+      creep: 0.1                 # distance profile: least |v| before the last break [m/s]
     l_f: 0.6
     l_r: 0.8
     gamma_min: -0.785

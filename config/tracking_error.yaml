@@ -19,5 +19,6 @@ tracking_error:
     branch_margin: 1.0           # full search: branches this near told apart by heading [m]
     closed: auto                 # auto (last pose at/near the first) | true | false
     closed_tolerance: 1.0        # closed: auto, last pose this near the first -> loop [m]
+    cusp_tolerance: 0.3          # stopped this near a cusp -> next segment [m]
     joint_name: articulation_joint
     sensor_qos: reliable         # reliable | best_effort (read-only)

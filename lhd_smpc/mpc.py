@@ -18,7 +18,14 @@ reach, it is moved to the nearest reachable value, so the QP stays feasible); th
 
 The QP is condensed and set up once; each step updates only ``q``, ``l`` and ``u`` and
 warm-starts from the shifted previous solution. The matrices are rebuilt only when the speed
-moves by more than ``speed_tolerance`` from the one they were built for.
+moves by more than ``speed_tolerance`` from the one they were built for, and then for the
+nearest multiple of ``speed_tolerance`` (at most half of it off): each such build is kept
+(:data:`SPEED_BUILDS`), so a vehicle that speeds up, slows down, stops and reverses sets up each
+QP once and then only switches between them. Any speed is valid, negative and zero included:
+at ``v = 0`` the model keeps ``de_h/dt = g u`` and ``de_c/dt = k u`` (eq. 14 with ``v = 0``: the
+articulation still turns the front body) while ``e_d`` cannot change, so a stopped vehicle
+holds its lateral error and steers its heading and articulation error to zero; nothing divides
+by the speed.
 """
 
 from dataclasses import dataclass, field
@@ -38,6 +45,8 @@ ACCEPTED_STATUS = int(osqp.SolverStatus.OSQP_SOLVED)
 INACCURATE_STATUS = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 # The status of a step whose data OSQP refused (update_data_vec's exit flag).
 REFUSED_STATUS = 'data refused'
+# The most QP builds, one per speed, kept for reuse.
+SPEED_BUILDS = 128
 # A heading error as tracking_error publishes it: wrapped to (-pi, pi].
 _WRAPPED = math.pi + 1e-9
 
@@ -207,7 +216,10 @@ class Mpc:
         self._plan = None
         self._failures = 0
         self._z = None
+        before = set(vars(self))
         self._build(self.params.speed)
+        self._build_names = tuple(sorted(set(vars(self)) - before))
+        self._builds = {self.speed: self._snapshot()}
 
     # -- construction ------------------------------------------------------------------------
 
@@ -340,11 +352,21 @@ class Mpc:
         self._step_cache = (x0, free)
         return self._hessian, q, self._constraints, lower, upper
 
+    def _snapshot(self):
+        return {name: getattr(self, name) for name in self._build_names}
+
     def _maybe_rebuild(self, speed):
-        if abs(speed - self.speed) > self.settings.speed_tolerance:
-            plan = self._plan
-            self._build(speed)
-            self._plan = plan
+        tolerance = self.settings.speed_tolerance
+        if abs(speed - self.speed) > tolerance:
+            key = round(speed / tolerance) * tolerance if tolerance > 0.0 else speed
+            built = self._builds.get(key)
+            if built is None:
+                self._build(key)
+                if len(self._builds) >= SPEED_BUILDS:
+                    self._builds.pop(next(iter(self._builds)))
+                self._builds[key] = self._snapshot()
+            else:
+                self.__dict__.update(built)
 
     def solve(self, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev):
         """

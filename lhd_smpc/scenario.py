@@ -24,12 +24,14 @@ from dataclasses import dataclass
 import math
 import time
 
+from lhd_smpc.direction import DEFAULT_CUSP_TOLERANCE, heading_curvature, RouteTracker
 from lhd_smpc.ekf import SlipEKF
 from lhd_smpc.metrics import Trace
-from lhd_smpc.path import build_path, curvature_from_poses
-from lhd_smpc.route import DEFAULT_CLOSED_TOLERANCE, passed_end, path_from_poses
+from lhd_smpc.path import build_path
+from lhd_smpc.route import DEFAULT_CLOSED_TOLERANCE
 from lhd_smpc.settings import (controllers, ekf_settings, load_parameters, measurement_noise,
-                               path_spec, projection_settings, slip_profile_of, vehicle_params)
+                               path_spec, projection_settings, slip_profile_of,
+                               speed_profile_of, vehicle_params)
 from lhd_smpc.tracking import Tracker
 from lhd_smpc.vehicle import Simulator
 import numpy as np
@@ -66,13 +68,16 @@ class ScenarioResult:
     A run of :func:`run`: its trace, the path, the wall time it took [s], and the goal.
 
     ``goal_reached_at`` is when the vehicle passed the end of an open path [s], ``None`` if it
-    did not.
+    did not; ``segment`` the route segment tracked at each sample, ``route`` the
+    :class:`lhd_smpc.direction.RouteTracker` (its ``paths`` per segment).
     """
 
     trace: Trace
     path: object
     wall_time: float
     goal_reached_at: object = None
+    segment: object = None
+    route: object = None
 
     @property
     def real_time_factor(self):
@@ -100,28 +105,35 @@ def run(parameters, duration=None, poses=None):
     piece = period / pieces
 
     plant = vehicle_params(sim_values)
+    profile = speed_profile_of(sim_values)
+    varying = sim_values.get('speed_profile.type', 'constant') != 'constant'
     sim = Simulator(plant, state=(sim_values['initial.x'], sim_values['initial.y'],
                                   sim_values['initial.yaw'], sim_values['initial.articulation']),
-                    speed=sim_values['speed'], slip=slip_profile_of(sim_values),
-                    dt=sim_values['integration_step'])
+                    speed=profile(0.0, 0.0) if varying else sim_values['speed'],
+                    slip=slip_profile_of(sim_values), dt=sim_values['integration_step'])
     noise = measurement_noise(sim_values)
-    if poses is None:
-        path = build_path(path_spec(parameters['path_planner']))
-    else:
-        path, _ = path_from_poses(*poses, tracking_values.get('closed', 'auto'),
-                                  tracking_values.get('closed_tolerance',
-                                                      DEFAULT_CLOSED_TOLERANCE))
     estimator = SlipEKF(plant, ekf_settings(parameters['slip_estimator']))
     projection = projection_settings(tracking_values)
     model = vehicle_params(tracking_values)
-    tracker = Tracker(path, model, tracking_values['definition'], projection)
-    truth = Tracker(path, plant, 'paper', projection)
+    if poses is None:
+        route = RouteTracker.from_path(build_path(path_spec(parameters['path_planner'])), model,
+                                       tracking_values['definition'], projection)
+    else:
+        route = RouteTracker(
+            *poses, model, tracking_values['definition'], projection,
+            tracking_values.get('closed', 'auto'),
+            tracking_values.get('closed_tolerance', DEFAULT_CLOSED_TOLERANCE),
+            tracking_values.get('cusp_tolerance', DEFAULT_CUSP_TOLERANCE),
+            tracking_values['min_speed'])
+    # The true errors on the segment the controller tracked at each step.
+    truth = [Tracker(path, plant, 'paper', projection) for path in route.paths]
     controller, pursuit = controllers(mpc_values)
     use_pursuit = mpc_values['controller'] == 'pure_pursuit'
     horizon = int(tracking_values['horizon'])
     min_speed, preview_speed = tracking_values['min_speed'], tracking_values['preview_speed']
 
     records = []
+    segments = []
     goal_reached_at = None
     # The articulation rate the EKF is given: the mean applied over the last interval, as
     # kinematic_sim publishes it (not the rate of its last RK4 step, 0 on an articulation bound).
@@ -136,10 +148,10 @@ def run(parameters, duration=None, poses=None):
         beta_hat, alpha_hat = estimate.beta, estimate.alpha
         # The measurement as Python floats (the same values, cheaper to pass on one by one).
         x, y, theta, gamma = measured.tolist()
-        errors = tracker.update(x, y, theta, gamma, alpha_hat, beta_hat)
-        speed = sim.speed if abs(sim.speed) >= min_speed else preview_speed
-        _, xy, heading, _ = tracker.preview(speed, period, horizon)
-        if goal_reached_at is None and passed_end(path, errors.s, x, y):
+        errors = route.update(x, y, theta, gamma, alpha_hat, beta_hat, sim.speed)
+        _, xy, heading, _ = route.preview(sim.speed, period, horizon, preview_speed, min_speed)
+        segments.append(route.index)
+        if goal_reached_at is None and route.goal_reached:
             goal_reached_at = t
         if goal_reached_at is not None:
             result = _ZERO
@@ -149,13 +161,18 @@ def run(parameters, duration=None, poses=None):
             mode = math.nan
         else:
             result = controller.step(errors.as_array(), gamma, sim.speed,
-                                     curvature_from_poses(xy, heading), alpha_hat, beta_hat,
+                                     heading_curvature(xy, heading), alpha_hat, beta_hat,
                                      now=stamp)
             mode = result.mode
         records.append((t, *state.tolist(), result.u, mode, sim.alpha, sim.beta, alpha_hat,
                         beta_hat))
         if k < steps:
-            for _ in range(pieces - 1):
+            for index in range(pieces):
+                if varying:  # the plant's speed over the next piece, at its middle
+                    sim.speed = profile(sim.time + 0.5 * piece,
+                                        sim.distance + 0.5 * piece * abs(sim.speed))
+                if index == pieces - 1:
+                    break
                 applied = sim.advance(result.u, piece)
                 estimator.step(stamp_of(sim.time), noise.apply(sim.state), sim.speed, applied)
             applied = sim.advance(result.u, piece)
@@ -164,12 +181,13 @@ def run(parameters, duration=None, poses=None):
     rows[:, :11] = records
     # Evaluation, outside the timed loop: the true errors of the true states (as the report
     # computes them for the ROS runs).
-    for row in rows:
+    for row, segment in zip(rows, segments):
         _, x, y, theta, gamma, _, _, alpha, beta = row[:9]
-        true_errors = truth.update(x, y, theta, gamma, alpha, beta)
+        true_errors = truth[segment].update(x, y, theta, gamma, alpha, beta)
         row[11:] = true_errors.e_d, true_errors.e_h, true_errors.e_c
     names = ('t', 'x', 'y', 'theta', 'gamma', 'u', 'mode', 'alpha', 'beta', 'alpha_hat',
              'beta_hat', 'e_d', 'e_h', 'e_c')
     trace = Trace(**{name: rows[:, index] for index, name in enumerate(names)})
-    return ScenarioResult(trace=trace, path=path, wall_time=wall,
-                          goal_reached_at=goal_reached_at)
+    return ScenarioResult(trace=trace, path=route.paths[0] if len(route.paths) == 1 else
+                          route.paths, wall_time=wall, goal_reached_at=goal_reached_at,
+                          segment=np.array(segments), route=route)

@@ -15,6 +15,7 @@ from lhd_smpc.mpc import MpcSettings
 from lhd_smpc.path import ProjectionSettings
 from lhd_smpc.pure_pursuit import PurePursuit, PurePursuitSettings
 from lhd_smpc.slip import MeasurementNoise, slip_profile, spec_from_flat
+from lhd_smpc.speed import constant_profile, SpeedProfile
 from lhd_smpc.switching import SwitchingController, SwitchingSettings
 from lhd_smpc.vehicle import VehicleParams
 import yaml
@@ -31,6 +32,27 @@ def vehicle_params(values):
 def slip_profile_of(values):
     """Return the simulator's slip profile of the ``slip.*`` and ``seed`` values."""
     return slip_profile(spec_from_flat(values, seed=values['seed']))
+
+
+SPEED_PROFILE_TYPES = ('constant', 'time', 'distance')
+
+
+def speed_profile_of(values):
+    """
+    Return the simulator's :class:`lhd_smpc.speed.SpeedProfile` of its parameter values.
+
+    ``speed_profile.type: constant`` (or absent) drives ``speed``; ``time`` or ``distance`` the
+    signed ``speed_profile.values`` at ``speed_profile.breaks``.
+    """
+    kind = values.get('speed_profile.type', 'constant')
+    if kind not in SPEED_PROFILE_TYPES:
+        raise ValueError(f'speed_profile.type: expected one of {", ".join(SPEED_PROFILE_TYPES)}, '
+                         f'got {kind!r}')
+    if kind == 'constant':
+        return constant_profile(values['speed'])
+    return SpeedProfile(kind, tuple(values['speed_profile.breaks']),
+                        tuple(values['speed_profile.values']),
+                        float(values.get('speed_profile.creep', 0.1)))
 
 
 def projection_settings(values):

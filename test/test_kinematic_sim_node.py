@@ -264,3 +264,23 @@ def test_config_file_holds_the_defaults_and_loads(context):
         assert sim.sim.beta == 0.01
     finally:
         sim.destroy_node()
+
+
+def test_the_speed_profile_drives_the_plant_and_odometry_reports_it_signed(make, spin_until):
+    sim, probe = make(LOCKSTEP + [
+        Parameter('speed_profile.type', value='time'),
+        Parameter('speed_profile.breaks', value=[0.0, 0.4, 0.8]),
+        Parameter('speed_profile.values', value=[2.0, 0.0, -1.0])])
+    assert spin_until(lambda: 5.0 in probe.stamps(), 5.0)
+    assert probe.at(5.0, probe.odom)[0].twist.twist.linear.x == 2.0
+    speeds = []
+    for step in range(1, 7):
+        probe.send(0.0)
+        stamp = 5.0 + 0.2 * step
+        assert spin_until(lambda: probe.at(stamp, probe.odom), 5.0)
+        speeds.append(probe.at(stamp, probe.odom)[-1].twist.twist.linear.x)
+    # Each period drives the profile at its middle: 0.1, 0.3, 0.5, ... s.
+    np.testing.assert_allclose(speeds, [1.5, 0.5, -0.25, -0.75, -1.0, -1.0], atol=1e-12)
+    assert sim.sim.speed == -1.0
+    assert not sim.set_parameters([Parameter('speed_profile.breaks', value=[0.0, 0.0, 1.0])])[
+        0].successful

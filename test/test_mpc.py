@@ -256,6 +256,29 @@ def test_speed_change_rebuilds_the_matrices():
     assert mpc.model.a[0, 1] == pytest.approx(1.0)
 
 
+def test_speed_builds_are_on_the_tolerance_grid_and_reused():
+    mpc = Mpc(MpcSettings(speed_tolerance=0.1), PARAMS)
+    zero = (np.zeros(3), 0.0)
+    mpc.solve(*zero, 1.04, np.zeros(10), 0.0, 0.0, 0.0)
+    built = mpc.model
+    assert built.a[0, 1] == pytest.approx(1.0)  # the nearest multiple of 0.1 m/s
+    mpc.solve(*zero, -1.5, np.zeros(10), 0.0, 0.0, 0.0)
+    assert mpc.model.a[0, 1] == pytest.approx(-1.5)
+    mpc.solve(*zero, 0.97, np.zeros(10), 0.0, 0.0, 0.0)
+    assert mpc.model is built, 'the build for 1.0 m/s is kept, not set up again'
+
+
+@pytest.mark.parametrize('speed', [0.0, 1e-9, -1e-9, 0.04])
+def test_at_standstill_the_mpc_turns_the_front_body_and_holds_the_lateral_error(speed):
+    mpc = Mpc(MpcSettings(), PARAMS)
+    result = mpc.solve(np.array([0.1, 0.05, 0.0]), 0.0, speed, np.zeros(10), 0.0, 0.0, 0.0)
+    assert math.isfinite(result.u) and abs(result.u) <= PARAMS.gamma_rate_max
+    assert result.fallback == ''
+    assert result.u < -0.01, 'e_h > 0 is turned back by articulating (eq. 14 with v = 0)'
+    assert abs(result.predicted[-1, 1]) < 0.05
+    np.testing.assert_allclose(result.predicted[:, 0], 0.1, atol=1e-3)
+
+
 @pytest.mark.parametrize('field, value, match', [
     ('control_horizon', 11, 'control_horizon'),
     ('period', 0.0, 'period'),

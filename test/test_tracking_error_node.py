@@ -310,3 +310,40 @@ def test_past_the_end_of_an_open_path_goal_reached_is_latched_and_in_diagnostics
         assert node.goal_reached is False
     finally:
         destroy(executor, driver.node, node)
+
+
+def test_reverse_segment_previews_in_travel_order_and_stops_at_the_cusp(context, executor,
+                                                                        spin_until):
+    node = TrackingError(context=context)
+    executor.add_node(node)
+    driver = Driver(context, executor)
+    # Forward 10 m along +x, then reverse back to x = 4 m: the heading stays 0 (Nav2 poses).
+    x = np.concatenate((np.arange(0.0, 10.01, 0.5), np.arange(9.5, 3.99, -0.5)))
+    xy = np.column_stack((x, np.zeros_like(x)))
+    try:
+        driver.path_pub.publish(path_to_msg(xy, np.zeros(len(x)), 'odom',
+                                            seconds_to_stamp(0.0)))
+        assert spin_until(lambda: driver.connected() and node.route is not None, 5.0)
+        values = node.diagnostics.values
+        assert values['cusps'] == 1 and values['segments'] == 'forward 10.00 m, reverse 6.00 m'
+        assert values['path_closed'] is False
+        driver.send(1.0, 9.0, 0.0, 0.0, 0.0, speed=2.0)
+        assert spin_until(lambda: len(driver.references) == 1, 5.0)
+        preview, _ = msg_to_path(driver.references[-1])
+        assert preview[:, 0].max() == pytest.approx(10.0), 'the preview stops at the cusp'
+        # Stopped 0.2 m before the cusp: the reverse segment is next.
+        driver.send(2.0, 9.8, 0.1, 0.0, 0.0, speed=0.0)
+        assert spin_until(lambda: len(driver.errors) == 2, 5.0)
+        assert values['segment'] == 2 and values['direction'] == 'reverse'
+        assert driver.errors[-1].vector.x == pytest.approx(0.1, abs=1e-9)  # left of the heading
+        driver.send(3.0, 6.0, 0.0, 0.0, 0.0, speed=-1.5)
+        assert spin_until(lambda: len(driver.references) == 3, 5.0)
+        preview, yaw = msg_to_path(driver.references[-1])
+        np.testing.assert_allclose(preview[:, 0], np.maximum(6.0 - 0.3 * np.arange(11), 4.0),
+                                   atol=1e-6)
+        np.testing.assert_allclose(yaw, 0.0, atol=1e-9)  # the vehicle heading, not the travel
+        assert node.goal_reached is False
+        driver.send(4.0, 3.9, 0.0, 0.0, 0.0, speed=-1.5)
+        assert spin_until(lambda: node.goal_reached, 5.0)
+    finally:
+        destroy(executor, driver.node, node)

@@ -27,6 +27,10 @@ Two modes (``mode``):
 ends at the stamp (the control period in lockstep, the tick in real time): what the slip
 estimator integrates, also when the articulation reaches its bound within the interval.
 
+Speed belongs to the plant: ``speed``, or with ``speed_profile.type`` time or distance a signed
+profile (:class:`lhd_smpc.speed.SpeedProfile`, stops included), evaluated at the middle of every
+integrated interval; odom ``twist.twist.linear.x`` reports it signed (negative in reverse).
+
 A non-finite command is rejected, counted in diagnostics and never integrated.
 """
 
@@ -36,7 +40,8 @@ from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, SENSOR_DEPTH, sensor_qos, SENSOR_QOS_CHOICES)
 from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp
-from lhd_smpc.settings import measurement_noise, slip_profile_of, vehicle_params
+from lhd_smpc.settings import (measurement_noise, slip_profile_of, speed_profile_of,
+                               SPEED_PROFILE_TYPES, vehicle_params)
 from lhd_smpc.slip import MAX_SLIP, paper_harsh_switching
 from lhd_smpc.vehicle import GAMMA, Simulator, THETA, X, Y
 from nav_msgs.msg import Odometry
@@ -80,7 +85,17 @@ SPECS = (
     ParamSpec('joint_name', 'articulation_joint', 'JointState name of the articulation'),
     ParamSpec('sensor_qos', 'reliable', 'QoS of odom and joint_states',
               choices=SENSOR_QOS_CHOICES, read_only=True),
-    ParamSpec('speed', 2.0, 'front speed v', 'm/s', low=-20.0, high=20.0),
+    ParamSpec('speed', 2.0, 'front speed v (speed_profile.type constant)', 'm/s', low=-20.0,
+              high=20.0),
+    ParamSpec('speed_profile.type', 'constant', 'signed speed profile: constant (speed), time '
+              '(v at speed_profile.breaks in s) or distance (breaks in travelled m), linear in '
+              'between, stops included', choices=SPEED_PROFILE_TYPES),
+    ParamSpec('speed_profile.breaks', [0.0], 'time or distance profile: increasing breaks',
+              's or m'),
+    ParamSpec('speed_profile.values', [2.0], 'time or distance profile: signed speed at each '
+              'break', 'm/s', low=-20.0, high=20.0),
+    ParamSpec('speed_profile.creep', 0.1, 'distance profile: least speed magnitude before the '
+              'last break (a zero speed by distance is never reached)', 'm/s', low=0.0),
     ParamSpec('l_f', 0.6, 'front body length, front axle to hinge', 'm', low=1e-3,
               read_only=True),
     ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle', 'm', low=1e-3,
@@ -149,6 +164,7 @@ def validate(values):
         raise ValueError(f'initial.articulation: {gamma!r} outside [gamma_min, gamma_max] = '
                          f'[{vehicle.gamma_min}, {vehicle.gamma_max}]')
     slip_profile_of(values)
+    speed_profile_of(values)
     if values['slip.type'] == 'random_walk':
         low, high = values['slip.limits']
         means = [('slip.beta', values['slip.beta'])]
@@ -171,7 +187,10 @@ class KinematicSim(Node):
         self.lockstep = values['mode'] == 'lockstep'
         initial = (values['initial.x'], values['initial.y'], values['initial.yaw'],
                    values['initial.articulation'])
-        self.sim = Simulator(vehicle_params(values), state=initial, speed=values['speed'],
+        self.speed_profile = self._profile(values)
+        self.sim = Simulator(vehicle_params(values), state=initial,
+                             speed=values['speed'] if self.speed_profile is None
+                             else self.speed_profile(0.0, 0.0),
                              slip=slip_profile_of(values), dt=values['integration_step'])
         self.noise = measurement_noise(values)
         # Deep enough for a lockstep burst.
@@ -235,8 +254,22 @@ class KinematicSim(Node):
         else:
             self._timer = self.create_timer(1.0 / values['publish_rate'], self._on_tick)
 
+    @staticmethod
+    def _profile(values):
+        """Return the speed profile, or ``None`` for the constant ``speed``."""
+        return None if values['speed_profile.type'] == 'constant' else speed_profile_of(values)
+
+    def _drive(self, duration):
+        """Set the plant's speed over the next ``duration`` from the profile (at its middle)."""
+        if self.speed_profile is not None:
+            sim = self.sim
+            sim.speed = self.speed_profile(sim.time + 0.5 * duration,
+                                           sim.distance + 0.5 * duration * abs(sim.speed))
+
     def _apply(self, values, changed):
-        if 'speed' in changed:
+        if any(name.startswith('speed_profile.') for name in changed):
+            self.speed_profile = self._profile(values)
+        if 'speed' in changed and self.speed_profile is None:
             self.sim.speed = values['speed']
         if 'integration_step' in changed:
             self.sim.dt = values['integration_step']
@@ -269,6 +302,7 @@ class KinematicSim(Node):
             pieces = self.parameters['measurements_per_command']
             piece = self.parameters['control_period'] / pieces
             for _ in range(pieces):
+                self._drive(piece)
                 self.applied_rate = self.sim.advance(self.command, piece)
                 self._publish_state(status=False)
             self.steps += 1
@@ -291,6 +325,7 @@ class KinematicSim(Node):
         rate = 0.0 if self.watchdog else self.command
         self.applied_rate = 0.0
         if 0.0 < elapsed <= MAX_TICK:
+            self._drive(elapsed)
             self.applied_rate = self.sim.advance(rate, elapsed)
             self.steps += 1
         elif elapsed != 0.0:

@@ -5,11 +5,12 @@ Glue only: the switching MPC is :class:`lhd_smpc.switching.SwitchingController`,
 baseline :class:`lhd_smpc.pure_pursuit.PurePursuit` (``controller: pure_pursuit``).
 
 Inputs: ``tracking_error`` (x = e_d, y = e_h, z = e_c), ``tracking_reference`` (N_p + 1 poses;
-the curvature preview by :func:`lhd_smpc.path.curvature_from_poses`), ``slip_estimate``
-(x = beta_hat, y = alpha_hat), ``joint_states`` (gamma) and ``odom`` (speed twist.linear.x; the
-pose for pure pursuit). Outputs: ``cmd_articulation_rate``, ``switching_mode`` (1-based),
-``predicted_path`` (the predicted errors laid along the reference preview, in its frame) and
-``/diagnostics``.
+the curvature preview ``dpsi/dsigma`` along the vehicle heading by
+:func:`lhd_smpc.direction.heading_curvature`, so that a reverse preview carries its sign),
+``slip_estimate`` (x = beta_hat, y = alpha_hat), ``joint_states`` (gamma) and ``odom`` (signed
+speed twist.linear.x; the pose for pure pursuit). Outputs: ``cmd_articulation_rate``,
+``switching_mode`` (1-based), ``predicted_path`` (the predicted errors laid along the reference
+preview, in its frame) and ``/diagnostics``.
 
 ``trigger: input`` (lockstep) fires once per new ``tracking_error`` stamp when the
 ``tracking_reference``, ``joint_states`` and ``odom`` of that stamp (within ``sync_tolerance``)
@@ -50,13 +51,13 @@ import math
 import time
 
 from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.direction import heading_curvature
 from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodeParameters,
                                    ParamSpec, run_node, sensor_qos, SENSOR_QOS_CHOICES, StampOrder,
                                    StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
                                         path_to_msg, seconds_to_stamp, slip_of,
                                         stamp_to_seconds)
-from lhd_smpc.path import curvature_from_poses
 from lhd_smpc.prediction import ERROR_DEFINITIONS, MODELS, predicted_poses
 from lhd_smpc.settings import controllers
 from nav_msgs.msg import Odometry, Path
@@ -315,7 +316,7 @@ class SwitchingMpc(Node):
                 raise ValueError(f'{len(msg.poses)} poses, need N_p + 1 = {needed}')
             xy, yaw = msg_to_path(msg)
             xy, yaw = xy[:needed], yaw[:needed]
-            curvature = curvature_from_poses(xy, yaw)
+            curvature = heading_curvature(xy, yaw)
         except ValueError as error:
             self.diagnostics.reject('tracking_reference', str(error))
             return

@@ -17,7 +17,15 @@ repeats its first, or lies within ``closed_tolerance`` of it continuing the trav
 a loop; ``true`` or ``false`` forces either. The choice and its reason are logged and shown in
 the diagnostics (``path_closed``, ``path_closed_reason``).
 
-The end of an open path: once the vehicle is past it (:func:`lhd_smpc.route.passed_end`),
+Direction (:mod:`lhd_smpc.direction`): the poses are in travel order with the vehicle heading
+as orientation (Nav2, Autoware); a pose whose chord points against its heading is in a reverse
+segment, and the route is cut at the cusps. Each segment is tracked along the heading with the
+signed odometry speed (the front axle in reverse too); the preview of a segment clamps at its
+end, so it never runs past a cusp, and its orientations are the vehicle heading. A vehicle past
+the cusp, or stopped (``|v|`` below ``min_speed``) within ``cusp_tolerance`` of it, drives the
+next segment (``segment``, ``direction`` in the diagnostics, logged).
+
+The end of an open path: once the vehicle is past the end of its last segment,
 ``goal_reached`` (std_msgs/Bool, transient local: a state a mission layer may read at any time,
 also when it starts late) becomes true, and the diagnostics say "goal reached"; a new path sets it
 false again. switching_mpc commands 0 while it is true.
@@ -31,16 +39,16 @@ commands 0 on its own slip timeout). The status returns to OK by itself when dat
 import math
 
 from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.direction import DEFAULT_CUSP_TOLERANCE, FORWARD, RouteTracker
 from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, NodeParameters,
                                    ParamSpec, run_node, sensor_qos, SENSOR_QOS_CHOICES,
                                    StampOrder, StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
                                         path_to_msg, slip_of, stamp_to_seconds)
 from lhd_smpc.path import ReferencePath
-from lhd_smpc.route import (CLOSED_CHOICES, closed_of, DEFAULT_CLOSED_TOLERANCE,
-                            passed_end, path_from_poses)
+from lhd_smpc.route import CLOSED_CHOICES, closed_of, DEFAULT_CLOSED_TOLERANCE
 from lhd_smpc.settings import projection_settings, vehicle_params
-from lhd_smpc.tracking import DEFINITIONS, Tracker
+from lhd_smpc.tracking import DEFINITIONS
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 from rclpy.node import Node
@@ -88,6 +96,9 @@ PARAMETERS = (
     ParamSpec('closed_tolerance', DEFAULT_CLOSED_TOLERANCE,
               'closed: auto takes a path whose last pose is this near its first as a loop', 'm',
               low=0.0),
+    ParamSpec('cusp_tolerance', DEFAULT_CUSP_TOLERANCE,
+              'a vehicle stopped (speed magnitude below min_speed) this near a cusp drives the '
+              'next segment', 'm', low=0.0),
     ParamSpec('joint_name', 'articulation_joint', 'articulation joint in joint_states'),
     ParamSpec('sensor_qos', 'reliable',
               'QoS of the odom and joint_states subscriptions: reliable or best_effort',
@@ -109,11 +120,10 @@ class TrackingError(Node):
                                       apply=self._apply)
         values = self._params.values
         self._vehicle, self._settings = self._models(values)
-        self.path = None
+        self.route = None          # RouteTracker of the path in force
         self.path_frame = None
         self._poses = None         # (xy, yaw) of the path message in force
         self.paths_received = 0    # accepted reference_path messages, the same again too
-        self.tracker = None
         self.fired = 0  # synchronised input sets handled
         self.published = 0
         self._frame_error = None
@@ -152,10 +162,10 @@ class TrackingError(Node):
 
     def _apply(self, values, changed):
         self._vehicle, self._settings = self._models(values)
-        if self.tracker is not None:
-            self.tracker.params = self._vehicle
-            self.tracker.settings = self._settings
-            self.tracker.definition = values['definition']
+        if self.route is not None:
+            self.route.configure(self._vehicle, values['definition'], self._settings)
+            self.route.cusp_tolerance = float(values['cusp_tolerance'])
+            self.route.stop_speed = float(values['min_speed'])
         self._sync.required = set(self._sync_inputs(values))
         self._sync.tolerance = float(values['sync_tolerance'])
         self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}')
@@ -178,8 +188,8 @@ class TrackingError(Node):
             self.get_logger().warn(f'{kind}: time went back from {last:.3f} s to {stamp:.3f} s '
                                    'for longer than input_timeout; starting over')
             self._sync.reset()
-            if self.tracker is not None:
-                self.tracker.reset()
+            if self.route is not None:
+                self.route.reset()
         self._received[kind] = self.get_clock().now().nanoseconds * 1e-9
         return True
 
@@ -202,44 +212,76 @@ class TrackingError(Node):
             self.get_logger().info('reference path: the same again, progress kept')
             return
         try:
-            path, note, reason = self._rebuild(xy, yaw)
+            route, note = self._rebuild(xy, yaw)
         except ValueError as error:
             self.diagnostics.reject('reference_path', str(error))
             return
         self.path_frame = frame
         self._poses = (xy, yaw)
         self._count_path()
-        self._set_path(path, note, reason)
+        self._set_path(route, note)
         self._sync.try_fire()  # a pose that waited for the path is answered now
 
     def _rebuild(self, xy, yaw):
-        """Return ``(path, source note, closed reason)`` of received poses; ``ValueError``."""
-        closed, tolerance = self._params['closed'], self._params['closed_tolerance']
+        """Return ``(RouteTracker, source note)`` of received poses; ``ValueError``."""
+        values = self._params.values
+        closed, tolerance = values['closed'], values['closed_tolerance']
         try:
-            path, reason = path_from_poses(xy, yaw, closed, tolerance)
-            return path, 'from poses', reason
+            route = RouteTracker(xy, yaw, self._vehicle, values['definition'], self._settings,
+                                 closed, tolerance, values['cusp_tolerance'],
+                                 values['min_speed'])
+            return route, 'from poses'
         except ValueError as error:
             # Orientations that do not follow the positions (e.g. all identity quaternions):
             # smooth the positions instead, and say so.
-            is_closed, reason = closed_of(xy, closed, tolerance)
+            is_closed, _ = closed_of(xy, closed, tolerance)
             try:
                 path = ReferencePath.from_waypoints(xy, closed=is_closed)
             except ValueError:
                 raise error from None
             note = f'orientations ignored ({error}); positions smoothed by a spline'
             self.get_logger().warn(f'reference_path: {note}')
-            return path, note, reason
+            route = RouteTracker.from_path(path, self._vehicle, values['definition'],
+                                           self._settings)
+            route.cusp_tolerance = float(values['cusp_tolerance'])
+            route.stop_speed = float(values['min_speed'])
+            return route, note
 
-    def _set_path(self, path, note, reason):
-        self.path = path
+    @property
+    def path(self):
+        """Return the path of the current segment (along the vehicle heading), or ``None``."""
+        return None if self.route is None else self.route.path
+
+    @property
+    def tracker(self):
+        """Return the tracker of the current segment, or ``None``."""
+        return None if self.route is None else self.route.tracker
+
+    def _set_path(self, route, note):
+        self.route = route
         self._set_goal_reached(False)
-        self.tracker = Tracker(path, self._vehicle, self._params['definition'], self._settings)
-        self.diagnostics.values.update({'path_length_m': f'{path.length:.3f}',
-                                        'path_closed': path.closed, 'path_closed_reason': reason,
-                                        'path_frame': self.path_frame, 'path_source': note})
-        self.get_logger().info(f'reference path: {path.length:.2f} m, {reason}, '
+        lengths = ', '.join(
+            f'{"forward" if direction == FORWARD else "reverse"} {path.length:.2f} m'
+            for direction, path in zip(self._directions(), route.paths))
+        self.diagnostics.values.update({
+            'path_length_m': f'{sum(path.length for path in route.paths):.3f}',
+            'path_closed': route.closed, 'path_closed_reason': route.closed_reason,
+            'path_frame': self.path_frame, 'path_source': note, 'segments': lengths,
+            'cusps': route.cusp_count})
+        self._segment_values()
+        self.get_logger().info(f'reference path: {lengths}; {route.closed_reason}, '
                                f'frame {self.path_frame}')
         self._update_status()
+
+    def _directions(self):
+        return [FORWARD if segment is None else segment.direction
+                for segment in self.route.segments]
+
+    def _segment_values(self):
+        route = self.route
+        self.diagnostics.values.update({
+            'segment': route.index + 1,
+            'direction': 'forward' if route.direction == FORWARD else 'reverse'})
 
     def _set_goal_reached(self, reached):
         if reached == self.goal_reached:
@@ -248,8 +290,7 @@ class TrackingError(Node):
         self._goal_pub.publish(Bool(data=reached))
         self.diagnostics.values['goal_reached'] = reached
         if reached:
-            self.get_logger().info(f'goal reached: past the end of the {self.path.length:.2f} m '
-                                   'path')
+            self.get_logger().info('goal reached: past the end of the path')
 
     def _count_path(self):
         self.paths_received += 1
@@ -296,7 +337,7 @@ class TrackingError(Node):
         x, y, theta, speed, odom_frame, stamp_msg = values['odom']
         gamma = values['joint_states']
         self.fired += 1
-        if self.path is None:
+        if self.route is None:
             self._update_status()
             return False
         if odom_frame != self.path_frame:
@@ -315,12 +356,14 @@ class TrackingError(Node):
             _, beta, alpha = self._slip
         else:
             beta = alpha = 0.0
-        if abs(speed) < self._params['min_speed']:
-            speed = self._params['preview_speed']
-        step = speed * self._params['control_period']
+        params = self._params
+        route = self.route
+        index = route.index
         try:
-            errors = self.tracker.update(x, y, theta, gamma, alpha, beta)
-            _, xy, heading, _ = self.path.preview(errors.s, step, self._params['horizon'])
+            errors = route.update(x, y, theta, gamma, alpha, beta, speed)
+            _, xy, heading, _ = route.preview(speed, params['control_period'],
+                                              params['horizon'], params['preview_speed'],
+                                              params['min_speed'])
         except (ValueError, ArithmeticError) as error:
             # Finite but absurd input (a position of 1e300 m overflows the projection).
             self.diagnostics.reject('odom', f'{type(error).__name__}: {error}')
@@ -335,7 +378,12 @@ class TrackingError(Node):
         if not _finite(errors.e_d, errors.e_h, errors.e_c):
             self.diagnostics.reject('output', 'non-finite tracking error, not published')
             return
-        if not self.goal_reached and passed_end(self.path, errors.s, x, y):
+        if route.index != index:
+            self._segment_values()
+            self.get_logger().info(f'cusp reached: segment {route.index + 1} of '
+                                   f'{len(route.paths)}, driving '
+                                   f'{self.diagnostics.values["direction"]}')
+        if route.goal_reached and not self.goal_reached:
             self._set_goal_reached(True)
         self._error_pub.publish(output)
         self._reference_pub.publish(path_to_msg(xy, heading, self.path_frame, stamp_msg))
@@ -373,7 +421,7 @@ class TrackingError(Node):
                                             'estimate is still used')
             return
         waiting = [name for name, missing in (
-            ('reference_path', self.path is None), ('odom', 'odom' not in self._received),
+            ('reference_path', self.route is None), ('odom', 'odom' not in self._received),
             ('joint_states', 'joint_states' not in self._received),
             ('slip_estimate', self._params['wait_for_slip'] and self._slip is None))
             if missing]

@@ -1,0 +1,82 @@
+"""The plant's speed without ROS: profiles by time and distance, and stop-and-go in the loop."""
+
+from lhd_smpc.metrics import summarize
+from lhd_smpc.nodes.bringup import config_path
+from lhd_smpc.scenario import run, scenario_parameters
+from lhd_smpc.settings import speed_profile_of
+from lhd_smpc.speed import cycle_profile, SpeedProfile
+import numpy as np
+import pytest
+
+CONFIG = config_path('paper_circle.yaml')
+
+
+def test_a_time_profile_is_linear_between_its_breaks_and_holds_its_ends():
+    profile = SpeedProfile('time', (0.0, 10.0, 14.0, 19.0, 23.0), (2.0, 2.0, 0.0, 0.0, -1.5))
+    assert profile(-1.0, 0.0) == 2.0
+    assert profile(12.0, 99.0) == pytest.approx(1.0)
+    assert profile(16.0, 0.0) == 0.0
+    assert profile(21.0, 0.0) == pytest.approx(-0.75)
+    assert profile(100.0, 0.0) == -1.5
+
+
+def test_a_distance_profile_creeps_where_it_would_stop_short_of_its_last_break():
+    profile = SpeedProfile('distance', (0.0, 10.0, 20.0), (1.0, 0.0, -1.0), creep=0.1)
+    assert profile(0.0, 5.0) == pytest.approx(0.5)
+    assert profile(0.0, 9.99) == pytest.approx(0.1), 'towards the stop: creeps forward'
+    assert profile(0.0, 10.01) == pytest.approx(-0.1), 'after it: creeps in the next direction'
+    assert profile(0.0, 30.0) == -1.0
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'by': 'space'}, 'by: expected one of time, distance'),
+    ({'breaks': (0.0, 0.0), 'values': (1.0, 1.0)}, 'strictly increasing'),
+    ({'breaks': (0.0,), 'values': (1.0, 2.0)}, 'the same positive count'),
+    ({'values': (float('nan'),)}, 'values: must be finite'),
+    ({'values': (60.0,)}, 'beyond'),
+])
+def test_a_bad_profile_is_refused_naming_the_field(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SpeedProfile(**kwargs)
+
+
+def test_settings_build_the_profile_of_the_kinematic_sim_parameters():
+    assert speed_profile_of({'speed': -1.0})(5.0, 5.0) == -1.0
+    profile = speed_profile_of({'speed': 2.0, 'speed_profile.type': 'distance',
+                                'speed_profile.breaks': [0.0, 10.0],
+                                'speed_profile.values': [1.0, 2.0]})
+    assert profile(0.0, 5.0) == pytest.approx(1.5)
+    with pytest.raises(ValueError, match='speed_profile.type'):
+        speed_profile_of({'speed': 2.0, 'speed_profile.type': 'sometimes'})
+
+
+def test_a_cycle_profile_drives_each_segment_length_and_stands_at_each_stop():
+    lengths, directions = (12.0, 3.0, 20.0), (1, -1, 1)
+    profile = cycle_profile(lengths, directions, speed=2.0, acceleration=0.5, stand=4.0)
+    t = np.linspace(0.0, profile.breaks[-1], 200_001)
+    v = np.array([profile(value, 0.0) for value in t])
+    dt = t[1] - t[0]
+    assert np.sum(v[v > 0.0]) * dt == pytest.approx(12.0 + 20.0, rel=1e-3)
+    assert -np.sum(v[v < 0.0]) * dt == pytest.approx(3.0, rel=1e-3)
+    assert np.sum(np.abs(v) * dt) == pytest.approx(sum(lengths), rel=1e-3)
+    assert np.abs(v).max() == pytest.approx(2.0)
+    assert np.count_nonzero(v == 0.0) * dt == pytest.approx(3 * 4.0, rel=1e-2)
+
+
+def test_stop_and_go_keeps_the_tracking_without_wind_up_or_bound():
+    """2 m/s, a ramp to 0, 5 s standing, a ramp up (the issue's target RMS <= 0.015 m)."""
+    parameters = scenario_parameters(str(CONFIG.parent), str(CONFIG))
+    parameters['kinematic_sim'].update({
+        'speed_profile.type': 'time', 'speed_profile.breaks': [0.0, 20.0, 24.0, 29.0, 33.0],
+        'speed_profile.values': [2.0, 2.0, 0.0, 0.0, 2.0], 'slip.type': 'piecewise_time',
+        'slip.times': [0.0, 30.0], 'slip.beta': [0.02, 0.04]})
+    trace = run(parameters, duration=60.0).trace
+    metrics = summarize(trace, settle_time=10.0)
+    assert metrics['rms_e_d_m'] <= 0.015
+    assert metrics['gamma_violations'] == 0 and metrics['non_finite_commands'] == 0
+    assert np.abs(trace.u).max() < 0.5, 'the rate bound is never hit'
+    standing = (trace.t > 24.5) & (trace.t < 29.0)
+    assert np.ptp(trace.x[standing]) < 1e-9, 'the vehicle stands'
+    assert np.abs(trace.u[standing]).max() < 0.05, 'no command builds up while standing'
+    after = trace.t > 29.0
+    assert np.abs(trace.e_d[after]).max() < 0.06, 'no wind-up when it drives again'
