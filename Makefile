@@ -21,6 +21,8 @@ demo: $(STAMP)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --output output/paper_circle
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --config config/figure_eight.yaml \
 		--output output/figure_eight
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --config config/lhd_cycle.yaml \
+		--output output/lhd_cycle
 
 test: $(STAMP)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m pytest -q test

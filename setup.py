@@ -11,7 +11,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+        ('share/' + package_name + '/config',
+         sorted(glob('config/*.yaml')) + sorted(glob('config/*.csv'))),
     ],
     # The ROS 2 Python packages (rclpy, message packages) come from the ROS install or from
     # requirements.txt; they are not pip requirements of this package on a ROS machine.

@@ -18,6 +18,11 @@ path_planner:
     path.waypoints: [0.0, 0.0, 10.0, 0.0, 20.0, 5.0, 30.0, 5.0]  # waypoints: x0, y0, x1, ... [m]
     path.csv_file: ''            # csv: file of "x, y" lines
     path.closed: false           # waypoints, csv: closed loop
+    path.route_file: ''          # route: YAML or CSV of x, y, direction (forward | reverse)
+    l_f: 0.6                     # route: front body length, for the curvature limit [m]
+    l_r: 0.8                     # route: rear body length [m]
+    gamma_min: -0.785            # route: articulation bounds [rad]
+    gamma_max: 0.785
     path.knot_spacing: 0.1       # internal path model knot spacing [m]
     frame_id: odom
     sample_spacing: 0.1          # published pose spacing [m]

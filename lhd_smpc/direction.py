@@ -29,8 +29,8 @@ them assumes ``v > 0``, so the error coordinates (:mod:`lhd_smpc.tracking`), the
 the EKF (:mod:`lhd_smpc.ekf`, the same eqs. 9-14) and the MPC stay as they are, provided the path
 is given along the heading and the curvature preview is ``dpsi/dsigma``
 (:func:`heading_curvature`), not the turn per travelled metre (its sign flips in reverse).
-Pure pursuit's arc ``kappa = 2 sin(eta) / L`` through the front axle, tangent to its heading,
-is the same curve whether the target lies ahead or behind, so it holds in reverse too.
+The geometry of pure pursuit holds in reverse too, but a static law on the trailing axle does
+not: :class:`lhd_smpc.pure_pursuit.PurePursuit` pursues from the rear axle in reverse.
 
 The rear axle would lead in reverse, and tracking the leading axle avoids a non-minimum-phase
 zero: from ``u`` to ``e_d`` the model above is ``v (g s + v k) / s^3`` (``k = d kappa_ss/d
@@ -236,6 +236,7 @@ class RouteTracker:
             self.closed_reason = f'open ({len(segments)} segments, {len(segments) - 1} cusps)'
         self.index = 0
         self.goal_reached = False
+        self._ends = None
 
     @classmethod
     def from_path(cls, path, params=None, definition='slip_aware', settings=None):
@@ -248,6 +249,7 @@ class RouteTracker:
         route.closed_reason = 'closed' if path.closed else 'open'
         route.index = 0
         route.goal_reached = False
+        route._ends = None
         return route
 
     def configure(self, params, definition, settings):
@@ -283,10 +285,21 @@ class RouteTracker:
         """Return the number of cusps of the route."""
         return len(self.paths) - 1
 
+    @property
+    def directions(self):
+        """Return the direction of each segment (+1 forward, -1 reverse)."""
+        return [FORWARD if segment is None else segment.direction for segment in self.segments]
+
+    def segment_ends(self):
+        """Return the travel end ``(x, y)`` of each segment: its cusp, or the route's end."""
+        if self._ends is None:
+            self._ends = [path.position(path.length if direction == FORWARD else 0.0)
+                          for path, direction in zip(self.paths, self.directions)]
+        return self._ends
+
     def cusp_point(self):
         """Return the travel end of the current segment ``(x, y)`` [m]."""
-        path = self.path
-        return path.position(path.length if self.direction == FORWARD else 0.0)
+        return self.segment_ends()[self.index]
 
     def reset(self):
         """Start over at the first segment (the next update searches it all)."""

@@ -137,3 +137,33 @@ def markdown_table(results, columns=COLUMNS):
                 cells.append(form.format(value))
         rows.append(f'| {label} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(rows)
+
+
+def segment_metrics(trace, segment, ends, directions, until=None):
+    """
+    Return per-segment metrics of a route run: one dict per segment.
+
+    :param trace: the run's :class:`Trace`
+    :param segment: the segment tracked at each sample (0-based)
+    :param ends: the travel end ``(x, y)`` of each segment (its cusp, or the route's end) [m]
+    :param directions: +1 / -1 per segment
+    :param until: the samples from this time on are left out (the goal reached) [s]
+    :return: ``direction``, ``samples``, ``rms_e_d_m``, ``max_e_d_m`` and, for a segment that
+        ends at a cusp, ``cusp_distance_m``: the front axle's distance to the cusp at the first
+        sample on the next segment (the vehicle stopped there, or just past it)
+    """
+    segment = np.asarray(segment)
+    keep = np.ones(trace.t.size, dtype=bool) if until is None else trace.t < until
+    rows = []
+    for index, (end, direction) in enumerate(zip(ends, directions)):
+        mask = keep & (segment == index)
+        row = {'direction': 'forward' if direction > 0 else 'reverse',
+               'samples': int(np.count_nonzero(mask)), 'rms_e_d_m': _rms(trace.e_d[mask]),
+               'max_e_d_m': _max_abs(trace.e_d[mask])}
+        if index < len(ends) - 1:
+            later = np.flatnonzero(segment > index)
+            row['cusp_distance_m'] = (
+                float(math.hypot(trace.x[later[0]] - end[0], trace.y[later[0]] - end[1]))
+                if later.size else math.nan)
+        rows.append(row)
+    return rows

@@ -9,6 +9,16 @@ articulation ``gamma*`` of that curvature at the estimated slip (``kappa_ss(gamm
 eq. 14 with ``u = 0``) is the target, clipped to the articulation bounds, and the articulation
 rate command is ``u = k_gamma (gamma* - gamma)``, saturated to the rate bound and so that
 ``gamma`` stays within its bounds over the period.
+
+In reverse (a negative ``speed``) the rear axle leads, and pursuing with the trailing front
+axle is unstable (the non-minimum-phase zero of :mod:`lhd_smpc.direction`; the vehicle leaves a
+reverse arc). The pursuit then runs from the rear axle (eqs. 3, 4): the lookahead point at
+``L_d`` from it along the preview, ``eta`` from its travel direction ``theta_r + pi``, the arc's
+curvature along the rear heading ``kappa_r = -2 sin(eta) / L_d`` (the travel runs against the
+heading), and the articulation of that rear-axle curvature in a steady turn,
+``sin(gamma) / (l_r cos(gamma) + l_f)``: the front axle's formula with the bodies swapped (the
+two axles circle one centre), at zero slip. The rear axle runs a little inside the front axle's
+path on a bend, ``(l_r^2 - l_f^2) / (2 R)`` (1.2 cm at R = 12 m).
 """
 
 from dataclasses import dataclass
@@ -99,12 +109,18 @@ class PurePursuit:
     def __init__(self, settings=None, params=None):
         self.settings = settings if settings is not None else PurePursuitSettings()
         self.params = params if params is not None else vehicle.VehicleParams()
+        p = self.params
+        # The vehicle seen from its rear axle: the bodies swapped (for reverse).
+        self._swapped = vehicle.VehicleParams(l_f=p.l_r, l_r=p.l_f, gamma_min=p.gamma_min,
+                                              gamma_max=p.gamma_max,
+                                              gamma_rate_max=p.gamma_rate_max, speed=p.speed)
 
-    def step(self, pose, gamma, reference_xy, alpha_hat=0.0, beta_hat=0.0):
+    def step(self, pose, gamma, reference_xy, alpha_hat=0.0, beta_hat=0.0, speed=0.0):
         """
         Return the :class:`PursuitResult` for the front-axle pose ``(x, y, theta_f)``.
 
         :param reference_xy: the preview points (K, 2) in the pose's frame [m]
+        :param speed: signed speed [m/s]; negative: reverse, pursued from the rear axle
         :raises ValueError: a non-finite argument, or a slip beyond
             :data:`~lhd_smpc.validation.MAX_SLIP_ESTIMATE`
         """
@@ -115,11 +131,18 @@ class PurePursuit:
         plausible('alpha_hat', alpha_hat, MAX_SLIP_ESTIMATE)
         plausible('beta_hat', beta_hat, MAX_SLIP_ESTIMATE)
         s, p = self.settings, self.params
+        if float(speed) < 0.0:
+            x, y, theta = (float(v) for v in vehicle.rear_pose((x, y, theta, gamma), p))
+            theta += math.pi  # the rear axle's travel direction
+            alpha_hat = beta_hat = 0.0
+            p = self._swapped
         target = lookahead_point((x, y), reference_xy, s.lookahead)
         dx, dy = target[0] - x, target[1] - y
         chord = math.hypot(dx, dy)
         eta = wrap_angle(math.atan2(dy, dx) - (theta + beta_hat))
         curvature = 2.0 * math.sin(eta) / max(chord, 1e-6)
+        if p is self._swapped:
+            curvature = -curvature  # along the rear heading
         reachable = vehicle.steady_state_curvature(
             np.array([p.gamma_min, p.gamma_max]), alpha_hat, beta_hat, p)
         clipped_curvature = min(max(curvature, reachable[0]), reachable[1])

@@ -12,6 +12,10 @@ five real nodes in lockstep over DDS in this process:
   ``measurements_per_command``): the slip estimator fuses every one,
 - pure pursuit with the articulated inverse kinematics (a geometric baseline).
 
+A route scenario (``path.type: route``, e.g. ``config/lhd_cycle.yaml``: forward and reverse
+segments, cusps) runs the slip-aware switching MPC only, and adds a table per segment: max and
+RMS ``|e_d|`` while on it and the distance to its cusp when the vehicle stopped there.
+
 It writes into the output folder the figures after the paper's Figs. 5-7 (PNG), the metrics as
 ``metrics.md`` and ``metrics.json``, and one rosbag2 per run in MCAP (``bags/<run>``) with every
 topic, which ``ros2 bag`` and Foxglove open. The errors are measured against the simulator's
@@ -29,14 +33,15 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.bag import write_mcap
-from lhd_smpc.metrics import markdown_table, summarize, Trace
+from lhd_smpc.direction import RouteTracker
+from lhd_smpc.metrics import markdown_table, segment_metrics, summarize, Trace
 from lhd_smpc.nodes.bringup import config_path, isolated_loop
 from lhd_smpc.nodes.conversions import pose_yaw, stamp_to_seconds
 from lhd_smpc.nodes.recorder import TopicRecorder
 from lhd_smpc.path import build_path
 from lhd_smpc.plots import plot_errors, plot_inputs, plot_paths
-from lhd_smpc.settings import load_parameters, path_spec, projection_settings, vehicle_params
-from lhd_smpc.tracking import Tracker
+from lhd_smpc.settings import (load_parameters, path_spec, planner_route, projection_settings,
+                               vehicle_params)
 from nav_msgs.msg import Odometry, Path as PathMsg
 import numpy as np
 from rclpy.parameter import Parameter
@@ -48,6 +53,8 @@ PAPER_ERRORS = {'tracking_error': {'definition': 'paper'},
                 'switching_mpc': {'model': 'paper', 'error_definition': 'paper'}}
 
 FAST_ODOMETRY = 'slip-aware switching MPC, 50 Hz odometry'
+# The run of a route scenario (path.type: route).
+ROUTE_RUN = 'slip_aware_switching'
 # label, file-system name, parameter overrides per node
 RUNS = (
     ('paper switching MPC', 'paper_switching', PAPER_ERRORS),
@@ -135,8 +142,13 @@ def trace_of(recorder, parameters, duration):
     """
     Build the :class:`Trace` of a recorded run, one sample per control instant.
 
-    The true errors come from the ground-truth pose and slip on the scenario's path; the
-    command, mode and estimate are matched to the state they answered.
+    The true errors come from the ground-truth pose and slip on the scenario's path (on a route,
+    on the segment the true pose and speed are on); the command, mode and estimate are matched
+    to the state they answered.
+
+    :return: ``(trace, route)``: the :class:`lhd_smpc.direction.RouteTracker` of the evaluation,
+        its ``segment_index`` the segment of each sample and ``goal_reached_at`` the trace time
+        the true pose passed the end of an open route (``None`` if it did not)
     """
     messages = recorder.messages
     truth = messages['ground_truth/odom']
@@ -155,15 +167,26 @@ def trace_of(recorder, parameters, duration):
     commands = messages['cmd_articulation_rate'][:count]
     modes = [msg.data for _, msg in messages['switching_mode']]
 
-    path = build_path(path_spec(parameters['path_planner']))
-    tracking = parameters['tracking_error']
-    tracker = Tracker(path, vehicle_params(parameters['kinematic_sim']), 'paper',
-                      projection_settings(tracking))
-    rows = []
+    speed = _by_stamp(truth, lambda m: m.twist.twist.linear.x)
+    tracking, planner = parameters['tracking_error'], parameters['path_planner']
+    plant, projection = vehicle_params(parameters['kinematic_sim']), projection_settings(tracking)
+    if planner['path.type'] == 'route':
+        planned = planner_route(planner)
+        route = RouteTracker(planned.xy, planned.yaw, plant, 'paper', projection, 'false',
+                             cusp_tolerance=tracking['cusp_tolerance'],
+                             stop_speed=tracking['min_speed'])
+    else:
+        route = RouteTracker.from_path(build_path(path_spec(planner)), plant, 'paper',
+                                       projection)
+    rows, segments = [], []
+    route.goal_reached_at = None
     for index, stamp in enumerate(stamps):
         x, y, theta = pose[stamp]
         alpha, beta = slip.get(stamp, (math.nan, math.nan))
-        errors = tracker.update(x, y, theta, gamma[stamp], alpha, beta)
+        errors = route.update(x, y, theta, gamma[stamp], alpha, beta, speed[stamp])
+        segments.append(route.index)
+        if route.goal_reached and route.goal_reached_at is None:
+            route.goal_reached_at = stamp - stamps[0]
         alpha_hat, beta_hat = estimate.get(stamp, (math.nan, math.nan))
         wall, command = commands[index]
         latency = wall - odom_wall[stamp] if stamp in odom_wall else math.nan
@@ -176,7 +199,20 @@ def trace_of(recorder, parameters, duration):
              'beta_hat', 'e_d', 'e_h', 'e_c', 'latency')
     trace = Trace(**dict(zip(names, columns)))
     trace.t = trace.t - trace.t[0]
-    return trace, path
+    route.segment_index = np.array(segments)
+    return trace, route
+
+
+def segment_table(rows):
+    """Return the Markdown table of :func:`lhd_smpc.metrics.segment_metrics` rows."""
+    lines = ['| segment | direction | max abs e_d [m] | RMS e_d [m] | distance to its cusp when '
+             'stopped [m] |', '|---|---|---|---|---|']
+    for number, row in enumerate(rows, start=1):
+        cusp = row.get('cusp_distance_m')
+        lines.append(f'| {number} | {row["direction"]} | {row["max_e_d_m"]:.3f} | '
+                     f'{row["rms_e_d_m"]:.4f} | '
+                     + ('end of the route' if cusp is None else f'{cusp:.3f}') + ' |')
+    return '\n'.join(lines)
 
 
 def verdict(results):
@@ -228,18 +264,21 @@ def main(argv=None):
                  'switching_mpc')]
     base = load_parameters(*defaults, config, nodes=('bringup',))
     duration = options.duration or float(base['bringup'].get('duration', 400.0))
-    runs = [run for run in RUNS if options.runs is None or run[1] in options.runs]
+    is_route = base['path_planner'].get('path.type') == 'route'
+    chosen = options.runs if options.runs is not None else (
+        [ROUTE_RUN] if is_route else None)
+    runs = [run for run in RUNS if chosen is None or run[1] in chosen]
 
     print(f'report: {config.name}, {duration:.0f} s simulated, {len(runs)} controllers, '
           f'output in {output}/', flush=True)
-    traces, results = {}, {}
-    path = None
+    traces, results, segment_rows = {}, {}, {}
+    route = None
     for label, name, table in runs:
         print(f'[{label}] running ...', flush=True)
         parameters = {node: {**values, **table.get(node, {})} for node, values in base.items()}
         recorder, wall = run_once(config, table, duration, progress=lambda loop, lb=label: print(
             f'[{lb}]   t_sim = {loop.sim_time:5.0f} s', flush=True))
-        trace, path = trace_of(recorder, parameters, duration)
+        trace, route = trace_of(recorder, parameters, duration)
         gamma_max = float(parameters['kinematic_sim']['gamma_max'])
         metrics = summarize(trace, gamma_max=gamma_max, wall_time=wall)
         count = write_mcap(output / 'bags' / name, recorder.records, recorder.topic_types)
@@ -247,20 +286,27 @@ def main(argv=None):
               f'time): RMS e_d {metrics["rms_e_d_m"]:.4f} m, max {metrics["max_e_d_m"]:.3f} m; '
               f'{count} messages in bags/{name}', flush=True)
         traces[label], results[label] = trace, metrics
+        if is_route:
+            segment_rows[label] = segment_metrics(
+                trace, route.segment_index, route.segment_ends(), route.directions,
+                route.goal_reached_at)
 
-    path_xy, _ = path.sample(0.1)
+    path_xy = np.vstack([path.sample(0.1)[0] for path in route.paths])
     title = f'{config.stem}: {duration:.0f} s'
     plot_paths(path_xy, traces, output / 'path.png', title)
     plot_errors(traces, output / 'errors.png', title)
     plot_inputs(traces, output / 'inputs.png', title)
     table = markdown_table(results)
     lines = verdict(results) if len(results) == len(RUNS) else []
+    for label, rows in segment_rows.items():
+        table += f'\n\nPer segment ({label}), until the goal is reached:\n\n' + \
+            segment_table(rows)
     (output / 'metrics.md').write_text(
         f'# {title}\n\nErrors after the first 10 s, against the ground truth.\n\n{table}\n\n'
         + '\n'.join(f'- {line}' for line in lines) + '\n')
     (output / 'metrics.json').write_text(json.dumps(
         {'scenario': str(config), 'duration_s': duration, 'results': results,
-         'verdict': lines}, indent=2))
+         'segments': segment_rows, 'verdict': lines}, indent=2))
     print('\n' + table + '\n')
     for line in lines:
         print(line)

@@ -13,8 +13,8 @@ extension past the seam and then jump back to the start. :func:`closed_of` decid
   (forward to a point and back to the start) ends where it starts but against its start
   direction, so it stays open.
 
-An open path ends: :func:`passed_end` says when the vehicle is past its last pose, the moment
-the controller commands 0 and reports the goal reached.
+An open path ends: :func:`lhd_smpc.direction.passed_segment_end` says when the vehicle is past
+its last pose, the moment the controller commands 0 and reports the goal reached.
 """
 
 import math
@@ -99,23 +99,3 @@ def path_from_poses(xy, yaw, closed='auto', tolerance=DEFAULT_CLOSED_TOLERANCE):
     """
     is_closed, reason = closed_of(xy, closed, tolerance)
     return ReferencePath.from_poses(xy, yaw, closed=is_closed), reason
-
-
-def passed_end(path, s, x, y):
-    """
-    Return whether a vehicle at ``(x, y)`` with progress ``s`` is past the end of an open path.
-
-    The projection clamps the progress of an open path to its length, so the vehicle is past the
-    end when the progress is there and the point lies on or beyond the normal through the last
-    pose (along the end tangent). A closed path has no end.
-
-    :param path: :class:`lhd_smpc.path.ReferencePath`
-    :param s: progress, the arc length of the closest path point [m]
-    :param x: tracked point x [m]
-    :param y: tracked point y [m]
-    """
-    if path.closed or s < path.length - 1e-9:
-        return False
-    (end_x, end_y), = path.position([path.length])
-    heading = path.heading(path.length)
-    return (x - end_x) * math.cos(heading) + (y - end_y) * math.sin(heading) >= -1e-9

@@ -30,8 +30,8 @@ from lhd_smpc.metrics import Trace
 from lhd_smpc.path import build_path
 from lhd_smpc.route import DEFAULT_CLOSED_TOLERANCE
 from lhd_smpc.settings import (controllers, ekf_settings, load_parameters, measurement_noise,
-                               path_spec, projection_settings, slip_profile_of,
-                               speed_profile_of, vehicle_params)
+                               path_spec, planner_route, projection_settings,
+                               slip_profile_of, speed_profile_of, vehicle_params)
 from lhd_smpc.tracking import Tracker
 from lhd_smpc.vehicle import Simulator
 import numpy as np
@@ -115,6 +115,9 @@ def run(parameters, duration=None, poses=None):
     estimator = SlipEKF(plant, ekf_settings(parameters['slip_estimator']))
     projection = projection_settings(tracking_values)
     model = vehicle_params(tracking_values)
+    if poses is None and parameters['path_planner']['path.type'] == 'route':
+        planned = planner_route(parameters['path_planner'])
+        poses = planned.xy, planned.yaw
     if poses is None:
         route = RouteTracker.from_path(build_path(path_spec(parameters['path_planner'])), model,
                                        tracking_values['definition'], projection)
@@ -157,7 +160,7 @@ def run(parameters, duration=None, poses=None):
             result = _ZERO
             mode = math.nan
         elif use_pursuit:
-            result = pursuit.step(measured[:3], gamma, xy, alpha_hat, beta_hat)
+            result = pursuit.step(measured[:3], gamma, xy, alpha_hat, beta_hat, sim.speed)
             mode = math.nan
         else:
             result = controller.step(errors.as_array(), gamma, sim.speed,

@@ -14,6 +14,7 @@ from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.mpc import MpcSettings
 from lhd_smpc.path import ProjectionSettings
 from lhd_smpc.pure_pursuit import PurePursuit, PurePursuitSettings
+from lhd_smpc.route_file import load_route_file, route_poses
 from lhd_smpc.slip import MeasurementNoise, slip_profile, spec_from_flat
 from lhd_smpc.speed import constant_profile, SpeedProfile
 from lhd_smpc.switching import SwitchingController, SwitchingSettings
@@ -87,6 +88,20 @@ def path_spec(values):
         value = values[f'path.{key}']
         spec[key] = list(value) if isinstance(value, (list, tuple)) else value
     return spec
+
+
+def planner_route(values):
+    """
+    Return the path_planner's smoothed route (``path.type: route``) of its parameter values.
+
+    :return: :class:`lhd_smpc.route_file.Route`
+    :raises ValueError: naming the file, the waypoint or the segment
+    """
+    name = str(values['path.route_file']).strip()
+    if not name:
+        raise ValueError('path.route_file: required for a route path')
+    return route_poses(*load_route_file(name), vehicle_params(values),
+                       float(values['sample_spacing']))
 
 
 def ekf_settings(values):

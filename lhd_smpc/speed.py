@@ -83,18 +83,21 @@ def cycle_profile(lengths, directions, speed, acceleration, stand, start=0.0):
 
     :param lengths: segment lengths [m]
     :param directions: +1 or -1 per segment
-    :param speed: cruise speed magnitude [m/s], > 0
+    :param speed: cruise speed magnitude [m/s], > 0: one for all segments or one per segment
     :param acceleration: ramp rate [m/s^2], > 0
     :param stand: standing time at each stop [s], >= 0
     :param start: time of the first ramp [s]
     :return: :class:`SpeedProfile` by time
     """
-    speed = finite_number('speed', speed, 0.0, strict=True)
+    speeds = list(speed) if isinstance(speed, (list, tuple)) else [speed] * len(lengths)
+    if len(speeds) != len(lengths):
+        raise ValueError(f'speed: expected one value or {len(lengths)}, got {len(speeds)}')
+    speeds = [finite_number('speed', value, 0.0, strict=True) for value in speeds]
     acceleration = finite_number('acceleration', acceleration, 0.0, strict=True)
     stand = finite_number('stand', stand, 0.0)
     breaks, values, t = [float(start)], [0.0], float(start)
-    for length, direction in zip(lengths, directions):
-        peak = min(speed, math.sqrt(acceleration * float(length)))
+    for length, direction, cruise_speed in zip(lengths, directions, speeds):
+        peak = min(cruise_speed, math.sqrt(acceleration * float(length)))
         ramp = peak / acceleration
         cruise = (float(length) - peak * ramp) / peak
         for duration, value in ((ramp, peak), (cruise, peak), (ramp, 0.0)):

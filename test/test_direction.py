@@ -178,3 +178,10 @@ def test_reverse_at_1_5_m_s_along_the_arc_meets_the_issue_targets():
     assert math.sqrt(np.mean(e_d ** 2)) <= 0.05
     assert np.abs(e_d).max() <= 0.15
     assert metrics['gamma_violations'] == 0 and metrics['non_finite_commands'] == 0
+
+
+def test_reverse_pure_pursuit_pursues_from_the_leading_rear_axle():
+    result = run(_reverse_parameters('pure_pursuit'), duration=22.0, poses=reverse_arc())
+    assert result.goal_reached_at is not None
+    e_d = result.trace.e_d[result.trace.t < result.goal_reached_at]
+    assert np.abs(e_d).max() < 0.2, 'from the front axle it leaves the arc by metres'

@@ -130,3 +130,44 @@ def test_bad_parameters_at_start_refuse_to_start(context):
         PathPlanner(context=context, parameter_overrides=[
             Parameter('path.type', value='csv'),
             Parameter('path.csv_file', value='/nonexistent/path.csv')])
+
+
+def test_a_route_file_is_published_in_travel_order_with_the_vehicle_heading(
+        context, executor, spin_until, tmp_path):
+    route = tmp_path / 'route.csv'
+    route.write_text('x, y, direction\n0, 0, forward\n4, 0, forward\n8, 0, reverse\n'
+                     '5, 1, reverse\n2, 3, forward\n')
+    planner = PathPlanner(context=context, parameter_overrides=[
+        Parameter('path.type', value='route'), Parameter('path.route_file', value=str(route))])
+    executor.add_node(planner)
+    received = []
+    listener = listen(context, executor, received)
+    try:
+        assert spin_until(lambda: received, 5.0)
+        xy, yaw = msg_to_path(received[0])
+        np.testing.assert_allclose(xy[0], [0.0, 0.0], atol=1e-9)
+        np.testing.assert_allclose(xy[-1], [2.0, 3.0], atol=1e-9)
+        assert abs(yaw[0]) < 0.05  # forward: along the travel (+x)
+        chord = xy[-1] - xy[-2]
+        assert chord @ (math.cos(yaw[-1]), math.sin(yaw[-1])) < 0.0, 'reverse: against it'
+        values = planner.diagnostics.values
+        assert values['cusps'] == 1 and values['segments'].startswith('forward 8.0')
+        assert float(values['max_curvature_per_m']) <= float(values['curvature_limit_per_m'])
+        # Bad route files: refused with the reason, the last path stays, counted.
+        bad = tmp_path / 'bad.csv'
+        bad.write_text('0, 0, forward\n1, 0, sideways\n')
+        single = tmp_path / 'single.csv'
+        single.write_text('0, 0, forward\n')
+        for name, reason in ((tmp_path / 'missing.csv', 'cannot read'),
+                             (bad, "direction 'sideways' is not forward or reverse"),
+                             (single, 'a route needs at least 2')):
+            refused = planner.set_parameters([Parameter('path.route_file', value=str(name))])[0]
+            assert not refused.successful and reason in refused.reason, refused.reason
+            assert reason in planner.diagnostics.reasons['parameters']
+        assert planner.diagnostics.rejected['parameters'] == 3
+        assert planner.published == 1 and planner.diagnostics.level == 'OK'
+        assert planner.get_parameter('path.route_file').value == str(route)
+    finally:
+        for node in (planner, listener):
+            executor.remove_node(node)
+            node.destroy_node()

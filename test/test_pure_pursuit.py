@@ -87,3 +87,25 @@ def test_step_refuses_non_finite_or_implausible_input(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         PurePursuit().step(**args)
+
+
+def test_in_reverse_the_target_is_pursued_from_the_rear_axle():
+    params = vehicle.VehicleParams()
+    pursuit = PurePursuit(PurePursuitSettings(lookahead=2.0, gain=1e3), params)
+    # Heading +x, reversing along -x; the path runs 1 m to the vehicle's left (+y) side.
+    preview = np.column_stack((np.linspace(0.0, -6.0, 13), np.full(13, 1.0)))
+    result = pursuit.step((0.0, 1.0, 0.0), 0.0, preview, speed=-1.0)
+    # Rear axle at x = -1.4 on the path: it pursues straight on, no articulation.
+    assert result.gamma_target == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(result.lookahead_point, [-3.4, 1.0], atol=1e-9)
+    # The path 0.3 m to the left: backing towards +y needs theta_r below 0, a positive
+    # articulation (gamma = theta_f - theta_r), the curvature along the rear heading positive.
+    result = pursuit.step((0.0, 0.7, 0.0), 0.0, preview, speed=-1.0)
+    assert result.gamma_target > 0.01 and result.curvature > 0.0
+    assert result.lookahead_point[0] < -3.0, 'the point is 2 m from the rear axle'
+    # The rear axle's arc: sin(gamma) / (l_r cos(gamma) + l_f) is the curvature pursued.
+    free = PurePursuit(PurePursuitSettings(lookahead=2.0, gain=1e3),
+                       vehicle.VehicleParams(gamma_min=-1.5, gamma_max=1.5))
+    result = free.step((0.0, 0.9, 0.0), 0.0, preview, speed=-1.0)
+    gamma = result.gamma_target
+    assert math.sin(gamma) / (0.8 * math.cos(gamma) + 0.6) == pytest.approx(result.curvature)

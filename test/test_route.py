@@ -2,10 +2,11 @@
 
 import math
 
+from lhd_smpc.direction import FORWARD, passed_segment_end
 from lhd_smpc.metrics import summarize
 from lhd_smpc.nodes.bringup import config_path
 from lhd_smpc.path import build_path, ReferencePath
-from lhd_smpc.route import closed_of, passed_end, path_from_poses
+from lhd_smpc.route import closed_of, path_from_poses
 from lhd_smpc.scenario import run, scenario_parameters
 from lhd_smpc.settings import path_spec
 import numpy as np
@@ -71,12 +72,12 @@ def test_path_from_poses_closes_the_seam_of_a_loop_without_the_repeated_pose():
 
 def test_passed_end_only_beyond_the_normal_through_the_last_pose_of_an_open_path():
     path = ReferencePath.line((0.0, 0.0), (20.0, 0.0))
-    assert not passed_end(path, 19.0, 19.0, 0.5)
-    assert not passed_end(path, path.length, 19.99, 1.0)
-    assert passed_end(path, path.length, 20.0, 0.3)
-    assert passed_end(path, path.length, 21.0, -0.4)
+    assert not passed_segment_end(path, FORWARD, 19.0, 19.0, 0.5)
+    assert not passed_segment_end(path, FORWARD, path.length, 19.99, 1.0)
+    assert passed_segment_end(path, FORWARD, path.length, 20.0, 0.3)
+    assert passed_segment_end(path, FORWARD, path.length, 21.0, -0.4)
     loop = ReferencePath.circle()
-    assert not passed_end(loop, loop.length, *loop.position(loop.length))
+    assert not passed_segment_end(loop, FORWARD, loop.length, *loop.position(loop.length))
 
 
 def _parameters(**tracking):

@@ -7,8 +7,8 @@ Performance is measured here, never asserted by a timed test.
 
 import importlib
 
-NAMES = ('vehicle', 'projection', 'mpc', 'speed_change', 'ekf', 'ekf_seeds', 'ekf_limit',
-         'loop')
+NAMES = ('vehicle', 'projection', 'mpc', 'speed_change', 'drive', 'ekf', 'ekf_seeds',
+         'ekf_limit', 'loop')
 
 
 def run(names=NAMES):

@@ -8,6 +8,14 @@ within 1 cm) and published once on ``reference_path``
 (nav_msgs/Path, transient local, so late subscribers get it). A parameter change re-publishes;
 a change that does not give a valid path is refused with the reason and the last good path stays
 published. A closed path's last pose repeats its first.
+
+``path.type: route`` reads ``path.route_file`` (YAML or CSV waypoints with a direction each,
+:mod:`lhd_smpc.route_file`), smooths each segment between cusps within the curvature the
+articulation bounds allow (``l_f``, ``l_r``, ``gamma_min``, ``gamma_max``) and publishes the
+poses in travel order with the vehicle heading as orientation (against the travel on a reverse
+segment: the Nav2/Autoware convention). A missing file, a bad direction, too few waypoints or a
+bend too sharp is refused with the reason (the node keeps its last path and says so in
+``/diagnostics``).
 """
 
 import math
@@ -16,15 +24,18 @@ from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, NodeParameters, Par
                                    run_node)
 from lhd_smpc.nodes.conversions import path_to_msg
 from lhd_smpc.path import build_path, DIRECTIONS, MAX_KNOTS, PATH_TYPES, resampling_error
-from lhd_smpc.settings import path_spec
+from lhd_smpc.settings import path_spec, planner_route
 from nav_msgs.msg import Path
 from rclpy.node import Node
 
 # The published poses must give the path back within this [m] (far below the position noise).
 MAX_RESAMPLING_ERROR = 0.01
+# Path types the planner builds from a route file (several directions), not by build_path.
+ROUTE_TYPES = ('route',)
 
 PARAMETERS = (
-    ParamSpec('path.type', 'circle', 'path shape: ' + ', '.join(PATH_TYPES), choices=PATH_TYPES),
+    ParamSpec('path.type', 'circle', 'path shape: ' + ', '.join(PATH_TYPES + ROUTE_TYPES),
+              choices=PATH_TYPES + ROUTE_TYPES),
     ParamSpec('path.center', [11.0, -3.0],
               'center (x, y) of a circle or figure_eight, in frame_id', 'm'),
     ParamSpec('path.radius', 10.0, 'circle radius', 'm', low=1e-3),
@@ -44,6 +55,14 @@ PARAMETERS = (
               'waypoints path: flat list x0, y0, x1, y1, ... (smoothed by a cubic spline)', 'm'),
     ParamSpec('path.csv_file', '', 'csv path: file with one "x, y" waypoint per line'),
     ParamSpec('path.closed', False, 'waypoints or csv path: a closed loop'),
+    ParamSpec('path.route_file', '', 'route path: YAML or CSV file of x, y, direction '
+              '(forward or reverse) waypoints'),
+    ParamSpec('l_f', 0.6, 'route: front body length (for the curvature limit)', 'm', low=1e-3),
+    ParamSpec('l_r', 0.8, 'route: rear body length (for the curvature limit)', 'm', low=1e-3),
+    ParamSpec('gamma_min', -0.785, 'route: lower articulation bound (for the curvature limit)',
+              'rad'),
+    ParamSpec('gamma_max', 0.785, 'route: upper articulation bound (for the curvature limit)',
+              'rad'),
     ParamSpec('path.knot_spacing', 0.1, 'largest knot spacing of the internal path model', 'm',
               low=1e-3, high=10.0),
     ParamSpec('frame_id', 'odom', 'frame of the published path (the odometry frame)'),
@@ -70,9 +89,14 @@ class PathPlanner(Node):
     def _build(self, values):
         """Return ``(path, (xy, yaw))`` for a parameter set; ``ValueError`` if it is bad."""
         key = repr(sorted((name, values[name]) for name in values
-                          if name.startswith('path.') or name == 'sample_spacing'))
+                          if name.startswith('path.') or name in (
+                              'sample_spacing', 'l_f', 'l_r', 'gamma_min', 'gamma_max')))
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
+        if values['path.type'] in ROUTE_TYPES:
+            result = (self._route(values), None)
+            self._cache = (key, result)
+            return result
         path = build_path(path_spec(values))
         spacing = values['sample_spacing']
         poses = path.pose_count(spacing)
@@ -93,6 +117,14 @@ class PathPlanner(Node):
         self._cache = (key, result)
         return result
 
+    @staticmethod
+    def _route(values):
+        """Return the smoothed :class:`lhd_smpc.route_file.Route` of the route file."""
+        route = planner_route(values)
+        if len(route.xy) > MAX_KNOTS:
+            raise ValueError(f'sample_spacing: {len(route.xy)} poses, more than {MAX_KNOTS}')
+        return route
+
     def _validate(self, values):
         try:
             if not str(values['frame_id']).strip():
@@ -104,21 +136,33 @@ class PathPlanner(Node):
             raise
 
     def _apply(self, values, changed):
-        path, (xy, yaw) = self._build(values)
+        path, poses = self._build(values)
+        if poses is None:  # a route: path is its Route
+            xy, yaw = path.xy, path.yaw
+            length, closed = sum(path.lengths), False
+            self.diagnostics.values.update({
+                'segments': ', '.join(f'{"forward" if d > 0 else "reverse"} {l:.2f} m'
+                                      for d, l in zip(path.directions, path.lengths)),
+                'cusps': len(path.cusps),
+                'max_curvature_per_m': f'{path.max_curvature:.4f}',
+                'curvature_limit_per_m': f'{path.curvature_limit:.4f}'})
+        else:
+            xy, yaw = poses
+            length, closed = path.length, path.closed
         self.path = path
         msg = path_to_msg(xy, yaw, values['frame_id'], self.get_clock().now().to_msg())
         self._publisher.publish(msg)
         self.published += 1
         kind = values['path.type']
         self.diagnostics.values.update({
-            'path.type': kind, 'length_m': f'{path.length:.3f}', 'closed': path.closed,
+            'path.type': kind, 'length_m': f'{length:.3f}', 'closed': closed,
             'poses': len(msg.poses), 'frame_id': values['frame_id'],
             'published': self.published})
         self.diagnostics.set_status(
-            'OK', f'{kind} path, {path.length:.1f} m, {len(msg.poses)} poses in '
+            'OK', f'{kind} path, {length:.1f} m, {len(msg.poses)} poses in '
                   f'{values["frame_id"]}')
         self.get_logger().info(
-            f'published {"closed " if path.closed else ""}{kind} path: {path.length:.2f} m, '
+            f'published {"closed " if closed else ""}{kind} path: {length:.2f} m, '
             f'{len(msg.poses)} poses in frame {values["frame_id"]}'
             + (f' (changed: {", ".join(sorted(changed))})' if changed else ''))
 

@@ -443,7 +443,7 @@ class SwitchingMpc(Node):
                 if odom_frame != frame:
                     raise ValueError(f'frame mismatch: tracking_reference in {frame!r}, odom in '
                                      f'{odom_frame!r}')
-                result = self.pursuit.step((x, y, theta), gamma, xy, alpha, beta)
+                result = self.pursuit.step((x, y, theta), gamma, xy, alpha, beta, speed)
                 self._publish_command(result.u)
                 self.timing.latencies.append(time.perf_counter() - start)
                 self.last_result = result

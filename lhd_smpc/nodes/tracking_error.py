@@ -262,7 +262,7 @@ class TrackingError(Node):
         self._set_goal_reached(False)
         lengths = ', '.join(
             f'{"forward" if direction == FORWARD else "reverse"} {path.length:.2f} m'
-            for direction, path in zip(self._directions(), route.paths))
+            for direction, path in zip(route.directions, route.paths))
         self.diagnostics.values.update({
             'path_length_m': f'{sum(path.length for path in route.paths):.3f}',
             'path_closed': route.closed, 'path_closed_reason': route.closed_reason,
@@ -272,10 +272,6 @@ class TrackingError(Node):
         self.get_logger().info(f'reference path: {lengths}; {route.closed_reason}, '
                                f'frame {self.path_frame}')
         self._update_status()
-
-    def _directions(self):
-        return [FORWARD if segment is None else segment.direction
-                for segment in self.route.segments]
 
     def _segment_values(self):
         route = self.route
