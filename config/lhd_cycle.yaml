@@ -10,6 +10,15 @@
 /**:
   ros__parameters:
     use_sim_time: true
+    # Shared by the nodes, written once: the vehicle (simulated and modelled alike) and the loop.
+    l_f: 0.6                     # front body length [m]
+    l_r: 0.8                     # rear body length [m]
+    gamma_min: -0.785            # [rad]
+    gamma_max: 0.785             # [rad]
+    gamma_rate_max: 0.5          # [rad/s]
+    speed: 2.0                   # [m/s]: the MPC's first QPs; the plant drives speed_profile
+    control_period: 0.2          # T_s [s]
+    prediction_horizon: 10       # N_p
 
 bringup:
   ros__parameters:
@@ -29,8 +38,6 @@ kinematic_sim:
     mode: lockstep
     publish_clock: true
     start_time: 0.0
-    control_period: 0.2          # T_s [s]
-    speed: 0.0
     speed_profile:
       type: time
       breaks: [0.0, 1.0, 5.0, 30.845, 34.845, 39.845, 42.845, 56.408, 59.408, 64.408, 68.408,
@@ -59,8 +66,6 @@ slip_estimator:
 tracking_error:
   ros__parameters:
     definition: slip_aware
-    horizon: 10
-    control_period: 0.2
     wait_for_slip: true
     sync_tolerance: 0.0
 
@@ -72,7 +77,4 @@ switching_mpc:
     trigger: input
     wait_for_slip: true
     sync_tolerance: 0.0
-    control_period: 0.2
-    prediction_horizon: 10
     control_horizon: 5
-    speed: 2.0

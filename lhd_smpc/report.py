@@ -23,6 +23,7 @@ ground truth, the same ruler for every controller.
 """
 
 import argparse
+from dataclasses import dataclass
 import json
 import math
 import os
@@ -31,7 +32,7 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.bag import write_mcap
 from lhd_smpc.direction import RouteTracker
 from lhd_smpc.metrics import markdown_table, segment_metrics, summarize, Trace
@@ -71,7 +72,7 @@ RUNS = (
 TOPICS = {
     'reference_path': PathMsg, 'odom': Odometry, 'joint_states': JointState,
     'true_slip': Vector3Stamped, 'ground_truth/odom': Odometry,
-    'ground_truth/joint_states': JointState, 'slip_estimate': Vector3Stamped,
+    'ground_truth/joint_states': JointState, 'slip_estimate': TwistWithCovarianceStamped,
     'tracking_error': Vector3Stamped, 'tracking_reference': PathMsg,
     'cmd_articulation_rate': Float64, 'switching_mode': UInt8, 'predicted_path': PathMsg,
     '/diagnostics': DiagnosticArray, '/clock': Clock,
@@ -138,6 +139,22 @@ def _control_instants(stamps, period):
     return instants
 
 
+@dataclass(frozen=True)
+class Evaluation:
+    """
+    How :func:`trace_of` measured the true errors.
+
+    :param route: the :class:`lhd_smpc.direction.RouteTracker` on the ground truth
+    :param segment: the segment of each sample (0-based)
+    :param goal_reached_at: trace time the true pose passed the end of an open route [s], or
+        ``None``
+    """
+
+    route: object
+    segment: np.ndarray
+    goal_reached_at: object
+
+
 def trace_of(recorder, parameters, duration):
     """
     Build the :class:`Trace` of a recorded run, one sample per control instant.
@@ -146,9 +163,7 @@ def trace_of(recorder, parameters, duration):
     on the segment the true pose and speed are on); the command, mode and estimate are matched
     to the state they answered.
 
-    :return: ``(trace, route)``: the :class:`lhd_smpc.direction.RouteTracker` of the evaluation,
-        its ``segment_index`` the segment of each sample and ``goal_reached_at`` the trace time
-        the true pose passed the end of an open route (``None`` if it did not)
+    :return: ``(trace, evaluation)``, the :class:`Evaluation` of the true errors
     """
     messages = recorder.messages
     truth = messages['ground_truth/odom']
@@ -160,7 +175,8 @@ def trace_of(recorder, parameters, duration):
                                        pose_yaw(m.pose.pose)))
     gamma = _by_stamp(messages['ground_truth/joint_states'], lambda m: m.position[0])
     slip = _by_stamp(messages['true_slip'], lambda m: (m.vector.y, m.vector.x))
-    estimate = _by_stamp(messages['slip_estimate'], lambda m: (m.vector.y, m.vector.x))
+    estimate = _by_stamp(messages['slip_estimate'],
+                         lambda m: (m.twist.twist.linear.y, m.twist.twist.linear.x))
     odom_wall = {}
     for wall, msg in messages['odom']:
         odom_wall.setdefault(stamp_to_seconds(msg.header.stamp), wall)
@@ -179,14 +195,14 @@ def trace_of(recorder, parameters, duration):
         route = RouteTracker.from_path(build_path(path_spec(planner)), plant, 'paper',
                                        projection)
     rows, segments = [], []
-    route.goal_reached_at = None
+    goal_reached_at = None
     for index, stamp in enumerate(stamps):
         x, y, theta = pose[stamp]
         alpha, beta = slip.get(stamp, (math.nan, math.nan))
         errors = route.update(x, y, theta, gamma[stamp], alpha, beta, speed[stamp])
         segments.append(route.index)
-        if route.goal_reached and route.goal_reached_at is None:
-            route.goal_reached_at = stamp - stamps[0]
+        if route.goal_reached and goal_reached_at is None:
+            goal_reached_at = stamp - stamps[0]
         alpha_hat, beta_hat = estimate.get(stamp, (math.nan, math.nan))
         wall, command = commands[index]
         latency = wall - odom_wall[stamp] if stamp in odom_wall else math.nan
@@ -199,8 +215,7 @@ def trace_of(recorder, parameters, duration):
              'beta_hat', 'e_d', 'e_h', 'e_c', 'latency')
     trace = Trace(**dict(zip(names, columns)))
     trace.t = trace.t - trace.t[0]
-    route.segment_index = np.array(segments)
-    return trace, route
+    return trace, Evaluation(route, np.array(segments), goal_reached_at)
 
 
 def segment_table(rows):
@@ -272,13 +287,13 @@ def main(argv=None):
     print(f'report: {config.name}, {duration:.0f} s simulated, {len(runs)} controllers, '
           f'output in {output}/', flush=True)
     traces, results, segment_rows = {}, {}, {}
-    route = None
+    evaluation = None
     for label, name, table in runs:
         print(f'[{label}] running ...', flush=True)
         parameters = {node: {**values, **table.get(node, {})} for node, values in base.items()}
         recorder, wall = run_once(config, table, duration, progress=lambda loop, lb=label: print(
             f'[{lb}]   t_sim = {loop.sim_time:5.0f} s', flush=True))
-        trace, route = trace_of(recorder, parameters, duration)
+        trace, evaluation = trace_of(recorder, parameters, duration)
         gamma_max = float(parameters['kinematic_sim']['gamma_max'])
         metrics = summarize(trace, gamma_max=gamma_max, wall_time=wall)
         count = write_mcap(output / 'bags' / name, recorder.records, recorder.topic_types)
@@ -287,11 +302,14 @@ def main(argv=None):
               f'{count} messages in bags/{name}', flush=True)
         traces[label], results[label] = trace, metrics
         if is_route:
+            route = evaluation.route
             segment_rows[label] = segment_metrics(
-                trace, route.segment_index, route.segment_ends(), route.directions,
-                route.goal_reached_at)
+                trace, evaluation.segment, route.segment_ends(), route.directions,
+                evaluation.goal_reached_at)
 
-    path_xy = np.vstack([path.sample(0.1)[0] for path in route.paths])
+    route = evaluation.route  # the segments' paths run along the heading: in travel order
+    path_xy = np.vstack([path.sample(0.1)[0][::direction]
+                         for path, direction in zip(route.paths, route.directions)])
     title = f'{config.stem}: {duration:.0f} s'
     plot_paths(path_xy, traces, output / 'path.png', title)
     plot_errors(traces, output / 'errors.png', title)

@@ -17,9 +17,10 @@ measurement when the articulation reaches its bound within a period.
 import math
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, sensor_qos
-from lhd_smpc.nodes.conversions import fill_pose, path_to_msg, seconds_to_stamp, stamp_to_seconds
+from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
+                                        seconds_to_stamp, slip_estimate_msg, stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.path_planner import PathPlanner
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
@@ -47,7 +48,7 @@ POSE_USED = {'pose.position.x', 'pose.position.y'} | ORIENTATION
 USED = {
     ('tracking_error', 'odom'): ODOM_USED,
     ('tracking_error', 'joint_states'): {'position[]'},
-    ('tracking_error', 'slip_estimate'): {'vector.x', 'vector.y'},
+    ('tracking_error', 'slip_estimate'): {'twist.twist.linear.x', 'twist.twist.linear.y'},
     ('tracking_error', 'reference_path'): POSE_USED,
     ('slip_estimator', 'odom'): ODOM_USED,
     ('slip_estimator', 'joint_states'): {'position[]', 'velocity[]'},
@@ -55,7 +56,7 @@ USED = {
     ('switching_mpc', 'tracking_reference'): POSE_USED,
     ('switching_mpc', 'joint_states'): {'position[]'},
     ('switching_mpc', 'odom'): ODOM_USED,
-    ('switching_mpc', 'slip_estimate'): {'vector.x', 'vector.y'},
+    ('switching_mpc', 'slip_estimate'): {'twist.twist.linear.x', 'twist.twist.linear.y'},
 }
 
 
@@ -129,6 +130,12 @@ def joint_msg(stamp, gamma=0.0, rate=0.0, names=(JOINT,), effort=True):
     return msg
 
 
+def slip_msg(stamp, beta, alpha):
+    """Return a slip estimate at ``stamp`` [s]."""
+    return slip_estimate_msg(beta, alpha, [[1e-4, 0.0], [0.0, 1e-4]], seconds_to_stamp(stamp),
+                             'base_link')
+
+
 def vector_msg(stamp, x=0.0, y=0.0, z=0.0, frame='odom'):
     """Return a Vector3Stamped at ``stamp`` [s]."""
     msg = Vector3Stamped()
@@ -138,10 +145,15 @@ def vector_msg(stamp, x=0.0, y=0.0, z=0.0, frame='odom'):
     return msg
 
 
+def command(u, stamp):
+    """Return the articulation command ``u`` answering the state stamped ``stamp`` [s]."""
+    return articulation_command(u, seconds_to_stamp(stamp), JOINT)
+
+
 def line_reference(stamp, x0, count=11):
     """Return a straight tracking_reference along x from ``x0``, 0.4 m apart."""
     xy = np.column_stack((x0 + 0.4 * np.arange(count), np.zeros(count)))
-    return path_to_msg(xy, np.zeros(count), 'odom', seconds_to_stamp(stamp))
+    return path_to_msg(xy, np.zeros(count), 'odom', seconds_to_stamp(stamp), spacing=0.2)
 
 
 def line_path_msg():
@@ -154,16 +166,16 @@ def line_path_msg():
 TOPICS = {
     'odom': (Odometry, sensor_qos('reliable')),
     'joint_states': (JointState, sensor_qos('reliable')),
-    'slip_estimate': (Vector3Stamped, LATEST_QOS),
+    'slip_estimate': (TwistWithCovarianceStamped, LATEST_QOS),
     'tracking_error': (Vector3Stamped, LATEST_QOS),
     'tracking_reference': (Path, LATEST_QOS),
     'reference_path': (Path, LATCHED_QOS),
-    'cmd_articulation_rate': (Float64, LATEST_QOS),
+    'cmd_articulation': (JointState, LATEST_QOS),
 }
 OUTPUTS = {
     'tracking_error': (('tracking_error', Vector3Stamped, LATEST_QOS),
                        ('tracking_reference', Path, LATEST_QOS)),
-    'slip_estimator': (('slip_estimate', Vector3Stamped, LATEST_QOS),),
+    'slip_estimator': (('slip_estimate', TwistWithCovarianceStamped, LATEST_QOS),),
     'switching_mpc': (('cmd_articulation_rate', Float64, LATEST_QOS),
                       ('switching_mode', UInt8, LATEST_QOS),
                       ('predicted_path', Path, LATEST_QOS)),
@@ -262,7 +274,7 @@ def _tracking_error(context, executor, spin_until):
 
 def _send_tracking_set(harness, stamp, x, garbage=None):
     """Publish slip, joint_states and odom at ``stamp``; ``garbage = (topic, msg)`` replaces."""
-    messages = {'slip_estimate': vector_msg(stamp, 0.01, 0.01),
+    messages = {'slip_estimate': slip_msg(stamp, 0.01, 0.01),
                 'joint_states': joint_msg(stamp), 'odom': odom_msg(stamp, x, 0.2, 0.0)}
     if garbage is not None:
         messages[garbage[0]] = garbage[1]
@@ -272,7 +284,7 @@ def _send_tracking_set(harness, stamp, x, garbage=None):
 
 TEMPLATES = {'odom': lambda t, x: odom_msg(t, x, 0.2, 0.0),
              'joint_states': lambda t, x: joint_msg(t),
-             'slip_estimate': lambda t, x: vector_msg(t, 0.01, 0.01)}
+             'slip_estimate': lambda t, x: slip_msg(t, 0.01, 0.01)}
 
 
 @pytest.mark.parametrize('topic', ['odom', 'joint_states', 'slip_estimate'])
@@ -411,7 +423,7 @@ MPC_TEMPLATES = {'tracking_error': lambda t, x: vector_msg(t, 0.2, 0.0, 0.0),
                  'tracking_reference': lambda t, x: line_reference(t, x),
                  'joint_states': lambda t, x: joint_msg(t),
                  'odom': lambda t, x: odom_msg(t, x, 0.2, 0.0),
-                 'slip_estimate': lambda t, x: vector_msg(t, 0.01, 0.01)}
+                 'slip_estimate': lambda t, x: slip_msg(t, 0.01, 0.01)}
 MPC_ORDER = ('slip_estimate', 'joint_states', 'odom', 'tracking_reference', 'tracking_error')
 
 
@@ -466,18 +478,18 @@ def test_kinematic_sim_rejects_non_finite_commands_and_saturates_huge_ones(
         context, executor, spin_until):
     node = KinematicSim(context=context, parameter_overrides=[
         Parameter('start_time', value=5.0), Parameter('resend_period', value=0.05)])
-    harness = Harness(context, executor, node, ('cmd_articulation_rate',))
+    harness = Harness(context, executor, node, ('cmd_articulation',))
     try:
         assert spin_until(lambda: harness.connected() and harness.out['odom'])
         state = node.sim.state
         for count, (_, value) in enumerate(BAD, start=1):
-            harness.pub['cmd_articulation_rate'].publish(Float64(data=value))
+            harness.pub['cmd_articulation'].publish(command(value, 5.0))
             assert spin_until(lambda: node.diagnostics.rejected['command'] == count)
         assert 'non-finite' in node.diagnostics.reasons['command']
         np.testing.assert_array_equal(node.sim.state, state)
         assert node.steps == 0 and node.sim.time == 0.0
         # A huge but finite command is no garbage: saturated at gamma_rate_max.
-        harness.pub['cmd_articulation_rate'].publish(Float64(data=1e308))
+        harness.pub['cmd_articulation'].publish(command(1e308, 5.0))
         assert spin_until(lambda: harness.answered('joint_states', 5.2))
         joints = [m for m in harness.out['joint_states'] if m.header.stamp ==
                   seconds_to_stamp(5.2)][0]
@@ -561,7 +573,7 @@ def test_switching_mpc_reference_garbage(context, executor, spin_until):
             stamp, x = step.advance()
             xy = np.column_stack((x + 0.4 * np.minimum(np.arange(11), 10 - repeated + 1),
                                   np.zeros(11)))
-            msg = path_to_msg(xy, np.zeros(11), 'odom', seconds_to_stamp(stamp))
+            msg = path_to_msg(xy, np.zeros(11), 'odom', seconds_to_stamp(stamp), spacing=0.2)
             _send_mpc_set(harness, stamp, x, ('tracking_reference', msg))
             assert spin_until(lambda: harness.answered('predicted_path', stamp)), repeated
         assert all(math.isfinite(m.data) for m in harness.out['cmd_articulation_rate'])
@@ -702,7 +714,7 @@ def test_an_implausible_slip_estimate_is_rejected(context, executor, spin_until,
     try:
         for beta, alpha in ((math.pi / 2, 0.0), (0.01, -10.0)):
             count = node.diagnostics.rejected['slip_estimate']
-            harness.pub['slip_estimate'].publish(vector_msg(1.0, beta, alpha))
+            harness.pub['slip_estimate'].publish(slip_msg(1.0, beta, alpha))
             assert spin_until(lambda: node.diagnostics.rejected['slip_estimate'] > count)
             assert 'implausible' in node.diagnostics.reasons['slip_estimate']
     finally:
@@ -832,7 +844,7 @@ def test_joint_states_velocity_is_the_mean_rate_so_the_ekf_does_not_gate_at_the_
         Parameter('start_time', value=0.0), Parameter('resend_period', value=0.05),
         Parameter('slip.type', value='constant'), Parameter('slip.beta', value=[0.02]),
         Parameter('initial.articulation', value=0.7)])
-    harness = Harness(context, executor, sim, ('cmd_articulation_rate',))
+    harness = Harness(context, executor, sim, ('cmd_articulation',))
     estimator = SlipEstimator(context=context, parameter_overrides=[
         Parameter('sync_tolerance', value=0.0)])
     executor.add_node(estimator)
@@ -840,7 +852,7 @@ def test_joint_states_velocity_is_the_mean_rate_so_the_ekf_does_not_gate_at_the_
         assert spin_until(lambda: harness.connected() and estimator.published > 0)
         # 0.5 rad/s from 0.7 rad hits the bound 0.785 after 0.17 s of the 0.2 s period.
         for k in range(1, 6):
-            harness.pub['cmd_articulation_rate'].publish(Float64(data=0.5))
+            harness.pub['cmd_articulation'].publish(command(0.5, 0.2 * (k - 1)))
             assert spin_until(lambda: harness.answered('joint_states', 0.2 * k)
                               and estimator.published > k), k
         truth = {round(stamp_to_seconds(m.header.stamp), 6): m.position[0]

@@ -18,13 +18,14 @@ from pathlib import Path as FilePath
 import subprocess
 import sys
 
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.nodes import (kinematic_sim, path_planner, slip_estimator, switching_mpc,
                             tracking_error)
 from lhd_smpc.nodes.common import (LATCHED_QOS, LATEST_QOS, NodeParameters, ParameterError,
                                    sensor_qos)
-from lhd_smpc.nodes.conversions import fill_pose, path_to_msg, seconds_to_stamp
+from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
+                                        seconds_to_stamp, slip_estimate_msg)
 from lhd_smpc.path import ReferencePath
 from lhd_smpc.slip import paper_harsh_switching
 from lhd_smpc.vehicle import integrate, VehicleParams
@@ -221,17 +222,18 @@ class Driver:
         self.path_pub = node.create_publisher(Path, 'reference_path', LATCHED_QOS)
         self.odom_pub = node.create_publisher(Odometry, 'odom', qos)
         self.joint_pub = node.create_publisher(JointState, 'joint_states', qos)
-        self.slip_pub = node.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
+        self.slip_pub = node.create_publisher(TwistWithCovarianceStamped, 'slip_estimate',
+                                              LATEST_QOS)
         self.error_pub = node.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
         self.reference_pub = node.create_publisher(Path, 'tracking_reference', LATEST_QOS)
-        self.cmd_pub = node.create_publisher(Float64, 'cmd_articulation_rate', LATEST_QOS)
+        self.cmd_pub = node.create_publisher(JointState, 'cmd_articulation', LATEST_QOS)
         self.received = {key: [] for key in ('odom', 'joint_states', 'slip_estimate',
                                              'tracking_error', 'tracking_reference',
                                              'cmd_articulation_rate', 'predicted_path',
                                              'reference_path')}
         for topic, kind, qos_profile in (
                 ('odom', Odometry, qos), ('joint_states', JointState, qos),
-                ('slip_estimate', Vector3Stamped, LATEST_QOS),
+                ('slip_estimate', TwistWithCovarianceStamped, LATEST_QOS),
                 ('tracking_error', Vector3Stamped, LATEST_QOS),
                 ('tracking_reference', Path, LATEST_QOS),
                 ('cmd_articulation_rate', Float64, LATEST_QOS),
@@ -255,13 +257,11 @@ class Driver:
     def send_mpc_inputs(self, stamp, y=0.1):
         """Publish a full switching_mpc input set at ``stamp`` on a straight path along x."""
         self.send_pose(stamp, 0.0, y, 0.0)
-        estimate = Vector3Stamped()
-        estimate.header.stamp = seconds_to_stamp(stamp)
-        estimate.vector.x = estimate.vector.y = 0.01
-        self.slip_pub.publish(estimate)
+        self.slip_pub.publish(slip_estimate_msg(0.01, 0.01, None, seconds_to_stamp(stamp),
+                                                'base_link'))
         xy = np.column_stack((0.4 * np.arange(11), np.zeros(11)))
         self.reference_pub.publish(path_to_msg(xy, np.zeros(11), 'odom',
-                                               seconds_to_stamp(stamp)))
+                                               seconds_to_stamp(stamp), spacing=0.2))
         error = Vector3Stamped()
         error.header.stamp = seconds_to_stamp(stamp)
         error.header.frame_id = 'odom'
@@ -273,8 +273,8 @@ def _works_kinematic_sim(node, driver, spin_until):
     # Lockstep from start_time 5.0: one command advances control_period = 0.2 s exactly as the
     # core integrates the default slip (beta = alpha = 0.01 before t = 50 s).
     assert spin_until(lambda: node.count_subscribers('odom') and node.count_publishers(
-        'cmd_articulation_rate'))
-    driver.cmd_pub.publish(Float64(data=0.1))
+        'cmd_articulation'))
+    driver.cmd_pub.publish(articulation_command(0.1, seconds_to_stamp(5.0), 'articulation_joint'))
     assert spin_until(lambda: any(m.header.stamp == seconds_to_stamp(5.2)
                                   for m in driver.received['odom']))
     odom = [m for m in driver.received['odom'] if m.header.stamp == seconds_to_stamp(5.2)][0]
@@ -428,8 +428,8 @@ SUBPROCESS_CASES = [
                  'waypoints', id='path_planner'),
     pytest.param(['-m', 'lhd_smpc.nodes.slip_estimator'], ['heading_std:=small'],
                  'SlipEstimator', 'heading_std', id='slip_estimator'),
-    pytest.param(['-m', 'lhd_smpc.nodes.tracking_error'], ['horizon:=0'], 'TrackingError',
-                 'horizon', id='tracking_error'),
+    pytest.param(['-m', 'lhd_smpc.nodes.tracking_error'], ['prediction_horizon:=0'],
+                 'TrackingError', 'prediction_horizon', id='tracking_error'),
     pytest.param(['-m', 'lhd_smpc.nodes.switching_mpc'], ['control_horizon:=11'],
                  'SwitchingMpc', 'control_horizon', id='switching_mpc'),
     pytest.param(['-c', 'from lhd_smpc.nodes.switching_mpc import main; main()'],

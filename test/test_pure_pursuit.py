@@ -23,7 +23,7 @@ def test_lookahead_point_is_on_the_polyline_at_the_distance():
 
 
 def test_target_articulation_is_the_steady_articulation_of_the_pursuit_arc():
-    pursuit = PurePursuit(PurePursuitSettings(lookahead=2.0, gain=1.0), PARAMS)
+    pursuit = PurePursuit(PurePursuitSettings(lookahead=2.0, pursuit_gain=1.0), PARAMS)
     # A point 2 m ahead and 0.4 m to the left of the course.
     target = np.array([[math.sqrt(4.0 - 0.16), 0.4]])
     result = pursuit.step((0.0, 0.0, -0.05), 0.0, target, alpha_hat=0.02, beta_hat=0.05)
@@ -35,7 +35,7 @@ def test_target_articulation_is_the_steady_articulation_of_the_pursuit_arc():
 
 
 def test_command_saturates_at_the_rate_and_articulation_bounds():
-    pursuit = PurePursuit(PurePursuitSettings(lookahead=1.0, gain=10.0), PARAMS)
+    pursuit = PurePursuit(PurePursuitSettings(lookahead=1.0, pursuit_gain=10.0), PARAMS)
     behind_left = np.array([[-0.5, 0.8]])
     result = pursuit.step((0.0, 0.0, 0.0), 0.0, behind_left)
     assert result.saturated and result.u == pytest.approx(PARAMS.gamma_rate_max)
@@ -46,7 +46,7 @@ def test_command_saturates_at_the_rate_and_articulation_bounds():
         pursuit.step((0.0, math.nan, 0.0), 0.0, behind_left)
 
 
-@pytest.mark.parametrize('field', ['lookahead', 'gain', 'period'])
+@pytest.mark.parametrize('field', ['lookahead', 'pursuit_gain', 'control_period'])
 def test_settings_refuse_non_positive_values(field):
     with pytest.raises(ValueError, match=field):
         PurePursuitSettings(**{field: 0.0})
@@ -91,7 +91,7 @@ def test_step_refuses_non_finite_or_implausible_input(kwargs, match):
 
 def test_in_reverse_the_target_is_pursued_from_the_rear_axle():
     params = vehicle.VehicleParams()
-    pursuit = PurePursuit(PurePursuitSettings(lookahead=2.0, gain=1e3), params)
+    pursuit = PurePursuit(PurePursuitSettings(lookahead=2.0, pursuit_gain=1e3), params)
     # Heading +x, reversing along -x; the path runs 1 m to the vehicle's left (+y) side.
     preview = np.column_stack((np.linspace(0.0, -6.0, 13), np.full(13, 1.0)))
     result = pursuit.step((0.0, 1.0, 0.0), 0.0, preview, speed=-1.0)
@@ -104,7 +104,7 @@ def test_in_reverse_the_target_is_pursued_from_the_rear_axle():
     assert result.gamma_target > 0.01 and result.curvature > 0.0
     assert result.lookahead_point[0] < -3.0, 'the point is 2 m from the rear axle'
     # The rear axle's arc: sin(gamma) / (l_r cos(gamma) + l_f) is the curvature pursued.
-    free = PurePursuit(PurePursuitSettings(lookahead=2.0, gain=1e3),
+    free = PurePursuit(PurePursuitSettings(lookahead=2.0, pursuit_gain=1e3),
                        vehicle.VehicleParams(gamma_min=-1.5, gamma_max=1.5))
     result = free.step((0.0, 0.9, 0.0), 0.0, preview, speed=-1.0)
     gamma = result.gamma_target

@@ -2,10 +2,10 @@
 
 import math
 
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, ParameterError, sensor_qos
 from lhd_smpc.nodes.conversions import (fill_pose, msg_to_path, path_to_msg,
-                                        seconds_to_stamp)
+                                        seconds_to_stamp, slip_estimate_msg)
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 from nav_msgs.msg import Odometry, Path
 import numpy as np
@@ -19,18 +19,22 @@ from std_msgs.msg import Bool, Float64, UInt8
 class Driver:
     """Publish synthetic inputs of the node and collect its outputs."""
 
-    def __init__(self, context, executor):
+    def __init__(self, context, executor, spacing=0.2):
+        self.spacing = spacing  # of the tracking_reference poses' stamps [s]
         self.node = Node('switching_mpc_driver', context=context)
         node = self.node
         self.error_pub = node.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
         self.reference_pub = node.create_publisher(Path, 'tracking_reference', LATEST_QOS)
-        self.slip_pub = node.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
+        self.slip_pub = node.create_publisher(TwistWithCovarianceStamped, 'slip_estimate',
+                                              LATEST_QOS)
         self.joint_pub = node.create_publisher(JointState, 'joint_states',
                                                sensor_qos('reliable'))
         self.odom_pub = node.create_publisher(Odometry, 'odom', sensor_qos('reliable'))
-        self.commands, self.modes, self.paths = [], [], []
+        self.commands, self.modes, self.paths, self.stamped = [], [], [], []
         node.create_subscription(Float64, 'cmd_articulation_rate',
                                  lambda m: self.commands.append(m.data), LATEST_QOS)
+        node.create_subscription(JointState, 'cmd_articulation', self.stamped.append,
+                                 LATEST_QOS)
         node.create_subscription(UInt8, 'switching_mode', lambda m: self.modes.append(m.data),
                                  LATEST_QOS)
         node.create_subscription(Path, 'predicted_path', self.paths.append, LATEST_QOS)
@@ -50,12 +54,11 @@ class Driver:
         odom.twist.twist.linear.x = 2.0
         self.odom_pub.publish(odom)
         if slip is not None:
-            estimate = Vector3Stamped()
-            estimate.header.stamp = stamp
-            estimate.vector.x, estimate.vector.y = slip
-            self.slip_pub.publish(estimate)
+            beta, alpha = slip
+            self.slip_pub.publish(slip_estimate_msg(beta, alpha, None, stamp, 'base_link'))
         xy = np.column_stack((x + 0.4 * np.arange(poses), np.zeros(poses)))
-        self.reference_pub.publish(path_to_msg(xy, np.zeros(poses), 'odom', stamp))
+        self.reference_pub.publish(path_to_msg(xy, np.zeros(poses), 'odom', stamp,
+                                               spacing=self.spacing))
         error = Vector3Stamped()
         error.header.stamp = stamp
         error.header.frame_id = 'odom'
@@ -95,10 +98,10 @@ def test_input_trigger_answers_each_stamp_once_with_command_mode_and_path(contex
         assert driver.paths[0].header.frame_id == 'odom' and len(xy) == 11
         np.testing.assert_allclose(xy[0], [0.0, 0.1], atol=1e-12)
         assert abs(xy[-1, 1]) < 0.1, 'the prediction approaches the path'
-        # The same stamp again: ignored (lockstep answers once per stamp).
+        # The same stamp again: answered once; the same command is sent again, not solved again.
         driver.publish(1.0)
-        executor.spin_once(timeout_sec=0.05)
-        assert not spin_until(lambda: len(driver.commands) > 1, 0.3)
+        assert spin_until(lambda: len(driver.commands) == 2)
+        assert driver.commands[1] == u and node.commands == 1 and node.resent == 1
         # Slip 0.06 selects mode 3.
         driver.publish(1.2, slip=(0.06, 0.06))
         assert spin_until(lambda: len(driver.modes) >= 2)
@@ -133,30 +136,49 @@ def test_input_trigger_answers_the_control_instants_only(context, executor, spin
         _stop(executor, node)
 
 
-def test_a_skipped_state_the_simulator_waits_on_is_answered_by_the_resync(context, executor,
-                                                                          spin_until):
-    # The simulator's control period (0.1 s) shorter than the MPC's (0.2 s): it re-publishes
-    # the state the MPC skipped, and the resync answers it instead of stalling the loop.
+def test_a_repeated_state_gets_the_same_stamped_command_again(context, executor, spin_until):
+    # The lockstep simulator re-publishes a state nobody answered (its command was lost, or
+    # the simulator restarted): tracking_error sends its answer again, and so does the MPC.
     node = _start(context, executor, trigger='input', sync_tolerance=0.0, control_period=0.2)
     driver = Driver(context, executor)
-    planner = driver.node.create_publisher(Path, 'reference_path', LATEST_QOS)
     try:
-        assert spin_until(lambda: node.count_publishers('reference_path') == 1)
+        driver.publish(1.0)
+        assert spin_until(lambda: driver.commands and driver.stamped)
+        first = driver.stamped[-1]
+        assert first.header.stamp == seconds_to_stamp(1.0)
+        assert list(first.name) == ['articulation_joint'] and len(first.position) == 0
+        assert first.velocity[0] == driver.commands[-1]
+        driver.publish(1.0)
+        assert spin_until(lambda: len(driver.stamped) == 2)
+        assert driver.stamped[-1] == first and node.resent == 1
+        assert node.last_result is not None and node.commands == 1  # not solved again
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
+def test_a_skipped_state_the_simulator_waits_on_is_answered_and_the_periods_named(
+        context, executor, spin_until):
+    # The simulator's control period (0.1 s) shorter than the MPC's (0.2 s): the state the MPC
+    # skipped comes again (the simulator waits on it), and is answered instead of stalling.
+    node = _start(context, executor, trigger='input', sync_tolerance=0.0, control_period=0.2)
+    driver = Driver(context, executor)
+    try:
         driver.publish(1.0)
         assert spin_until(lambda: driver.commands)
         driver.publish(1.1)
         assert spin_until(lambda: node.skipped == 1)
-        for receptions in (2, 3):
-            driver.publish(1.1)
-            assert spin_until(lambda: node._odom_receptions == receptions)
-        assert spin_until(lambda: len(driver.commands) == 2)
-        assert node.resyncs == 1 and math.isfinite(driver.commands[-1])
+        driver.publish(1.1)
+        assert spin_until(lambda: len(driver.commands) == 2 and len(driver.stamped) == 2)
+        assert node.period_mismatches == 1 and math.isfinite(driver.commands[-1])
+        assert driver.stamped[-1].header.stamp == seconds_to_stamp(1.1)
         # Answered with the controller (its inputs were there), not with 0.0.
         assert driver.commands[-1] != 0.0
+        assert spin_until(lambda: node.diagnostics.level == 'WARN'
+                          and 'control_period = 0.2 s' in node.diagnostics.message)
         driver.publish(1.3)
         assert spin_until(lambda: len(driver.commands) == 3)
     finally:
-        driver.node.destroy_publisher(planner)
         driver.destroy(executor)
         _stop(executor, node)
 
@@ -168,12 +190,31 @@ def test_wait_for_slip_holds_the_step_until_the_slip_of_that_stamp(context, exec
     try:
         driver.publish(2.0, slip=None)
         assert not spin_until(lambda: driver.commands, 0.3)
-        estimate = Vector3Stamped()
-        estimate.header.stamp = seconds_to_stamp(2.0)
-        estimate.vector.x = estimate.vector.y = 0.03
-        driver.slip_pub.publish(estimate)
+        driver.slip_pub.publish(slip_estimate_msg(0.03, 0.03, None, seconds_to_stamp(2.0),
+                                                  'base_link'))
         assert spin_until(lambda: driver.commands and driver.modes)
         assert driver.modes[-1] == 2
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
+def test_a_preview_spaced_by_another_period_is_refused_naming_both(context, executor,
+                                                                   spin_until):
+    node = _start(context, executor, trigger='input', sync_tolerance=0.0, control_period=0.2)
+    driver = Driver(context, executor, spacing=0.1)  # tracking_error with T_s 0.1 s
+    try:
+        driver.publish(1.0)
+        assert spin_until(lambda: node.diagnostics.rejected['tracking_reference'] == 1)
+        reason = node.diagnostics.reasons['tracking_reference']
+        assert '0.1 s apart' in reason and 'control_period is 0.2 s' in reason, reason
+        assert spin_until(lambda: node.diagnostics.level == 'ERROR')
+        assert 'control_period is 0.2 s' in node.diagnostics.message
+        assert not spin_until(lambda: driver.commands, 0.3)
+        driver.spacing = 0.2
+        driver.publish(1.2)
+        assert spin_until(lambda: driver.commands)
+        assert node.diagnostics.level != 'ERROR'
     finally:
         driver.destroy(executor)
         _stop(executor, node)
@@ -204,7 +245,7 @@ def test_timer_watchdog_commands_zero_on_stale_input_and_recovers(context, execu
                                                                   spin_until):
     node = _start(context, executor, trigger='timer', control_period=0.05, input_timeout=0.5,
                   slip_timeout=0.5, dwell_time=0.0)
-    driver = Driver(context, executor)
+    driver = Driver(context, executor, spacing=0.05)
     try:
         driver.publish(1.0, slip=None)
         assert spin_until(lambda: driver.modes and driver.commands

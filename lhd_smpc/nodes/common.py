@@ -6,13 +6,15 @@ publishes ``/diagnostics``, and starts and stops a node the Jazzy way.
 """
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 import sys
 import time
 from typing import Any, Callable, Dict, Iterable, Optional, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from lhd_smpc.mpc import MpcSettings
+from lhd_smpc.vehicle import VehicleParams
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 import rclpy
@@ -192,6 +194,32 @@ class NodeParameters:
             self._apply(dict(self.values), changed)
 
 
+_VEHICLE = VehicleParams()
+_MPC = MpcSettings()
+# The quantities several nodes share, one spec each with the core's default: every node reads
+# them under these names, and a scenario file writes them once, in its ``/**:`` block.
+SHARED_PARAMETERS = {spec.name: spec for spec in (
+    ParamSpec('l_f', _VEHICLE.l_f, 'front body length, front axle to hinge', 'm', low=1e-3),
+    ParamSpec('l_r', _VEHICLE.l_r, 'rear body length, hinge to rear axle', 'm', low=1e-3),
+    ParamSpec('gamma_min', _VEHICLE.gamma_min, 'lower articulation bound', 'rad'),
+    ParamSpec('gamma_max', _VEHICLE.gamma_max, 'upper articulation bound', 'rad'),
+    ParamSpec('gamma_rate_max', _VEHICLE.gamma_rate_max, 'articulation rate bound |u|',
+              'rad/s', low=1e-6),
+    ParamSpec('speed', _VEHICLE.speed, 'front speed v (the simulator drives it; the MPC first '
+              'builds its QPs for it)', 'm/s', low=-20.0, high=20.0),
+    ParamSpec('control_period', _MPC.control_period, 'T_s: the control period (the MPC timer '
+              'and discretisation, the preview spacing, one lockstep step)', 's', low=1e-3,
+              high=10.0),
+    ParamSpec('prediction_horizon', _MPC.prediction_horizon, 'N_p: prediction steps '
+              '(tracking_reference has N_p + 1 poses)', low=1, high=200),
+)}
+
+
+def shared_parameters(*names, read_only=False):
+    """Return the :data:`SHARED_PARAMETERS` specs of ``names`` (``read_only`` for this node)."""
+    return tuple(replace(SHARED_PARAMETERS[name], read_only=read_only) for name in names)
+
+
 def parameter_table(specs: Iterable[ParamSpec]):
     """Markdown rows ``| name | default | unit | description |`` for the README."""
     rows = ['| parameter | default | unit | description |', '|---|---|---|---|']
@@ -289,14 +317,19 @@ class StampSync:
     streams interleave between processes); ``values`` then holds the partners of that stamp.
     A primary stamp passed by a later one that fired is dropped (counted in ``passed``). With a
     tolerance the newest values are paired, as with ``history = 1``.
+
+    ``repeat(stamp)``, if given, runs when the primary comes again with the stamp last fired:
+    the lockstep simulator re-publishes a state nobody answered, and a node that answered it
+    already sends its answer again (the one downstream may have restarted and missed it).
     """
 
-    def __init__(self, primary, others, fire, tolerance=0.0, history=1):
+    def __init__(self, primary, others, fire, tolerance=0.0, history=1, repeat=None):
         self.primary = primary
         self.required = set(others)
         self.tolerance = tolerance
         self.history = int(history)
         self._fire = fire
+        self._repeat = repeat
         self.latest = {}
         self._recent = {}  # key -> {stamp: value}, insertion ordered, at most history
         self.last_fired = -math.inf
@@ -304,6 +337,8 @@ class StampSync:
 
     def update(self, key, stamp, value):
         """Store ``value`` of input ``key`` at ``stamp`` [s]; fire if the set is complete."""
+        if key == self.primary and stamp == self.last_fired and self._repeat is not None:
+            self._repeat(stamp)
         self.latest[key] = (stamp, value)
         if self.history > 1:
             recent = self._recent.setdefault(key, {})

@@ -21,7 +21,7 @@ bend too sharp is refused with the reason (the node keeps its last path and says
 import math
 
 from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, NodeParameters, ParamSpec,
-                                   run_node)
+                                   run_node, shared_parameters)
 from lhd_smpc.nodes.conversions import path_to_msg
 from lhd_smpc.path import build_path, DIRECTIONS, MAX_KNOTS, PATH_TYPES, resampling_error
 from lhd_smpc.settings import path_spec, planner_route
@@ -33,7 +33,8 @@ MAX_RESAMPLING_ERROR = 0.01
 # Path types the planner builds from a route file (several directions), not by build_path.
 ROUTE_TYPES = ('route',)
 
-PARAMETERS = (
+# A route is smoothed within the curvature the articulation bounds allow.
+PARAMETERS = shared_parameters('l_f', 'l_r', 'gamma_min', 'gamma_max') + (
     ParamSpec('path.type', 'circle', 'path shape: ' + ', '.join(PATH_TYPES + ROUTE_TYPES),
               choices=PATH_TYPES + ROUTE_TYPES),
     ParamSpec('path.center', [11.0, -3.0],
@@ -57,12 +58,6 @@ PARAMETERS = (
     ParamSpec('path.closed', False, 'waypoints or csv path: a closed loop'),
     ParamSpec('path.route_file', '', 'route path: YAML or CSV file of x, y, direction '
               '(forward or reverse) waypoints'),
-    ParamSpec('l_f', 0.6, 'route: front body length (for the curvature limit)', 'm', low=1e-3),
-    ParamSpec('l_r', 0.8, 'route: rear body length (for the curvature limit)', 'm', low=1e-3),
-    ParamSpec('gamma_min', -0.785, 'route: lower articulation bound (for the curvature limit)',
-              'rad'),
-    ParamSpec('gamma_max', 0.785, 'route: upper articulation bound (for the curvature limit)',
-              'rad'),
     ParamSpec('path.knot_spacing', 0.1, 'largest knot spacing of the internal path model', 'm',
               low=1e-3, high=10.0),
     ParamSpec('frame_id', 'odom', 'frame of the published path (the odometry frame)'),
