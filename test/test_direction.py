@@ -2,30 +2,22 @@
 
 import math
 
+from lhd_smpc.benchmarks import drive
 from lhd_smpc.direction import (FORWARD, heading_curvature, passed_segment_end, REVERSE,
                                 RouteTracker, segment_path, split_route)
 from lhd_smpc.metrics import summarize
-from lhd_smpc.nodes.bringup import config_path
 from lhd_smpc.path import curvature_from_poses
 from lhd_smpc.prediction import ErrorModel
-from lhd_smpc.scenario import run, scenario_parameters
 from lhd_smpc.vehicle import Simulator, VehicleParams
 import numpy as np
 import pytest
 
-CONFIG = config_path('paper_circle.yaml')
-RADIUS = 12.0
+RADIUS = drive.ARC_RADIUS
 
 
 def reverse_arc(spacing=0.1):
-    """Return the issue's route driven in reverse: 10 m straight along +x, 90 deg left arc."""
-    straight = np.arange(0.0, 10.0, spacing)
-    angles = np.arange(0.0, math.pi / 2 + 1e-9, spacing / RADIUS)
-    xy = np.vstack((np.column_stack((straight, np.zeros_like(straight))),
-                    np.column_stack((10.0 + RADIUS * np.sin(angles),
-                                     RADIUS - RADIUS * np.cos(angles)))))
-    travel = np.concatenate((np.zeros_like(straight), angles))
-    return xy, travel + math.pi  # the heading points against the travel
+    """Return the issue's route driven in reverse (lhd_smpc.benchmarks.drive)."""
+    return drive.reverse_arc_poses(spacing)
 
 
 def out_and_back():
@@ -158,30 +150,17 @@ def test_passed_segment_end_in_reverse_is_beyond_sigma_zero():
     assert not passed_segment_end(path, REVERSE, 0.0, end[0] + 0.1, end[1] - 0.2)
 
 
-def _reverse_parameters(controller='mpc'):
-    parameters = scenario_parameters(str(CONFIG.parent), str(CONFIG))
-    sim = parameters['kinematic_sim']
-    sim.update({'speed': -1.5, 'initial.x': 0.0, 'initial.y': 0.0, 'initial.yaw': math.pi,
-                'slip.type': 'piecewise_time', 'slip.times': [0.0, 8.0],
-                'slip.beta': [0.02, 0.04]})
-    parameters['switching_mpc'].update({'speed': -1.5, 'controller': controller})
-    return parameters
-
-
 def test_reverse_at_1_5_m_s_along_the_arc_meets_the_issue_targets():
-    result = run(_reverse_parameters(), duration=22.0, poses=reverse_arc())
+    result, rms, worst = drive.reverse_arc()
     assert result.goal_reached_at is not None, 'the end of the route is reached'
     assert result.goal_reached_at == pytest.approx(28.8 / 1.5, abs=0.5)
-    driving = result.trace.t < result.goal_reached_at
+    assert rms <= 0.05
+    assert worst <= 0.15
     metrics = summarize(result.trace, settle_time=0.0)
-    e_d = result.trace.e_d[driving]
-    assert math.sqrt(np.mean(e_d ** 2)) <= 0.05
-    assert np.abs(e_d).max() <= 0.15
     assert metrics['gamma_violations'] == 0 and metrics['non_finite_commands'] == 0
 
 
 def test_reverse_pure_pursuit_pursues_from_the_leading_rear_axle():
-    result = run(_reverse_parameters('pure_pursuit'), duration=22.0, poses=reverse_arc())
+    result, _, worst = drive.reverse_arc('pure_pursuit')
     assert result.goal_reached_at is not None
-    e_d = result.trace.e_d[result.trace.t < result.goal_reached_at]
-    assert np.abs(e_d).max() < 0.2, 'from the front axle it leaves the arc by metres'
+    assert worst < 0.2, 'from the front axle it leaves the arc by metres'

@@ -2,17 +2,14 @@
 
 import math
 
+from lhd_smpc.benchmarks import drive
 from lhd_smpc.direction import FORWARD, passed_segment_end
 from lhd_smpc.metrics import summarize
-from lhd_smpc.nodes.bringup import config_path
-from lhd_smpc.path import build_path, ReferencePath
+from lhd_smpc.path import ReferencePath
 from lhd_smpc.route import closed_of, path_from_poses
-from lhd_smpc.scenario import run, scenario_parameters
-from lhd_smpc.settings import path_spec
+from lhd_smpc.scenario import run
 import numpy as np
 import pytest
-
-CONFIG = config_path('paper_circle.yaml')
 
 
 def _circle_poses(spacing=0.1):
@@ -80,19 +77,11 @@ def test_passed_end_only_beyond_the_normal_through_the_last_pose_of_an_open_path
     assert not passed_segment_end(loop, FORWARD, loop.length, *loop.position(loop.length))
 
 
-def _parameters(**tracking):
-    base = scenario_parameters(str(CONFIG.parent), str(CONFIG))
-    base['tracking_error'].update(tracking)
-    return base
-
-
 def test_a_loop_without_the_repeated_pose_tracks_as_well_as_with_it():
-    parameters = _parameters()
-    xy, yaw = build_path(path_spec(parameters['path_planner'])).sample(0.1)
-    duration = 80.0  # more than one lap of the 62.8 m circle at 2 m/s: the seam is crossed
-    repeated = summarize(run(parameters, duration, poses=(xy, yaw)).trace)
-    without = run(parameters, duration, poses=(xy[:-1], yaw[:-1]))
-    forced_open = run(_parameters(closed='false'), duration, poses=(xy[:-1], yaw[:-1]))
+    # 80 s: more than one lap of the 62.8 m circle at 2 m/s, so the seam is crossed.
+    repeated = summarize(drive.closed_circle(True).trace)
+    without = drive.closed_circle(False)
+    forced_open = drive.closed_circle(False, 'false')
     assert without.path.closed and without.goal_reached_at is None
     metrics = summarize(without.trace)
     assert metrics['rms_e_d_m'] == pytest.approx(repeated['rms_e_d_m'], rel=1e-3)
@@ -103,9 +92,8 @@ def test_a_loop_without_the_repeated_pose_tracks_as_well_as_with_it():
 
 
 def test_past_the_end_of_an_open_path_the_loop_commands_zero():
-    parameters = _parameters()
-    parameters['path_planner'].update({'path.type': 'line', 'path.start': [11.0, -13.0],
-                                       'path.end': [31.0, -13.0]})
+    parameters = drive.paper_parameters(path_planner={
+        'path.type': 'line', 'path.start': [11.0, -13.0], 'path.end': [31.0, -13.0]})
     result = run(parameters, 14.0)
     assert result.goal_reached_at is not None
     trace = result.trace

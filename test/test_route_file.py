@@ -2,17 +2,12 @@
 
 import math
 
+from lhd_smpc.benchmarks import drive
 from lhd_smpc.direction import segment_path, split_route
-from lhd_smpc.metrics import segment_metrics
-from lhd_smpc.nodes.bringup import config_path
 from lhd_smpc.route_file import curvature_limit, load_route_file, route_poses
-from lhd_smpc.scenario import run, scenario_parameters
 from lhd_smpc.vehicle import VehicleParams
 import numpy as np
 import pytest
-
-CYCLE = config_path('lhd_cycle.yaml')
-ROUTE = CYCLE.parent / 'lhd_cycle_route.csv'
 
 
 def test_csv_and_yaml_routes_load_the_same_waypoints(tmp_path):
@@ -83,14 +78,9 @@ def test_a_bend_that_cannot_be_smoothed_within_the_limit_is_refused():
 
 
 def test_the_lhd_cycle_meets_the_issue_targets():
-    parameters = scenario_parameters(str(CYCLE.parent), str(CYCLE))
-    parameters['path_planner']['path.route_file'] = str(ROUTE)
-    result = run(parameters)
-    route = result.route
-    assert route.directions == [1, -1, 1]
+    result, rows = drive.lhd_cycle()
+    assert result.route.directions == [1, -1, 1]
     assert result.goal_reached_at is not None, 'the dump is reached'
-    rows = segment_metrics(result.trace, result.segment, route.segment_ends(),
-                           route.directions, result.goal_reached_at)
     for row in rows:
         assert row['samples'] > 50
         assert row['max_e_d_m'] <= 0.15, row

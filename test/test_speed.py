@@ -1,14 +1,11 @@
 """The plant's speed without ROS: profiles by time and distance, and stop-and-go in the loop."""
 
+from lhd_smpc.benchmarks import drive
 from lhd_smpc.metrics import summarize
-from lhd_smpc.nodes.bringup import config_path
-from lhd_smpc.scenario import run, scenario_parameters
 from lhd_smpc.settings import speed_profile_of
 from lhd_smpc.speed import cycle_profile, SpeedProfile
 import numpy as np
 import pytest
-
-CONFIG = config_path('paper_circle.yaml')
 
 
 def test_a_time_profile_is_linear_between_its_breaks_and_holds_its_ends():
@@ -65,12 +62,7 @@ def test_a_cycle_profile_drives_each_segment_length_and_stands_at_each_stop():
 
 def test_stop_and_go_keeps_the_tracking_without_wind_up_or_bound():
     """2 m/s, a ramp to 0, 5 s standing, a ramp up (the issue's target RMS <= 0.015 m)."""
-    parameters = scenario_parameters(str(CONFIG.parent), str(CONFIG))
-    parameters['kinematic_sim'].update({
-        'speed_profile.type': 'time', 'speed_profile.breaks': [0.0, 20.0, 24.0, 29.0, 33.0],
-        'speed_profile.values': [2.0, 2.0, 0.0, 0.0, 2.0], 'slip.type': 'piecewise_time',
-        'slip.times': [0.0, 30.0], 'slip.beta': [0.02, 0.04]})
-    trace = run(parameters, duration=60.0).trace
+    trace = drive.stop_and_go().trace
     metrics = summarize(trace, settle_time=10.0)
     assert metrics['rms_e_d_m'] <= 0.015
     assert metrics['gamma_violations'] == 0 and metrics['non_finite_commands'] == 0

@@ -12,9 +12,10 @@ naming both periods; the curvature preview ``dpsi/dsigma`` along the vehicle hea
 speed twist.linear.x; the pose for pure pursuit). Outputs: ``cmd_articulation`` (the stamped
 command, ``sensor_msgs/JointState``: velocity [u] of ``joint_name``, stamped with the
 tracking_error stamp it answers; see :mod:`lhd_smpc.nodes.conversions`), with
-``publish_rate_command`` also ``cmd_articulation_rate`` (``std_msgs/Float64``, the bare rate,
-for drivers that take one), ``switching_mode`` (1-based), ``predicted_path`` (the predicted errors laid along the reference
-preview, in its frame, its poses stamped ``control_period`` apart) and ``/diagnostics``.
+``publish_rate_command`` also ``cmd_articulation_rate`` (``std_msgs/Float64``, the bare
+rate, for drivers that take one), ``switching_mode`` (1-based), ``predicted_path`` (the
+predicted errors laid along the reference preview, in its frame, its poses stamped
+``control_period`` apart) and ``/diagnostics``.
 
 ``trigger: input`` (lockstep) fires once per new ``tracking_error`` stamp when the
 ``tracking_reference``, ``joint_states`` and ``odom`` of that stamp (within ``sync_tolerance``)
