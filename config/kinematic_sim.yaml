@@ -21,6 +21,7 @@ kinematic_sim:
       breaks: [0.0]              # time [s] or travelled distance [m] of each value
       values: [2.0]              # signed speed at each break [m/s]
       creep: 0.1                 # distance profile: least |v| before the last break [m/s]
+      stand: 0.0                 # distance profile: standing time at a break of speed 0 [s]
     initial:
       x: 0.0
       y: 0.0

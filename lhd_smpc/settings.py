@@ -52,7 +52,8 @@ def speed_profile_of(values):
         return constant_profile(values['speed'])
     return SpeedProfile(kind, tuple(values['speed_profile.breaks']),
                         tuple(values['speed_profile.values']),
-                        float(values.get('speed_profile.creep', 0.1)))
+                        float(values.get('speed_profile.creep', 0.1)),
+                        float(values.get('speed_profile.stand', 0.0)))
 
 
 def projection_settings(values):

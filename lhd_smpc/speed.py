@@ -8,14 +8,16 @@ through ``(break_i, value_i)`` and holds its end values outside the breaks:
 - ``by='time'``: ``v(t)``; a stop is a stretch of zero speed (``..., (20, 0), (25, 0), ...``);
 - ``by='distance'``: ``v(d)`` with ``d`` the travelled distance (the integral of ``|v|``).
   Going to a zero speed by distance would take forever (``dd/dt = v(d) -> 0`` approaches it
-  exponentially), so every distance profile holds at least ``creep`` [m/s] in magnitude
-  until its last break; stops are by time.
+  exponentially), so the profile holds at least ``creep`` [m/s] in magnitude until its last
+  break, and a break whose value is 0 is a stop: once the distance reaches it the speed is 0
+  for ``stand`` seconds, then the profile goes on (the vehicle stops within ``creep`` times the
+  integration interval past the break).
 
 :func:`cycle_profile` gives the time profile of a route driven segment by segment: ramp up,
 cruise, ramp down to a stop at each cusp, stand, and go on in the next direction.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
 
 from lhd_smpc.validation import finite_number, MAX_SPEED
@@ -33,13 +35,18 @@ class SpeedProfile:
     :param breaks: increasing times [s] or distances [m]
     :param values: signed speeds at the breaks [m/s]
     :param creep: ``by='distance'``: the least speed magnitude before the last break [m/s]
+    :param stand: ``by='distance'``: the standing time at each zero-speed break [s]
     :raises ValueError: naming the field
+
+    A distance profile remembers when it reached each stop (:meth:`reset` forgets).
     """
 
     by: str = 'time'
     breaks: tuple = (0.0,)
     values: tuple = (2.0,)
     creep: float = 0.1
+    stand: float = 0.0
+    _arrivals: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
         if self.by not in BY:
@@ -54,16 +61,29 @@ class SpeedProfile:
         if max(map(abs, values)) > MAX_SPEED:
             raise ValueError(f'values: speeds beyond +-{MAX_SPEED:g} m/s: {list(values)}')
         finite_number('creep', self.creep, 0.0)
+        finite_number('stand', self.stand, 0.0)
         object.__setattr__(self, 'breaks', breaks)
         object.__setattr__(self, 'values', values)
 
+    def reset(self):
+        """Forget the stops reached (a distance profile driven again from the start)."""
+        self._arrivals.clear()
+
     def __call__(self, t, distance):
         """Return the signed speed at time ``t`` [s] and travelled ``distance`` [m]."""
-        at = t if self.by == 'time' else distance
-        speed = float(np.interp(at, self.breaks, self.values))
-        if self.by == 'distance' and at < self.breaks[-1] and abs(speed) < self.creep:
-            ahead = self.values[min(np.searchsorted(self.breaks, at, side='right'),
-                                    len(self.values) - 1)]
+        if self.by == 'time':
+            return float(np.interp(t, self.breaks, self.values))
+        speed = float(np.interp(distance, self.breaks, self.values))
+        if distance >= self.breaks[-1]:
+            return speed
+        for index, (stop, value) in enumerate(zip(self.breaks, self.values)):
+            if value == 0.0 and distance >= stop:  # a stop reached: stand there
+                arrival = self._arrivals.setdefault(index, t)
+                if t < arrival + self.stand:
+                    return 0.0
+        if abs(speed) < self.creep:
+            # Towards a stop on in the direction driven, away from it in the next one.
+            ahead = self.values[int(np.searchsorted(self.breaks, distance, side='right'))]
             speed = math.copysign(self.creep, speed if speed else ahead)
         return speed
 

@@ -158,6 +158,11 @@ def test_reverse_at_1_5_m_s_along_the_arc_meets_the_issue_targets():
     assert worst <= 0.15
     metrics = summarize(result.trace, settle_time=0.0)
     assert metrics['gamma_violations'] == 0 and metrics['non_finite_commands'] == 0
+    # The EKF (eqs. 9-14 with the signed speed) estimates the slip in reverse too: away from
+    # the start and the 0.02 -> 0.04 rad step at 8 s.
+    trace = result.trace
+    settled = (trace.t > 3.0) & (np.abs(trace.t - 8.0) > 3.0) & (trace.t < result.goal_reached_at)
+    assert np.sqrt(np.mean((trace.beta_hat - trace.beta)[settled] ** 2)) < 0.006
 
 
 def test_reverse_pure_pursuit_pursues_from_the_leading_rear_axle():

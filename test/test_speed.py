@@ -2,6 +2,7 @@
 
 from lhd_smpc.benchmarks import drive
 from lhd_smpc.metrics import summarize
+from lhd_smpc.scenario import run
 from lhd_smpc.settings import speed_profile_of
 from lhd_smpc.speed import cycle_profile, SpeedProfile
 import numpy as np
@@ -23,6 +24,32 @@ def test_a_distance_profile_creeps_where_it_would_stop_short_of_its_last_break()
     assert profile(0.0, 9.99) == pytest.approx(0.1), 'towards the stop: creeps forward'
     assert profile(0.0, 10.01) == pytest.approx(-0.1), 'after it: creeps in the next direction'
     assert profile(0.0, 30.0) == -1.0
+
+
+def test_a_distance_profile_stands_at_a_stop_then_drives_on_the_other_way():
+    profile = SpeedProfile('distance', (0.0, 10.0, 20.0), (1.0, 0.0, -1.0), creep=0.1,
+                           stand=5.0)
+    assert profile(0.0, 9.99) == pytest.approx(0.1)
+    assert profile(12.0, 10.02) == 0.0, 'arrived at 12 s'
+    assert profile(16.9, 10.02) == 0.0
+    assert profile(17.1, 10.02) == pytest.approx(-0.1), 'after 5 s, on in reverse'
+    assert profile(30.0, 15.0) == pytest.approx(-0.5)
+    profile.reset()
+    assert profile(40.0, 10.02) == 0.0, 'reset: the stop is new again'
+
+
+def test_a_stop_by_distance_in_the_loop_stands_near_its_distance():
+    parameters = drive.paper_parameters(kinematic_sim={
+        'speed_profile.type': 'distance', 'speed_profile.breaks': [0.0, 20.0, 30.0, 34.0],
+        'speed_profile.values': [2.0, 2.0, 0.0, 2.0], 'speed_profile.stand': 5.0})
+    trace = run(parameters, duration=40.0).trace
+    steps = np.hypot(np.diff(trace.x), np.diff(trace.y))
+    standing = trace.t[1:][steps < 1e-9]
+    assert 5.0 - 0.2 - 1e-9 <= standing.size * 0.2 <= 5.0 + 0.4
+    travelled = np.concatenate(([0.0], np.cumsum(steps)))
+    stop = travelled[np.flatnonzero(steps < 1e-9)[0]]
+    assert stop == pytest.approx(30.0, abs=0.05), 'stopped at its distance'
+    assert summarize(trace)['rms_e_d_m'] < 0.03
 
 
 @pytest.mark.parametrize('kwargs, match', [

@@ -98,6 +98,8 @@ SPECS = shared_parameters('control_period', 'speed') + shared_parameters(
               'break', 'm/s', low=-20.0, high=20.0),
     ParamSpec('speed_profile.creep', 0.1, 'distance profile: least speed magnitude before the '
               'last break (a zero speed by distance is never reached)', 'm/s', low=0.0),
+    ParamSpec('speed_profile.stand', 0.0, 'distance profile: standing time at each break of '
+              'speed 0 (a stop)', 's', low=0.0),
     ParamSpec('initial.x', 0.0, 'initial front axle x in odom', 'm', read_only=True),
     ParamSpec('initial.y', 0.0, 'initial front axle y in odom', 'm', read_only=True),
     ParamSpec('initial.yaw', 0.0, 'initial front body heading theta_f', 'rad',
