@@ -49,8 +49,8 @@ cusp with ``|v|`` below ``stop_speed``.
 from dataclasses import dataclass, replace
 import math
 
-from lhd_smpc.path import curvature_from_poses, DUPLICATE_DISTANCE, ProjectionSettings
-from lhd_smpc.path import ReferencePath
+from lhd_smpc.path import (curvature_from_poses, DUPLICATE_DISTANCE, ProjectionSettings,
+                           ReferencePath)
 from lhd_smpc.route import DEFAULT_CLOSED_TOLERANCE, path_from_poses
 from lhd_smpc.tracking import Tracker
 from lhd_smpc.validation import finite_number
@@ -63,12 +63,16 @@ DEFAULT_CUSP_TOLERANCE = 0.3
 DEFAULT_STOP_SPEED = 0.05
 
 
+def _along(xy, yaw):
+    """Return per interval the chord times the sum of its poses' heading vectors [m]."""
+    chord = np.diff(xy, axis=0)
+    return (chord[:, 0] * (np.cos(yaw[:-1]) + np.cos(yaw[1:]))
+            + chord[:, 1] * (np.sin(yaw[:-1]) + np.sin(yaw[1:])))
+
+
 def _interval_directions(xy, yaw):
     """Return +1 / -1 per interval: its chord along or against the heading of its poses."""
-    chord = np.diff(xy, axis=0)
-    along = (chord[:, 0] * (np.cos(yaw[:-1]) + np.cos(yaw[1:]))
-             + chord[:, 1] * (np.sin(yaw[:-1]) + np.sin(yaw[1:])))
-    return np.where(along < 0.0, REVERSE, FORWARD)
+    return np.where(_along(xy, yaw) < 0.0, REVERSE, FORWARD)
 
 
 @dataclass(frozen=True)
@@ -97,8 +101,7 @@ def split_route(xy, yaw):
     :param xy: positions, shape (N, 2) [m]
     :param yaw: vehicle headings (the pose orientations) [rad]
     :return: list of :class:`Segment`
-    :raises ValueError: fewer than two distinct poses, a segment of one interval only (a
-        cusp right after a cusp), or mismatched shapes
+    :raises ValueError: fewer than two distinct poses, or mismatched shapes
     """
     xy = np.asarray(xy, dtype=float)
     yaw = np.asarray(yaw, dtype=float).reshape(-1)
@@ -148,11 +151,7 @@ def heading_curvature(xy, yaw):
     :raises ValueError: as :func:`curvature_from_poses`
     """
     curvature = curvature_from_poses(xy, yaw)
-    xy = np.asarray(xy, dtype=float)
-    yaw = np.asarray(yaw, dtype=float).reshape(-1)
-    chord = np.diff(xy, axis=0)
-    along = (chord[:, 0] * (np.cos(yaw[:-1]) + np.cos(yaw[1:]))
-             + chord[:, 1] * (np.sin(yaw[:-1]) + np.sin(yaw[1:])))
+    along = _along(np.asarray(xy, dtype=float), np.asarray(yaw, dtype=float).reshape(-1))
     if not (along < 0.0).any():
         return curvature
     sign, previous = np.ones(len(along)), 1.0
