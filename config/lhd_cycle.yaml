@@ -5,8 +5,13 @@
 # heading (Nav2/Autoware). The plant's speed is a time profile: ramps at 0.5 m/s^2, 2 m/s
 # forward, 1.5 m/s in reverse, 5 s standing at each cusp, timed to the smoothed segment lengths
 # (59.69, 24.84, 32.85 m; lhd_smpc.speed.cycle_profile). Slip 0.02 then 0.04 rad, 0.02 m
-# position noise. Run from the repository root (the route file path is relative):
+# position noise. The route file path is relative: path_planner looks for it in the current
+# directory, then in the package's share directory (setup.py installs config/ there), so both
 #   python -m lhd_smpc.report --config config/lhd_cycle.yaml --output output/lhd_cycle
+# (from the repository root) and, under a colcon install, from anywhere
+#   ros2 run lhd_smpc path_planner --ros-args --params-file \
+#     $(ros2 pkg prefix lhd_smpc)/share/lhd_smpc/config/lhd_cycle.yaml
+# find it.
 /**:
   ros__parameters:
     use_sim_time: true

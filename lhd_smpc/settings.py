@@ -8,6 +8,7 @@ without ROS.
 """
 
 from dataclasses import fields
+import os
 
 from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.mpc import MpcSettings
@@ -88,6 +89,45 @@ def path_spec(values):
         value = values[f'path.{key}']
         spec[key] = list(value) if isinstance(value, (list, tuple)) else value
     return spec
+
+
+# The path_planner parameters that name a data file, by path type.
+DATA_FILE_PARAMETERS = {'csv': 'path.csv_file', 'route': 'path.route_file'}
+
+
+def resolve_file(name, directories, parameter):
+    """
+    Return the file ``name`` names: as is when absolute, else the first of ``directories`` holds.
+
+    A ROS user gives a data file relative to where the node runs or to the package's share
+    directory (where ``setup.py`` installs ``config/``): the caller lists those directories in
+    that order (the node looks up the share directory; this module knows no ROS). An empty name
+    is returned as it is (the builder refuses it with its own reason).
+
+    :raises ValueError: naming ``parameter`` and every place tried when none holds the file
+    """
+    name = str(name).strip()
+    if not name or os.path.isabs(name):
+        return name
+    tried = [os.path.join(directory, name) for directory in directories]
+    for candidate in tried:
+        if os.path.isfile(candidate):
+            return candidate
+    raise ValueError(f'{parameter}: {name!r} not found; tried '
+                     + (', '.join(repr(candidate) for candidate in tried) or 'no directory'))
+
+
+def resolve_data_files(values, directories):
+    """
+    Return ``values`` with the data file of its ``path.type`` resolved by :func:`resolve_file`.
+
+    Only the file the path type reads is resolved (a stale ``path.csv_file`` does not refuse a
+    route path).
+    """
+    parameter = DATA_FILE_PARAMETERS.get(values.get('path.type'))
+    if parameter is None or parameter not in values:
+        return values
+    return {**values, parameter: resolve_file(values[parameter], directories, parameter)}
 
 
 def planner_route(values):

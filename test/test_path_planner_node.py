@@ -1,7 +1,11 @@
 """In-process tests of the path_planner node: latched path, live changes, refusals."""
 
 import math
+from pathlib import Path as Path_
+import shutil
 
+from ament_index_python.packages import PackageNotFoundError
+from lhd_smpc.nodes import common
 from lhd_smpc.nodes.common import LATCHED_QOS, ParameterError
 from lhd_smpc.nodes.conversions import msg_to_path
 from lhd_smpc.nodes.path_planner import PathPlanner
@@ -171,3 +175,70 @@ def test_a_route_file_is_published_in_travel_order_with_the_vehicle_heading(
         for node in (planner, listener):
             executor.remove_node(node)
             node.destroy_node()
+
+
+CYCLE_ROUTE = Path_(__file__).resolve().parents[1] / 'config' / 'lhd_cycle_route.csv'
+
+
+def fake_share(monkeypatch, share):
+    """Make the package's share directory lookup answer ``share`` (``None``: not installed)."""
+    def lookup(package):
+        assert package == 'lhd_smpc'
+        if share is None:
+            raise PackageNotFoundError(package)
+        return str(share)
+    monkeypatch.setattr(common, 'get_package_share_directory', lookup)
+
+
+def test_a_relative_route_file_is_found_in_the_share_directory_from_elsewhere(
+        context, monkeypatch, tmp_path):
+    share = tmp_path / 'install' / 'share' / 'lhd_smpc'
+    (share / 'config').mkdir(parents=True)
+    shutil.copy(CYCLE_ROUTE, share / 'config' / CYCLE_ROUTE.name)
+    (share / 'config' / 'loop.csv').write_text('0, 0\n10, 0\n10, 10\n0, 10\n')
+    elsewhere = tmp_path / 'elsewhere'
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    fake_share(monkeypatch, share)
+    planner = PathPlanner(context=context, parameter_overrides=[
+        Parameter('path.type', value='route'),
+        Parameter('path.route_file', value='config/lhd_cycle_route.csv')])
+    try:
+        assert planner.published == 1 and planner.diagnostics.level == 'OK'
+        assert planner.diagnostics.values['cusps'] == 2  # the LHD cycle: three segments
+        # The current directory comes first: a file of the same name there wins.
+        (elsewhere / 'config').mkdir()
+        (elsewhere / 'config' / 'lhd_cycle_route.csv').write_text(
+            '0, 0, forward\n6, 0, forward\n')
+        assert planner.set_parameters([Parameter('path.route_file',
+                                                 value='./config/lhd_cycle_route.csv')])[0] \
+            .successful
+        assert planner.diagnostics.values['cusps'] == 0
+        assert float(planner.diagnostics.values['length_m']) == pytest.approx(6.0)
+        # A csv path resolves the same way.
+        assert planner.set_parameters_atomically([
+            Parameter('path.csv_file', value='config/loop.csv'),
+            Parameter('path.closed', value=True), Parameter('path.type', value='csv')]).successful
+        assert planner.path.closed and planner.published == 3
+        # A file in neither place: refused naming both places tried, the node keeps its path.
+        refused = planner.set_parameters([Parameter('path.csv_file',
+                                                    value='config/missing.csv')])[0]
+        assert not refused.successful
+        for tried in (elsewhere / 'config' / 'missing.csv', share / 'config' / 'missing.csv'):
+            assert repr(str(tried)) in refused.reason, refused.reason
+        assert refused.reason.startswith("path.csv_file: 'config/missing.csv' not found")
+        assert 'missing.csv' in planner.diagnostics.reasons['parameters']
+        assert planner.published == 3 and planner.diagnostics.level == 'OK'
+    finally:
+        planner.destroy_node()
+
+
+def test_a_relative_route_file_without_an_install_names_the_current_directory(
+        context, monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)
+    fake_share(monkeypatch, None)
+    with pytest.raises(ParameterError) as refused:
+        PathPlanner(context=context, parameter_overrides=[
+            Parameter('path.type', value='route'),
+            Parameter('path.route_file', value='config/lhd_cycle_route.csv')])
+    assert f"tried {str(tmp_path / 'config' / 'lhd_cycle_route.csv')!r}" in str(refused.value)

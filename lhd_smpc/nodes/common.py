@@ -8,10 +8,12 @@ publishes ``/diagnostics``, and starts and stops a node the Jazzy way.
 from collections import Counter
 from dataclasses import dataclass, replace
 import math
+import os
 import sys
 import time
 from typing import Any, Callable, Dict, Iterable, Optional, Sequence
 
+from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from lhd_smpc.mpc import MpcSettings
 from lhd_smpc.vehicle import VehicleParams
@@ -427,6 +429,29 @@ class StampOrder:
 
 # How long run_node waits for rclpy's shutdown after a RuntimeError out of spin [s].
 SHUTDOWN_GRACE = 1.0
+
+
+PACKAGE_NAME = 'lhd_smpc'
+
+
+def package_share_directory():
+    """Return the package's installed share directory, or ``None`` when it is not installed."""
+    try:
+        return get_package_share_directory(PACKAGE_NAME)
+    except (PackageNotFoundError, OSError):  # not in the ament index, or no AMENT_PREFIX_PATH
+        return None
+
+
+def data_directories():
+    """
+    Return where a relative data file parameter is looked for, in order.
+
+    The current directory (as a shell user expects), then the package's share directory, where
+    ``setup.py`` installs ``config/`` (so ``config/lhd_cycle_route.csv`` works under a colcon
+    install from anywhere).
+    """
+    share = package_share_directory()
+    return (os.getcwd(),) + ((share,) if share is not None else ())
 
 
 def run_node(node_class, args=None, **kwargs):

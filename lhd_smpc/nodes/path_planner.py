@@ -16,15 +16,20 @@ poses in travel order with the vehicle heading as orientation (against the trave
 segment: the Nav2/Autoware convention). A missing file, a bad direction, too few waypoints or a
 bend too sharp is refused with the reason (the node keeps its last path and says so in
 ``/diagnostics``).
+
+A relative ``path.route_file`` or ``path.csv_file`` is looked for in the current directory, then
+in the package's share directory (``config/lhd_cycle_route.csv`` is installed there), so a
+scenario file names its data the same way from the repository and under a colcon install; a file
+in neither is refused naming every place tried.
 """
 
 import math
 
-from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, NodeParameters, ParamSpec,
-                                   run_node, shared_parameters)
+from lhd_smpc.nodes.common import (data_directories, Diagnostics, LATCHED_QOS, NodeParameters,
+                                   ParamSpec, run_node, shared_parameters)
 from lhd_smpc.nodes.conversions import path_to_msg
 from lhd_smpc.path import build_path, DIRECTIONS, MAX_KNOTS, PATH_TYPES, resampling_error
-from lhd_smpc.settings import path_spec, planner_route
+from lhd_smpc.settings import path_spec, planner_route, resolve_data_files
 from nav_msgs.msg import Path
 from rclpy.node import Node
 
@@ -83,6 +88,7 @@ class PathPlanner(Node):
 
     def _build(self, values):
         """Return ``(path, (xy, yaw))`` for a parameter set; ``ValueError`` if it is bad."""
+        values = resolve_data_files(values, data_directories())
         key = repr(sorted((name, values[name]) for name in values
                           if name.startswith('path.') or name in (
                               'sample_spacing', 'l_f', 'l_r', 'gamma_min', 'gamma_max')))
