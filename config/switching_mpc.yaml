@@ -17,6 +17,7 @@ switching_mpc:
     slack_linear_weight: 100.0   # linear slack penalty
     linearization_curvature: 0.0 # kappa of the slip-aware linearisation [1/m]
     speed_tolerance: 0.1         # speed change that rebuilds the QPs [m/s]
+    speed_range: [-3.0, 3.0]     # speeds whose QPs are set up at configure [m/s]
     solver_tolerance: 1.0e-06    # OSQP eps_abs = eps_rel
     max_iterations: 4000         # OSQP iteration limit
     switching: true              # false: mode 1 only (non-switching MPC)

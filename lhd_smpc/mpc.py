@@ -21,7 +21,9 @@ warm-starts from the shifted previous solution. The matrices are rebuilt only wh
 moves by more than ``speed_tolerance`` from the one they were built for, and then for the
 nearest multiple of ``speed_tolerance`` (at most half of it off): each such build is kept
 (:data:`SPEED_BUILDS`), so a vehicle that speeds up, slows down, stops and reverses sets up each
-QP once and then only switches between them. Any speed is valid, negative and zero included:
+QP once and then only switches between them. :meth:`Mpc.prepare` sets up the grid within
+``speed_range`` ahead (the switching_mpc node does it when it configures), so even the first
+pass over a speed profile only switches. Any speed is valid, negative and zero included:
 at ``v = 0`` the model keeps ``de_h/dt = g u`` and ``de_c/dt = k u`` (eq. 14 with ``v = 0``: the
 articulation still turns the front body) while ``e_d`` cannot change, so a stopped vehicle
 holds its lateral error and steers its heading and articulation error to zero; nothing divides
@@ -70,6 +72,8 @@ class MpcSettings:
     :param slack_linear_weight: linear slack penalty ``rho_1``
     :param linearization_curvature: ``kappa_l`` of the slip-aware model [1/m]
     :param speed_tolerance: speed change that rebuilds the matrices [m/s]
+    :param speed_range: ``(lowest, highest)`` speed whose QPs :meth:`Mpc.prepare` sets up ahead,
+        on the ``speed_tolerance`` grid [m/s]; at most :data:`SPEED_BUILDS` speeds
     :param solver_tolerance: OSQP ``eps_abs`` and ``eps_rel``
     :param max_iterations: OSQP iteration limit
     :param inaccurate_tolerance: a 'solved inaccurate' result is used when its primal and dual
@@ -90,6 +94,7 @@ class MpcSettings:
     slack_linear_weight: float = 100.0
     linearization_curvature: float = 0.0
     speed_tolerance: float = 0.1
+    speed_range: Tuple[float, float] = (-3.0, 3.0)
     solver_tolerance: float = 1e-6
     max_iterations: int = 4000
     inaccurate_tolerance: float = 1e-3
@@ -123,6 +128,31 @@ class MpcSettings:
         finite_number('slack_weight', self.slack_weight, 0.0, strict=True)
         finite_number('solver_tolerance', self.solver_tolerance, 0.0, strict=True)
         finite_number('linearization_curvature', self.linearization_curvature)
+        speeds = tuple(self.speed_range)
+        if len(speeds) != 2:
+            raise ValueError(f'speed_range: expected (lowest, highest), got {speeds!r}')
+        for index, value in enumerate(speeds):
+            finite_number(f'speed_range[{index}]', value)
+        if speeds[0] > speeds[1]:
+            raise ValueError(f'speed_range: lowest {speeds[0]!r} above highest {speeds[1]!r}')
+        count = len(self.grid_speeds())
+        if count > SPEED_BUILDS:
+            raise ValueError(f'speed_range, speed_tolerance: {count} speeds on the grid, more '
+                             f'than the {SPEED_BUILDS} builds kept')
+
+    def grid_speed(self, speed):
+        """Return the speed on the ``speed_tolerance`` grid nearest ``speed`` (it, if 0)."""
+        tolerance = self.speed_tolerance
+        return round(speed / tolerance) * tolerance if tolerance > 0.0 else float(speed)
+
+    def grid_speeds(self):
+        """Return the grid speeds within ``speed_range`` (none when ``speed_tolerance`` is 0)."""
+        tolerance = self.speed_tolerance
+        if tolerance <= 0.0:
+            return ()
+        low, high = self.speed_range
+        return tuple(k * tolerance for k in range(math.ceil(low / tolerance - 1e-9),
+                                                  math.floor(high / tolerance + 1e-9) + 1))
 
 
 @dataclass
@@ -353,18 +383,39 @@ class Mpc:
     def _snapshot(self):
         return {name: getattr(self, name) for name in self._build_names}
 
+    def _switch_to(self, key):
+        """Make the build for ``key`` (a grid speed) the current one, setting it up if new."""
+        built = self._builds.get(key)
+        if built is None:
+            self._build(key)
+            if len(self._builds) >= SPEED_BUILDS:
+                self._builds.pop(next(iter(self._builds)))
+            self._builds[key] = self._snapshot()
+        else:
+            self.__dict__.update(built)
+
     def _maybe_rebuild(self, speed):
-        tolerance = self.settings.speed_tolerance
-        if abs(speed - self.speed) > tolerance:
-            key = round(speed / tolerance) * tolerance if tolerance > 0.0 else speed
-            built = self._builds.get(key)
-            if built is None:
-                self._build(key)
-                if len(self._builds) >= SPEED_BUILDS:
-                    self._builds.pop(next(iter(self._builds)))
-                self._builds[key] = self._snapshot()
-            else:
-                self.__dict__.update(built)
+        if abs(speed - self.speed) > self.settings.speed_tolerance:
+            self._switch_to(self.settings.grid_speed(speed))
+
+    def prepare(self):
+        """
+        Set up the QP of every grid speed within ``speed_range`` now, not at its first use.
+
+        The current build stays current and each build is the one :meth:`solve` would set up at
+        that speed, so results are unchanged; a speed change within the range then only switches
+        between set-up problems.
+
+        :return: the number of builds set up
+        """
+        current = self._snapshot()
+        added = 0
+        for key in self.settings.grid_speeds():
+            if key not in self._builds:
+                self._switch_to(key)
+                added += 1
+        self.__dict__.update(current)
+        return added
 
     def solve(self, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev):
         """

@@ -234,6 +234,10 @@ class SwitchingController:
             solve_time=solution.solve_time, slack=solution.slack,
             saturated=solution.saturated, beyond_last_set=beyond, fallback=solution.fallback)
 
+    def prepare(self):
+        """Set up every mode's QPs within ``speed_range`` (:meth:`lhd_smpc.mpc.Mpc.prepare`)."""
+        return sum(controller.prepare() for controller in self.controllers)
+
     def carry_over(self, other):
         """Take the last input, mode and plan of another controller (after a rebuild)."""
         self.u_prev = other.u_prev

@@ -268,6 +268,46 @@ def test_speed_builds_are_on_the_tolerance_grid_and_reused():
     assert mpc.model is built, 'the build for 1.0 m/s is kept, not set up again'
 
 
+def test_prepare_sets_up_the_grid_ahead_and_changes_no_result():
+    settings = MpcSettings(speed_tolerance=0.1, speed_range=(-1.5, 2.0))
+    prepared, lazy = Mpc(settings, PARAMS, 0.02, 0.03), Mpc(settings, PARAMS, 0.02, 0.03)
+    current = prepared.model
+    assert prepared.prepare() == 35  # -1.5 ... 2.0 m/s; 2.0 m/s is the build it started with
+    assert prepared.model is current and prepared.speed == 2.0, 'the current build stays'
+    assert prepared.prepare() == 0
+    grid = sorted(prepared._builds)
+    assert len(grid) == 36
+    np.testing.assert_allclose(grid, np.arange(-15, 21) * 0.1, atol=1e-12)
+    # Each build is the direct build at its speed.
+    direct = Mpc(settings, vehicle.VehicleParams(speed=grid[7]), 0.02, 0.03)
+    np.testing.assert_array_equal(prepared._builds[grid[7]]['_hessian'], direct._hessian)
+    np.testing.assert_array_equal(prepared._builds[grid[7]]['_constraints'],
+                                  direct._constraints)
+    # Stop-and-go and reverse: no build set up in a step, the same plans as built on the way.
+    models = {id(build['model']) for build in prepared._builds.values()}
+    errors = np.array([0.05, -0.02, 0.01])
+    u_prev = 0.0
+    for speed in (2.0, 1.43, 0.71, 0.04, 0.0, -0.38, -1.5, -0.66, 0.0, 0.9, 2.0):
+        first = prepared.solve(errors, 0.1, speed, PREVIEW, 0.02, 0.03, u_prev)
+        second = lazy.solve(errors, 0.1, speed, PREVIEW, 0.02, 0.03, u_prev)
+        assert id(prepared.model) in models, speed
+        assert first.u == second.u and np.array_equal(first.plan, second.plan), speed
+        u_prev = first.u
+    assert len(prepared._builds) == 36
+
+
+def test_a_speed_outside_the_prepared_range_is_set_up_when_first_met():
+    mpc = Mpc(MpcSettings(speed_range=(0.0, 1.0)), PARAMS)
+    mpc.prepare()
+    mpc.solve(np.zeros(3), 0.0, -2.5, np.zeros(10), 0.0, 0.0, 0.0)
+    assert mpc.model.a[0, 1] == pytest.approx(-2.5) and len(mpc._builds) == 13
+
+
+def test_no_grid_is_prepared_without_a_speed_tolerance():
+    mpc = Mpc(MpcSettings(speed_tolerance=0.0), PARAMS)
+    assert mpc.prepare() == 0 and len(mpc._builds) == 1
+
+
 @pytest.mark.parametrize('speed', [0.0, 1e-9, -1e-9, 0.04])
 def test_at_standstill_the_mpc_turns_the_front_body_and_holds_the_lateral_error(speed):
     mpc = Mpc(MpcSettings(), PARAMS)
@@ -291,6 +331,10 @@ def test_at_standstill_the_mpc_turns_the_front_body_and_holds_the_lateral_error(
     ('prediction_horizon', 0, 'prediction_horizon'),
     ('slack_weight', 0.0, 'slack_weight'),
     ('n_weight', float('nan'), 'n_weight'),
+    ('speed_range', (1.0, -1.0), 'speed_range: lowest'),
+    ('speed_range', (0.0,), 'speed_range'),
+    ('speed_range', (0.0, float('inf')), r'speed_range\[1\]'),
+    ('speed_range', (-10.0, 10.0), 'speed_range, speed_tolerance: 201 speeds'),
 ])
 def test_settings_refuse_bad_values_naming_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):

@@ -306,6 +306,21 @@ def test_live_parameter_changes_are_validated_and_take_effect(context, executor,
         _stop(executor, node)
 
 
+def test_the_qps_of_speed_range_are_set_up_when_the_node_configures(context):
+    node = SwitchingMpc(context=context)
+    try:
+        for mpc in node.controller.controllers:  # -3 ... 3 m/s every 0.1 m/s
+            assert len(mpc._builds) == 61 and mpc.speed == 2.0
+        result = node.set_parameters([Parameter('speed_range', value=[0.0, 1.0])])[0]
+        assert result.successful
+        assert all(len(mpc._builds) == 12 for mpc in node.controller.controllers)
+        result = node.set_parameters([Parameter('speed_range', value=[-20.0, 20.0])])[0]
+        assert not result.successful and 'speed_range' in result.reason, result.reason
+        assert node.controller.mpc_settings.speed_range == (0.0, 1.0)
+    finally:
+        node.destroy_node()
+
+
 def test_pure_pursuit_controller_steers_back_to_the_path(context, executor, spin_until):
     node = _start(context, executor, trigger='input', controller='pure_pursuit')
     driver = Driver(context, executor)

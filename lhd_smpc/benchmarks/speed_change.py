@@ -8,11 +8,15 @@ along the heading, so the errors are ``e_d = y``, ``e_h = theta + beta`` and
 ``e_c = kappa_ss`` in both directions. Every ``T_s`` the switching MPC steps with the signed
 speed. Rows: the latency of :meth:`lhd_smpc.switching.SwitchingController.step` at a constant
 2 m/s, then over the profile the first time (each speed on the ``speed_tolerance`` grid set up
-once: the rebuild is in these steps), the second time (every build kept), and with the builds
-dropped before every step (the cost of a rebuild at every speed change). Target: the step's
+once: the rebuild is in these steps), the first time after :meth:`SwitchingController.prepare`
+(the grid within ``speed_range`` set up ahead, as the switching_mpc node does when it
+configures; its time and the resident memory it adds are printed), the second time (every build
+kept), and with the builds dropped before every step (the cost of a rebuild at every speed
+change). Target: the step's
 latency budget of 10 ms (5 % of ``T_s`` = 0.2 s) at p99.
 """
 
+import os
 import time
 
 from lhd_smpc import mpc as mpc_module
@@ -52,6 +56,15 @@ def _loop(controller, profile, duration, drop_builds=False):
     return np.array(latencies), rebuilt, abs(sim.state[1])
 
 
+def _resident_bytes():
+    """Return this process's resident memory [bytes] (Linux ``/proc``; 0 elsewhere)."""
+    try:
+        with open('/proc/self/statm') as stream:
+            return int(stream.read().split()[1]) * os.sysconf('SC_PAGE_SIZE')
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
 def main():
     """Print the latency rows."""
     params = VehicleParams()
@@ -64,17 +77,27 @@ def main():
     duration = PROFILE.breaks[-1]
     runs = [('constant 2 m/s', constant_profile(2.0), False, 1)]
     runs += [('profile, first time (builds set up)', PROFILE, False, 1),
+             ('profile, first time, prepared', PROFILE, False, 0),
              ('profile, second time (builds kept)', PROFILE, False, 2),
              ('profile, builds dropped every step', PROFILE, True, 1)]
+    prepared = ''
     for label, profile, drop, passes in runs:
         controller = SwitchingController(MpcSettings(), SwitchingSettings(), params)
+        if passes == 0:  # prepared ahead, then one pass
+            resident, start = _resident_bytes(), time.perf_counter()
+            builds = controller.prepare()
+            elapsed, added = time.perf_counter() - start, _resident_bytes() - resident
+            prepared = (f'prepare(): {builds} builds ({len(controller.controllers)} modes, '
+                        f'speed_range {list(controller.mpc_settings.speed_range)} m/s) in '
+                        f'{elapsed * 1e3:.0f} ms, resident memory +{added / 2**20:.1f} MiB')
+            passes = 1
         for _ in range(passes):
             latencies, switched, final = _loop(controller, profile, duration, drop)
         print(f'| {label} | {latencies.size} | {switched} | '
               f'{np.percentile(latencies, 50) * 1e6:.0f} | '
               f'{np.percentile(latencies, 99) * 1e6:.0f} | {latencies.max() * 1e6:.0f} | '
               f'{final:.3f} |')
-    print(f'\nAt most {mpc_module.SPEED_BUILDS} builds are kept per mode.')
+    print(f'\n{prepared}. At most {mpc_module.SPEED_BUILDS} builds are kept per mode.')
 
 
 if __name__ == '__main__':

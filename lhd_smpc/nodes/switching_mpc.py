@@ -109,6 +109,8 @@ PARAMETERS = shared_parameters('control_period', 'prediction_horizon', 'l_f', 'l
               '(the -v kappa^2 e_d term)', '1/m'),
     ParamSpec('speed_tolerance', 0.1, 'speed change that rebuilds the QP matrices', 'm/s',
               low=0.0),
+    ParamSpec('speed_range', [-3.0, 3.0], 'lowest and highest speed whose QPs are set up when '
+              'the node configures (on the speed_tolerance grid)', 'm/s'),
     ParamSpec('solver_tolerance', 1e-6, 'OSQP eps_abs and eps_rel', '', low=1e-12, high=1.0),
     ParamSpec('max_iterations', 4000, 'OSQP iteration limit', low=1, high=1000000),
     ParamSpec('switching', True, 'switch between the slip sets; false: mode 1 only'),
@@ -193,6 +195,7 @@ class SwitchingMpc(Node):
                                       apply=self._apply)
         values = self._params.values
         self.controller, self.pursuit = controllers(values)
+        self.controller.prepare()  # every speed in speed_range: no QP set up in a step
         self.latest = {}           # kind -> (stamp [s], value)
         self._received = {}        # kind -> node clock time [s] of the last accepted message
         self._order = StampOrder()  # per-input stamp order
@@ -255,6 +258,7 @@ class SwitchingMpc(Node):
 
     def _apply(self, values, changed):
         controller, pursuit = controllers(values)
+        controller.prepare()
         controller.carry_over(self.controller)
         self.controller, self.pursuit = controller, pursuit
         self._sync.required = set(self._sync_inputs(values))
