@@ -49,8 +49,8 @@ cusp with ``|v|`` below ``stop_speed``.
 from dataclasses import dataclass, replace
 import math
 
-from lhd_smpc.path import (curvature_from_poses, DUPLICATE_DISTANCE, ProjectionSettings,
-                           ReferencePath)
+from lhd_smpc.path import (curvature_from_poses, distinct_indices, DUPLICATE_DISTANCE,
+                           ProjectionSettings, ReferencePath)
 from lhd_smpc.route import DEFAULT_CLOSED_TOLERANCE, path_from_poses
 from lhd_smpc.tracking import Tracker
 from lhd_smpc.validation import finite_number
@@ -108,10 +108,7 @@ def split_route(xy, yaw):
     if xy.ndim != 2 or xy.shape[1] != 2 or len(yaw) != len(xy):
         raise ValueError(f'xy, yaw: expected shapes (N, 2) and (N,), got {xy.shape} and '
                          f'{yaw.shape}')
-    keep = [0]
-    for index in range(1, len(xy)):
-        if math.hypot(*(xy[index] - xy[keep[-1]])) > DUPLICATE_DISTANCE:
-            keep.append(index)
+    keep = distinct_indices(xy)
     xy, yaw = xy[keep], yaw[keep]
     if len(xy) < 2:
         raise ValueError(f'xy: a path needs at least two distinct poses, got {len(xy)}')

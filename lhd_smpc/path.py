@@ -131,13 +131,24 @@ def _as_number(value, name, positive=False):
                          types=NUMPY_REALS)
 
 
-def _remove_duplicates(points, closed):
-    """Drop consecutive repeated points (and a closing point equal to the first)."""
+def distinct_indices(points):
+    """Return the indices of ``points`` (N, 2) without consecutive repeated positions."""
     keep = [0]
     for index in range(1, len(points)):
-        if np.hypot(*(points[index] - points[keep[-1]])) > DUPLICATE_DISTANCE:
+        if math.hypot(*(points[index] - points[keep[-1]])) > DUPLICATE_DISTANCE:
             keep.append(index)
-    points = points[keep]
+    return keep
+
+
+def parametric_curvature(dp, ddp):
+    """Return the curvature ``(x' y'' - y' x'') / |p'|^3`` of a plane curve [1/m], per row."""
+    speed = np.hypot(dp[:, 0], dp[:, 1])
+    return (dp[:, 0] * ddp[:, 1] - dp[:, 1] * ddp[:, 0]) / speed ** 3
+
+
+def _remove_duplicates(points, closed):
+    """Drop consecutive repeated points (and a closing point equal to the first)."""
+    points = points[distinct_indices(points)]
     if closed and len(points) > 1 and np.hypot(*(points[-1] - points[0])) <= DUPLICATE_DISTANCE:
         points = points[:-1]
     return points
@@ -169,7 +180,7 @@ def _sample_parametric(curve, breaks, spacing, closed):
     if np.any(speed <= 1e-9 * max(1.0, float(speed.max()))):
         raise ValueError('curve: its tangent vanishes (a cusp); the path has no heading there')
     heading = np.unwrap(np.arctan2(dp[:, 1], dp[:, 0]))
-    curvature = (dp[:, 0] * ddp[:, 1] - dp[:, 1] * ddp[:, 0]) / speed ** 3
+    curvature = parametric_curvature(dp, ddp)
     if closed:
         xy[-1] = xy[0]
         turns = round((heading[-1] - heading[0]) / (2.0 * math.pi))
@@ -491,10 +502,7 @@ class ReferencePath:
             raise ValueError(f'yaw: expected {len(xy)} headings, got {len(yaw)}')
         if not np.all(np.isfinite(yaw)):
             raise ValueError('yaw: non-finite heading')
-        keep = [0]
-        for index in range(1, len(xy)):
-            if np.hypot(*(xy[index] - xy[keep[-1]])) > DUPLICATE_DISTANCE:
-                keep.append(index)
+        keep = distinct_indices(xy)
         xy, yaw = xy[keep], yaw[keep]
         if len(xy) < 2:
             raise ValueError(f'xy: a path needs at least two distinct poses, got {len(xy)}')

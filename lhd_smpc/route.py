@@ -19,7 +19,7 @@ its last pose, the moment the controller commands 0 and reports the goal reached
 
 import math
 
-from lhd_smpc.path import DUPLICATE_DISTANCE, ReferencePath
+from lhd_smpc.path import distinct_indices, DUPLICATE_DISTANCE, ReferencePath
 from lhd_smpc.validation import finite_number
 import numpy as np
 
@@ -31,15 +31,6 @@ DEFAULT_CLOSED_TOLERANCE = 1.0
 SEAM_ANGLE = math.pi / 2
 # A loop needs at least this many distinct poses.
 MIN_LOOP_POSES = 3
-
-
-def _distinct(xy):
-    """Return the indices of ``xy`` without consecutive repeated positions."""
-    keep = [0]
-    for index in range(1, len(xy)):
-        if math.hypot(*(xy[index] - xy[keep[-1]])) > DUPLICATE_DISTANCE:
-            keep.append(index)
-    return keep
 
 
 def _angle_between(a, b):
@@ -65,7 +56,7 @@ def closed_of(xy, closed='auto', tolerance=DEFAULT_CLOSED_TOLERANCE):
     if closed != 'auto':
         return closed == 'true', f'{"closed" if closed == "true" else "open"} (closed: {closed})'
     xy = np.asarray(xy, dtype=float)
-    points = xy[_distinct(xy)]
+    points = xy[distinct_indices(xy)]
     gap_vector = points[0] - points[-1]
     gap = math.hypot(*gap_vector)
     repeated = gap <= DUPLICATE_DISTANCE * 10

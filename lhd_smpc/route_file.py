@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import math
 import os
 
+from lhd_smpc.geometry import wrap_angle
+from lhd_smpc.path import parametric_curvature
 from lhd_smpc.vehicle import steady_state_curvature
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -159,10 +161,9 @@ def _spline(points, start_tangent, end_tangent):
 
 def _max_curvature(spline, length, spacing):
     u = np.linspace(0.0, length, max(8, int(math.ceil(length / (0.25 * spacing)))))
-    first, second = spline(u, 1), spline(u, 2)
-    speed = np.hypot(first[:, 0], first[:, 1])
-    curvature = (first[:, 0] * second[:, 1] - first[:, 1] * second[:, 0]) / speed ** 3
-    return float(np.max(np.abs(curvature))), float(speed.min())
+    first = spline(u, 1)
+    curvature = parametric_curvature(first, spline(u, 2))
+    return float(np.max(np.abs(curvature))), float(np.hypot(first[:, 0], first[:, 1]).min())
 
 
 def route_poses(points, directions, params, spacing=0.1, share=CURVATURE_SHARE):
@@ -219,7 +220,7 @@ def route_poses(points, directions, params, spacing=0.1, share=CURVATURE_SHARE):
         heading = np.arctan2(tangent[:, 1], tangent[:, 0]) + (0.0 if direction > 0 else math.pi)
         skip = 1 if xy else 0  # the cusp pose is the last of the segment before
         xy.append(position[skip:])
-        yaw.append(np.arctan2(np.sin(heading[skip:]), np.cos(heading[skip:])))
+        yaw.append(wrap_angle(heading[skip:]))
         lengths.append(float(np.sum(np.hypot(*np.diff(position, axis=0).T))))
     return Route(xy=np.vstack(xy), yaw=np.concatenate(yaw),
                  directions=tuple(int(travel[first]) for first in bounds[:-1]),

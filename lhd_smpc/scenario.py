@@ -172,8 +172,7 @@ def run(parameters, duration=None, poses=None):
         if k < steps:
             for index in range(pieces):
                 if varying:  # the plant's speed over the next piece, at its middle
-                    sim.speed = profile(sim.time + 0.5 * piece,
-                                        sim.distance + 0.5 * piece * abs(sim.speed))
+                    sim.speed = profile.over(piece, sim.time, sim.distance, sim.speed)
                 if index == pieces - 1:
                     break
                 applied = sim.advance(result.u, piece)

@@ -20,7 +20,7 @@ cruise, ramp down to a stop at each cusp, stand, and go on in the next direction
 from dataclasses import dataclass, field
 import math
 
-from lhd_smpc.validation import finite_number, MAX_SPEED
+from lhd_smpc.validation import finite_number, MAX_SPEED, NUMPY_REALS
 import numpy as np
 
 BY = ('time', 'distance')
@@ -87,6 +87,20 @@ class SpeedProfile:
             speed = math.copysign(self.creep, speed if speed else ahead)
         return speed
 
+    def over(self, duration, t, distance, speed):
+        """
+        Return the speed to drive over the next ``duration`` [s]: the profile at its middle.
+
+        The middle's distance is extrapolated at the current ``speed`` (``|v|`` adds up), so a
+        step is driven at the speed of its centre, not of its start.
+
+        :param t: time now [s]
+        :param distance: travelled distance now [m]
+        :param speed: signed speed now [m/s]
+        """
+        half = 0.5 * duration
+        return self(t + half, distance + half * abs(speed))
+
 
 def constant_profile(speed):
     """Return the profile of one constant speed [m/s]."""
@@ -108,7 +122,14 @@ def cycle_profile(lengths, directions, speed, acceleration, stand, start=0.0):
     :param stand: standing time at each stop [s], >= 0
     :param start: time of the first ramp [s]
     :return: :class:`SpeedProfile` by time
+    :raises ValueError: a length not positive, a direction not +1 or -1, or mismatched counts
     """
+    lengths = [finite_number('lengths', value, 0.0, strict=True, types=NUMPY_REALS)
+               for value in lengths]
+    directions = list(directions)
+    if len(directions) != len(lengths) or any(d not in (1, -1) for d in directions):
+        raise ValueError(f'directions: expected +1 or -1 for each of the {len(lengths)} '
+                         f'segments, got {directions!r}')
     speeds = list(speed) if isinstance(speed, (list, tuple)) else [speed] * len(lengths)
     if len(speeds) != len(lengths):
         raise ValueError(f'speed: expected one value or {len(lengths)}, got {len(speeds)}')

@@ -3,7 +3,8 @@
 import math
 
 from lhd_smpc.geometry import wrap_angle
-from lhd_smpc.path import (build_path, curvature_from_poses, load_waypoints_csv, MAX_KNOTS,
+from lhd_smpc.path import (build_path, curvature_from_poses, distinct_indices,
+                           load_waypoints_csv, MAX_KNOTS, parametric_curvature,
                            ProjectionSettings, ReferencePath, resampling_error)
 import numpy as np
 import pytest
@@ -419,3 +420,16 @@ def test_a_path_with_too_many_knots_is_refused_before_it_is_built():
     s = np.arange(MAX_KNOTS + 1, dtype=float)
     with pytest.raises(ValueError, match='knots'):
         ReferencePath(s, np.column_stack((s, 0.0 * s)), 0.0 * s, 0.0 * s)
+
+
+def test_parametric_curvature_of_a_circle_is_its_inverse_radius_with_the_turn_sign():
+    u = np.linspace(0.0, 6.0, 7)
+    dp = np.column_stack((-4.0 * np.sin(u), 4.0 * np.cos(u)))   # counter-clockwise, r = 4
+    ddp = np.column_stack((-4.0 * np.cos(u), -4.0 * np.sin(u)))
+    np.testing.assert_allclose(parametric_curvature(dp, ddp), 0.25)
+    np.testing.assert_allclose(parametric_curvature(-dp, ddp), -0.25)  # clockwise
+
+
+def test_distinct_indices_drop_consecutive_repeats_only():
+    points = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [1.0, 1e-9], [0.0, 0.0]])
+    assert distinct_indices(points) == [0, 2, 4]

@@ -87,6 +87,26 @@ def test_a_cycle_profile_drives_each_segment_length_and_stands_at_each_stop():
     assert np.count_nonzero(v == 0.0) * dt == pytest.approx(3 * 4.0, rel=1e-2)
 
 
+def test_a_step_is_driven_at_the_speed_of_its_middle():
+    by_time = SpeedProfile('time', (0.0, 10.0), (0.0, 2.0))
+    assert by_time.over(2.0, 3.0, 0.0, 0.6) == pytest.approx(0.8)  # v(4 s)
+    by_distance = SpeedProfile('distance', (0.0, 10.0), (2.0, -2.0))
+    # From 4.5 m at -0.4 m/s, 1 s: the middle is 4.7 m travelled (|v| adds up).
+    assert by_distance.over(1.0, 0.0, 4.5, -0.4) == pytest.approx(2.0 - 0.4 * 4.7)
+    assert by_distance.over(1.0, 0.0, 4.5, 0.0) == pytest.approx(2.0 - 0.4 * 4.5)
+
+
+@pytest.mark.parametrize('lengths, directions, match', [
+    ((12.0, 0.0), (1, -1), 'lengths: must be > 0'),
+    ((12.0, float('nan')), (1, -1), 'lengths: must be finite'),
+    ((12.0, 3.0), (1, 0), 'directions: expected'),
+    ((12.0, 3.0), (1,), 'directions: expected'),
+])
+def test_a_cycle_profile_refuses_a_bad_segment_naming_it(lengths, directions, match):
+    with pytest.raises(ValueError, match=match):
+        cycle_profile(lengths, directions, speed=2.0, acceleration=0.5, stand=4.0)
+
+
 def test_stop_and_go_keeps_the_tracking_without_wind_up_or_bound():
     """2 m/s, a ramp to 0, 5 s standing, a ramp up (the issue's target RMS <= 0.015 m)."""
     trace = drive.stop_and_go().trace

@@ -51,7 +51,7 @@ def _loop(controller, profile, duration, drop_builds=False):
         result = controller.step(errors, gamma, sim.speed, preview, SLIP, SLIP)
         latencies.append(time.perf_counter() - start)
         rebuilt += sum(a is not mpc.model for a, mpc in zip(models, controller.controllers))
-        sim.speed = profile(sim.time + 0.5 * PERIOD, sim.distance)
+        sim.speed = profile.over(PERIOD, sim.time, sim.distance, sim.speed)
         sim.advance(result.u, PERIOD)
     return np.array(latencies), rebuilt, abs(sim.state[1])
 

@@ -259,8 +259,7 @@ class KinematicSim(Node):
         """Set the plant's speed over the next ``duration`` from the profile (at its middle)."""
         if self.speed_profile is not None:
             sim = self.sim
-            sim.speed = self.speed_profile(sim.time + 0.5 * duration,
-                                           sim.distance + 0.5 * duration * abs(sim.speed))
+            sim.speed = self.speed_profile.over(duration, sim.time, sim.distance, sim.speed)
 
     def _apply(self, values, changed):
         if any(name.startswith('speed_profile.') for name in changed):
