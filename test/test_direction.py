@@ -42,6 +42,13 @@ def test_split_route_cuts_at_the_cusps_and_the_segments_share_the_cusp_pose():
         split_route([[1.0, 1.0], [1.0, 1.0]], [0.0, 0.0])
 
 
+def test_split_route_refuses_mismatched_poses_naming_them():
+    with pytest.raises(ValueError, match=r'xy, yaw: expected shapes \(N, 2\) and \(N,\)'):
+        split_route(np.zeros((4, 2)), np.zeros(3))
+    with pytest.raises(ValueError, match='at least two distinct poses'):
+        split_route(np.zeros((3, 2)), np.zeros(3))
+
+
 def test_a_reverse_segment_runs_along_the_vehicle_heading_and_its_preview_curvature_too():
     xy, yaw = reverse_arc()
     segment, = split_route(xy, yaw)

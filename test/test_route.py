@@ -55,6 +55,13 @@ def test_closed_of_is_forced_by_true_or_false_and_refuses_other_choices():
         closed_of(xy, 'maybe')
     with pytest.raises(ValueError, match='closed_tolerance'):
         closed_of(xy, 'auto', -1.0)
+    assert closed_of(circle, False) == (False, 'open (closed: false)')  # a bool forces too
+    assert closed_of(xy, True)[0] is True
+
+
+def test_closed_of_keeps_two_distinct_poses_open_however_near():
+    closed, reason = closed_of(np.array([[0.0, 0.0], [0.5, 0.0], [0.0, 0.0]]))
+    assert not closed and 'a loop needs 3' in reason
 
 
 def test_path_from_poses_closes_the_seam_of_a_loop_without_the_repeated_pose():

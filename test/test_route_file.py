@@ -32,6 +32,9 @@ def test_csv_and_yaml_routes_load_the_same_waypoints(tmp_path):
     ('0, 0\n', '.csv', 'line 1: expected x, y, direction'),
     ('0, 0, forward\n0, 0, forward\n', '.csv', 'waypoint 2 repeats the one before it'),
     ('points: []\n', '.yaml', 'no list "waypoints"'),
+    ('waypoints: [\n', '.yaml', 'is not YAML'),
+    ('waypoints:\n  - [0, 0, forward]\n  - [.nan, 1, forward]\n', '.yaml',
+     'waypoint 2: x must be finite'),
     ('waypoints:\n  - [0, 0]\n  - [1, 0, forward]\n', '.yaml', r'waypoint 1: expected \[x, y'),
 ])
 def test_bad_route_files_are_refused_naming_the_problem(tmp_path, text, suffix, match):
@@ -41,6 +44,15 @@ def test_bad_route_files_are_refused_naming_the_problem(tmp_path, text, suffix, 
         name.write_text(text)
     with pytest.raises(ValueError, match=match):
         load_route_file(name)
+
+
+def test_a_route_of_two_waypoints_is_their_straight_line():
+    route = route_poses(np.array([[0.0, 0.0], [0.0, -3.0]]), [-1, -1], VehicleParams())
+    np.testing.assert_allclose(route.xy[:, 0], 0.0, atol=1e-12)
+    np.testing.assert_allclose(route.xy[[0, -1], 1], [0.0, -3.0], atol=1e-12)
+    np.testing.assert_allclose(route.yaw, math.pi / 2, atol=1e-12)  # reverse: heading against
+    assert route.directions == (-1,) and route.lengths == pytest.approx((3.0,))
+    assert route.max_curvature == pytest.approx(0.0, abs=1e-9) and len(route.cusps) == 0
 
 
 def test_smoothing_keeps_the_route_within_the_articulation_and_the_cusp_heading_shared():

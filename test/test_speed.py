@@ -105,6 +105,8 @@ def test_a_step_is_driven_at_the_speed_of_its_middle():
 def test_a_cycle_profile_refuses_a_bad_segment_naming_it(lengths, directions, match):
     with pytest.raises(ValueError, match=match):
         cycle_profile(lengths, directions, speed=2.0, acceleration=0.5, stand=4.0)
+    with pytest.raises(ValueError, match='speed: expected one value or 2, got 3'):
+        cycle_profile((12.0, 3.0), (1, -1), speed=(2.0, 1.5, 1.0), acceleration=0.5, stand=4.0)
 
 
 def test_stop_and_go_keeps_the_tracking_without_wind_up_or_bound():
