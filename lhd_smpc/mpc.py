@@ -23,11 +23,14 @@ nearest multiple of ``speed_tolerance`` (at most half of it off): each such buil
 (:data:`SPEED_BUILDS`), so a vehicle that speeds up, slows down, stops and reverses sets up each
 QP once and then only switches between them. :meth:`Mpc.prepare` sets up the grid within
 ``speed_range`` ahead (the switching_mpc node does it when it configures), so even the first
-pass over a speed profile only switches. Any speed is valid, negative and zero included:
-at ``v = 0`` the model keeps ``de_h/dt = g u`` and ``de_c/dt = k u`` (eq. 14 with ``v = 0``: the
-articulation still turns the front body) while ``e_d`` cannot change, so a stopped vehicle
-holds its lateral error and steers its heading and articulation error to zero; nothing divides
-by the speed.
+pass over a speed profile only switches. A switch starts the new build's solver from the primal
+and the dual of the last solve (the constraint rows mean the same at every speed): a problem
+never solved would otherwise start from a zero dual and take hundreds of iterations.
+
+Any speed is valid, negative and zero included: at ``v = 0`` the model keeps ``de_h/dt = g u``
+and ``de_c/dt = k u`` (eq. 14 with ``v = 0``: the articulation still turns the front body) while
+``e_d`` cannot change, so a stopped vehicle holds its lateral error and steers its heading and
+articulation error to zero; nothing divides by the speed.
 """
 
 from dataclasses import dataclass, field
@@ -243,6 +246,8 @@ class Mpc:
         self._plan = None
         self._failures = 0
         self._z = None
+        self._dual = None  # after a switch of builds: the last build's dual, to start from
+        self._public_dual = None  # fast=False: the dual of the last solve
         before = set(vars(self))
         self._build(self.params.speed)
         self._build_names = tuple(sorted(set(vars(self)) - before))
@@ -396,7 +401,16 @@ class Mpc:
 
     def _maybe_rebuild(self, speed):
         if abs(speed - self.speed) > self.settings.speed_tolerance:
+            # The constraint rows mean the same at every speed: the dual of the last solve is
+            # a far better start for the new build's solver than its own (zero when new).
+            dual = self._solver_dual() if self._z is not None else None
+            dual = None if dual is None else np.array(dual)
             self._switch_to(self.settings.grid_speed(speed))
+            self._dual = dual
+
+    def _solver_dual(self):
+        """Return the dual of the last solve (OSQP's ``y``)."""
+        return self._raw.solution.y if self._raw is not None else self._public_dual
 
     def prepare(self):
         """
@@ -451,7 +465,7 @@ class Mpc:
             # step's, and solving would repeat the last command as "solved".
             if raw.update_data_vec(q=q, l=lower, u=upper) == 0:
                 if self._z is not None:
-                    raw.warm_start(self._z, None)
+                    raw.warm_start(self._z, self._dual)
                 raw.solve()
                 info = raw.info
                 status, status_val, iterations, z = (info.status, info.status_val, info.iter,
@@ -460,14 +474,16 @@ class Mpc:
             solver = self._solver
             solver.update(q=q, l=lower, u=upper)
             if self._z is not None:
-                solver.warm_start(x=self._z)
+                solver.warm_start(x=self._z, y=self._dual)
             result = solver.solve(raise_error=False)
             info = result.info
             status, status_val, iterations, z = info.status, info.status_val, info.iter, result.x
+            self._public_dual = result.y
         accepted = (status_val == ACCEPTED_STATUS
                     or (status_val == INACCURATE_STATUS
                         and info.prim_res <= self.settings.inaccurate_tolerance
                         and info.dual_res <= self.settings.inaccurate_tolerance))
+        self._dual = None
         if accepted and z is not None and all(map(math.isfinite, z.tolist())):
             u_max = self.params.gamma_rate_max
             plan = np.minimum(np.maximum(z[:n_c], -u_max), u_max)

@@ -296,6 +296,24 @@ def test_prepare_sets_up_the_grid_ahead_and_changes_no_result():
     assert len(prepared._builds) == 36
 
 
+@pytest.mark.parametrize('fast', [True, False])
+def test_a_switch_of_speed_builds_starts_from_the_last_dual(fast):
+    settings = MpcSettings()
+    args = (np.array([0.05, -0.02, 0.01]), 0.1)
+    mpc = Mpc(settings, PARAMS, fast=fast)
+    mpc.prepare()
+    first = mpc.solve(*args, 2.0, PREVIEW, 0.0, 0.02, 0.0)
+    switched = mpc.solve(*args, 1.5, PREVIEW, 0.0, 0.02, first.u)
+    assert mpc.speed == pytest.approx(1.5) and switched.fallback == ''
+    # The same step on the same (never solved) build, from the same plan but a zero dual:
+    cold = Mpc(settings, vehicle.VehicleParams(speed=1.5), fast=fast)
+    cold.warm_start_from(first.plan[1:])
+    unaided = cold.solve(*args, 1.5, PREVIEW, 0.0, 0.02, first.u)
+    assert switched.iterations * 2 < unaided.iterations, (switched.iterations,
+                                                          unaided.iterations)
+    np.testing.assert_allclose(switched.plan, unaided.plan, atol=1e-3)
+
+
 def test_a_speed_outside_the_prepared_range_is_set_up_when_first_met():
     mpc = Mpc(MpcSettings(speed_range=(0.0, 1.0)), PARAMS)
     mpc.prepare()
