@@ -37,7 +37,7 @@ def _loop(controller, profile, duration, drop_builds=False):
     params = controller.params
     sim = Simulator(params, state=(0.0, 0.3, 0.0, 0.0), speed=profile(0.0, 0.0),
                     slip=lambda t, x, y, d: (SLIP, SLIP))
-    latencies, rebuilt = [], 0
+    latencies, rebuilt, iterations = [], 0, []
     preview = np.zeros(controller.mpc_settings.prediction_horizon)
     for _ in range(int(round(duration / PERIOD))):
         x, y, theta, gamma = sim.state
@@ -50,10 +50,13 @@ def _loop(controller, profile, duration, drop_builds=False):
         start = time.perf_counter()
         result = controller.step(errors, gamma, sim.speed, preview, SLIP, SLIP)
         latencies.append(time.perf_counter() - start)
-        rebuilt += sum(a is not mpc.model for a, mpc in zip(models, controller.controllers))
+        switched = sum(a is not mpc.model for a, mpc in zip(models, controller.controllers))
+        rebuilt += switched
+        if switched:
+            iterations.append(result.iterations)
         sim.speed = profile.over(PERIOD, sim.time, sim.distance, sim.speed)
         sim.advance(result.u, PERIOD)
-    return np.array(latencies), rebuilt, abs(sim.state[1])
+    return np.array(latencies), rebuilt, abs(sim.state[1]), iterations
 
 
 def _resident_bytes():
@@ -71,9 +74,9 @@ def main():
     print(f'Straight line, slip {SLIP} rad, T_s {PERIOD} s, N_p 10, N_c 5, speed_tolerance '
           f'{MpcSettings().speed_tolerance} m/s; profile {list(PROFILE.values)} m/s at '
           f'{list(PROFILE.breaks)} s. Budget {BUDGET_MS:g} ms at p99.\n')
-    print('| run | steps | QP builds switched | p50 [us] | p99 [us] | max [us] | final |e_d| '
-          '[m] |')
-    print('|---|---|---|---|---|---|---|')
+    print('| run | steps | QP builds switched | OSQP iterations at a switch, p50 / max | '
+          'p50 [us] | p99 [us] | max [us] | final |e_d| [m] |')
+    print('|---|---|---|---|---|---|---|---|')
     duration = PROFILE.breaks[-1]
     runs = [('constant 2 m/s', constant_profile(2.0), False, 1)]
     runs += [('profile, first time (builds set up)', PROFILE, False, 1),
@@ -92,8 +95,10 @@ def main():
                         f'{elapsed * 1e3:.0f} ms, resident memory +{added / 2**20:.1f} MiB')
             passes = 1
         for _ in range(passes):
-            latencies, switched, final = _loop(controller, profile, duration, drop)
-        print(f'| {label} | {latencies.size} | {switched} | '
+            latencies, switched, final, iterations = _loop(controller, profile, duration, drop)
+        at_switch = (f'{np.median(iterations):.0f} / {max(iterations)}' if iterations
+                     else '-')
+        print(f'| {label} | {latencies.size} | {switched} | {at_switch} | '
               f'{np.percentile(latencies, 50) * 1e6:.0f} | '
               f'{np.percentile(latencies, 99) * 1e6:.0f} | {latencies.max() * 1e6:.0f} | '
               f'{final:.3f} |')
