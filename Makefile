@@ -21,6 +21,8 @@ demo: $(STAMP)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --output output/paper_circle
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --config config/figure_eight.yaml \
 		--output output/figure_eight
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --config config/lhd_cycle.yaml \
+		--output output/lhd_cycle
 
 # The tests run in parallel (pytest-xdist), one worker per core unless PYTEST_WORKERS says how
 # many (PYTEST_WORKERS=0: one process); test/conftest.py puts each worker on a DDS domain of its

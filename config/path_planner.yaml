@@ -19,6 +19,7 @@ path_planner:
     path.waypoints: [0.0, 0.0, 10.0, 0.0, 20.0, 5.0, 30.0, 5.0]  # waypoints: x0, y0, x1, ... [m]
     path.csv_file: ''            # csv: file of "x, y" lines
     path.closed: false           # waypoints, csv: closed loop
+    path.route_file: ''          # route: YAML or CSV of x, y, direction (forward | reverse)
     path.knot_spacing: 0.1       # internal path model knot spacing [m]
     frame_id: odom
     sample_spacing: 0.1          # published pose spacing [m]

@@ -10,28 +10,45 @@ One control period ``T_s`` per step, as the lockstep loop over ROS does it:
    filtered pose (``pose_source: filtered``, the node default), the fix where the gate took it
    and the prediction where not (``gated``), or the fix (``raw``), with the measured
    articulation;
-4. the controller answers (``switching_mpc``: switching MPC or pure pursuit);
+4. the controller answers (``switching_mpc``: switching MPC or pure pursuit), or commands 0
+   once the vehicle is past the end of an open path (``goal_reached``);
 5. the simulator advances ``T_s`` with that articulation rate held (``kinematic_sim``); with
    ``measurements_per_command`` N > 1 it does so in N equal pieces, and the EKF fuses the
    measurement at the end of each piece but the last (which is step 1 of the next period).
 
 Every object is built by :mod:`lhd_smpc.settings` from the parameter files the nodes read, so
 ``run(load_parameters(...))`` is the ROS scenario without the transport: the tests and the
-benchmarks use it, and the report checks the ROS loop against it.
+benchmarks use it, and the report checks the ROS loop against it. Given ``poses`` (the
+``reference_path`` message's positions and headings), the path is rebuilt from them as
+tracking_error does (its ``closed`` and ``closed_tolerance``) instead of built from the
+path_planner's parameters.
 """
 
 from dataclasses import dataclass
 import math
 import time
 
+from lhd_smpc.direction import DEFAULT_CUSP_TOLERANCE, heading_curvature, RouteTracker
 from lhd_smpc.ekf import filtered_pose, gated_pose, SlipEKF
 from lhd_smpc.metrics import Trace
-from lhd_smpc.path import build_path, curvature_from_poses
+from lhd_smpc.path import build_path
+from lhd_smpc.route import DEFAULT_CLOSED_TOLERANCE
 from lhd_smpc.settings import (controllers, ekf_settings, load_parameters, measurement_noise,
-                               path_spec, projection_settings, slip_profile_of, vehicle_params)
+                               path_spec, planner_route, projection_settings,
+                               slip_profile_of, speed_profile_of, vehicle_params)
 from lhd_smpc.tracking import Tracker
 from lhd_smpc.vehicle import Simulator
 import numpy as np
+
+
+@dataclass(frozen=True)
+class _Stop:
+    """The command past the end of an open path: 0 (switching_mpc on ``goal_reached``)."""
+
+    u: float = 0.0
+
+
+_ZERO = _Stop()
 
 NODE_NAMES = ('path_planner', 'kinematic_sim', 'slip_estimator', 'tracking_error',
               'switching_mpc', 'bringup')
@@ -51,11 +68,20 @@ def scenario_parameters(config_dir, *scenario_files):
 
 @dataclass
 class ScenarioResult:
-    """A run of :func:`run`: its trace, the path, and the wall time it took [s]."""
+    """
+    A run of :func:`run`: its trace, the path, the wall time it took [s], and the goal.
+
+    ``goal_reached_at`` is when the vehicle passed the end of an open path [s], ``None`` if it
+    did not; ``segment`` the route segment tracked at each sample, ``route`` the
+    :class:`lhd_smpc.direction.RouteTracker` (its ``paths`` per segment).
+    """
 
     trace: Trace
     path: object
     wall_time: float
+    goal_reached_at: object = None
+    segment: object = None
+    route: object = None
 
     @property
     def real_time_factor(self):
@@ -63,7 +89,7 @@ class ScenarioResult:
         return (self.trace.t[-1] - self.trace.t[0]) / max(self.wall_time, 1e-12)
 
 
-def run(parameters, duration=None, measurement_transform=None):
+def run(parameters, duration=None, measurement_transform=None, poses=None):
     """
     Run the closed loop of ``parameters`` (``{node_name: {parameter: value}}``).
 
@@ -71,6 +97,8 @@ def run(parameters, duration=None, measurement_transform=None):
     :param measurement_transform: ``f(t, z) -> z``, applied to every measurement ``z = [x_f,
         y_f, theta_f, gamma]`` after the noise (a test's localisation glitch, say); ``None``:
         the measurements as the simulator's noise leaves them
+    :param poses: ``(xy, yaw)`` of a published path to rebuild as tracking_error does, or
+        ``None`` (the path_planner's path)
     :return: :class:`ScenarioResult` with one sample per control period
     """
     sim_values = parameters['kinematic_sim']
@@ -84,17 +112,31 @@ def run(parameters, duration=None, measurement_transform=None):
     piece = period / pieces
 
     plant = vehicle_params(sim_values)
+    profile = speed_profile_of(sim_values)
+    varying = sim_values.get('speed_profile.type', 'constant') != 'constant'
     sim = Simulator(plant, state=(sim_values['initial.x'], sim_values['initial.y'],
                                   sim_values['initial.yaw'], sim_values['initial.articulation']),
-                    speed=sim_values['speed'], slip=slip_profile_of(sim_values),
-                    dt=sim_values['integration_step'])
+                    speed=profile(0.0, 0.0) if varying else sim_values['speed'],
+                    slip=slip_profile_of(sim_values), dt=sim_values['integration_step'])
     noise = measurement_noise(sim_values)
-    path = build_path(path_spec(parameters['path_planner']))
     estimator = SlipEKF(plant, ekf_settings(parameters['slip_estimator']))
     projection = projection_settings(tracking_values)
     model = vehicle_params(tracking_values)
-    tracker = Tracker(path, model, tracking_values['definition'], projection)
-    truth = Tracker(path, plant, 'paper', projection)
+    if poses is None and parameters['path_planner']['path.type'] == 'route':
+        planned = planner_route(parameters['path_planner'])
+        poses = planned.xy, planned.yaw
+    if poses is None:
+        route = RouteTracker.from_path(build_path(path_spec(parameters['path_planner'])), model,
+                                       tracking_values['definition'], projection)
+    else:
+        route = RouteTracker(
+            *poses, model, tracking_values['definition'], projection,
+            tracking_values.get('closed', 'auto'),
+            tracking_values.get('closed_tolerance', DEFAULT_CLOSED_TOLERANCE),
+            tracking_values.get('cusp_tolerance', DEFAULT_CUSP_TOLERANCE),
+            tracking_values['min_speed'])
+    # The true errors on the segment the controller tracked at each step.
+    truth = [Tracker(path, plant, 'paper', projection) for path in route.paths]
     controller, pursuit = controllers(mpc_values)
     use_pursuit = mpc_values['controller'] == 'pure_pursuit'
     horizon = int(tracking_values['prediction_horizon'])
@@ -108,6 +150,8 @@ def run(parameters, duration=None, measurement_transform=None):
     min_speed, preview_speed = tracking_values['min_speed'], tracking_values['preview_speed']
 
     records = []
+    segments = []
+    goal_reached_at = None
     # The articulation rate the EKF is given: the mean applied over the last interval, as
     # kinematic_sim publishes it (not the rate of its last RK4 step, 0 on an articulation bound).
     applied = 0.0
@@ -128,21 +172,30 @@ def run(parameters, duration=None, measurement_transform=None):
             pose = gated_pose(estimate, measured, sim.speed, applied, plant,
                               estimator.settings)
             x, y, theta = pose.x, pose.y, pose.yaw
-        errors = tracker.update(x, y, theta, gamma, alpha_hat, beta_hat)
-        speed = sim.speed if abs(sim.speed) >= min_speed else preview_speed
-        _, xy, heading, _ = tracker.preview(speed, period, horizon)
-        if use_pursuit:
-            result = pursuit.step(measured[:3], gamma, xy, alpha_hat, beta_hat)
+        errors = route.update(x, y, theta, gamma, alpha_hat, beta_hat, sim.speed)
+        _, xy, heading, _ = route.preview(sim.speed, period, horizon, preview_speed, min_speed)
+        segments.append(route.index)
+        if goal_reached_at is None and route.goal_reached:
+            goal_reached_at = t
+        if goal_reached_at is not None:
+            result = _ZERO
+            mode = math.nan
+        elif use_pursuit:
+            result = pursuit.step(measured[:3], gamma, xy, alpha_hat, beta_hat, sim.speed)
             mode = math.nan
         else:
             result = controller.step(errors.as_array(), gamma, sim.speed,
-                                     curvature_from_poses(xy, heading), alpha_hat, beta_hat,
+                                     heading_curvature(xy, heading), alpha_hat, beta_hat,
                                      now=stamp)
             mode = result.mode
         records.append((t, *state.tolist(), result.u, mode, sim.alpha, sim.beta, alpha_hat,
                         beta_hat))
         if k < steps:
-            for _ in range(pieces - 1):
+            for index in range(pieces):
+                if varying:  # the plant's speed over the next piece, at its middle
+                    sim.speed = profile.over(piece, sim.time, sim.distance, sim.speed)
+                if index == pieces - 1:
+                    break
                 applied = sim.advance(result.u, piece)
                 estimator.step(stamp_of(sim.time), measure(sim.time, sim.state), sim.speed,
                                applied)
@@ -152,11 +205,13 @@ def run(parameters, duration=None, measurement_transform=None):
     rows[:, :11] = records
     # Evaluation, outside the timed loop: the true errors of the true states (as the report
     # computes them for the ROS runs).
-    for row in rows:
+    for row, segment in zip(rows, segments):
         _, x, y, theta, gamma, _, _, alpha, beta = row[:9]
-        true_errors = truth.update(x, y, theta, gamma, alpha, beta)
+        true_errors = truth[segment].update(x, y, theta, gamma, alpha, beta)
         row[11:] = true_errors.e_d, true_errors.e_h, true_errors.e_c
     names = ('t', 'x', 'y', 'theta', 'gamma', 'u', 'mode', 'alpha', 'beta', 'alpha_hat',
              'beta_hat', 'e_d', 'e_h', 'e_c')
     trace = Trace(**{name: rows[:, index] for index, name in enumerate(names)})
-    return ScenarioResult(trace=trace, path=path, wall_time=wall)
+    return ScenarioResult(trace=trace, path=route.paths[0] if len(route.paths) == 1 else
+                          route.paths, wall_time=wall, goal_reached_at=goal_reached_at,
+                          segment=np.array(segments), route=route)

@@ -8,12 +8,15 @@ without ROS.
 """
 
 from dataclasses import fields
+import os
 
 from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.mpc import MpcSettings
 from lhd_smpc.path import ProjectionSettings
 from lhd_smpc.pure_pursuit import PurePursuit, PurePursuitSettings
+from lhd_smpc.route_file import load_route_file, route_poses
 from lhd_smpc.slip import MeasurementNoise, slip_profile, spec_from_flat
+from lhd_smpc.speed import constant_profile, SpeedProfile
 from lhd_smpc.switching import SwitchingController, SwitchingSettings
 from lhd_smpc.vehicle import VehicleParams
 import yaml
@@ -30,6 +33,28 @@ def vehicle_params(values):
 def slip_profile_of(values):
     """Return the simulator's slip profile of the ``slip.*`` and ``seed`` values."""
     return slip_profile(spec_from_flat(values, seed=values['seed']))
+
+
+SPEED_PROFILE_TYPES = ('constant', 'time', 'distance')
+
+
+def speed_profile_of(values):
+    """
+    Return the simulator's :class:`lhd_smpc.speed.SpeedProfile` of its parameter values.
+
+    ``speed_profile.type: constant`` (or absent) drives ``speed``; ``time`` or ``distance`` the
+    signed ``speed_profile.values`` at ``speed_profile.breaks``.
+    """
+    kind = values.get('speed_profile.type', 'constant')
+    if kind not in SPEED_PROFILE_TYPES:
+        raise ValueError(f'speed_profile.type: expected one of {", ".join(SPEED_PROFILE_TYPES)}, '
+                         f'got {kind!r}')
+    if kind == 'constant':
+        return constant_profile(values['speed'])
+    return SpeedProfile(kind, tuple(values['speed_profile.breaks']),
+                        tuple(values['speed_profile.values']),
+                        float(values.get('speed_profile.creep', 0.1)),
+                        float(values.get('speed_profile.stand', 0.0)))
 
 
 def projection_settings(values):
@@ -64,6 +89,59 @@ def path_spec(values):
         value = values[f'path.{key}']
         spec[key] = list(value) if isinstance(value, (list, tuple)) else value
     return spec
+
+
+# The path_planner parameters that name a data file, by path type.
+DATA_FILE_PARAMETERS = {'csv': 'path.csv_file', 'route': 'path.route_file'}
+
+
+def resolve_file(name, directories, parameter):
+    """
+    Return the file ``name`` names: as is when absolute, else the first of ``directories`` holds.
+
+    A ROS user gives a data file relative to where the node runs or to the package's share
+    directory (where ``setup.py`` installs ``config/``): the caller lists those directories in
+    that order (the node looks up the share directory; this module knows no ROS). An empty name
+    is returned as it is (the builder refuses it with its own reason).
+
+    :raises ValueError: naming ``parameter`` and every place tried when none holds the file
+    """
+    name = str(name).strip()
+    if not name or os.path.isabs(name):
+        return name
+    tried = [os.path.join(directory, name) for directory in directories]
+    for candidate in tried:
+        if os.path.isfile(candidate):
+            return candidate
+    raise ValueError(f'{parameter}: {name!r} not found; tried '
+                     + (', '.join(repr(candidate) for candidate in tried) or 'no directory'))
+
+
+def resolve_data_files(values, directories):
+    """
+    Return ``values`` with the data file of its ``path.type`` resolved by :func:`resolve_file`.
+
+    Only the file the path type reads is resolved (a stale ``path.csv_file`` does not refuse a
+    route path).
+    """
+    parameter = DATA_FILE_PARAMETERS.get(values.get('path.type'))
+    if parameter is None or parameter not in values:
+        return values
+    return {**values, parameter: resolve_file(values[parameter], directories, parameter)}
+
+
+def planner_route(values):
+    """
+    Return the path_planner's smoothed route (``path.type: route``) of its parameter values.
+
+    :return: :class:`lhd_smpc.route_file.Route`
+    :raises ValueError: naming the file, the waypoint or the segment
+    """
+    name = str(values['path.route_file']).strip()
+    if not name:
+        raise ValueError('path.route_file: required for a route path')
+    return route_poses(*load_route_file(name), vehicle_params(values),
+                       float(values['sample_spacing']))
 
 
 def ekf_settings(values):

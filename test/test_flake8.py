@@ -12,14 +12,23 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-from ament_flake8.main import main_with_errors
+from pathlib import Path
+import subprocess
+import sys
+
 import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.flake8
 @pytest.mark.linter
 def test_flake8():
-    rc, errors = main_with_errors(argv=[])
-    assert rc == 0, \
-        'Found %d code style errors / warnings:\n' % len(errors) + \
-        '\n'.join(errors)
+    # ament_flake8 in a fresh process: flake8 forks a pool of checkers, and a fork of a test
+    # process whose rclpy nodes left DDS threads behind can deadlock (a parallel worker runs the
+    # node tests and this one in the same process).
+    result = subprocess.run(
+        [sys.executable, '-c', 'import sys; from ament_flake8.main import main; '
+                               'sys.exit(main(argv=[]))'],
+        cwd=ROOT, capture_output=True, text=True, timeout=600, start_new_session=True)
+    assert result.returncode == 0, 'Found code style errors / warnings:\n' + result.stdout

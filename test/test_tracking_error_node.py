@@ -17,6 +17,7 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
 
 CENTER = np.array([11.0, -3.0])
 RADIUS = 10.0
@@ -288,6 +289,29 @@ def test_tracking_error_follows_the_pose_of_its_pose_source_only(
         destroy(executor, driver.node, node)
 
 
+def test_a_loop_without_its_repeated_pose_is_closed_and_the_parameter_forces_open(
+        context, executor, spin_until):
+    node = TrackingError(context=context)
+    executor.add_node(node)
+    driver = Driver(context, executor)
+    try:
+        msg = circle_path_msg()
+        msg.poses = msg.poses[:-1]  # as many planners publish a loop
+        driver.path_pub.publish(msg)
+        assert spin_until(lambda: driver.connected() and node.path is not None, 5.0)
+        values = node.diagnostics.values
+        assert node.path.closed and values['path_closed'] is True
+        assert 'closed (closed: auto' in values['path_closed_reason']
+        assert node.path.length == pytest.approx(2.0 * math.pi * RADIUS, abs=1e-6)
+        assert node.set_parameters([Parameter('closed', value='false')])[0].successful
+        assert not node.path.closed and values['path_closed'] is False
+        assert values['path_closed_reason'] == 'open (closed: false)'
+        assert not node.set_parameters([Parameter('closed', value='maybe')])[0].successful
+        assert not node.set_parameters([Parameter('closed_tolerance', value=-1.0)])[0].successful
+    finally:
+        destroy(executor, driver.node, node)
+
+
 def _straight_chain(context, executor, pose_source):
     """slip_estimator and tracking_error in lockstep on the x axis; return both."""
     estimator = SlipEstimator(context=context, parameter_overrides=[
@@ -338,3 +362,74 @@ def test_a_localisation_glitch_hardly_moves_e_d_with_the_filtered_pose(
             assert moved > 0.4, f'the raw pose moved e_d by {moved:.3f} m only'
     finally:
         destroy(executor, driver.node, node, estimator)
+
+
+def test_past_the_end_of_an_open_path_goal_reached_is_latched_and_in_diagnostics(
+        context, executor, spin_until):
+    node = TrackingError(context=context)
+    executor.add_node(node)
+    driver = Driver(context, executor)
+    line = ReferencePath.line((0.0, 0.0), (20.0, 0.0))
+    try:
+        driver.path_pub.publish(path_to_msg(*line.sample(0.1), 'odom', seconds_to_stamp(0.0)))
+        assert spin_until(lambda: driver.connected() and node.path is not None, 5.0)
+        assert not node.path.closed and node.goal_reached is False
+        driver.send(1.0, 18.0, 0.2, 0.0, 0.0)
+        assert spin_until(lambda: len(driver.errors) == 1, 5.0)
+        assert node.goal_reached is False
+        assert node.diagnostics.message == 'tracking'
+        driver.send(2.0, 20.05, 0.2, 0.0, 0.0)
+        assert spin_until(lambda: len(driver.errors) == 2, 5.0)
+        assert node.goal_reached is True
+        assert node.diagnostics.values['goal_reached'] is True
+        assert node.diagnostics.message == 'goal reached: past the end of the path'
+        # A mission layer that subscribes late still gets it (transient local).
+        late = []
+        driver.node.create_subscription(Bool, 'goal_reached', late.append, LATCHED_QOS)
+        assert spin_until(lambda: late, 5.0)
+        assert late[-1].data is True
+        # A new path starts over.
+        longer = ReferencePath.line((0.0, 0.0), (40.0, 0.0))
+        driver.path_pub.publish(path_to_msg(*longer.sample(0.1), 'odom',
+                                            seconds_to_stamp(0.0)))
+        assert spin_until(lambda: late[-1].data is False, 5.0)
+        assert node.goal_reached is False
+    finally:
+        destroy(executor, driver.node, node)
+
+
+def test_reverse_segment_previews_in_travel_order_and_stops_at_the_cusp(context, executor,
+                                                                        spin_until):
+    node = TrackingError(context=context)
+    executor.add_node(node)
+    driver = Driver(context, executor)
+    # Forward 10 m along +x, then reverse back to x = 4 m: the heading stays 0 (Nav2 poses).
+    x = np.concatenate((np.arange(0.0, 10.01, 0.5), np.arange(9.5, 3.99, -0.5)))
+    xy = np.column_stack((x, np.zeros_like(x)))
+    try:
+        driver.path_pub.publish(path_to_msg(xy, np.zeros(len(x)), 'odom',
+                                            seconds_to_stamp(0.0)))
+        assert spin_until(lambda: driver.connected() and node.route is not None, 5.0)
+        values = node.diagnostics.values
+        assert values['cusps'] == 1 and values['segments'] == 'forward 10.00 m, reverse 6.00 m'
+        assert values['path_closed'] is False
+        driver.send(1.0, 9.0, 0.0, 0.0, 0.0, speed=2.0)
+        assert spin_until(lambda: len(driver.references) == 1, 5.0)
+        preview, _ = msg_to_path(driver.references[-1])
+        assert preview[:, 0].max() == pytest.approx(10.0), 'the preview stops at the cusp'
+        # Stopped 0.2 m before the cusp: the reverse segment is next.
+        driver.send(2.0, 9.8, 0.1, 0.0, 0.0, speed=0.0)
+        assert spin_until(lambda: len(driver.errors) == 2, 5.0)
+        assert values['segment'] == 2 and values['direction'] == 'reverse'
+        assert driver.errors[-1].vector.x == pytest.approx(0.1, abs=1e-9)  # left of the heading
+        driver.send(3.0, 6.0, 0.0, 0.0, 0.0, speed=-1.5)
+        assert spin_until(lambda: len(driver.references) == 3, 5.0)
+        preview, yaw = msg_to_path(driver.references[-1])
+        np.testing.assert_allclose(preview[:, 0], np.maximum(6.0 - 0.3 * np.arange(11), 4.0),
+                                   atol=1e-6)
+        np.testing.assert_allclose(yaw, 0.0, atol=1e-9)  # the vehicle heading, not the travel
+        assert node.goal_reached is False
+        driver.send(4.0, 3.9, 0.0, 0.0, 0.0, speed=-1.5)
+        assert spin_until(lambda: node.goal_reached, 5.0)
+    finally:
+        destroy(executor, driver.node, node)

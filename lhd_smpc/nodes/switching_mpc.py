@@ -6,14 +6,16 @@ baseline :class:`lhd_smpc.pure_pursuit.PurePursuit` (``controller: pure_pursuit`
 
 Inputs: ``tracking_error`` (x = e_d, y = e_h, z = e_c), ``tracking_reference`` (N_p + 1 poses
 stamped ``control_period`` apart, checked: a preview spaced otherwise is refused with an ERROR
-naming both periods; the curvature preview by :func:`lhd_smpc.path.curvature_from_poses`),
-``slip_estimate`` (x = beta_hat, y = alpha_hat), ``joint_states`` (gamma) and ``odom`` (speed
-twist.linear.x; the pose for pure pursuit). Outputs: ``cmd_articulation`` (the stamped command,
-``sensor_msgs/JointState``: velocity [u] of ``joint_name``, stamped with the tracking_error
-stamp it answers; see :mod:`lhd_smpc.nodes.conversions`), with ``publish_rate_command`` also
-``cmd_articulation_rate`` (``std_msgs/Float64``, the bare rate, for drivers that take one),
-``switching_mode`` (1-based), ``predicted_path`` (the predicted errors laid along the reference
-preview, in its frame, its poses stamped ``control_period`` apart) and ``/diagnostics``.
+naming both periods; the curvature preview ``dpsi/dsigma`` along the vehicle heading by
+:func:`lhd_smpc.direction.heading_curvature`, so that a reverse preview carries its sign),
+``slip_estimate`` (x = beta_hat, y = alpha_hat), ``joint_states`` (gamma) and ``odom`` (signed
+speed twist.linear.x; the pose for pure pursuit). Outputs: ``cmd_articulation`` (the stamped
+command, ``sensor_msgs/JointState``: velocity [u] of ``joint_name``, stamped with the
+tracking_error stamp it answers; see :mod:`lhd_smpc.nodes.conversions`), with
+``publish_rate_command`` also ``cmd_articulation_rate`` (``std_msgs/Float64``, the bare
+rate, for drivers that take one), ``switching_mode`` (1-based), ``predicted_path`` (the
+predicted errors laid along the reference preview, in its frame, its poses stamped
+``control_period`` apart) and ``/diagnostics``.
 
 ``trigger: input`` (lockstep) fires once per new ``tracking_error`` stamp when the
 ``tracking_reference``, ``joint_states`` and ``odom`` of that stamp (within ``sync_tolerance``)
@@ -22,8 +24,11 @@ are there, and the ``slip_estimate`` too when ``wait_for_slip``; a stamp less th
 (the simulator's ``measurements_per_command``) and is skipped, so the loop gets one command per
 period whatever the odometry rate. ``trigger: timer`` (real time)
 runs every ``control_period`` on the node clock with the newest inputs; any input older than its
-timeout gives the command 0.0 and an ERROR diagnostic until fresh data returns. No slip estimate
-yet: zero slip, mode 1 and a WARN. A non-finite command is never published.
+timeout gives the command 0.0 and an ERROR diagnostic until fresh data returns. While
+``goal_reached`` (std_msgs/Bool from tracking_error, transient local) is true, the vehicle is
+past the end of its open path: every step commands 0.0 and the diagnostics say "goal
+reached". No slip estimate yet: zero slip, mode 1 and a WARN. A non-finite command is never
+published.
 
 Lockstep repeats (``trigger: input``), by stamp: the simulator re-publishes a state nobody
 answered every ``resend_period``, and every node that answered that stamp already sends its
@@ -49,21 +54,21 @@ import math
 import time
 
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
-from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, LIFECYCLE_PARAMETERS, ManagedNode,
-                                   NodeParameters, ParamSpec, run_node, sensor_qos,
+from lhd_smpc.direction import heading_curvature
+from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, LIFECYCLE_PARAMETERS,
+                                   ManagedNode, NodeParameters, ParamSpec, run_node, sensor_qos,
                                    SENSOR_QOS_OVERRIDES, shared_parameters, StampOrder,
                                    StampSync)
 from lhd_smpc.nodes.conversions import (articulation_command, joint_state_of, msg_to_path,
                                         odometry_planar, path_to_msg, pose_spacing,
                                         seconds_to_stamp, slip_of, stamp_to_seconds)
-from lhd_smpc.path import curvature_from_poses
 from lhd_smpc.prediction import ERROR_DEFINITIONS, MODELS, predicted_poses
 from lhd_smpc.settings import controllers
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 import osqp
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, UInt8
+from std_msgs.msg import Bool, Float64, UInt8
 
 CONTROLLERS = ('mpc', 'pure_pursuit')
 TRIGGERS = ('timer', 'input')
@@ -105,6 +110,8 @@ PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
               '(the -v kappa^2 e_d term)', '1/m'),
     ParamSpec('speed_tolerance', 0.1, 'speed change that rebuilds the QP matrices', 'm/s',
               low=0.0),
+    ParamSpec('speed_range', [-3.0, 3.0], 'lowest and highest speed whose QPs are set up when '
+              'the node configures (on the speed_tolerance grid)', 'm/s'),
     ParamSpec('solver_tolerance', 1e-6, 'OSQP eps_abs and eps_rel', '', low=1e-12, high=1.0),
     ParamSpec('max_iterations', 4000, 'OSQP iteration limit', low=1, high=1000000),
     ParamSpec('switching', True, 'switch between the slip sets; false: mode 1 only'),
@@ -187,6 +194,7 @@ class SwitchingMpc(ManagedNode):
                                       apply=self._apply)
         values = self._params.values
         self.controller, self.pursuit = controllers(values)
+        self.controller.prepare()  # every speed in speed_range: no QP set up in a step
         self.latest = {}           # kind -> (stamp [s], value)
         self._received = {}        # kind -> node clock time [s] of the last accepted message
         self._order = StampOrder()  # per-input stamp order
@@ -207,6 +215,7 @@ class SwitchingMpc(ManagedNode):
         self._mismatch = None      # a tracking_reference not at the prediction instants
         self._answered = -math.inf  # input trigger: stamp of the last state answered
         self._skipped = None       # input trigger: stamp of the last state skipped
+        self.goal_reached = False  # tracking_error: the vehicle is past the end of the path
         self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
                                float(values['sync_tolerance']), repeat=self._on_repeat)
         self._command_pub = self.create_lifecycle_publisher(JointState, 'cmd_articulation',
@@ -231,6 +240,7 @@ class SwitchingMpc(ManagedNode):
                                           (Odometry, 'odom', self._on_odom)):
             self.managed_subscription(msg_type, topic, callback, sensor_qos(),
                                       qos_overriding_options=SENSOR_QOS_OVERRIDES())
+        self.managed_subscription(Bool, 'goal_reached', self._on_goal_reached, LATCHED_QOS)
         self._configure_timer(self._params.values)
         self._update_status()
 
@@ -262,6 +272,7 @@ class SwitchingMpc(ManagedNode):
 
     def _apply(self, values, changed):
         controller, pursuit = controllers(values)
+        controller.prepare()
         controller.carry_over(self.controller)
         self.controller, self.pursuit = controller, pursuit
         self._sync.required = set(self._sync_inputs(values))
@@ -309,6 +320,13 @@ class SwitchingMpc(ManagedNode):
         self._store('tracking_error', stamp_to_seconds(msg.header.stamp),
                     (errors, msg.header.stamp))
 
+    def _on_goal_reached(self, msg):
+        self.goal_reached = bool(msg.data)
+        self.diagnostics.values['goal_reached'] = self.goal_reached
+        self.get_logger().info('goal reached: commanding 0.0' if self.goal_reached
+                               else 'goal_reached false: tracking')
+        self._update_status()
+
     def _on_reference(self, msg):
         needed = self._params['prediction_horizon'] + 1
         try:
@@ -317,7 +335,7 @@ class SwitchingMpc(ManagedNode):
             self._check_spacing(pose_spacing(msg)[:needed - 1])
             xy, yaw = msg_to_path(msg)
             xy, yaw = xy[:needed], yaw[:needed]
-            curvature = curvature_from_poses(xy, yaw)
+            curvature = heading_curvature(xy, yaw)
         except ValueError as error:
             self.diagnostics.reject('tracking_reference', str(error))
             return
@@ -436,12 +454,18 @@ class SwitchingMpc(ManagedNode):
         slip = values.get('slip_estimate')
         beta, alpha = slip if slip is not None else (0.0, 0.0)
         self._refusal = None
+        if self.goal_reached:
+            self._publish_command(0.0, answered)
+            self.timing.latencies.append(time.perf_counter() - start)
+            self.saturation = ''
+            self._update_status()
+            return
         try:
             if self._params['controller'] == 'pure_pursuit':
                 if odom_frame != frame:
                     raise ValueError(f'frame mismatch: tracking_reference in {frame!r}, odom in '
                                      f'{odom_frame!r}')
-                result = self.pursuit.step((x, y, theta), gamma, xy, alpha, beta)
+                result = self.pursuit.step((x, y, theta), gamma, xy, alpha, beta, speed)
                 self._publish_command(result.u, answered)
                 self.timing.latencies.append(time.perf_counter() - start)
                 self.last_result = result
@@ -552,6 +576,9 @@ class SwitchingMpc(ManagedNode):
             return
         if self._refusal is not None:
             diagnostics.set_status('ERROR', f'last step commanded 0.0: {self._refusal}')
+            return
+        if self.goal_reached:
+            diagnostics.set_status('OK', 'goal reached: commanding 0.0')
             return
         result = self.last_result
         if 'slip_estimate' not in self.latest:
