@@ -16,13 +16,13 @@
     control_period: 0.2          # T_s [s]
     prediction_horizon: 10       # N_p
 
-bringup:
+/**/bringup:
   ros__parameters:
     duration: 300.0              # [s]
     laps: 0.0
     progress_period: 50.0        # [s]
 
-path_planner:
+/**/path_planner:
   ros__parameters:
     path.type: figure_eight
     path.center: [0.0, 0.0]      # [m]
@@ -30,7 +30,7 @@ path_planner:
     path.half_width: 8.0         # [m] along y
     frame_id: odom
 
-kinematic_sim:
+/**/kinematic_sim:
   ros__parameters:
     use_sim_time: false
     mode: lockstep
@@ -53,18 +53,18 @@ kinematic_sim:
       articulation_std: 0.003    # [rad]
     seed: 11
 
-slip_estimator:
+/**/slip_estimator:
   ros__parameters:
     position_std: 0.03           # the filter knows the sensors: [m]
     articulation_std: 0.003      # [rad]
     sync_tolerance: 0.0
 
-tracking_error:
+/**/tracking_error:
   ros__parameters:
     wait_for_slip: true
     sync_tolerance: 0.0
 
-switching_mpc:
+/**/switching_mpc:
   ros__parameters:
     trigger: input
     wait_for_slip: true

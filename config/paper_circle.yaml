@@ -18,13 +18,13 @@
     control_period: 0.2          # T_s [s]
     prediction_horizon: 10       # N_p
 
-bringup:
+/**/bringup:
   ros__parameters:
     duration: 400.0              # [s] of simulated time, as the paper's figures
     laps: 0.0
     progress_period: 50.0        # [s]
 
-path_planner:
+/**/path_planner:
   ros__parameters:
     path.type: circle
     path.center: [11.0, -3.0]    # [m]
@@ -32,7 +32,7 @@ path_planner:
     path.direction: ccw
     frame_id: odom
 
-kinematic_sim:
+/**/kinematic_sim:
   ros__parameters:
     use_sim_time: false          # the simulator is the clock
     mode: lockstep
@@ -54,17 +54,17 @@ kinematic_sim:
       articulation_std: 0.002    # [rad]
     seed: 7
 
-slip_estimator:
+/**/slip_estimator:
   ros__parameters:
     sync_tolerance: 0.0          # lockstep: odom and joint_states carry one stamp
 
-tracking_error:
+/**/tracking_error:
   ros__parameters:
     definition: slip_aware
     wait_for_slip: true          # lockstep: use the slip estimate of the same stamp
     sync_tolerance: 0.0
 
-switching_mpc:
+/**/switching_mpc:
   ros__parameters:
     controller: mpc
     model: slip_aware

@@ -6,23 +6,23 @@
   ros__parameters:
     use_sim_time: false
 
-kinematic_sim:
+/**/kinematic_sim:
   ros__parameters:
     mode: realtime
     publish_clock: false
     start_time: -1.0
     publish_rate: 50.0           # [Hz]
 
-slip_estimator:
+/**/slip_estimator:
   ros__parameters:
     sync_tolerance: 0.05         # [s]
 
-tracking_error:
+/**/tracking_error:
   ros__parameters:
     wait_for_slip: false
     sync_tolerance: 0.05         # [s]
 
-switching_mpc:
+/**/switching_mpc:
   ros__parameters:
     trigger: timer
     wait_for_slip: false

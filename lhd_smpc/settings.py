@@ -118,8 +118,9 @@ def load_parameters(*files, nodes=()):
     Read ROS 2 parameter files into ``{node_name: {flat_name: value}}``.
 
     As ``--params-file`` does: nested keys are joined with dots, a ``/**`` section applies to
-    every node, and where sections set the same parameter the later one (in file order, then
-    section order) wins. ``nodes`` names nodes to include even if no file names them.
+    every node, ``/**/name`` to the node ``name`` in any namespace, and where sections set the
+    same parameter the later one (in file order, then section order) wins. ``nodes`` names
+    nodes to include even if no file names them.
     """
     sections = []
     names = list(nodes)
@@ -127,7 +128,9 @@ def load_parameters(*files, nodes=()):
         with open(filename) as stream:
             document = yaml.safe_load(stream) or {}
         for selector, section in document.items():
-            selector = selector.lstrip('/') if selector != '/**' else selector
+            # '/**/name' (any namespace) and '/name' select the node 'name'.
+            selector = selector.removeprefix('/**/').lstrip('/') if selector != '/**' else \
+                selector
             sections.append((selector, _flatten((section or {}).get('ros__parameters', {}))))
             if selector != '/**' and selector not in names:
                 names.append(selector)
