@@ -17,8 +17,9 @@ switching_mpc:
     slack_linear_weight: 100.0   # linear slack penalty
     linearization_curvature: 0.0 # kappa of the slip-aware linearisation [1/m]
     speed_tolerance: 0.1         # speed change that rebuilds the QPs [m/s]
-    solver_tolerance: 1.0e-06    # OSQP eps_abs = eps_rel
-    max_iterations: 4000         # OSQP iteration limit
+    solver: osqp                 # osqp | daqp (dense active set, PyPI daqp)
+    solver_tolerance: 1.0e-06    # OSQP eps_abs = eps_rel; DAQP primal tolerance
+    max_iterations: 4000         # solver iteration limit
     l_f: 0.6                     # front body length [m]
     l_r: 0.8                     # rear body length [m]
     gamma_min: -0.785            # [rad]

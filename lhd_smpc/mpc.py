@@ -1,5 +1,5 @@
 """
-One constrained MPC of the error model on OSQP (Nayl et al., MED 2012, §III, eq. 22).
+One constrained MPC of the error model on OSQP or DAQP (Nayl et al., MED 2012, §III, eq. 22).
 
 Decision ``z = [u_0..u_{Nc-1}, eps_d, eps_h, eps_c]``: the articulation rates of the control
 horizon (the last one held up to ``N_p``) and one slack per error bound. Cost (eq. 22 with
@@ -17,8 +17,15 @@ reach, it is moved to the nearest reachable value, so the QP stays feasible); th
 ``|y_n| <= e_max + eps`` (soft, ``eps >= 0``), so the QP is always feasible.
 
 The QP is condensed and set up once; each step updates only ``q``, ``l`` and ``u`` and
-warm-starts from the shifted previous solution. The matrices are rebuilt only when the speed
-moves by more than ``speed_tolerance`` from the one they were built for.
+warm-starts (OSQP: from the shifted previous solution; DAQP, a dense dual active-set solver:
+from the last active set). ``q``, ``l``, ``u`` and the free response are linear in the step's
+data (``x_0``, the curvature jumps, the drift, the set-points, ``u_prev``), so one precomputed
+matrix gives them all in one product. The matrices are rebuilt only when the speed moves by more
+than ``speed_tolerance`` from the one they were built for.
+
+Constraint rows, in the order DAQP takes them (simple bounds first): the rate bounds, the
+slacks ``eps >= 0``, the articulation bounds, ``y_n - eps <= e_max`` and ``y_n + eps >= -e_max``.
+Both solvers get the same QP, the soft error bounds as the explicit slacks above.
 """
 
 from dataclasses import dataclass, field
@@ -34,10 +41,15 @@ import osqp
 from scipy import sparse
 
 OSQP_INFINITY = 1e30
+SOLVERS = ('osqp', 'daqp')
 ACCEPTED_STATUS = int(osqp.SolverStatus.OSQP_SOLVED)
 INACCURATE_STATUS = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
 # The status of a step whose data OSQP refused (update_data_vec's exit flag).
 REFUSED_STATUS = 'data refused'
+# DAQP's exit flags, in the words OSQP uses where they mean the same.
+DAQP_STATUS = {1: 'solved', 2: 'solved (soft constraints violated)', -1: 'primal infeasible',
+               -2: 'cycling', -3: 'unbounded', -4: 'maximum iterations reached',
+               -5: 'non convex', -6: 'overdetermined initial active set'}
 # A heading error as tracking_error publishes it: wrapped to (-pi, pi].
 _WRAPPED = math.pi + 1e-9
 
@@ -61,9 +73,11 @@ class MpcSettings:
     :param slack_linear_weight: linear slack penalty ``rho_1``
     :param linearization_curvature: ``kappa_l`` of the slip-aware model [1/m]
     :param speed_tolerance: speed change that rebuilds the matrices [m/s]
-    :param eps_abs: OSQP absolute tolerance
+    :param solver: ``'osqp'`` (default, ADMM, sparse) or ``'daqp'`` (dense dual active set;
+        needs the PyPI package daqp)
+    :param eps_abs: OSQP absolute tolerance; DAQP's primal tolerance
     :param eps_rel: OSQP relative tolerance
-    :param max_iter: OSQP iteration limit
+    :param max_iter: iteration limit of the solver
     :param inaccurate_tolerance: a 'solved inaccurate' result is used when its primal and dual
         residuals are below this; otherwise the fallback applies
     :raises ValueError: naming the field
@@ -82,12 +96,15 @@ class MpcSettings:
     slack_linear_weight: float = 100.0
     linearization_curvature: float = 0.0
     speed_tolerance: float = 0.1
+    solver: str = 'osqp'
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
     max_iter: int = 4000
     inaccurate_tolerance: float = 1e-3
 
     def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise ValueError(f'solver: expected one of {SOLVERS}, got {self.solver!r}')
         if self.model not in prediction.MODELS:
             raise ValueError(f'model: expected one of {prediction.MODELS}, got {self.model!r}')
         if self.error_definition not in prediction.ERROR_DEFINITIONS:
@@ -128,9 +145,9 @@ class MpcSolution:
     :param plan: ``u_0..u_{Nc-1}`` [rad/s]
     :param predicted: predicted ``[e_d, e_h, e_c]`` at ``k = 0..N_p`` (N_p + 1, 3)
     :param predicted_gamma: predicted ``gamma`` at ``k = 0..N_p`` [rad]
-    :param status: OSQP status text
-    :param status_val: OSQP status value
-    :param iterations: OSQP iterations
+    :param status: solver status text (``'solved'`` when accepted)
+    :param status_val: solver status value (OSQP's, or DAQP's exit flag)
+    :param iterations: solver iterations
     :param solve_time: wall time of update, solve and extraction [s]
     :param slack: slack used per error bound ``[e_d, e_h, e_c]``
     :param saturated: the first input sits on the rate bound or leads to an articulation bound
@@ -161,8 +178,21 @@ def step_inputs(errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_
 
     :raises ValueError: naming the argument
     """
-    # The checks on Python floats: faster than numpy's on a few values.
+    # The checks on Python floats: faster than numpy's on a few values. All at once first (a
+    # NaN fails every comparison); only a failure goes through the checks that name it.
     errors = np.asarray(errors, dtype=float)
+    preview = np.asarray(curvature_preview, dtype=float)
+    if errors.shape == (3,) and preview.shape == (prediction_horizon,):
+        e_d, e_h, e_c = errors.tolist()
+        values = preview.tolist()
+        scalars = (float(gamma), float(speed), float(alpha_hat), float(beta_hat),
+                   float(u_prev))
+        if (abs(e_d) <= MAX_LATERAL_ERROR and abs(e_h) <= _WRAPPED and abs(e_c) <= MAX_CURVATURE
+                and abs(scalars[0]) <= MAX_ARTICULATION and abs(scalars[1]) <= MAX_SPEED
+                and abs(scalars[2]) <= MAX_SLIP_ESTIMATE
+                and abs(scalars[3]) <= MAX_SLIP_ESTIMATE and abs(scalars[4]) < math.inf
+                and all(map(math.isfinite, values)) and max(map(abs, values)) <= MAX_CURVATURE):
+            return (errors,) + scalars[:2] + (preview,) + scalars[2:]
     if errors.shape != (3,):
         raise ValueError(f'errors: expected 3 values [e_d, e_h, e_c], got shape {errors.shape}')
     try:
@@ -171,7 +201,6 @@ def step_inputs(errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_
             plausible(name, value, limit)
     except ValueError as error:
         raise ValueError(f'errors: {error}') from None
-    preview = np.asarray(curvature_preview, dtype=float)
     if preview.shape != (prediction_horizon,):
         raise ValueError(f'curvature_preview: expected {prediction_horizon} values (N_p), got '
                          f'shape {preview.shape}')
@@ -188,14 +217,15 @@ def step_inputs(errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_
 
 class Mpc:
     """
-    The condensed MPC of one mode, on one OSQP problem that is set up once.
+    The condensed MPC of one mode, on one OSQP or DAQP problem that is set up once.
 
     :param settings: :class:`MpcSettings`
     :param params: :class:`lhd_smpc.vehicle.VehicleParams` (bounds, lengths, nominal speed)
     :param alpha: the mode's nominal rear slip [rad]
     :param beta: the mode's nominal front slip [rad]
-    :param fast: call OSQP's extension object directly in the hot path (same solver, less
+    :param fast: OSQP: call its extension object directly in the hot path (same solver, less
         Python overhead); ``False`` uses only the public ``osqp.OSQP`` methods
+    :raises ValueError: ``solver='daqp'`` while the daqp package is not installed
     """
 
     def __init__(self, settings=None, params=None, alpha=0.0, beta=0.0, fast=True):
@@ -220,67 +250,150 @@ class Mpc:
         self.speed = float(speed)
         cond = self.model.condensed
         n_x = prediction.STATE_SIZE
-        outputs = np.zeros((n_p * 3, n_p * n_x))
+        n_y = prediction.OUTPUT_SIZE
+        outputs = np.zeros((n_p * n_y, n_p * n_x))
         for k in range(n_p):
-            outputs[3 * k:3 * k + 3, n_x * k:n_x * k + 3] = np.eye(3)
+            outputs[n_y * k:n_y * k + n_y, n_x * k:n_x * k + n_y] = np.eye(n_y)
         gammas = np.zeros((n_p, n_p * n_x))
         gammas[np.arange(n_p), n_x * np.arange(n_p) + prediction.GAMMA] = 1.0
-        self._output_index = np.flatnonzero(outputs.sum(axis=0))
         f = outputs @ cond.gamma                                  # (3 N_p, N_c)
         q_bar = np.kron(np.eye(n_p), np.diag(s.q_weights))
         diff = np.eye(n_c) - np.eye(n_c, k=-1)
         mapping = prediction.input_map(n_p, n_c)
         hessian = 2.0 * (f.T @ q_bar @ f + s.r_weight * diff.T @ diff
                          + s.n_weight * mapping.T @ mapping)
-        n_z = n_c + 3
+        n_z = n_c + n_y
         p = np.zeros((n_z, n_z))
         p[:n_c, :n_c] = hessian
-        p[n_c:, n_c:] = 2.0 * s.slack_weight * np.eye(3)
-        # Linear cost q = H_x x0 + H_c C + H_r r + h_u u_prev + H_s s (first N_c entries).
-        self._h_free = 2.0 * f.T @ q_bar            # times (free response - r) stacked
-        self._h_u = -2.0 * s.r_weight * diff.T[:, 0]
-        self._h_s = -2.0 * s.n_weight * mapping.T
-        self._q = np.zeros(n_z)
-        self._q[n_c:] = s.slack_linear_weight
-        # Constraints: rate bounds, articulation bounds, soft error bounds, slack >= 0.
+        p[n_c:, n_c:] = 2.0 * s.slack_weight * np.eye(n_y)
+        # Constraints: rate bounds, slack >= 0, articulation bounds, soft error bounds.
         g = gammas @ cond.gamma                                   # (N_p, N_c)
-        rows = [np.hstack((np.eye(n_c), np.zeros((n_c, 3)))),
-                np.hstack((g, np.zeros((n_p, 3))))]
-        slack_columns = np.kron(np.ones((n_p, 1)), np.eye(3))
-        rows.append(np.hstack((f, -slack_columns)))
-        rows.append(np.hstack((f, slack_columns)))
-        rows.append(np.hstack((np.zeros((3, n_c)), np.eye(3))))
-        a = np.vstack(rows)
-        self._rows = {'rate': slice(0, n_c), 'gamma': slice(n_c, n_c + n_p),
-                      'upper': slice(n_c + n_p, n_c + n_p + 3 * n_p),
-                      'lower': slice(n_c + 4 * n_p, n_c + 7 * n_p),
-                      'slack': slice(n_c + 7 * n_p, n_c + 7 * n_p + 3)}
-        self._l = np.full(a.shape[0], -OSQP_INFINITY)
-        self._u = np.full(a.shape[0], OSQP_INFINITY)
-        u_max = self.params.gamma_rate_max
-        self._l[self._rows['rate']] = -u_max
-        self._u[self._rows['rate']] = u_max
-        self._l[self._rows['slack']] = 0.0
-        self._bounds = np.tile(np.asarray(s.error_bounds), n_p)
-        self._negative_bounds = -self._bounds
-        self._upper_rows, self._lower_rows, self._gamma_rows = (
-            self._rows['upper'], self._rows['lower'], self._rows['gamma'])
-        self._reach = s.period * u_max * np.arange(1, n_p + 1)
+        slack_columns = np.kron(np.ones((n_p, 1)), np.eye(n_y))
+        a = np.vstack((np.eye(n_z), np.hstack((g, np.zeros((n_p, n_y)))),
+                       np.hstack((f, -slack_columns)), np.hstack((f, slack_columns))))
+        m = a.shape[0]
+        self._rows = {'rate': slice(0, n_c), 'slack': slice(n_c, n_z),
+                      'gamma': slice(n_z, n_z + n_p),
+                      'upper': slice(n_z + n_p, n_z + (1 + n_y) * n_p),
+                      'lower': slice(n_z + (1 + n_y) * n_p, m)}
+        self._step_map(f, q_bar, diff, mapping, outputs, gammas, n_z, m)
+        self._reach = s.period * self.params.gamma_rate_max * np.arange(1, n_p + 1)
         self._first_reach = float(self._reach[0])
         self._f = f
         self._g = g
         self._mapping = mapping
         self._hessian = p
         self._constraints = a
+        # The predicted states x_0..x_Np of a plan: x_0 and the free response plus this.
+        self._plan_states = np.vstack((np.zeros((n_x, n_c)), cond.gamma))
+        self._daqp = self._raw = self._solver = None
+        if s.solver == 'daqp':
+            self._setup_daqp()
+            return
+        lower, upper = self._bounds_at_rest()
         self._solver = osqp.OSQP()
-        self._solver.setup(sparse.triu(sparse.csc_matrix(p), format='csc'), self._q,
-                           sparse.csc_matrix(a), self._l, self._u, verbose=False,
+        self._solver.setup(sparse.triu(sparse.csc_matrix(p), format='csc'), self._q_rest,
+                           sparse.csc_matrix(a), lower, upper, verbose=False,
                            polishing=False, warm_starting=True, eps_abs=s.eps_abs,
                            eps_rel=s.eps_rel, max_iter=s.max_iter, check_termination=5)
         raw = getattr(self._solver, '_solver', None)
         fast = self._fast and all(hasattr(raw, name) for name in (
             'update_data_vec', 'warm_start', 'solve', 'info', 'solution'))
         self._raw = raw if fast else None
+
+    def _step_map(self, f, q_bar, diff, mapping, outputs, gammas, n_z, m):
+        """
+        Build the matrix that maps the step's data ``theta`` to ``[q, l, u, x_0..x_Np]``.
+
+        ``theta = [x_0 (4), jumps (N_p - 1), v beta_hat, beta_hat, s_0..s_{Np-2}, u_prev, 1]``
+        with the curvature jumps ``kappa_k+1 - kappa_k`` of the preview; the drift, the
+        jumps and the set-points have zero columns where the model has no such term
+        (:meth:`lhd_smpc.prediction.ErrorModel.step_terms` gives the same terms one by one).
+        """
+        s, model = self.settings, self.model
+        cond = model.condensed
+        n_p, n_c = s.prediction_horizon, s.control_horizon
+        n_x, n_y = prediction.STATE_SIZE, prediction.OUTPUT_SIZE
+        jumps = slice(n_x, n_x + n_p - 1)
+        drift, ref = n_x + n_p - 1, n_x + n_p
+        setpoints = slice(n_x + n_p + 1, n_x + 2 * n_p)
+        u_prev, one = n_x + 2 * n_p, n_x + 2 * n_p + 1
+        n_theta = one + 1
+        # The stacked affine terms c_0..c_{Np-1} of theta (prediction.ErrorModel.step_terms).
+        affine = np.zeros((n_p * n_x, n_theta))
+        slip_aware = s.model == 'slip_aware'
+        if slip_aware:
+            steps = np.arange(n_p - 1)
+            affine[n_x * steps + prediction.E_C, jumps.start + steps] = -1.0
+            if s.error_definition == 'paper':
+                affine[:, drift] = np.tile(model.e_d[:, prediction.E_D], n_p)
+        free = np.zeros((n_p * n_x, n_theta))
+        free[:, :n_x] = cond.phi
+        free += cond.lam @ affine
+        out = outputs @ free                                      # (3 N_p, n_theta)
+        self._h_free = 2.0 * f.T @ q_bar
+        linear = self._h_free @ out
+        if slip_aware and s.error_definition == 'paper':
+            # r = [0, -beta_hat, 0]: the output minus r adds beta_hat to every e_h.
+            linear[:, ref] = self._h_free @ np.tile(np.eye(n_y)[prediction.E_H], n_p)
+        linear[:, u_prev] = -2.0 * s.r_weight * diff.T[:, 0]
+        if slip_aware:
+            linear[:, setpoints] = -2.0 * s.n_weight * mapping.T[:, :n_p - 1]
+        gamma_free = gammas @ free
+        rows = self._rows
+        step = np.zeros((n_z + 2 * m + (n_p + 1) * n_x, n_theta))
+        q, lower, upper = step[:n_z], step[n_z:n_z + m], step[n_z + m:n_z + 2 * m]
+        q[:n_c] = linear
+        q[n_c:, one] = s.slack_linear_weight
+        u_max = self.params.gamma_rate_max
+        lower[rows['rate'], one], upper[rows['rate'], one] = -u_max, u_max
+        upper[rows['slack'], one] = OSQP_INFINITY
+        lower[rows['gamma']] = -gamma_free
+        upper[rows['gamma']] = -gamma_free
+        lower[rows['gamma'], one] += self.params.gamma_min
+        upper[rows['gamma'], one] += self.params.gamma_max
+        bounds = np.tile(np.asarray(s.error_bounds), n_p)
+        upper[rows['upper']] = -out
+        upper[rows['upper'], one] += bounds
+        lower[rows['upper'], one] = -OSQP_INFINITY
+        lower[rows['lower']] = -out
+        lower[rows['lower'], one] -= bounds
+        upper[rows['lower'], one] = OSQP_INFINITY
+        states = step[n_z + 2 * m:]
+        states[:n_x, :n_x] = np.eye(n_x)
+        states[n_x:] = free
+        self._step = step
+        self._theta_size = n_theta
+        self._slices = (slice(0, n_z), slice(n_z, n_z + m), slice(n_z + m, n_z + 2 * m),
+                        slice(n_z + 2 * m, None))
+        self._slip_aware = slip_aware
+        self._drift = slip_aware and s.error_definition == 'paper'
+
+    def _bounds_at_rest(self):
+        """Return ``(l, u)`` of the zero step data, to set a solver up with."""
+        theta = np.zeros(self._theta_size)
+        theta[-1] = 1.0
+        values = self._step @ theta
+        q, lower, upper, _ = (values[part] for part in self._slices)
+        self._q_rest = q.copy()
+        return lower.copy(), upper.copy()
+
+    def _setup_daqp(self):
+        try:
+            import daqp
+        except ImportError:
+            raise ValueError("solver: 'daqp' needs the Python package daqp "
+                             '(pip install daqp), which is not installed') from None
+        lower, upper = self._bounds_at_rest()
+        n_z = self._hessian.shape[0]
+        solver = daqp.Model()
+        flag, _ = solver.setup(self._hessian, self._q_rest,
+                               np.ascontiguousarray(self._constraints[n_z:]), upper, lower)
+        if flag < 0:
+            raise ValueError(f'solver: DAQP refused the QP of this mode (exit flag {flag})')
+        solver.settings = {'primal_tol': self.settings.eps_abs,
+                           'iter_limit': self.settings.max_iter}
+        self._daqp = solver
 
     # -- the QP of one step --------------------------------------------------------------------
 
@@ -294,51 +407,48 @@ class Mpc:
         :raises ValueError: naming a non-finite, implausible or wrongly shaped argument
             (:func:`step_inputs`)
         """
-        return self._qp(*step_inputs(errors, gamma, speed, curvature_preview, alpha_hat,
-                                     beta_hat, u_prev, self.settings.prediction_horizon))
+        q, lower, upper, _ = self._qp(*step_inputs(errors, gamma, speed, curvature_preview,
+                                                   alpha_hat, beta_hat, u_prev,
+                                                   self.settings.prediction_horizon))
+        return self._hessian, q.copy(), self._constraints, lower.copy(), upper.copy()
 
     def _qp(self, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev):
-        """:meth:`qp` on inputs that :func:`step_inputs` has checked."""
+        """
+        Return ``(q, l, u, x_0..x_Np free)`` of inputs that :func:`step_inputs` has checked.
+
+        Views of one array, valid until the next step.
+        """
         self._maybe_rebuild(speed)
-        model = self.model
-        x0 = model.initial_state(errors, gamma)
-        affine, reference, setpoint = model.step_terms(curvature_preview, alpha_hat, beta_hat,
-                                                       speed)
-        cond = model.condensed
-        free = cond.phi @ x0
-        if affine is not None:
-            free += cond.lam @ affine.ravel()
-        outputs = free[self._output_index]
-        # The first N_c entries of q; the slack ones are constant.
-        if reference is None:
-            linear = self._h_free @ outputs
+        values = curvature_preview.tolist()
+        theta = errors.tolist()
+        theta.append(gamma)
+        if self._slip_aware:
+            jumps = [b - a for a, b in zip(values, values[1:])]
+            theta += jumps
+            theta += (speed * beta_hat, beta_hat)
+            if any(jumps):
+                gamma_star = vehicle.steady_articulation_closed_form(
+                    curvature_preview, alpha_hat, beta_hat, self.params).tolist()
+                period = self.settings.period
+                theta += [(b - a) / period for a, b in zip(gamma_star, gamma_star[1:])]
+            else:
+                theta += [0.0] * len(jumps)
         else:
-            linear = self._h_free @ (outputs - np.tile(reference,
-                                                       self.settings.prediction_horizon))
-        if u_prev:
-            linear += self._h_u * u_prev
-        if setpoint is not None:
-            linear += self._h_s @ setpoint
-        q = self._q.copy()
-        q[:linear.size] = linear
-        lower = self._l.copy()
-        upper = self._u.copy()
-        # The bounds minus the free response, written straight into their rows.
-        np.subtract(self._bounds, outputs, out=upper[self._upper_rows])
-        np.subtract(self._negative_bounds, outputs, out=lower[self._lower_rows])
-        gamma_free = free[prediction.GAMMA::prediction.STATE_SIZE]
-        # Hard articulation bound, moved to the nearest reachable value when out of reach.
+            theta += [0.0] * (2 * len(values))
+        theta += (u_prev, 1.0)
+        result = self._step @ np.array(theta)
+        parts = self._slices
+        q, lower, upper, states = result[parts[0]], result[parts[1]], result[parts[2]], \
+            result[parts[3]]
+        # The hard articulation bound, moved to the nearest reachable value when out of reach.
         params = self.params
-        rows = self._gamma_rows
         reach = self._first_reach
-        if params.gamma_min - reach < gamma < params.gamma_max + reach:
-            np.subtract(params.gamma_min, gamma_free, out=lower[rows])
-            np.subtract(params.gamma_max, gamma_free, out=upper[rows])
-        else:
+        if not params.gamma_min - reach < gamma < params.gamma_max + reach:
+            rows = self._rows['gamma']
+            gamma_free = states[prediction.STATE_SIZE + prediction.GAMMA::prediction.STATE_SIZE]
             lower[rows] = np.minimum(params.gamma_min, gamma + self._reach) - gamma_free
             upper[rows] = np.maximum(params.gamma_max, gamma - self._reach) - gamma_free
-        self._step_cache = (x0, free)
-        return self._hessian, q, self._constraints, lower, upper
+        return q, lower, upper, states
 
     def _maybe_rebuild(self, speed):
         if abs(speed - self.speed) > self.settings.speed_tolerance:
@@ -368,23 +478,64 @@ class Mpc:
                u_prev):
         """:meth:`solve` on inputs that :func:`step_inputs` has checked (timed from ``start``)."""
         n_c = self.settings.control_horizon
-        _, q, _, lower, upper = self._qp(errors, gamma, speed, curvature_preview, alpha_hat,
-                                         beta_hat, u_prev)
+        q, lower, upper, states = self._qp(errors, gamma, speed, curvature_preview, alpha_hat,
+                                           beta_hat, u_prev)
+        if self._daqp is not None:
+            status, status_val, iterations, z, accepted = self._solve_daqp(q, lower, upper)
+        else:
+            status, status_val, iterations, z, accepted = self._solve_osqp(q, lower, upper)
+        values = z.tolist() if accepted and z is not None else None
+        u_max = self.params.gamma_rate_max
+        if values is not None and all(map(math.isfinite, values)):
+            plan = [value if -u_max <= value <= u_max else math.copysign(u_max, value)
+                    for value in values[:n_c]]
+            slack = np.maximum(z[n_c:], 0.0)
+            fallback = ''
+            self._failures = 0
+            if self._daqp is None:
+                self._z = self._shift(z)
+        else:
+            plan, fallback = self._fallback_plan()
+            plan = plan.tolist()
+            slack = np.zeros(prediction.OUTPUT_SIZE)
+            self._z = None
+        u = vehicle.saturate_rate(gamma, plan[0], self.settings.period, self.params)
+        if not math.isfinite(u):
+            u, plan, fallback = 0.0, [0.0] * n_c, 'zero'
+        plan[0] = u
+        plan = np.array(plan)
+        self._plan = plan
+        # The predicted states x_0..x_Np, one row each: the errors and gamma are views of it.
+        states = (states + self._plan_states @ plan).reshape(-1, prediction.STATE_SIZE)
+        predicted_gamma = states[:, prediction.GAMMA]
+        next_gamma = float(predicted_gamma[1])
+        tol = 1e-4
+        params = self.params
+        saturated = (abs(u) >= u_max - tol
+                     or next_gamma >= params.gamma_max - tol
+                     or next_gamma <= params.gamma_min + tol)
+        return MpcSolution(u=u, plan=plan, predicted=states[:, :prediction.OUTPUT_SIZE],
+                           predicted_gamma=predicted_gamma, status=status,
+                           status_val=int(status_val), iterations=int(iterations),
+                           solve_time=time.perf_counter() - start, slack=slack,
+                           saturated=saturated, fallback=fallback)
+
+    def _solve_osqp(self, q, lower, upper):
+        """Return ``(status, status_val, iterations, z, accepted)`` of one OSQP solve."""
         raw = self._raw
-        status, status_val, iterations, z = REFUSED_STATUS, -1, 0, None
         if raw is not None:
             # The extension object behind osqp.OSQP: the same calls without the wrapper's
             # per-call overhead (clipping to OSQP_INFTY, which the bounds already respect,
             # and copying the info into a namespace), about 40 us a step. Unlike the wrapper,
             # it returns update's exit flag: when OSQP refuses the data it keeps the last
             # step's, and solving would repeat the last command as "solved".
-            if raw.update_data_vec(q=q, l=lower, u=upper) == 0:
-                if self._z is not None:
-                    raw.warm_start(self._z, None)
-                raw.solve()
-                info = raw.info
-                status, status_val, iterations, z = (info.status, info.status_val, info.iter,
-                                                     raw.solution.x)
+            if raw.update_data_vec(q=q, l=lower, u=upper) != 0:
+                return REFUSED_STATUS, -1, 0, None, False
+            if self._z is not None:
+                raw.warm_start(self._z, None)
+            raw.solve()
+            info = raw.info
+            z = raw.solution.x
         else:
             solver = self._solver
             solver.update(q=q, l=lower, u=upper)
@@ -392,45 +543,28 @@ class Mpc:
                 solver.warm_start(x=self._z)
             result = solver.solve(raise_error=False)
             info = result.info
-            status, status_val, iterations, z = info.status, info.status_val, info.iter, result.x
+            z = result.x
+        status_val = info.status_val
+        tolerance = self.settings.inaccurate_tolerance
         accepted = (status_val == ACCEPTED_STATUS
-                    or (status_val == INACCURATE_STATUS
-                        and info.prim_res <= self.settings.inaccurate_tolerance
-                        and info.dual_res <= self.settings.inaccurate_tolerance))
-        if accepted and z is not None and all(map(math.isfinite, z.tolist())):
-            u_max = self.params.gamma_rate_max
-            plan = np.minimum(np.maximum(z[:n_c], -u_max), u_max)
-            slack = np.maximum(z[n_c:], 0.0)
-            fallback = ''
-            self._failures = 0
-            self._z = self._shift(z)
-        else:
-            plan, fallback = self._fallback_plan()
-            slack = np.zeros(3)
-            self._z = None
-        x0, free = self._step_cache
-        u = vehicle.saturate_rate(gamma, float(plan[0]), self.settings.period, self.params)
-        if not math.isfinite(u):
-            u, plan, fallback = 0.0, np.zeros(n_c), 'zero'
-        plan[0] = u
-        self._plan = plan
-        # The predicted states x_0..x_Np, one row each: the errors and gamma are views of it.
-        states = np.empty((free.size // prediction.STATE_SIZE + 1, prediction.STATE_SIZE))
-        states[0] = x0
-        states[1:] = (free + self.model.condensed.gamma @ plan).reshape(
-            -1, prediction.STATE_SIZE)
-        predicted_gamma = states[:, prediction.GAMMA]
-        next_gamma = float(predicted_gamma[1])
-        tol = 1e-4
-        params = self.params
-        saturated = (abs(u) >= params.gamma_rate_max - tol
-                     or next_gamma >= params.gamma_max - tol
-                     or next_gamma <= params.gamma_min + tol)
-        return MpcSolution(u=u, plan=plan, predicted=states[:, :prediction.OUTPUT_SIZE],
-                           predicted_gamma=predicted_gamma, status=status,
-                           status_val=int(status_val), iterations=int(iterations),
-                           solve_time=time.perf_counter() - start, slack=slack,
-                           saturated=bool(saturated), fallback=fallback)
+                    or (status_val == INACCURATE_STATUS and info.prim_res <= tolerance
+                        and info.dual_res <= tolerance))
+        return info.status, status_val, info.iter, z, accepted
+
+    def _solve_daqp(self, q, lower, upper):
+        """
+        Return ``(status, exit flag, iterations, z, accepted)`` of one DAQP solve.
+
+        DAQP starts from the active set of its last solve; after a failure it is set up anew,
+        so a bad active set does not carry over.
+        """
+        solver = self._daqp
+        solver.update(f=q, bupper=upper, blower=lower)
+        z, _, flag, info = solver.solve()
+        if flag != 1:
+            self._setup_daqp()
+        return DAQP_STATUS.get(flag, f'exit flag {flag}'), flag, info['iterations'], z, \
+            flag == 1
 
     def _shift(self, z):
         n_c = self.settings.control_horizon

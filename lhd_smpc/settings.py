@@ -109,7 +109,8 @@ def _controllers(values):
                       slack_weight=float(values['slack_weight']),
                       slack_linear_weight=float(values['slack_linear_weight']),
                       linearization_curvature=float(values['linearization_curvature']),
-                      speed_tolerance=float(values['speed_tolerance']), eps_abs=tolerance,
+                      speed_tolerance=float(values['speed_tolerance']),
+                      solver=values['solver'], eps_abs=tolerance,
                       eps_rel=tolerance, max_iter=int(values['max_iterations']))
     switching = SwitchingSettings(set_bounds=tuple(values['slip_set_bounds']),
                                   nominal_alpha=tuple(values['mode_alpha']),

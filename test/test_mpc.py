@@ -1,9 +1,10 @@
-"""Tests of the condensed MPC on OSQP against an independent solve of eq. 22."""
+"""Tests of the condensed MPC on OSQP and DAQP against an independent solve of eq. 22."""
 
 import math
+import sys
 
 from lhd_smpc import prediction, vehicle
-from lhd_smpc.mpc import Mpc, MpcSettings
+from lhd_smpc.mpc import Mpc, MpcSettings, SOLVERS
 from lhd_smpc.slip import MAX_SLIP
 from lhd_smpc.validation import MAX_SLIP_ESTIMATE
 import numpy as np
@@ -94,11 +95,13 @@ def _independent_solve(mpc, errors, gamma, speed, preview, alpha, beta, u_prev):
     return result.x
 
 
+@pytest.mark.parametrize('solver', SOLVERS)
 @pytest.mark.parametrize('model', prediction.MODELS)
 @pytest.mark.parametrize('case', sorted(CASES))
-def test_qp_solution_matches_an_independent_solve_to_1e_4(model, case):
+def test_qp_solution_matches_an_independent_solve_to_1e_4(model, case, solver):
     c = CASES[case]
-    mpc = Mpc(MpcSettings(model=model, error_definition='paper'), PARAMS, 0.03, 0.03)
+    mpc = Mpc(MpcSettings(model=model, error_definition='paper', solver=solver), PARAMS, 0.03,
+              0.03)
     args = (np.array(c['errors']), c['gamma'], 2.0, PREVIEW, 0.02, c['beta'])
     solution = mpc.solve(*args, c['u_prev'])
     expected = _independent_solve(mpc, *args, c['u_prev'])
@@ -135,10 +138,11 @@ def test_qp_cost_is_eq_22_up_to_a_constant():
     np.testing.assert_allclose(differences, differences[0], atol=1e-9)
 
 
+@pytest.mark.parametrize('solver', SOLVERS)
 @pytest.mark.parametrize('seed', range(6))
-def test_constraints_hold_on_the_returned_plan(seed):
+def test_constraints_hold_on_the_returned_plan(seed, solver):
     rng = np.random.default_rng(seed)
-    mpc = Mpc(MpcSettings(), PARAMS, 0.01, 0.01)
+    mpc = Mpc(MpcSettings(solver=solver), PARAMS, 0.01, 0.01)
     tol = 1e-5
     for _ in range(10):
         errors = rng.normal(size=3) * np.array([0.3, 0.2, 0.1])
@@ -154,17 +158,19 @@ def test_constraints_hold_on_the_returned_plan(seed):
         assert np.all(solution.slack >= 0.0)
 
 
-def test_infeasible_hard_bounds_still_give_a_finite_command_via_the_slack():
+@pytest.mark.parametrize('solver', SOLVERS)
+def test_infeasible_hard_bounds_still_give_a_finite_command_via_the_slack(solver):
     """A 1 m lateral error with a 0.2 m hard bound has no solution; the slack makes one."""
-    mpc = Mpc(MpcSettings(), PARAMS)
+    mpc = Mpc(MpcSettings(solver=solver), PARAMS)
     solution = mpc.solve(np.array([1.0, 0.4, 0.3]), 0.0, 2.0, np.zeros(10), 0.0, 0.0, 0.0)
     assert solution.status == 'solved' and solution.fallback == ''
     assert np.isfinite(solution.u) and abs(solution.u) <= PARAMS.gamma_rate_max
     assert solution.slack[0] > 0.5 and solution.slack[1] > 0.1
 
 
-def test_articulation_beyond_its_bound_is_steered_back_at_the_full_rate():
-    mpc = Mpc(MpcSettings(), PARAMS)
+@pytest.mark.parametrize('solver', SOLVERS)
+def test_articulation_beyond_its_bound_is_steered_back_at_the_full_rate(solver):
+    mpc = Mpc(MpcSettings(solver=solver), PARAMS)
     solution = mpc.solve(np.zeros(3), 0.9, 2.0, np.zeros(10), 0.0, 0.0, 0.0)
     assert solution.status == 'solved'
     assert solution.u == pytest.approx(-PARAMS.gamma_rate_max, abs=1e-6)
@@ -248,12 +254,17 @@ def test_warm_start_cuts_the_iterations_of_a_repeated_solve():
     assert warm.solve_time > 0.0
 
 
-def test_speed_change_rebuilds_the_matrices():
-    mpc = Mpc(MpcSettings(speed_tolerance=0.1), PARAMS)
+@pytest.mark.parametrize('solver', SOLVERS)
+def test_speed_change_rebuilds_the_matrices(solver):
+    mpc = Mpc(MpcSettings(speed_tolerance=0.1, solver=solver), PARAMS)
     mpc.solve(np.zeros(3), 0.0, 2.0, np.zeros(10), 0.0, 0.0, 0.0)
     assert mpc.model.a[0, 1] == pytest.approx(2.0)
-    mpc.solve(np.zeros(3), 0.0, 1.0, np.zeros(10), 0.0, 0.0, 0.0)
+    solution = mpc.solve(np.array([0.1, 0.0, 0.0]), 0.0, 1.0, np.zeros(10), 0.0, 0.0, 0.0)
     assert mpc.model.a[0, 1] == pytest.approx(1.0)
+    assert solution.status == 'solved'
+    fresh = Mpc(MpcSettings(solver=solver), PARAMS.__class__(speed=1.0)).solve(
+        np.array([0.1, 0.0, 0.0]), 0.0, 1.0, np.zeros(10), 0.0, 0.0, 0.0)
+    np.testing.assert_allclose(solution.plan, fresh.plan, atol=1e-5)
 
 
 @pytest.mark.parametrize('field, value, match', [
@@ -268,6 +279,7 @@ def test_speed_change_rebuilds_the_matrices():
     ('prediction_horizon', 0, 'prediction_horizon'),
     ('slack_weight', 0.0, 'slack_weight'),
     ('n_weight', float('nan'), 'n_weight'),
+    ('solver', 'qpoases', 'solver'),
 ])
 def test_settings_refuse_bad_values_naming_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):
@@ -286,8 +298,51 @@ def test_the_fast_path_and_the_public_osqp_api_give_the_same_plans():
         u_fast, u_public = a.u, b.u
 
 
-def test_a_slip_estimate_past_the_largest_simulated_slip_is_still_solved():
+@pytest.mark.parametrize('solver', SOLVERS)
+def test_a_slip_estimate_past_the_largest_simulated_slip_is_still_solved(solver):
     """The EKF's estimate of the largest slip the simulator makes (0.5 rad) passes it."""
     assert MAX_SLIP_ESTIMATE >= 2.0 * MAX_SLIP
-    solution = Mpc(MpcSettings(), PARAMS).solve(np.zeros(3), 0.1, 2.0, PREVIEW, 0.55, 0.55, 0.0)
+    solution = Mpc(MpcSettings(solver=solver), PARAMS).solve(np.zeros(3), 0.1, 2.0, PREVIEW,
+                                                             0.55, 0.55, 0.0)
     assert solution.status == 'solved' and math.isfinite(solution.u)
+
+
+def test_daqp_at_its_iteration_limit_falls_back_and_then_solves_again():
+    """A failed DAQP solve gives the shifted plan; the next one starts afresh and is solved."""
+    args = (np.array([0.6, 0.1, 0.05]), 0.2, 2.0, PREVIEW, 0.02, 0.05)
+    reference = Mpc(MpcSettings(solver='daqp'), PARAMS).solve(*args, 0.2)
+    assert reference.iterations > 1
+    mpc = Mpc(MpcSettings(solver='daqp', max_iter=1), PARAMS)
+    plan = np.array([0.1, 0.2, 0.3, 0.4, 0.45])
+    mpc.warm_start_from(plan)
+    failed = mpc.solve(*args, 0.2)
+    assert failed.status == 'maximum iterations reached' and failed.status_val == -4
+    assert failed.fallback == 'shifted_plan' and failed.u == pytest.approx(0.2)
+    mpc.settings = MpcSettings(solver='daqp')
+    mpc._setup_daqp()
+    again = mpc.solve(*args, 0.2)
+    assert again.status == 'solved' and again.fallback == ''
+    np.testing.assert_allclose(again.plan, reference.plan, atol=1e-9)
+
+
+def test_daqp_selected_but_not_installed_is_refused_by_name(monkeypatch):
+    monkeypatch.setitem(sys.modules, 'daqp', None)
+    with pytest.raises(ValueError, match="solver: 'daqp' needs the Python package daqp"):
+        Mpc(MpcSettings(solver='daqp'), PARAMS)
+
+
+def test_osqp_and_daqp_give_the_same_plans_to_1e_4():
+    """The same QP: OSQP to its 1e-6 tolerance, DAQP to its active set's exact optimum."""
+    rng = np.random.default_rng(3)
+    osqp_mpc, daqp_mpc = (Mpc(MpcSettings(solver=solver), PARAMS, 0.01, 0.01)
+                          for solver in SOLVERS)
+    u_prev = 0.0
+    for _ in range(30):
+        args = (rng.normal(size=3) * np.array([0.3, 0.2, 0.1]), rng.uniform(-0.78, 0.78), 2.0,
+                rng.uniform(-0.2, 0.2, size=10), 0.01, rng.uniform(-0.09, 0.09))
+        a, b = osqp_mpc.solve(*args, u_prev), daqp_mpc.solve(*args, u_prev)
+        assert a.status == b.status == 'solved'
+        np.testing.assert_allclose(b.plan, a.plan, atol=1e-4)
+        np.testing.assert_allclose(b.slack, a.slack, atol=1e-4)
+        np.testing.assert_allclose(b.predicted, a.predicted, atol=1e-4)
+        u_prev = a.u

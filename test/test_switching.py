@@ -4,7 +4,7 @@ import math
 
 from lhd_smpc import vehicle
 from lhd_smpc.geometry import wrap_angle
-from lhd_smpc.mpc import MpcSettings
+from lhd_smpc.mpc import MpcSettings, SOLVERS
 from lhd_smpc.switching import (ModeSelector, slip_set, SwitchingController,
                                 SwitchingSettings)
 import numpy as np
@@ -103,9 +103,10 @@ def test_step_refuses_non_finite_or_misshaped_input(kwargs, match):
         controller.step(**args)
 
 
-def test_switch_is_bumpless_the_new_mode_starts_from_the_last_input():
+@pytest.mark.parametrize('solver', SOLVERS)
+def test_switch_is_bumpless_the_new_mode_starts_from_the_last_input(solver):
     """Across a switch the input moves no more than between two steps of one mode."""
-    settings = MpcSettings(r_weight=100.0)
+    settings = MpcSettings(r_weight=100.0, solver=solver)
     controller = SwitchingController(settings, SwitchingSettings(dwell_time=0.0), PARAMS)
     errors = np.array([-0.1, -0.05, 0.0])
     inputs = [controller.step(errors, 0.0, 2.0, np.zeros(10), 0.0, 0.01).u for _ in range(8)]
@@ -130,10 +131,11 @@ def _circle_errors(state, radius, alpha, beta, definition):
     return np.array([e_d, e_h, e_c])
 
 
-def _circle_run(model, slip, steps, radius=10.0):
+def _circle_run(model, slip, steps, radius=10.0, solver='osqp'):
     """Close the loop on the circle with vehicle.integrate; the slip is known exactly."""
     definition = 'slip_aware' if model == 'slip_aware' else 'paper'
-    controller = SwitchingController(MpcSettings(model=model, error_definition=definition),
+    controller = SwitchingController(MpcSettings(model=model, error_definition=definition,
+                                                 solver=solver),
                                      SwitchingSettings(), PARAMS)
     state = np.zeros(4)
     lateral, modes = [], []
@@ -149,11 +151,12 @@ def _circle_run(model, slip, steps, radius=10.0):
     return np.array(lateral), modes
 
 
-def test_slip_aware_has_no_steady_offset_on_a_circle_paper_keeps_13cm():
+@pytest.mark.parametrize('solver', SOLVERS)
+def test_slip_aware_has_no_steady_offset_on_a_circle_paper_keeps_13cm(solver):
     """Constant known slip beta 0.06, alpha 0.03 on the paper circle (R 10 m, v 2 m/s)."""
     offsets = {}
     for model in ('slip_aware', 'paper'):
-        lateral, modes = _circle_run(model, lambda t: (0.03, 0.06), 250)
+        lateral, modes = _circle_run(model, lambda t: (0.03, 0.06), 250, solver=solver)
         offsets[model] = abs(lateral[-50:].mean())
         assert np.ptp(lateral[-50:]) < 1e-3, f'{model}: not settled'
         assert modes[-1] == 3
@@ -163,7 +166,8 @@ def test_slip_aware_has_no_steady_offset_on_a_circle_paper_keeps_13cm():
         f'paper model steady offset {offsets["paper"]:.4f} m, expected > 0.1 m (about 0.13)'
 
 
-def test_slip_steps_rms_lateral_error_slip_aware_under_1cm_paper_over_5cm():
+@pytest.mark.parametrize('solver', SOLVERS)
+def test_slip_steps_rms_lateral_error_slip_aware_under_1cm_paper_over_5cm(solver):
     """Slip steps 0.01-0.07 every 10 s (alpha = beta), switching through the three modes."""
     levels = [0.01, 0.03, 0.05, 0.07, 0.03, 0.01]
 
@@ -173,7 +177,7 @@ def test_slip_steps_rms_lateral_error_slip_aware_under_1cm_paper_over_5cm():
 
     rms = {}
     for model in ('slip_aware', 'paper'):
-        lateral, modes = _circle_run(model, slip, 300)
+        lateral, modes = _circle_run(model, slip, 300, solver=solver)
         rms[model] = math.sqrt(np.mean(lateral[25:] ** 2))
         assert set(modes) == {1, 2, 3}
     assert rms['slip_aware'] < 0.01, f'slip-aware RMS e_d {rms["slip_aware"]:.4f} m'

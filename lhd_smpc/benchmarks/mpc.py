@@ -3,10 +3,11 @@ Benchmark the switching MPC: per-step latency over a closed loop of the paper sc
 
 The loop: the paper circle (R = 10 m, v = 2 m/s, T_s = 0.2 s, N_p = 10, N_c = 5) for 400 s
 under the paper's "harsh switching" slip (steps between 0.01, 0.03 and 0.07 every 50 s, known
-to the controller), plant :func:`lhd_smpc.vehicle.integrate`. One row per model and mode: the
-latency of :meth:`lhd_smpc.switching.SwitchingController.step` (mode selection, update of
-``q``, ``l``, ``u``, warm-started OSQP solve, extraction), p50 / p99 / max in microseconds, and
-the OSQP iterations.
+to the controller), plant :func:`lhd_smpc.vehicle.integrate`. One row per model, solver
+(``solver: osqp`` and ``daqp``, run one after the other) and mode: the latency of
+:meth:`lhd_smpc.switching.SwitchingController.step` (input checks, mode selection, update of
+``q``, ``l``, ``u``, warm-started solve, extraction), p50 / p99 / max in microseconds, and the
+solver's iterations. Target: p50 <= 30 us and p99 <= 100 us.
 
 Beside it, in the same run and on the same QPs (every ``SAMPLE``-th step): OSQP set up anew
 for every step (cold), the QP as a typical Python user writes it in cvxpy (state and input
@@ -20,7 +21,7 @@ import time
 
 from lhd_smpc import prediction
 from lhd_smpc.geometry import wrap_angle
-from lhd_smpc.mpc import MpcSettings
+from lhd_smpc.mpc import MpcSettings, SOLVERS
 from lhd_smpc.slip import paper_harsh_switching, slip_profile
 from lhd_smpc.switching import SwitchingController, SwitchingSettings
 from lhd_smpc.vehicle import integrate, steady_state_curvature, VehicleParams
@@ -44,11 +45,12 @@ def _errors(state, alpha, beta, definition, params):
     return np.array([e_d, e_h, e_c])
 
 
-def closed_loop(model):
+def closed_loop(model, solver='osqp'):
     """Run the scenario; return per-step records and the QPs of every SAMPLE-th step."""
     params = VehicleParams()
     definition = 'slip_aware' if model == 'slip_aware' else 'paper'
-    controller = SwitchingController(MpcSettings(model=model, error_definition=definition),
+    controller = SwitchingController(MpcSettings(model=model, error_definition=definition,
+                                                 solver=solver),
                                      SwitchingSettings(), params)
     slip = slip_profile(paper_harsh_switching(DURATION))
     state = np.zeros(4)
@@ -66,7 +68,8 @@ def closed_loop(model):
         start = time.perf_counter()
         result = controller.step(*args)
         elapsed = time.perf_counter() - start
-        records.append((result.mode, elapsed, result.iterations, errors[0]))
+        records.append((result.mode, elapsed, result.iterations, errors[0],
+                        result.status == 'solved'))
         state, _ = integrate(state, SPEED, result.u, alpha, beta, PERIOD, params)
     return records, problems
 
@@ -133,45 +136,65 @@ def _us(values, q):
     return f'{np.percentile(values, q) * 1e6:.0f}'
 
 
+def _solvers():
+    try:
+        import daqp  # noqa: F401
+    except ImportError:
+        return ('osqp',)
+    return SOLVERS
+
+
 def main():
     """Print the latency table and the comparison with the other formulations."""
     print(f'Closed loop: paper circle R {RADIUS:g} m, v {SPEED:g} m/s, {DURATION:g} s '
-          f'({int(DURATION / PERIOD)} steps), harsh switching slip, N_p 10, N_c 5.\n')
-    print('| model | mode | steps | p50 [us] | p99 [us] | max [us] | iterations p50 / p99 '
-          '| RMS e_d [m] |')
-    print('|---|---|---|---|---|---|---|---|')
+          f'({int(DURATION / PERIOD)} steps), harsh switching slip, N_p 10, N_c 5. '
+          'Target for the whole step: p50 <= 30 us, p99 <= 100 us.\n')
+    print('| model | solver | mode | steps | p50 [us] | p99 [us] | max [us] '
+          '| iterations p50 / p99 | solved | RMS e_d [m] |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
     comparisons = {}
     for model in prediction.MODELS[::-1]:
-        records, problems = closed_loop(model)
-        modes = np.array([r[0] for r in records])
-        times = np.array([r[1] for r in records])
-        iterations = np.array([r[2] for r in records])
-        lateral = np.array([r[3] for r in records])
-        rms = math.sqrt(np.mean(lateral[25:] ** 2))
-        for mode in sorted(set(modes)) + ['all']:
-            pick = modes == mode if mode != 'all' else np.ones(len(modes), bool)
-            print(f'| {model} | {mode} | {pick.sum()} | {_us(times[pick], 50)} | '
-                  f'{_us(times[pick], 99)} | {times[pick].max() * 1e6:.0f} | '
-                  f'{np.percentile(iterations[pick], 50):.0f} / '
-                  f'{np.percentile(iterations[pick], 99):.0f} | '
-                  f'{rms if mode == "all" else "":{".4f" if mode == "all" else ""}} |')
+        steps = {}
+        for solver in _solvers():
+            records, problems = closed_loop(model, solver)
+            modes = np.array([r[0] for r in records])
+            times = np.array([r[1] for r in records])
+            iterations = np.array([r[2] for r in records])
+            lateral = np.array([r[3] for r in records])
+            solved = np.array([r[4] for r in records])
+            rms = math.sqrt(np.mean(lateral[25:] ** 2))
+            for mode in sorted(set(modes)) + ['all']:
+                pick = modes == mode if mode != 'all' else np.ones(len(modes), bool)
+                print(f'| {model} | {solver} | {mode} | {pick.sum()} | {_us(times[pick], 50)} | '
+                      f'{_us(times[pick], 99)} | {times[pick].max() * 1e6:.0f} | '
+                      f'{np.percentile(iterations[pick], 50):.0f} / '
+                      f'{np.percentile(iterations[pick], 99):.0f} | '
+                      f'{solved[pick].sum()}/{pick.sum()} | '
+                      f'{rms if mode == "all" else "":{".4f" if mode == "all" else ""}} |')
+            steps[solver] = times
         cold = [_osqp_cold(problem) for _, _, _, problem in problems]
         daqp_times = [_optional(_daqp, problem) for _, _, _, problem in problems]
         cvx = [_optional(_cvxpy, mpc, args, u_prev) for mpc, args, u_prev, _ in problems]
-        comparisons[model] = (np.median(times), np.percentile(times, 99), cold, daqp_times,
-                              cvx)
-    print(f'\nSame QPs (every {SAMPLE}th step): p50 [us] and, in brackets, how many times '
-          "this controller's p50 step it takes:\n")
-    print('| model | this controller (step) | OSQP set up each step | cvxpy, rebuilt each step '
-          '| DAQP raw dense solve |')
-    print('|---|---|---|---|---|')
-    for model, (median, p99, cold, daqp_times, cvx) in comparisons.items():
+        comparisons[model] = (steps, cold, daqp_times, cvx)
+    print(f'\nSame run, same QPs (every {SAMPLE}th step): p50 [us] and, in brackets, how many '
+          "times the solver: daqp controller's p50 step it takes:\n")
+    print('| model | step, solver: osqp | step, solver: daqp | OSQP set up each step '
+          '| cvxpy, rebuilt each step | DAQP raw dense solve |')
+    print('|---|---|---|---|---|---|')
+    for model, (steps, cold, daqp_times, cvx) in comparisons.items():
+        reference = np.median(steps.get('daqp', steps['osqp']))
         cells = []
+        for solver in SOLVERS:
+            if solver not in steps:
+                cells.append('not installed')
+                continue
+            times = steps[solver]
+            cells.append(f'{np.median(times) * 1e6:.0f} ({np.median(times) / reference:.1f}x; '
+                         f'p99 {np.percentile(times, 99) * 1e6:.0f})')
         for values in (cold, cvx, daqp_times):
             if any(v is None for v in values):
                 cells.append('not installed')
             else:
                 other = np.median(values)
-                cells.append(f'{other * 1e6:.0f} ({other / median:.1f}x)')
-        print(f'| {model} | {median * 1e6:.0f} (p99 {p99 * 1e6:.0f}) | ' + ' | '.join(cells)
-              + ' |')
+                cells.append(f'{other * 1e6:.0f} ({other / reference:.1f}x)')
+        print(f'| {model} | ' + ' | '.join(cells) + ' |')

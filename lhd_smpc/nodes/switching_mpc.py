@@ -47,6 +47,7 @@ import math
 import time
 
 from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.mpc import SOLVERS
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, sensor_qos, SENSOR_QOS_CHOICES, StampOrder,
                                    StampSync)
@@ -107,8 +108,11 @@ PARAMETERS = (
               '(the -v kappa^2 e_d term)', '1/m'),
     ParamSpec('speed_tolerance', 0.1, 'speed change that rebuilds the QP matrices', 'm/s',
               low=0.0),
-    ParamSpec('solver_tolerance', 1e-6, 'OSQP eps_abs and eps_rel', '', low=1e-12, high=1.0),
-    ParamSpec('max_iterations', 4000, 'OSQP iteration limit', low=1, high=1000000),
+    ParamSpec('solver', 'osqp', 'QP solver: osqp (ADMM) or daqp (dense dual active set, '
+              'PyPI daqp)', choices=SOLVERS),
+    ParamSpec('solver_tolerance', 1e-6, 'OSQP eps_abs and eps_rel; DAQP primal tolerance', '',
+              low=1e-12, high=1.0),
+    ParamSpec('max_iterations', 4000, 'solver iteration limit', low=1, high=1000000),
     ParamSpec('l_f', 0.6, 'front body length, front axle to hinge', 'm', low=1e-3),
     ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle', 'm', low=1e-3),
     ParamSpec('gamma_min', -0.785, 'lower articulation bound (hard)', 'rad'),
