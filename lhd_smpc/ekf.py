@@ -39,7 +39,9 @@ changes. A barely supported new change thus does not pull the estimate (a hypoth
 measurements old has a wild slip mean), and its covariance is the mean square error of that mean
 under the whole mixture, so the 3 sigma bound still covers every hypothesis.
 
-Cost: the main filter is filterpy's; the hypotheses are the same filter on other states, so
+Cost: the main filter is filterpy's (predicted and updated with filterpy's arithmetic, without
+its copies of prior, posterior and measurement: ``_Filter.propagate``, ``_Filter.fuse``); the
+hypotheses are the same filter on other states, so
 they are predicted and updated together in one pass of numpy array operations
 (:func:`transition_batch`: all states at once, the main filter's prediction in the same batch;
 batched gate and update): a step with ten hypotheses costs about a third of one with a filterpy
@@ -58,6 +60,7 @@ from lhd_smpc.geometry import wrap_angle
 from lhd_smpc.validation import finite_number
 from lhd_smpc.vehicle import VehicleParams
 import numpy as np
+from scipy import linalg
 from scipy.stats import chi2
 
 STATE_SIZE = 6
@@ -73,6 +76,9 @@ ALTERNATIVE_LIFETIME = 2.0
 
 # The measurement picks the first four states: z = H s.
 H = np.hstack((np.eye(MEASUREMENT_SIZE), np.zeros((MEASUREMENT_SIZE, 2))))
+_H_T = H.T
+# The 4 x 4 inverse filterpy's update uses.
+_inverse = linalg.inv
 
 
 @dataclass(frozen=True)
@@ -564,10 +570,6 @@ def discrete_process_noise(density, jac, duration):
     return 0.5 * duration * (jac @ density @ jac.T + density)
 
 
-def _measurement_jacobian(_state):
-    return H
-
-
 class _Filter(ExtendedKalmanFilter):
     """filterpy's EKF with the nonlinear prediction of :func:`transition`."""
 
@@ -593,17 +595,40 @@ class _Filter(ExtendedKalmanFilter):
         state[THETA] = _wrap(float(state[THETA]))
         self.x = state.reshape(STATE_SIZE, 1)
 
+    def propagate(self, u):
+        """
+        Predict as filterpy's ``predict`` does (``predict_x``, then ``P = F P F' + Q``).
+
+        Without filterpy's copies of the prior, which nothing here reads.
+        """
+        self.predict_x(u)
+        self.P = np.dot(self.F, self.P).dot(self.F.T) + self.Q
+
+    def fuse(self, z):
+        """
+        Update as filterpy's ``update`` does, with ``H``, ``h(s) = H s``, the heading wrapped.
+
+        The same arithmetic (Joseph form ``P = (I - K H) P (I - K H)' + K R K'``), without
+        filterpy's argument handling and copies of the measurement and posterior, which
+        nothing here reads.
+
+        :param z: the measurement as a column (4, 1)
+        """
+        pht = np.dot(self.P, _H_T)
+        self.S = np.dot(H, pht) + self.R
+        self.SI = _inverse(self.S)
+        self.K = pht.dot(self.SI)
+        self.y = _column_residual(z, self.x[:MEASUREMENT_SIZE])
+        self.x = self.x + np.dot(self.K, self.y)
+        factor = self._I - np.dot(self.K, H)
+        self.P = np.dot(factor, self.P).dot(factor.T) + np.dot(self.K, self.R).dot(self.K.T)
+
 
 def _column_residual(z, predicted):
     """Column innovation ``z - h(s)`` (4, 1), the heading wrapped: :func:`residual`."""
     difference = z - predicted
     difference[THETA, 0] = _wrap(float(difference[THETA, 0]))
     return difference
-
-
-def _measurement_column(state):
-    """Column ``h(s) = H s`` (4, 1): the first four states."""
-    return state[:MEASUREMENT_SIZE]
 
 
 def mixture(weights, states, covariances):
@@ -980,7 +1005,7 @@ class SlipEKF:
         """
         speed, gamma_rate = held
         given = None if propagated is None else (propagated[0][0], propagated[1][0])
-        filt.predict(u=(duration, speed, gamma_rate, self.settings.max_substep,
+        filt.propagate((duration, speed, gamma_rate, self.settings.max_substep,
                         self._density[frozen], given))
         innovation = z - filt.x[:MEASUREMENT_SIZE, 0]           # residual(), inlined
         innovation[THETA] = _wrap(float(innovation[THETA]))
@@ -992,8 +1017,7 @@ class SlipEKF:
         if frozen:
             self._schmidt_update(filt, innovation, np.linalg.inv(filt.P[:4, :4] + filt.R))
         else:
-            filt.update(z.reshape(-1, 1), _measurement_jacobian, _measurement_column,
-                        residual=_column_residual)
+            filt.fuse(z.reshape(-1, 1))
         self._tie(filt)
         filt.x[THETA, 0] = _wrap(float(filt.x[THETA, 0]))
         filt.P = 0.5 * (filt.P + filt.P.T)

@@ -1,6 +1,7 @@
 """Tests of the slip EKF core (lhd_smpc.ekf), without ROS."""
 
 import math
+from pathlib import Path
 
 from lhd_smpc.benchmarks.ekf import circle_run, metrics, Noise, PAPER_SCHEDULE
 from lhd_smpc.benchmarks.ekf_seeds import settle_by_size
@@ -671,3 +672,31 @@ def test_the_seeds_benchmark_sorts_each_step_by_its_size():
         expected = [s for s, step in zip(found.settle, order) if step == size]
         np.testing.assert_array_equal(by_size[size], expected)
     assert rms[0] == found.rms_beta and coverage[0] == found.coverage
+
+
+# The cases of test/data/ekf_f320d49.npz: the ekf benchmark's circle under slip steps, as
+# SlipEKF computed it at commit f320d49 (before its main filter skipped filterpy's copies).
+RECORDED_CASES = {
+    'paper_5hz': {'measurement_period': 0.2, 'duration': 60.0, 'schedule': PAPER_SCHEDULE},
+    'random_50hz_jitter': {'measurement_period': 0.02, 'duration': 10.0, 'jitter': 0.2,
+                           'seed': 2},
+    'tied_5hz': {'measurement_period': 0.2, 'duration': 30.0, 'seed': 3,
+                 'settings': EkfSettings(slip_model='tied')},
+    'half_alpha_5hz': {'measurement_period': 0.2, 'duration': 30.0, 'seed': 4,
+                       'alpha_ratio': 0.5},
+    'filters_5hz': {'measurement_period': 0.2, 'duration': 20.0, 'seed': 5, 'bank': 'filters'},
+    'start_5hz': {'measurement_period': 0.2, 'duration': 20.0, 'seed': 6,
+                  'settings': EkfSettings(input_timing='interval_start')},
+}
+RECORDED_FIELDS = ('alpha_hat', 'beta_hat', 'alpha_std', 'beta_std', 'accepted', 'main_state',
+                   'main_covariance')
+
+
+@pytest.mark.parametrize('case', sorted(RECORDED_CASES))
+def test_slip_ekf_reproduces_its_recorded_output_of_commit_f320d49(case):
+    """The same estimates, bit for bit on the recording machine (1e-12 for other BLAS builds)."""
+    recorded = np.load(Path(__file__).parent / 'data' / 'ekf_f320d49.npz')
+    run = circle_run(**RECORDED_CASES[case])
+    for name in RECORDED_FIELDS:
+        np.testing.assert_allclose(getattr(run, name), recorded[f'{case}.{name}'], rtol=0.0,
+                                   atol=1e-12, err_msg=f'{case}.{name}')
