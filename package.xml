@@ -22,7 +22,8 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- Not in the rosdep database: installed with pip, see README "ROS machines". -->
-  <!-- osqp (PyPI osqp), filterpy (PyPI filterpy), rosbags (PyPI rosbags) -->
+  <!-- osqp (PyPI osqp), daqp (PyPI daqp, the default QP solver), filterpy (PyPI filterpy),
+       rosbags (PyPI rosbags) -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

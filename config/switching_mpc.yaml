@@ -17,7 +17,7 @@ switching_mpc:
     slack_linear_weight: 100.0   # linear slack penalty
     linearization_curvature: 0.0 # kappa of the slip-aware linearisation [1/m]
     speed_tolerance: 0.1         # speed change that rebuilds the QPs [m/s]
-    solver: osqp                 # osqp | daqp (dense active set, PyPI daqp)
+    solver: daqp                 # daqp (dense active set, PyPI daqp) | osqp (ADMM)
     solver_tolerance: 1.0e-06    # OSQP eps_abs = eps_rel; DAQP primal tolerance
     max_iterations: 4000         # solver iteration limit
     l_f: 0.6                     # front body length [m]

@@ -73,8 +73,8 @@ class MpcSettings:
     :param slack_linear_weight: linear slack penalty ``rho_1``
     :param linearization_curvature: ``kappa_l`` of the slip-aware model [1/m]
     :param speed_tolerance: speed change that rebuilds the matrices [m/s]
-    :param solver: ``'osqp'`` (default, ADMM, sparse) or ``'daqp'`` (dense dual active set;
-        needs the PyPI package daqp)
+    :param solver: ``'daqp'`` (default: dense dual active set, the PyPI package daqp; faster
+        than OSQP on this QP of 8 variables, to its exact optimum) or ``'osqp'`` (ADMM)
     :param eps_abs: OSQP absolute tolerance; DAQP's primal tolerance
     :param eps_rel: OSQP relative tolerance
     :param max_iter: iteration limit of the solver
@@ -96,7 +96,7 @@ class MpcSettings:
     slack_linear_weight: float = 100.0
     linearization_curvature: float = 0.0
     speed_tolerance: float = 0.1
-    solver: str = 'osqp'
+    solver: str = 'daqp'
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
     max_iter: int = 4000

@@ -177,7 +177,7 @@ def test_articulation_beyond_its_bound_is_steered_back_at_the_full_rate(solver):
 
 
 def test_a_failed_solve_falls_back_to_the_shifted_plan_then_to_zero():
-    mpc = Mpc(MpcSettings(max_iter=1), PARAMS)
+    mpc = Mpc(MpcSettings(max_iter=1, solver='osqp'), PARAMS)
     plan = np.array([0.1, 0.2, 0.3, 0.4, 0.45])
     mpc.warm_start_from(plan)
     args = (np.array([0.1, 0.0, 0.0]), 0.0, 2.0, np.zeros(10), 0.0, 0.0, 0.0)
@@ -205,7 +205,7 @@ class _Refusing:
 
 
 def test_data_that_osqp_refuses_gives_the_fallback_not_the_last_command_again():
-    mpc = Mpc(MpcSettings(), PARAMS)
+    mpc = Mpc(MpcSettings(solver='osqp'), PARAMS)
     args = (np.array([0.1, 0.0, 0.0]), 0.0, 2.0, np.zeros(10), 0.0, 0.0, 0.0)
     first = mpc.solve(*args)
     assert first.status == 'solved'
@@ -287,7 +287,8 @@ def test_settings_refuse_bad_values_naming_the_field(field, value, match):
 
 
 def test_the_fast_path_and_the_public_osqp_api_give_the_same_plans():
-    fast, public = Mpc(MpcSettings(), PARAMS), Mpc(MpcSettings(), PARAMS, fast=False)
+    fast, public = (Mpc(MpcSettings(solver='osqp'), PARAMS),
+                    Mpc(MpcSettings(solver='osqp'), PARAMS, fast=False))
     assert fast._raw is not None and public._raw is None
     u_fast = u_public = 0.0
     for k in range(5):

@@ -108,8 +108,8 @@ PARAMETERS = (
               '(the -v kappa^2 e_d term)', '1/m'),
     ParamSpec('speed_tolerance', 0.1, 'speed change that rebuilds the QP matrices', 'm/s',
               low=0.0),
-    ParamSpec('solver', 'osqp', 'QP solver: osqp (ADMM) or daqp (dense dual active set, '
-              'PyPI daqp)', choices=SOLVERS),
+    ParamSpec('solver', 'daqp', 'QP solver: daqp (dense dual active set, PyPI daqp) or osqp '
+              '(ADMM)', choices=SOLVERS),
     ParamSpec('solver_tolerance', 1e-6, 'OSQP eps_abs and eps_rel; DAQP primal tolerance', '',
               low=1e-12, high=1.0),
     ParamSpec('max_iterations', 4000, 'solver iteration limit', low=1, high=1000000),
