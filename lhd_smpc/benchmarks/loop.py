@@ -12,13 +12,15 @@ control steps of 0.2 s), and the lockstep loop through all five nodes at least 2
   (less sensitive to other jobs on the machine, which the load average printed first tells
   about).
 - **ROS lockstep**: :class:`lhd_smpc.nodes.bringup.Loop` in a fresh ``rclpy.Context`` (as
-  :func:`lhd_smpc.report.run_once` does), ``ROS_DURATION`` simulated seconds per controller;
-  the real-time factor counts from the start of :meth:`Loop.run` (discovery included). One more
-  run of the default controller with a subscriber to ``odom`` and ``cmd_articulation_rate``
-  gives the end-to-end latency: the cycle time (wall time between two commands: simulator
-  step, publication, slip_estimator, tracking_error, switching_mpc and every DDS hop), and the
-  time from the recorder's receipt of ``odom`` to its receipt of the command answering it
-  (what the report's ``latency`` is).
+  :func:`lhd_smpc.report.run_once` does), ``ROS_DURATION`` simulated seconds per controller,
+  on each executor of :data:`lhd_smpc.nodes.common.EXECUTORS` in turn (the EventsExecutor
+  and, as the reference, rclpy's SingleThreadedExecutor; the ratio of their wall times carries
+  the claim); the real-time factor counts from the start of :meth:`Loop.run` (discovery
+  included). One more run of the default controller per executor with a subscriber to ``odom``
+  and ``cmd_articulation_rate`` gives the end-to-end latency: the cycle time (wall time
+  between two commands: simulator step, publication, slip_estimator, tracking_error,
+  switching_mpc and every DDS hop), and the time from the recorder's receipt of ``odom`` to
+  its receipt of the command answering it (what the report's ``latency`` is).
 
 It sets nothing about DDS: run it as ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 ROS_DOMAIN_ID=<random> PYTHONPATH=. .venv/bin/python -m lhd_smpc.benchmarks loop``; it refuses to
@@ -31,6 +33,7 @@ import statistics
 import time
 
 from lhd_smpc.nodes.bringup import config_path, isolated_loop
+from lhd_smpc.nodes.common import EXECUTORS
 from lhd_smpc.nodes.conversions import stamp_to_seconds
 from lhd_smpc.nodes.recorder import TopicRecorder
 from lhd_smpc.report import RUNS
@@ -89,12 +92,13 @@ def core_loop(duration=DURATION, repeats=REPEATS):
     return [(label, results) for (label, _, _), results in zip(RUNS, runs)]
 
 
-def ros_loop(table, duration=ROS_DURATION, record=False):
+def ros_loop(table, duration=ROS_DURATION, record=False, executor=None):
     """
     Run the five nodes in lockstep in a context of their own for ``duration`` simulated seconds.
 
     :param table: parameter overrides per node (a :data:`lhd_smpc.report.RUNS` entry's)
     :param record: add a subscriber to ``odom`` and ``cmd_articulation_rate`` (for the latency)
+    :param executor: one of :data:`lhd_smpc.nodes.common.EXECUTORS` (``None``: the default)
     :return: ``(simulated seconds, wall seconds, recorder or None)``
     """
     def recorder_of(context):
@@ -105,7 +109,7 @@ def ros_loop(table, duration=ROS_DURATION, record=False):
                               parameter_overrides=[Parameter('use_sim_time', value=True)])]
 
     with isolated_loop(config_path(SCENARIO), table, recorder_of,
-                       ros_args=['--log-level', 'warn']) as (loop, extras):
+                       ros_args=['--log-level', 'warn'], executor=executor) as (loop, extras):
         start_time = loop.sim_time
         wall = loop.run(duration)
         return loop.sim_time - start_time, wall, extras[0] if extras else None
@@ -158,26 +162,38 @@ def main():
               f'{1e3 * statistics.median(walls):.3f} | {statistics.median(cpu):.0f}x |',
               flush=True)
     print(f'\nROS lockstep loop (five nodes, one executor, fresh context each), '
-          f'{ROS_DURATION:.0f} s simulated; wall time from the start of `Loop.run` '
-          '(discovery included):\n')
-    print('| controller | simulated [s] | wall [s] | real-time factor |')
-    print('|---|---|---|---|')
+          f'{ROS_DURATION:.0f} s simulated, each executor in turn; wall time from the start of '
+          '`Loop.run` (discovery included); speed-up = single_threaded wall / events wall of '
+          'the same controller:\n')
+    print('| controller | executor | simulated [s] | wall [s] | real-time factor | speed-up |')
+    print('|---|---|---|---|---|---|')
     for label, _, table in RUNS:
-        simulated, wall, _ = ros_loop(table)
-        print(f'| {label} | {simulated:.1f} | {wall:.2f} | {simulated / wall:.1f}x |',
-              flush=True)
+        walls = {}
+        for executor in EXECUTORS:
+            simulated, wall, _ = ros_loop(table, executor=executor)
+            walls[executor] = wall
+            print(f'| {label} | {executor} | {simulated:.1f} | {wall:.2f} | '
+                  f'{simulated / wall:.1f}x | '
+                  f'{_speed_up(walls) if executor == EXECUTORS[-1] else ""} |', flush=True)
     label, _, table = next(entry for entry in RUNS if not entry[2])
-    started = time.perf_counter()
-    simulated, wall, recorder = ros_loop(table, record=True)
-    cycles, answers = latencies(recorder)
     print(f'\nEnd-to-end latency, {label}, same loop plus a subscriber to odom and '
-          f'cmd_articulation_rate ({simulated / wall:.1f}x real time with it; '
-          f'{time.perf_counter() - started:.1f} s):\n')
-    print('| quantity | samples | p50 [ms] | p99 [ms] | max [ms] |')
-    print('|---|---|---|---|---|')
-    print(f'| cycle: command to command | {cycles.size} | {_percentiles(cycles)} |')
-    print(f'| odom received to command received | {answers.size} | '
-          f'{_percentiles(answers)} |')
-    budget = 0.2 / 20.0
-    share = float(np.mean(cycles <= budget)) if cycles.size else math.nan
-    print(f'\n{100.0 * share:.1f} % of the cycles fit the 20x budget of {1e3 * budget:.0f} ms.')
+          'cmd_articulation_rate, per executor:\n')
+    print('| executor | quantity | samples | p50 [ms] | p99 [ms] | max [ms] |')
+    print('|---|---|---|---|---|---|')
+    shares = {}
+    for executor in EXECUTORS:
+        simulated, wall, recorder = ros_loop(table, record=True, executor=executor)
+        cycles, answers = latencies(recorder)
+        print(f'| {executor} ({simulated / wall:.1f}x real time) | cycle: command to command | '
+              f'{cycles.size} | {_percentiles(cycles)} |')
+        print(f'| {executor} | odom received to command received | {answers.size} | '
+              f'{_percentiles(answers)} |', flush=True)
+        budget = 0.2 / 20.0
+        shares[executor] = float(np.mean(cycles <= budget)) if cycles.size else math.nan
+    fits = '; '.join(f'{executor}: {100.0 * share:.1f} %' for executor, share in shares.items())
+    print(f'\n{fits} of the cycles fit the 20x budget of {1e3 * 0.2 / 20.0:.0f} ms.')
+
+
+def _speed_up(walls):
+    """Return single_threaded wall over events wall, as text."""
+    return f'{walls["single_threaded"] / walls["events"]:.2f}x'

@@ -19,14 +19,15 @@ import sys
 import time
 
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
-from lhd_smpc.nodes.common import NodeParameters, ParameterError, ParamSpec
+from lhd_smpc.nodes.common import (DEFAULT_EXECUTOR, EXECUTORS, make_executor, NodeParameters,
+                                   ParameterError, ParamSpec)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.path_planner import PathPlanner
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 from lhd_smpc.nodes.tracking_error import TrackingError
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.utilities import remove_ros_args
@@ -43,6 +44,9 @@ SPECS = (
     ParamSpec('laps', 0.0, 'end of the scenario in laps of the path; 0: no limit', low=0.0),
     ParamSpec('progress_period', 50.0, 'print progress every this much simulated time; 0: '
               'never', 's', low=0.0),
+    ParamSpec('executor', DEFAULT_EXECUTOR, 'executor of the loop: events (rclpy.experimental.'
+              'EventsExecutor) or single_threaded (rclpy SingleThreadedExecutor)',
+              choices=EXECUTORS, read_only=True),
 )
 
 
@@ -75,9 +79,11 @@ class Loop:
     :param overrides: ``{node_name: [rclpy.parameter.Parameter, ...]}`` applied over the
         parameter files of the context
     :param extra_nodes: more nodes to spin on the same executor (a recorder, say)
+    :param executor: ``'events'`` or ``'single_threaded'`` (:data:`EXECUTORS`); ``None``: the
+        ``bringup`` node's ``executor`` parameter
     """
 
-    def __init__(self, context, overrides=None, extra_nodes=()):
+    def __init__(self, context, overrides=None, extra_nodes=(), executor=None):
         overrides = overrides or {}
         self.context = context
         self.nodes = {}
@@ -90,7 +96,8 @@ class Loop:
         except Exception:
             self.destroy()
             raise
-        self.executor = SingleThreadedExecutor(context=context)
+        self.executor_kind = executor or self.bringup.parameters.values['executor']
+        self.executor = make_executor(self.executor_kind, context)
         for node in (self.bringup, *self.nodes.values(), *extra_nodes):
             self.executor.add_node(node)
 
@@ -146,7 +153,7 @@ class Loop:
 
 
 @contextmanager
-def isolated_loop(config, overrides=None, extra_nodes=None, ros_args=()):
+def isolated_loop(config, overrides=None, extra_nodes=None, ros_args=(), executor=None):
     """
     Run a :class:`Loop` in a ``rclpy.Context`` of its own, shut down on leaving the block.
 
@@ -155,6 +162,7 @@ def isolated_loop(config, overrides=None, extra_nodes=None, ros_args=()):
     :param extra_nodes: ``extra_nodes(context) -> [node, ...]`` to spin beside the loop (a
         recorder, say); destroyed with it
     :param ros_args: more ROS arguments (``['--log-level', 'warn']``, say)
+    :param executor: the :class:`Loop`'s executor (``None``: the ``bringup`` parameter)
     :return: ``(loop, extra nodes)``
     """
     context = rclpy.Context()
@@ -165,7 +173,7 @@ def isolated_loop(config, overrides=None, extra_nodes=None, ros_args=()):
         extras = list(extra_nodes(context)) if extra_nodes else []
         parameters = {node: [Parameter(name, value=value) for name, value in values.items()]
                       for node, values in (overrides or {}).items()}
-        loop = Loop(context, parameters, extra_nodes=extras)
+        loop = Loop(context, parameters, extra_nodes=extras, executor=executor)
         yield loop, extras
     finally:
         if loop is not None:
@@ -203,7 +211,7 @@ def main(args=None):
     try:
         loop = Loop(rclpy.get_default_context())
         logger = loop.bringup.get_logger()
-        logger.info('loop up: ' + ', '.join(loop.nodes))
+        logger.info('loop up: ' + ', '.join(loop.nodes) + f' ({loop.executor_kind} executor)')
         wall = loop.run(options.duration, options.laps,
                         progress=lambda lp: logger.info(
                             f't_sim = {lp.sim_time:.0f} s, laps = {lp.laps:.2f}'))
