@@ -17,10 +17,14 @@ $(STAMP): requirements.txt requirements-dev.txt
 	$(PY) -m pip install --quiet -r requirements.txt -r requirements-dev.txt
 	touch $(STAMP)
 
+# The report's runs in worker processes, one per core (each on a ROS_DOMAIN_ID of its own).
+JOBS ?= $(shell nproc 2>/dev/null || echo 2)
+
 demo: $(STAMP)
-	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --output output/paper_circle
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --output output/paper_circle \
+		--jobs $(JOBS)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --config config/figure_eight.yaml \
-		--output output/figure_eight
+		--output output/figure_eight --jobs $(JOBS)
 
 test: $(STAMP)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m pytest -q test

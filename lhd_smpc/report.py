@@ -1,9 +1,11 @@
 """
 The main job: the paper's experiment end to end over ROS, and the report of it.
 
-``python -m lhd_smpc.report [--config FILE] [--output DIR] [--duration S]`` runs the same
-scenario (``config/paper_circle.yaml`` by default) with five runs, each through the
-five real nodes in lockstep over DDS in this process:
+``python -m lhd_smpc.report [--config FILE] [--output DIR] [--duration S] [--jobs N]`` runs
+the same scenario (``config/paper_circle.yaml`` by default) with five runs, each through the
+five real nodes in lockstep over DDS (in this process, or with ``--jobs N`` in N worker
+processes at a time, one run each, every worker on a ROS_DOMAIN_ID of its own and in a process
+group of its own that ends with the report):
 
 - the paper's switching MPC (the ``paper`` model of eqs. 20-21 and the paper's errors),
 - the non-switching MPC (the ``paper`` model, one mode tuned for zero slip),
@@ -23,6 +25,9 @@ import json
 import math
 import os
 from pathlib import Path
+import pickle
+import signal
+import subprocess
 import sys
 import time
 
@@ -179,6 +184,105 @@ def trace_of(recorder, parameters, duration):
     return trace, path
 
 
+def _run_one(config, base, duration, label, name, table, output):
+    """Run one controller of the report; write its bag; return ``(trace, path, metrics)``."""
+    print(f'[{label}] running ...', flush=True)
+    parameters = {node: {**values, **table.get(node, {})} for node, values in base.items()}
+    recorder, wall = run_once(config, table, duration, progress=lambda loop, lb=label: print(
+        f'[{lb}]   t_sim = {loop.sim_time:5.0f} s', flush=True))
+    trace, path = trace_of(recorder, parameters, duration)
+    gamma_max = float(parameters['kinematic_sim']['gamma_max'])
+    metrics = summarize(trace, gamma_max=gamma_max, wall_time=wall)
+    count = write_mcap(output / 'bags' / name, recorder.records, recorder.topic_types)
+    print(f'[{label}] done in {wall:.1f} s wall ({metrics["real_time_factor"]:.0f}x real '
+          f'time): RMS e_d {metrics["rms_e_d_m"]:.4f} m, max {metrics["max_e_d_m"]:.3f} m; '
+          f'{count} messages in bags/{name}', flush=True)
+    return trace, path, metrics
+
+
+def argv_of(options, config, output):
+    """Return the worker's command line less its ``--runs`` (the options of this report)."""
+    argv = [sys.executable, '-m', 'lhd_smpc.report', '--worker', '--config', str(config),
+            '--output', str(output)]
+    if options.duration:
+        argv += ['--duration', repr(options.duration)]
+    return argv
+
+
+def worker_environment(index, environ=None):
+    """
+    Return the environment of worker ``index``: a ROS_DOMAIN_ID of its own, DDS on the machine.
+
+    The domains follow the report's own (1 to 100, wrapping), so that workers running at once
+    never hear each other, and the discovery range stays LOCALHOST (or OFF).
+    """
+    environ = dict(os.environ if environ is None else environ)
+    base = int(environ.get('ROS_DOMAIN_ID', '0') or 0)
+    environ['ROS_DOMAIN_ID'] = str((base + index) % 100 + 1)
+    if environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') not in ('LOCALHOST', 'OFF'):
+        environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    return environ
+
+
+def _end_group(process, grace=5.0):
+    """End the worker's whole process group: SIGINT, then SIGKILL after ``grace`` seconds."""
+    if process.poll() is not None:
+        return
+    for sig, wait in ((signal.SIGINT, grace), (signal.SIGKILL, None)):
+        try:
+            os.killpg(process.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            process.wait(timeout=wait)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def _run_parallel(argv, runs, output, jobs):
+    """
+    Run each of ``runs`` in a worker process, ``jobs`` at a time; return their results in order.
+
+    Each worker starts in a session (process group) of its own; on any error, or Ctrl-C, every
+    worker still running is ended as a group before the error goes on.
+
+    :raises RuntimeError: a worker failed, naming its run and exit status
+    """
+    pending = list(enumerate(runs))
+    running = {}
+    try:
+        while pending or running:
+            while pending and len(running) < jobs:
+                index, (label, name, _) = pending.pop(0)
+                part = output / 'parts' / f'{name}.pickle'
+                if part.exists():
+                    part.unlink()
+                running[name] = (label, subprocess.Popen(
+                    argv + ['--runs', name], env=worker_environment(index),
+                    start_new_session=True))
+            time.sleep(0.2)
+            for name, (label, process) in list(running.items()):
+                if process.poll() is None:
+                    continue
+                del running[name]
+                if process.returncode != 0:
+                    raise RuntimeError(f'report: the worker of {label!r} exited with status '
+                                       f'{process.returncode}')
+    finally:
+        for _, process in running.values():
+            _end_group(process)
+    results = []
+    for _, name, _ in runs:
+        part = output / 'parts' / f'{name}.pickle'
+        with open(part, 'rb') as stream:
+            results.append(pickle.load(stream))
+        part.unlink()
+    if not any((output / 'parts').iterdir()):
+        (output / 'parts').rmdir()
+    return results
+
+
 def verdict(results):
     """Return the plain sentences of the README: does the paper's claim reproduce, by how much."""
     paper = results['paper switching MPC']['rms_e_d_m']
@@ -216,7 +320,13 @@ def main(argv=None):
                         help="simulated seconds (default: the scenario's bringup.duration)")
     parser.add_argument('--runs', nargs='*', default=None,
                         help='subset of runs by name: ' + ', '.join(r[1] for r in RUNS))
+    parser.add_argument('--jobs', type=int, default=1,
+                        help='runs at a time, each in a worker process (default 1: all in '
+                        'this process, one after the other)')
+    parser.add_argument('--worker', action='store_true', help=argparse.SUPPRESS)
     options = parser.parse_args(argv)
+    if options.jobs < 1:
+        parser.error(f'--jobs: expected at least 1, got {options.jobs}')
     if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') not in ('LOCALHOST', 'OFF'):
         sys.exit('report: set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (or OFF) and a random '
                  'ROS_DOMAIN_ID first: DDS discovery must stay on this machine (make demo does)')
@@ -230,22 +340,24 @@ def main(argv=None):
     duration = options.duration or float(base['bringup'].get('duration', 400.0))
     runs = [run for run in RUNS if options.runs is None or run[1] in options.runs]
 
+    if options.worker:
+        (output / 'parts').mkdir(exist_ok=True)
+        for label, name, table in runs:
+            result = _run_one(config, base, duration, label, name, table, output)
+            with open(output / 'parts' / f'{name}.pickle', 'wb') as stream:
+                pickle.dump(result, stream)
+        return
     print(f'report: {config.name}, {duration:.0f} s simulated, {len(runs)} controllers, '
-          f'output in {output}/', flush=True)
+          f'output in {output}/' + (f', {options.jobs} at a time' if options.jobs > 1 else ''),
+          flush=True)
+    if options.jobs > 1:
+        finished = _run_parallel(argv_of(options, config, output), runs, output, options.jobs)
+    else:
+        finished = [_run_one(config, base, duration, label, name, table, output)
+                    for label, name, table in runs]
     traces, results = {}, {}
     path = None
-    for label, name, table in runs:
-        print(f'[{label}] running ...', flush=True)
-        parameters = {node: {**values, **table.get(node, {})} for node, values in base.items()}
-        recorder, wall = run_once(config, table, duration, progress=lambda loop, lb=label: print(
-            f'[{lb}]   t_sim = {loop.sim_time:5.0f} s', flush=True))
-        trace, path = trace_of(recorder, parameters, duration)
-        gamma_max = float(parameters['kinematic_sim']['gamma_max'])
-        metrics = summarize(trace, gamma_max=gamma_max, wall_time=wall)
-        count = write_mcap(output / 'bags' / name, recorder.records, recorder.topic_types)
-        print(f'[{label}] done in {wall:.1f} s wall ({metrics["real_time_factor"]:.0f}x real '
-              f'time): RMS e_d {metrics["rms_e_d_m"]:.4f} m, max {metrics["max_e_d_m"]:.3f} m; '
-              f'{count} messages in bags/{name}', flush=True)
+    for (label, _, _), (trace, path, metrics) in zip(runs, finished):
         traces[label], results[label] = trace, metrics
 
     path_xy, _ = path.sample(0.1)
