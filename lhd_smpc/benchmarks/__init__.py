@@ -7,7 +7,7 @@ Performance is measured here, never asserted by a timed test.
 
 import importlib
 
-NAMES = ('vehicle', 'projection', 'mpc', 'ekf', 'ekf_seeds', 'ekf_limit', 'loop')
+NAMES = ('vehicle', 'projection', 'mpc', 'ekf', 'ekf_seeds', 'ekf_limit', 'loop', 'latency')
 
 
 def run(names=NAMES):
