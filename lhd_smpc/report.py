@@ -244,12 +244,15 @@ def _run_parallel(argv, runs, output, jobs):
     """
     Run each of ``runs`` in a worker process, ``jobs`` at a time; return their results in order.
 
+    The 50 Hz odometry run (ten times the messages, the longest) starts first, so that the
+    others share the remaining workers meanwhile.
+
     Each worker starts in a session (process group) of its own; on any error, or Ctrl-C, every
     worker still running is ended as a group before the error goes on.
 
     :raises RuntimeError: a worker failed, naming its run and exit status
     """
-    pending = list(enumerate(runs))
+    pending = sorted(enumerate(runs), key=lambda item: item[1][0] != FAST_ODOMETRY)
     running = {}
     try:
         while pending or running:
