@@ -64,7 +64,7 @@ class MpcSettings:
         ``'paper'`` (body); must match the tracking_error node
     :param prediction_horizon: ``N_p`` [steps]
     :param control_horizon: ``N_c`` [steps], ``1 <= N_c <= N_p``
-    :param period: ``T_s`` [s]
+    :param control_period: ``T_s`` [s]
     :param q_weights: output weights ``Q`` of ``[e_d, e_h, e_c]`` [1/m^2, 1/rad^2, m^2]
     :param r_weight: input-rate weight ``R`` on ``du`` [s^2/rad^2]
     :param n_weight: input weight ``N`` on ``u - s`` [s^2/rad^2]
@@ -75,9 +75,8 @@ class MpcSettings:
     :param speed_tolerance: speed change that rebuilds the matrices [m/s]
     :param solver: ``'daqp'`` (default: dense dual active set, the PyPI package daqp; faster
         than OSQP on this QP of 8 variables, to its exact optimum) or ``'osqp'`` (ADMM)
-    :param eps_abs: OSQP absolute tolerance; DAQP's primal tolerance
-    :param eps_rel: OSQP relative tolerance
-    :param max_iter: iteration limit of the solver
+    :param solver_tolerance: OSQP ``eps_abs`` and ``eps_rel``; DAQP's primal tolerance
+    :param max_iterations: iteration limit of the solver
     :param inaccurate_tolerance: a 'solved inaccurate' result is used when its primal and dual
         residuals are below this; otherwise the fallback applies
     :raises ValueError: naming the field
@@ -87,7 +86,7 @@ class MpcSettings:
     error_definition: str = 'slip_aware'
     prediction_horizon: int = 10
     control_horizon: int = 5
-    period: float = 0.2
+    control_period: float = 0.2
     q_weights: Tuple[float, float, float] = (10.0, 10.0, 1.0)
     r_weight: float = 1.0
     n_weight: float = 0.1
@@ -97,9 +96,8 @@ class MpcSettings:
     linearization_curvature: float = 0.0
     speed_tolerance: float = 0.1
     solver: str = 'daqp'
-    eps_abs: float = 1e-6
-    eps_rel: float = 1e-6
-    max_iter: int = 4000
+    solver_tolerance: float = 1e-6
+    max_iterations: int = 4000
     inaccurate_tolerance: float = 1e-3
 
     def __post_init__(self):
@@ -110,14 +108,14 @@ class MpcSettings:
         if self.error_definition not in prediction.ERROR_DEFINITIONS:
             raise ValueError(f'error_definition: expected one of '
                              f'{prediction.ERROR_DEFINITIONS}, got {self.error_definition!r}')
-        for name in ('prediction_horizon', 'control_horizon', 'max_iter'):
+        for name in ('prediction_horizon', 'control_horizon', 'max_iterations'):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f'{name}: expected an integer >= 1, got {value!r}')
         if self.control_horizon > self.prediction_horizon:
             raise ValueError(f'control_horizon: must be <= prediction_horizon, got '
                              f'{self.control_horizon} > {self.prediction_horizon}')
-        finite_number('period', self.period, 0.0, strict=True)
+        finite_number('control_period', self.control_period, 0.0, strict=True)
         for name in ('q_weights', 'error_bounds'):
             values = tuple(getattr(self, name))
             if len(values) != prediction.OUTPUT_SIZE:
@@ -131,8 +129,7 @@ class MpcSettings:
         if self.r_weight + self.n_weight <= 0.0 and not any(self.q_weights):
             raise ValueError('q_weights, r_weight, n_weight: all zero, the cost is empty')
         finite_number('slack_weight', self.slack_weight, 0.0, strict=True)
-        for name in ('eps_abs', 'eps_rel'):
-            finite_number(name, getattr(self, name), 0.0, strict=True)
+        finite_number('solver_tolerance', self.solver_tolerance, 0.0, strict=True)
         finite_number('linearization_curvature', self.linearization_curvature)
 
 
@@ -245,7 +242,7 @@ class Mpc:
         s = self.settings
         n_p, n_c = s.prediction_horizon, s.control_horizon
         self.model = prediction.ErrorModel(
-            s.model, speed, self.alpha, self.beta, s.period, n_p, n_c, self.params,
+            s.model, speed, self.alpha, self.beta, s.control_period, n_p, n_c, self.params,
             s.error_definition, s.linearization_curvature)
         self.speed = float(speed)
         cond = self.model.condensed
@@ -277,7 +274,7 @@ class Mpc:
                       'upper': slice(n_z + n_p, n_z + (1 + n_y) * n_p),
                       'lower': slice(n_z + (1 + n_y) * n_p, m)}
         self._step_map(f, q_bar, diff, mapping, outputs, gammas, n_z, m)
-        self._reach = s.period * self.params.gamma_rate_max * np.arange(1, n_p + 1)
+        self._reach = s.control_period * self.params.gamma_rate_max * np.arange(1, n_p + 1)
         self._first_reach = float(self._reach[0])
         self._f = f
         self._g = g
@@ -294,8 +291,9 @@ class Mpc:
         self._solver = osqp.OSQP()
         self._solver.setup(sparse.triu(sparse.csc_matrix(p), format='csc'), self._q_rest,
                            sparse.csc_matrix(a), lower, upper, verbose=False,
-                           polishing=False, warm_starting=True, eps_abs=s.eps_abs,
-                           eps_rel=s.eps_rel, max_iter=s.max_iter, check_termination=5)
+                           polishing=False, warm_starting=True, eps_abs=s.solver_tolerance,
+                           eps_rel=s.solver_tolerance, max_iter=s.max_iterations,
+                           check_termination=5)
         raw = getattr(self._solver, '_solver', None)
         fast = self._fast and all(hasattr(raw, name) for name in (
             'update_data_vec', 'warm_start', 'solve', 'info', 'solution'))
@@ -391,8 +389,8 @@ class Mpc:
                                np.ascontiguousarray(self._constraints[n_z:]), upper, lower)
         if flag < 0:
             raise ValueError(f'solver: DAQP refused the QP of this mode (exit flag {flag})')
-        solver.settings = {'primal_tol': self.settings.eps_abs,
-                           'iter_limit': self.settings.max_iter}
+        solver.settings = {'primal_tol': self.settings.solver_tolerance,
+                           'iter_limit': self.settings.max_iterations}
         self._daqp = solver
 
     # -- the QP of one step --------------------------------------------------------------------
@@ -429,7 +427,7 @@ class Mpc:
             if any(jumps):
                 gamma_star = vehicle.steady_articulation_closed_form(
                     curvature_preview, alpha_hat, beta_hat, self.params).tolist()
-                period = self.settings.period
+                period = self.settings.control_period
                 theta += [(b - a) / period for a, b in zip(gamma_star, gamma_star[1:])]
             else:
                 theta += [0.0] * len(jumps)
@@ -499,7 +497,7 @@ class Mpc:
             plan = plan.tolist()
             slack = np.zeros(prediction.OUTPUT_SIZE)
             self._z = None
-        u = vehicle.saturate_rate(gamma, plan[0], self.settings.period, self.params)
+        u = vehicle.saturate_rate(gamma, plan[0], self.settings.control_period, self.params)
         if not math.isfinite(u):
             u, plan, fallback = 0.0, [0.0] * n_c, 'zero'
         plan[0] = u

@@ -15,10 +15,10 @@ a stall of the executor makes the node miss messages the driver did send, which 
 silence for the node.
 """
 
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, sensor_qos
-from lhd_smpc.nodes.conversions import (fill_pose, path_to_msg, seconds_to_stamp,
-                                        stamp_to_seconds)
+from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
+                                        seconds_to_stamp, slip_estimate_msg, stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.path_planner import PathPlanner
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
@@ -37,15 +37,17 @@ RATE = 20.0        # [Hz] of every driven stream
 TIMEOUT = 0.5      # [s] input_timeout / slip_timeout / command_timeout of the node under test
 MARGIN = 2.0       # [s] allowed beyond the timeout for detection and recovery
 SPEED = 2.0        # [m/s]
+MPC_PERIOD = 0.05  # the MPC's control_period, the tracking_reference pose spacing [s]
 JOINT = 'articulation_joint'
 
 TOPICS = {
     'odom': (Odometry, sensor_qos('reliable')),
     'joint_states': (JointState, sensor_qos('reliable')),
-    'slip_estimate': (Vector3Stamped, LATEST_QOS),
+    'slip_estimate': (TwistWithCovarianceStamped, LATEST_QOS),
     'tracking_error': (Vector3Stamped, LATEST_QOS),
     'tracking_reference': (Path, LATEST_QOS),
     'cmd_articulation_rate': (Float64, LATEST_QOS),
+    'cmd_articulation': (JointState, LATEST_QOS),
 }
 
 
@@ -67,10 +69,7 @@ def _joints(stamp, t0):
 
 
 def _slip(stamp, t0):
-    msg = Vector3Stamped()
-    msg.header.stamp = seconds_to_stamp(stamp)
-    msg.vector.x = msg.vector.y = 0.01
-    return msg
+    return slip_estimate_msg(0.01, 0.01, None, seconds_to_stamp(stamp), 'base_link')
 
 
 def _error(stamp, t0):
@@ -84,16 +83,16 @@ def _error(stamp, t0):
 def _reference(stamp, t0):
     x = SPEED * (stamp - t0)
     xy = np.column_stack((x + 0.4 * np.arange(11), np.zeros(11)))
-    return path_to_msg(xy, np.zeros(11), 'odom', seconds_to_stamp(stamp))
+    return path_to_msg(xy, np.zeros(11), 'odom', seconds_to_stamp(stamp), spacing=MPC_PERIOD)
 
 
 def _command(stamp, t0):
-    return Float64(data=0.2)
+    return articulation_command(0.2, seconds_to_stamp(stamp), JOINT)
 
 
 MAKERS = {'odom': _odom, 'joint_states': _joints, 'slip_estimate': _slip,
           'tracking_error': _error, 'tracking_reference': _reference,
-          'cmd_articulation_rate': _command}
+          'cmd_articulation': _command}
 
 
 class Streamer:
@@ -110,6 +109,7 @@ class Streamer:
         self.enabled = set(streams)
         self.pub = {topic: self.node.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
                     for topic in streams}
+        self.makers = dict(MAKERS)  # topic -> (driver time, t0) -> message
         self.last_sent = {}
         self.sent = dict.fromkeys(streams, 0)
         self.received = {}
@@ -134,7 +134,7 @@ class Streamer:
         now = self.now()
         for topic in self.streams:
             if topic in self.enabled:
-                self.pub[topic].publish(MAKERS[topic](now, self.t0))
+                self.pub[topic].publish(self.makers[topic](now, self.t0))
                 self.last_sent[topic] = now
                 self.sent[topic] += 1
 
@@ -170,7 +170,7 @@ MPC_STREAMS = ('slip_estimate', 'joint_states', 'odom', 'tracking_reference', 't
 def test_switching_mpc_commands_zero_while_a_stream_is_stopped_and_recovers(
         context, executor, spin_until, stream):
     node = SwitchingMpc(context=context, parameter_overrides=[
-        Parameter('trigger', value='timer'), Parameter('control_period', value=0.05),
+        Parameter('trigger', value='timer'), Parameter('control_period', value=MPC_PERIOD),
         Parameter('input_timeout', value=TIMEOUT), Parameter('slip_timeout', value=TIMEOUT),
         Parameter('dwell_time', value=0.0)])
     executor.add_node(node)
@@ -299,7 +299,7 @@ def test_slip_estimator_reports_a_stopped_stream_and_recovers(context, executor,
         Parameter('input_timeout', value=TIMEOUT)])
     executor.add_node(node)
     driver = Streamer(context, executor, ('joint_states', 'odom'),
-                      [('slip_estimate', Vector3Stamped, LATEST_QOS)])
+                      [('slip_estimate', TwistWithCovarianceStamped, LATEST_QOS)])
     try:
         assert spin_until(lambda: len(driver.received['slip_estimate']) > 3
                           and node.diagnostics.level != 'ERROR')
@@ -332,19 +332,19 @@ def test_kinematic_sim_holds_the_articulation_while_commands_stop_and_recovers(
         Parameter('command_timeout', value=TIMEOUT), Parameter('slip.type', value='constant'),
         Parameter('slip.beta', value=[0.0])])
     executor.add_node(node)
-    driver = Streamer(context, executor, ('cmd_articulation_rate',),
+    driver = Streamer(context, executor, ('cmd_articulation',),
                       [('joint_states', JointState, sensor_qos('reliable'))])
     joints = driver.received['joint_states']
     try:
-        driver.stop('cmd_articulation_rate')  # nothing yet: waiting, gamma_dot = 0, WARN
+        driver.stop('cmd_articulation')  # nothing yet: waiting, gamma_dot = 0, WARN
         assert spin_until(lambda: node.watchdog, TIMEOUT + MARGIN)
         assert node.diagnostics.level == 'WARN' and 'no command yet' in node.diagnostics.message
         assert joints and all(m.velocity[0] == 0.0 for _, m in joints)
-        driver.resume('cmd_articulation_rate')
+        driver.resume('cmd_articulation')
         assert spin_until(lambda: joints and joints[-1][1].velocity[0] == pytest.approx(0.2)
                           and node.diagnostics.level == 'OK')
-        last = driver.stop('cmd_articulation_rate')
-        assert spin_until(lambda: node.commands == driver.sent['cmd_articulation_rate']
+        last = driver.stop('cmd_articulation')
+        assert spin_until(lambda: node.commands == driver.sent['cmd_articulation']
                           and node.diagnostics.level == 'ERROR'
                           and joints[-1][1].velocity[0] == 0.0, TIMEOUT + MARGIN)
         assert driver.now() - last > TIMEOUT
@@ -354,7 +354,7 @@ def test_kinematic_sim_holds_the_articulation_while_commands_stop_and_recovers(
         assert spin_until(lambda: len(joints) > held + 5)
         assert node.sim.state[GAMMA] == gamma
         assert all(m.velocity[0] == 0.0 and m.position[0] == gamma for _, m in joints[held:])
-        driver.resume('cmd_articulation_rate')
+        driver.resume('cmd_articulation')
         assert spin_until(lambda: joints[-1][1].velocity[0] == pytest.approx(0.2)
                           and node.diagnostics.level == 'OK', MARGIN)
     finally:
@@ -366,12 +366,15 @@ def test_lockstep_simulator_freezes_while_no_command_comes(context, executor, sp
     node = KinematicSim(context=context, parameter_overrides=[
         Parameter('start_time', value=5.0), Parameter('resend_period', value=0.05)])
     executor.add_node(node)
-    driver = Streamer(context, executor, ('cmd_articulation_rate',),
+    driver = Streamer(context, executor, ('cmd_articulation',),
                       [('odom', Odometry, sensor_qos('reliable'))])
     odom = driver.received['odom']
+    # Lockstep pairs a command with its state by stamp: each answers the newest state.
+    driver.makers['cmd_articulation'] = lambda now, t0: articulation_command(
+        0.2, odom[-1][1].header.stamp if odom else seconds_to_stamp(5.0), JOINT)
     try:
         assert spin_until(lambda: any(stamp_to_seconds(m.header.stamp) > 5.3 for _, m in odom))
-        last = driver.stop('cmd_articulation_rate')
+        last = driver.stop('cmd_articulation')
         assert spin_until(lambda: len(driver.since('odom', last + 0.1)) >= 3)
         state, steps = node.sim.state, node.steps
         resent = driver.since('odom', last + 0.1)
@@ -379,7 +382,7 @@ def test_lockstep_simulator_freezes_while_no_command_comes(context, executor, sp
         assert len({m.pose.pose.position.x for _, m in resent}) == 1
         np.testing.assert_array_equal(node.sim.state, state)
         assert node.steps == steps
-        driver.resume('cmd_articulation_rate')
+        driver.resume('cmd_articulation')
         assert spin_until(lambda: node.steps > steps + 2)
     finally:
         driver.destroy()

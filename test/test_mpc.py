@@ -177,7 +177,7 @@ def test_articulation_beyond_its_bound_is_steered_back_at_the_full_rate(solver):
 
 
 def test_a_failed_solve_falls_back_to_the_shifted_plan_then_to_zero():
-    mpc = Mpc(MpcSettings(max_iter=1, solver='osqp'), PARAMS)
+    mpc = Mpc(MpcSettings(max_iterations=1, solver='osqp'), PARAMS)
     plan = np.array([0.1, 0.2, 0.3, 0.4, 0.45])
     mpc.warm_start_from(plan)
     args = (np.array([0.1, 0.0, 0.0]), 0.0, 2.0, np.zeros(10), 0.0, 0.0, 0.0)
@@ -269,8 +269,8 @@ def test_speed_change_rebuilds_the_matrices(solver):
 
 @pytest.mark.parametrize('field, value, match', [
     ('control_horizon', 11, 'control_horizon'),
-    ('period', 0.0, 'period'),
-    ('period', -0.2, 'period'),
+    ('control_period', 0.0, 'control_period'),
+    ('control_period', -0.2, 'control_period'),
     ('r_weight', -1.0, 'r_weight'),
     ('q_weights', (1.0, -1.0, 1.0), r'q_weights\[1\]'),
     ('q_weights', (1.0, 1.0), 'q_weights'),
@@ -313,7 +313,7 @@ def test_daqp_at_its_iteration_limit_falls_back_and_then_solves_again():
     args = (np.array([0.6, 0.1, 0.05]), 0.2, 2.0, PREVIEW, 0.02, 0.05)
     reference = Mpc(MpcSettings(solver='daqp'), PARAMS).solve(*args, 0.2)
     assert reference.iterations > 1
-    mpc = Mpc(MpcSettings(solver='daqp', max_iter=1), PARAMS)
+    mpc = Mpc(MpcSettings(solver='daqp', max_iterations=1), PARAMS)
     plan = np.array([0.1, 0.2, 0.3, 0.4, 0.45])
     mpc.warm_start_from(plan)
     failed = mpc.solve(*args, 0.2)

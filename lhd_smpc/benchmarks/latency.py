@@ -5,9 +5,9 @@ The five nodes run as five processes (``python -m lhd_smpc.nodes.<node> --ros-ar
 --params-file config/paper_circle.yaml --params-file config/realtime.yaml``: the simulator on
 its 50 Hz timer, every node on the wall clock), each in a process group of its own that ends
 with the run (SIGINT, then SIGKILL), on a ROS_DOMAIN_ID of its own per run. A probe node in
-this process takes ``tracking_error`` (stamped with the odometry stamp it was computed from)
-and ``cmd_articulation_rate``; for each command, the latency is its receipt minus the stamp of
-the newest ``tracking_error`` received before it (the odometry sample the command answers):
+this process takes ``cmd_articulation`` (stamped with the odometry stamp of the
+``tracking_error`` it answers) and ``tracking_error``; the latency of a command is its receipt
+minus its stamp:
 
 - ``trigger: timer`` (realtime.yaml as deployed): the MPC runs every T_s on the newest inputs,
   so the age of the odometry it takes is part of the latency (up to one odometry period,
@@ -37,7 +37,7 @@ import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from std_msgs.msg import Float64
+from sensor_msgs.msg import JointState
 
 NODES = ('path_planner', 'slip_estimator', 'tracking_error', 'switching_mpc', 'kinematic_sim')
 TRIGGERS = ('timer', 'input')
@@ -47,27 +47,23 @@ TARGET_P99 = 5e-3
 
 
 class Probe(Node):
-    """Take tracking_error and cmd_articulation_rate; pair each command with its odometry."""
+    """Take tracking_error and cmd_articulation; time each command from its odometry stamp."""
 
     def __init__(self, **kwargs):
         super().__init__('latency_probe', **kwargs)
-        self.newest = None       # stamp of the newest tracking_error [s]
-        self.received = None     # its receipt [s, wall]
-        self.latencies = []      # command receipt - odometry stamp [s]
+        self.latencies = []      # command receipt - its odometry stamp [s]
         self.pipeline = []       # tracking_error receipt - its odometry stamp [s]
         self.measuring = False
         self.create_subscription(Vector3Stamped, 'tracking_error', self._on_error, 10)
-        self.create_subscription(Float64, 'cmd_articulation_rate', self._on_command, 10)
+        self.create_subscription(JointState, 'cmd_articulation', self._on_command, 10)
 
     def _on_error(self, msg):
-        now = time.time()
-        self.newest, self.received = stamp_to_seconds(msg.header.stamp), now
         if self.measuring:
-            self.pipeline.append(now - self.newest)
+            self.pipeline.append(time.time() - stamp_to_seconds(msg.header.stamp))
 
-    def _on_command(self, _msg):
-        if self.measuring and self.newest is not None:
-            self.latencies.append(time.time() - self.newest)
+    def _on_command(self, msg):
+        if self.measuring:
+            self.latencies.append(time.time() - stamp_to_seconds(msg.header.stamp))
 
 
 def _end_group(process, grace=5.0):
@@ -147,8 +143,8 @@ def main():
     load = ', '.join(f'{value:.2f}' for value in os.getloadavg())
     print(f'Deployed mode: five node processes, paper_circle.yaml + realtime.yaml (odometry at '
           f'50 Hz, T_s 0.2 s), {MEASURE:.0f} s measured after {WARMUP:.0f} s; this machine '
-          f'({os.cpu_count()} cores, load average {load} at the start). Latency = command '
-          'receipt - odometry stamp of the newest tracking_error before it. Target: p99 <= '
+          f'({os.cpu_count()} cores, load average {load} at the start). Latency = '
+          'cmd_articulation receipt - its stamp (the odometry it answers). Target: p99 <= '
           f'{1e3 * TARGET_P99:.0f} ms.\n')
     print('| trigger | executor | commands | p50 [ms] | p99 [ms] | max [ms] | odometry stamp '
           'to tracking_error: p50 / p99 / max [ms] |')
