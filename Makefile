@@ -17,12 +17,16 @@ $(STAMP): requirements.txt requirements-dev.txt
 	$(PY) -m pip install --quiet -r requirements.txt -r requirements-dev.txt
 	touch $(STAMP)
 
+# The report's runs in worker processes, one per core (each on a ROS_DOMAIN_ID of its own).
+JOBS ?= $(shell nproc 2>/dev/null || echo 2)
+
 demo: $(STAMP)
-	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --output output/paper_circle
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --output output/paper_circle \
+		--jobs $(JOBS)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --config config/figure_eight.yaml \
-		--output output/figure_eight
+		--output output/figure_eight --jobs $(JOBS)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --config config/lhd_cycle.yaml \
-		--output output/lhd_cycle
+		--output output/lhd_cycle --jobs $(JOBS)
 
 # The tests run in parallel (pytest-xdist), one worker per core unless PYTEST_WORKERS says how
 # many (PYTEST_WORKERS=0: one process); test/conftest.py puts each worker on a DDS domain of its

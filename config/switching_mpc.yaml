@@ -19,8 +19,9 @@ switching_mpc:
     linearization_curvature: 0.0 # kappa of the slip-aware linearisation [1/m]
     speed_tolerance: 0.1         # speed change that rebuilds the QPs [m/s]
     speed_range: [-3.0, 3.0]     # speeds whose QPs are set up at configure [m/s]
-    solver_tolerance: 1.0e-06    # OSQP eps_abs = eps_rel
-    max_iterations: 4000         # OSQP iteration limit
+    solver: daqp                 # daqp (dense active set, PyPI daqp) | osqp (ADMM)
+    solver_tolerance: 1.0e-06    # OSQP eps_abs = eps_rel; DAQP primal tolerance
+    max_iterations: 4000         # solver iteration limit
     switching: true              # false: mode 1 only (non-switching MPC)
     slip_set_bounds: [0.02, 0.04, 0.09]  # upper |beta_hat| of each set [rad]
     mode_alpha: [0.01, 0.03, 0.065]      # nominal rear slip per mode [rad]

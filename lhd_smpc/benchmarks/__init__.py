@@ -8,7 +8,7 @@ Performance is measured here, never asserted by a timed test.
 import importlib
 
 NAMES = ('vehicle', 'projection', 'mpc', 'speed_change', 'drive', 'ekf', 'ekf_seeds',
-         'ekf_limit', 'loop', 'flood', 'glitch')
+         'ekf_limit', 'loop', 'latency', 'flood', 'glitch')
 
 
 def run(names=NAMES):

@@ -55,6 +55,7 @@ import time
 
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.direction import heading_curvature
+from lhd_smpc.mpc import SOLVERS
 from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, LIFECYCLE_PARAMETERS,
                                    ManagedNode, NodeParameters, ParamSpec, run_node, sensor_qos,
                                    SENSOR_QOS_OVERRIDES, shared_parameters, StampOrder,
@@ -112,8 +113,11 @@ PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
               low=0.0),
     ParamSpec('speed_range', [-3.0, 3.0], 'lowest and highest speed whose QPs are set up when '
               'the node configures (on the speed_tolerance grid)', 'm/s'),
-    ParamSpec('solver_tolerance', 1e-6, 'OSQP eps_abs and eps_rel', '', low=1e-12, high=1.0),
-    ParamSpec('max_iterations', 4000, 'OSQP iteration limit', low=1, high=1000000),
+    ParamSpec('solver', 'daqp', 'QP solver: daqp (dense dual active set, PyPI daqp) or osqp '
+              '(ADMM)', choices=SOLVERS),
+    ParamSpec('solver_tolerance', 1e-6, 'OSQP eps_abs and eps_rel; DAQP primal tolerance', '',
+              low=1e-12, high=1.0),
+    ParamSpec('max_iterations', 4000, 'solver iteration limit', low=1, high=1000000),
     ParamSpec('switching', True, 'switch between the slip sets; false: mode 1 only'),
     ParamSpec('slip_set_bounds', [0.02, 0.04, 0.09],
               'increasing upper bounds of |beta_hat| of the slip sets', 'rad', low=1e-9),
