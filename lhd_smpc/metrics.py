@@ -139,6 +139,22 @@ def markdown_table(results, columns=COLUMNS):
     return '\n'.join(rows)
 
 
+@dataclass(frozen=True)
+class Evaluation:
+    """
+    How :func:`lhd_smpc.report.trace_of` measured the true errors.
+
+    :param route: the :class:`lhd_smpc.direction.RouteTracker` on the ground truth
+    :param segment: the segment of each sample (0-based)
+    :param goal_reached_at: trace time the true pose passed the end of an open route [s], or
+        ``None``
+    """
+
+    route: object
+    segment: np.ndarray
+    goal_reached_at: object
+
+
 def segment_metrics(trace, segment, ends, directions, until=None):
     """
     Return per-segment metrics of a route run: one dict per segment.

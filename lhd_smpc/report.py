@@ -25,7 +25,6 @@ ground truth, the same ruler for every controller.
 """
 
 import argparse
-from dataclasses import dataclass
 import json
 import math
 import os
@@ -40,7 +39,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.bag import write_mcap
 from lhd_smpc.direction import RouteTracker
-from lhd_smpc.metrics import markdown_table, segment_metrics, summarize, Trace
+from lhd_smpc.metrics import Evaluation, markdown_table, segment_metrics, summarize, Trace
 from lhd_smpc.nodes.bringup import config_path, isolated_loop
 from lhd_smpc.nodes.conversions import pose_yaw, stamp_to_seconds
 from lhd_smpc.nodes.recorder import TopicRecorder
@@ -145,22 +144,6 @@ def _control_instants(stamps, period):
         raise RuntimeError(f'report: no recorded state at the control instant after '
                            f'{instants[gaps[0]]:.3f} s; the commands cannot be matched')
     return instants
-
-
-@dataclass(frozen=True)
-class Evaluation:
-    """
-    How :func:`trace_of` measured the true errors.
-
-    :param route: the :class:`lhd_smpc.direction.RouteTracker` on the ground truth
-    :param segment: the segment of each sample (0-based)
-    :param goal_reached_at: trace time the true pose passed the end of an open route [s], or
-        ``None``
-    """
-
-    route: object
-    segment: np.ndarray
-    goal_reached_at: object
 
 
 def trace_of(recorder, parameters, duration):

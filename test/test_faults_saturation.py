@@ -26,8 +26,13 @@ PARAMS = VehicleParams()
 R_MIN = 1.0 / float(steady_state_curvature(PARAMS.gamma_max, 0.0, 0.0, PARAMS))
 
 
-def _hairpin(radius, leg=20.0, back=30.0):
-    """Return the flat waypoints of a straight, a U-turn of ``radius``, a straight back."""
+def _hairpin(radius, leg=20.0, back=50.0):
+    """
+    Return the flat waypoints of a straight, a U-turn of ``radius``, a straight back.
+
+    The straight back is longer than the run drives (30 s at 2 m/s): past the end of the path
+    the controller commands 0 (goal reached), which is not what this test is about.
+    """
     points = [(x, 0.0) for x in np.arange(0.0, leg, 1.0)]
     points += [(leg + radius * math.cos(a), radius + radius * math.sin(a))
                for a in np.linspace(-math.pi / 2, math.pi / 2, 9)]
