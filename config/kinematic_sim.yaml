@@ -45,3 +45,13 @@ kinematic_sim:
       heading_std: 0.0
       articulation_std: 0.0
     seed: 0
+    actuator_time_constant: 0.0  # [s] 0: the paper's ideal articulation actuator
+    actuator_delay: 0.0          # [s]
+    localization:                # all off: every measurement at once and unchanged
+      latency: 0.0               # [s]
+      glitch_offset: [0.0, 0.0]  # [m]
+      glitch_start: 0.0          # [s]
+      glitch_duration: 0.0       # [s]
+      dropout_probability: 0.0
+      outlier_probability: 0.0
+      outlier_size: 0.0          # [m]

@@ -11,6 +11,12 @@ One control period ``T_s`` per step, as the lockstep loop over ROS does it:
    ``measurements_per_command`` N > 1 it does so in N equal pieces, and the EKF fuses the
    measurement at the end of each piece but the last (which is step 1 of the next period).
 
+The plant is the simulator's (its ``actuator_time_constant`` and ``actuator_delay``,
+:mod:`lhd_smpc.actuator`), and the measurements go through its localisation faults
+(``localization.*``, :mod:`lhd_smpc.localization`): the EKF fuses each measurement when it is
+delivered, and steps 3 and 4 work on the newest one delivered (nothing delivered yet: the
+command is 0). With both off, every measurement is delivered at once: the paper's loop.
+
 Every object is built by :mod:`lhd_smpc.settings` from the parameter files the nodes read, so
 ``run(load_parameters(...))`` is the ROS scenario without the transport: the tests and the
 benchmarks use it, and the report checks the ROS loop against it.
@@ -21,10 +27,12 @@ import math
 import time
 
 from lhd_smpc.ekf import SlipEKF
+from lhd_smpc.localization import Localization
 from lhd_smpc.metrics import Trace
 from lhd_smpc.path import build_path, curvature_from_poses
-from lhd_smpc.settings import (controllers, ekf_settings, load_parameters, measurement_noise,
-                               path_spec, projection_settings, slip_profile_of, vehicle_params)
+from lhd_smpc.settings import (actuator_params, controllers, ekf_settings, load_parameters,
+                               localization_settings, measurement_noise, path_spec,
+                               projection_settings, slip_profile_of, vehicle_params)
 from lhd_smpc.tracking import Tracker
 from lhd_smpc.vehicle import Simulator
 import numpy as np
@@ -80,8 +88,9 @@ def run(parameters, duration=None):
     sim = Simulator(plant, state=(sim_values['initial.x'], sim_values['initial.y'],
                                   sim_values['initial.yaw'], sim_values['initial.articulation']),
                     speed=sim_values['speed'], slip=slip_profile_of(sim_values),
-                    dt=sim_values['integration_step'])
+                    dt=sim_values['integration_step'], actuator=actuator_params(sim_values))
     noise = measurement_noise(sim_values)
+    localization = Localization(localization_settings(sim_values))
     path = build_path(path_spec(parameters['path_planner']))
     estimator = SlipEKF(plant, ekf_settings(parameters['slip_estimator']))
     projection = projection_settings(tracking_values)
@@ -97,34 +106,46 @@ def run(parameters, duration=None):
     # The articulation rate the EKF is given: the mean applied over the last interval, as
     # kinematic_sim publishes it (not the rate of its last RK4 step, 0 on an articulation bound).
     applied = 0.0
+    # The newest measurement delivered (stamp, [x, y, theta, gamma], speed, rate) and the
+    # slip estimate after it: the localisation may deliver late, or not at all.
+    latest, estimate = None, None
     start = time.perf_counter()
     for k in range(steps + 1):
         t = sim.time
         state = sim.state
-        measured = noise.apply(state)
         stamp = stamp_of(t)  # what the nodes see (the paper scenario's stamps start at 0)
-        estimate = estimator.step(stamp, measured, sim.speed, applied)
-        beta_hat, alpha_hat = estimate.beta, estimate.alpha
-        # The measurement as Python floats (the same values, cheaper to pass on one by one).
-        x, y, theta, gamma = measured.tolist()
-        errors = tracker.update(x, y, theta, gamma, alpha_hat, beta_hat)
-        speed = sim.speed if abs(sim.speed) >= min_speed else preview_speed
-        _, xy, heading, _ = tracker.preview(speed, period, horizon)
-        if use_pursuit:
-            result = pursuit.step(measured[:3], gamma, xy, alpha_hat, beta_hat)
-            mode = math.nan
+        localization.push(stamp, noise.apply(state), sim.speed, applied)
+        for sample in localization.deliver(stamp):
+            estimate = estimator.step(*sample)
+            latest = sample
+        u, mode = 0.0, math.nan  # nothing measured yet: hold the articulation
+        if latest is not None and estimate is not None:
+            beta_hat, alpha_hat = estimate.beta, estimate.alpha
+            # The measurement as Python floats (the same values, cheaper to pass on one by one).
+            x, y, theta, gamma = latest[1].tolist()
+            errors = tracker.update(x, y, theta, gamma, alpha_hat, beta_hat)
+            speed = sim.speed if abs(sim.speed) >= min_speed else preview_speed
+            _, xy, heading, _ = tracker.preview(speed, period, horizon)
+            if use_pursuit:
+                u = pursuit.step(latest[1][:3], gamma, xy, alpha_hat, beta_hat).u
+            else:
+                result = controller.step(errors.as_array(), gamma, sim.speed,
+                                         curvature_from_poses(xy, heading), alpha_hat,
+                                         beta_hat, now=stamp)
+                u, mode = result.u, result.mode
         else:
-            result = controller.step(errors.as_array(), gamma, sim.speed,
-                                     curvature_from_poses(xy, heading), alpha_hat, beta_hat,
-                                     now=stamp)
-            mode = result.mode
-        records.append((t, *state.tolist(), result.u, mode, sim.alpha, sim.beta, alpha_hat,
+            beta_hat = alpha_hat = math.nan
+        records.append((t, *state.tolist(), u, mode, sim.alpha, sim.beta, alpha_hat,
                         beta_hat))
         if k < steps:
             for _ in range(pieces - 1):
-                applied = sim.advance(result.u, piece)
-                estimator.step(stamp_of(sim.time), noise.apply(sim.state), sim.speed, applied)
-            applied = sim.advance(result.u, piece)
+                applied = sim.advance(u, piece)
+                localization.push(stamp_of(sim.time), noise.apply(sim.state), sim.speed,
+                                  applied)
+                for sample in localization.deliver(stamp_of(sim.time)):
+                    estimate = estimator.step(*sample)
+                    latest = sample
+            applied = sim.advance(u, piece)
     wall = time.perf_counter() - start
     rows = np.full((steps + 1, 14), math.nan)
     rows[:, :11] = records

@@ -10,7 +10,9 @@ without ROS.
 from dataclasses import fields
 import re
 
+from lhd_smpc.actuator import ActuatorParams
 from lhd_smpc.ekf import EkfSettings
+from lhd_smpc.localization import LocalizationSettings
 from lhd_smpc.mpc import MpcSettings
 from lhd_smpc.path import ProjectionSettings
 from lhd_smpc.pure_pursuit import PurePursuit, PurePursuitSettings
@@ -26,6 +28,25 @@ def vehicle_params(values):
     """Return the :class:`VehicleParams` of the vehicle keys present in ``values``."""
     return VehicleParams(**{name: float(values[name]) for name in _VEHICLE_FIELDS
                             if name in values})
+
+
+def actuator_params(values):
+    """Return the :class:`ActuatorParams` of ``actuator_time_constant``, ``actuator_delay``."""
+    return ActuatorParams(time_constant=float(values.get('actuator_time_constant', 0.0)),
+                          delay=float(values.get('actuator_delay', 0.0)))
+
+
+_LOCALIZATION_FIELDS = ('latency', 'glitch_offset', 'glitch_start', 'glitch_duration',
+                        'dropout_probability', 'outlier_probability', 'outlier_size')
+
+
+def localization_settings(values):
+    """Return the simulator's :class:`LocalizationSettings` of its ``localization.*`` values."""
+    given = {name: values[f'localization.{name}'] for name in _LOCALIZATION_FIELDS
+             if f'localization.{name}' in values}
+    if 'glitch_offset' in given:
+        given['glitch_offset'] = tuple(given['glitch_offset'])
+    return LocalizationSettings(seed=values.get('seed', 0), **given)
 
 
 def slip_profile_of(values):

@@ -19,6 +19,7 @@ With ``alpha = beta = 0`` this is eq. 7 (and eqs. 1, 2). The rear axle follows f
 from dataclasses import dataclass
 import math
 
+from lhd_smpc.actuator import Actuator, ActuatorParams
 from lhd_smpc.validation import finite_number, NUMPY_REALS
 import numpy as np
 
@@ -353,16 +354,26 @@ class Simulator:
     :param dt: largest integration step [s]
     :param time: initial time [s]
     :param distance: initial travelled distance [m]
+    :param actuator: :class:`lhd_smpc.actuator.ActuatorParams` of the articulation (dead time,
+        lag); ``None`` or ideal: ``dgamma/dt = u``, the paper's plant. Otherwise the command
+        goes through the dead time and the lag (:mod:`lhd_smpc.actuator`) before the rate and
+        angle limits; the lag is integrated exactly per RK4 step (its mean rate over the step
+        drives the step, so ``gamma`` is exact at every step's end) and the steps split where
+        the delayed command changes.
     :raises ValueError: naming the argument, for a non-finite value, a state of the wrong
         shape, ``gamma`` out of bounds, ``dt <= 0`` or a ``slip`` that is not callable
     """
 
     def __init__(self, params=None, state=(0.0, 0.0, 0.0, 0.0), speed=None, slip=None,
-                 dt=0.01, time=0.0, distance=0.0):
+                 dt=0.01, time=0.0, distance=0.0, actuator=None):
         self.params = VehicleParams() if params is None else params
         self.speed = self.params.speed if speed is None else speed
         self.dt = finite_number('dt', dt, 0.0, strict=True)
         self.slip = slip
+        if actuator is not None and not isinstance(actuator, ActuatorParams):
+            raise ValueError(f'actuator: expected ActuatorParams or None, got {actuator!r}')
+        self.actuator = (None if actuator is None or actuator.ideal
+                         else Actuator(actuator, self.params.gamma_rate_max))
         self.reset(state, time, distance)
 
     @property
@@ -408,6 +419,8 @@ class Simulator:
         self.time = float(time)
         self.distance = float(distance)
         self.gamma_rate = 0.0
+        if getattr(self, 'actuator', None) is not None:
+            self.actuator.reset()
         self._update_slip()
 
     def _update_slip(self):
@@ -440,6 +453,8 @@ class Simulator:
             raise ValueError(f'gamma_rate: must be finite, got {gamma_rate!r}')
         if not (math.isfinite(duration) and duration >= 0.0):
             raise ValueError(f'duration: must be finite and >= 0, got {duration!r}')
+        if self.actuator is not None:
+            return self._advance_actuated(u, duration)
         if duration == 0.0:
             return 0.0
         steps = max(1, math.ceil(duration / self.dt - 1e-9))
@@ -531,6 +546,46 @@ class Simulator:
         self.gamma_rate = u_step
         self._update_slip()
         return applied / steps
+
+    def _advance_actuated(self, u, duration):
+        """
+        :meth:`advance` through the actuator: dead time, lag, then the rate and angle limits.
+
+        The command is sent at :attr:`time`; the valve commands over the interval come from
+        the actuator's buffer (split where they change), each piece in equal RK4 steps of at
+        most ``dt``. Each step is driven by the lag's exact mean rate over it
+        (:func:`lhd_smpc.actuator.lag_response`), which :func:`_rk4` saturates at the bounds.
+        """
+        actuator = self.actuator
+        actuator.command(self.time, u)
+        if duration == 0.0:
+            return 0.0
+        x, y, theta, gamma = self._x, self._y, self._theta, self._gamma
+        v, params, profile = self._speed, self.params, self._slip
+        elapsed, applied, u_step = 0.0, 0.0, 0.0
+        start_time, start_distance, speed = self.time, self.distance, abs(v)
+        for piece, command in actuator.segments(start_time, duration):
+            steps = max(1, math.ceil(piece / self.dt - 1e-9))
+            step = piece / steps
+            for _ in range(steps):
+                middle = elapsed + 0.5 * step
+                alpha, beta = profile(start_time + middle, x, y,
+                                      start_distance + speed * middle)
+                mean = actuator.step(command, step)
+                x, y, theta, gamma, u_step = _rk4(x, y, theta, gamma, v, mean, float(alpha),
+                                                  float(beta), step, params)
+                applied += u_step * step
+                elapsed += step
+        self._x, self._y, self._theta, self._gamma = x, y, theta, gamma
+        self.time = start_time + duration
+        self.distance = start_distance + speed * duration
+        # The rate the hinge turns at now: the lag's, or zero against a bound.
+        rate = actuator.rate
+        blocked = (rate > 0.0 and gamma >= params.gamma_max) or (
+            rate < 0.0 and gamma <= params.gamma_min)
+        self.gamma_rate = 0.0 if blocked else rate
+        self._update_slip()
+        return applied / duration
 
     def yaw_rate(self):
         """Yaw rate now [rad/s]: eq. 14 with the current slip and the last applied rate."""

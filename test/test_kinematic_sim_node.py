@@ -8,7 +8,8 @@ from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos
 from lhd_smpc.nodes.conversions import pose_yaw, stamp_to_seconds
 from lhd_smpc.nodes.kinematic_sim import KinematicSim, SPECS
-from lhd_smpc.vehicle import GAMMA, integrate, THETA, VehicleParams, X, Y, yaw_rate
+from lhd_smpc.vehicle import (GAMMA, integrate, Simulator, THETA, VehicleParams, X, Y,
+                              yaw_rate)
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -264,3 +265,72 @@ def test_config_file_holds_the_defaults_and_loads(context):
         assert sim.sim.beta == 0.01
     finally:
         sim.destroy_node()
+
+
+def test_lockstep_actuator_lag_and_dead_time_reach_joint_states_not_the_command(make,
+                                                                                spin_until):
+    sim, probe = make(LOCKSTEP + [Parameter('actuator_time_constant', value=0.3),
+                                  Parameter('actuator_delay', value=0.1),
+                                  Parameter('initial.articulation', value=0.0)])
+    assert spin_until(lambda: probe.at(5.0, probe.odom))
+    probe.send(0.2)
+    assert spin_until(lambda: probe.at(5.2, probe.joints))
+    probe.send(0.2)
+    assert spin_until(lambda: probe.at(5.4, probe.joints))
+    tau, delay = 0.3, 0.1
+
+    def gamma(t):
+        s = max(t - delay, 0.0)
+        return 0.2 * (s - tau * (1.0 - math.exp(-s / tau)))
+    for t in (0.2, 0.4):
+        joints = probe.at(5.0 + t, probe.joints)[0]
+        assert joints.position[0] == pytest.approx(gamma(t), abs=1e-12)
+        # The mean rate the hinge turned at over the period: well below the command.
+        assert joints.velocity[0] == pytest.approx((gamma(t) - gamma(t - 0.2)) / 0.2,
+                                                   abs=1e-12)
+        assert joints.velocity[0] < 0.2 - 0.03
+
+
+def test_lockstep_glitch_moves_the_published_pose_for_its_duration(make, spin_until):
+    sim, probe = make(LOCKSTEP + [Parameter('localization.glitch_offset', value=[0.0, 0.5]),
+                                  Parameter('localization.glitch_start', value=0.2),
+                                  Parameter('localization.glitch_duration', value=0.3)])
+    assert spin_until(lambda: probe.at(5.0, probe.odom))
+    for k in range(1, 5):
+        probe.send(0.0)
+        assert spin_until(lambda: probe.at(5.0 + 0.2 * k, probe.odom))
+    offsets = []
+    for k in range(5):
+        odom = probe.at(5.0 + 0.2 * k, probe.odom)[0]
+        offsets.append(odom.pose.pose.position.y - true_y(sim, k))
+    assert offsets[0] == 0.0 and offsets[3] == 0.0 and offsets[4] == 0.0
+    assert offsets[1] == pytest.approx(0.5) and offsets[2] == pytest.approx(0.5)
+
+
+def true_y(sim, k):
+    """Return the true y at control instant k of a LOCKSTEP run with u = 0 (core)."""
+    core = Simulator(sim.sim.params, state=(1.0, 2.0, 0.3, 0.1), slip=sim.sim.slip)
+    for _ in range(k):
+        core.advance(0.0, 0.2)
+    return core.state[Y]
+
+
+def test_realtime_localization_latency_delays_odom_with_its_true_stamp(make, spin_until):
+    received = []
+    sim, probe = make([Parameter('mode', value='realtime'), Parameter('publish_rate', value=50.0),
+                       Parameter('localization.latency', value=0.15)])
+    probe.node.create_subscription(
+        Odometry, 'odom', lambda msg: received.append(
+            (sim.get_clock().now().nanoseconds * 1e-9, stamp_to_seconds(msg.header.stamp))),
+        sensor_qos('reliable'))
+    assert spin_until(lambda: len(received) >= 10)
+    ages = [now - stamp for now, stamp in received]
+    assert min(ages) >= 0.15 - 1e-6
+    assert all(np.diff([stamp for _, stamp in received]) > 0.0)
+
+
+@pytest.mark.parametrize('name, value', [('localization.latency', 0.1),
+                                         ('localization.dropout_probability', 0.1)])
+def test_lockstep_refuses_latency_and_dropouts(context, name, value):
+    with pytest.raises(ParameterError, match=f'{name}: needs mode realtime'.replace('.', r'\.')):
+        KinematicSim(context=context, parameter_overrides=[Parameter(name, value=value)])

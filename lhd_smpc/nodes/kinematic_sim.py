@@ -28,15 +28,27 @@ ends at the stamp (the control period in lockstep, the tick in real time): what 
 estimator integrates, also when the articulation reaches its bound within the interval.
 
 A non-finite command is rejected, counted in diagnostics and never integrated.
+
+The honest plant (all off by default: the paper's): ``actuator_time_constant`` and
+``actuator_delay`` put a first-order lag and a dead time between the command and the hinge
+(:mod:`lhd_smpc.actuator`); ``joint_states`` then reports the rate and angle the hinge actually
+has, never the command. ``localization.*`` delivers the measured pose late (with its true
+stamp), loses measurements, adds outliers or a glitch (:mod:`lhd_smpc.localization`): the
+``odom`` and ``joint_states`` of one measurement travel together. Latency and dropouts need
+``mode: realtime``: in lockstep the loop answers each state as it comes, so a state held back
+or lost stops it.
 """
 
+from dataclasses import replace
 import math
 
 from geometry_msgs.msg import Vector3Stamped
+from lhd_smpc.localization import Localization
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
                                    run_node, SENSOR_DEPTH, sensor_qos, SENSOR_QOS_CHOICES)
 from lhd_smpc.nodes.conversions import fill_pose, seconds_to_stamp
-from lhd_smpc.settings import measurement_noise, slip_profile_of, vehicle_params
+from lhd_smpc.settings import (actuator_params, localization_settings, measurement_noise,
+                               slip_profile_of, vehicle_params)
 from lhd_smpc.slip import MAX_SLIP, paper_harsh_switching
 from lhd_smpc.vehicle import GAMMA, Simulator, THETA, X, Y
 from nav_msgs.msg import Odometry
@@ -128,8 +140,27 @@ SPECS = (
     ParamSpec('noise.heading_std', 0.0, 'std of the published heading', 'rad', low=0.0),
     ParamSpec('noise.articulation_std', 0.0, 'std of the published articulation', 'rad',
               low=0.0),
-    ParamSpec('seed', 0, 'seed of the measurement noise and of a random_walk slip', low=0,
+    ParamSpec('seed', 0, 'seed of the measurement noise, the localisation faults and a '
+              'random_walk slip', low=0, read_only=True),
+    ParamSpec('actuator_time_constant', 0.0, 'first-order lag tau of the articulation rate '
+              'after the dead time (dr/dt = (u(t - d) - r) / tau); 0: gamma_dot = u', 's',
+              low=0.0, high=10.0, read_only=True),
+    ParamSpec('actuator_delay', 0.0, 'dead time d from the command to the articulation valve',
+              's', low=0.0, high=5.0, read_only=True),
+    ParamSpec('localization.latency', 0.0, 'the measured state is published this late, with '
+              'its true stamp (realtime only)', 's', low=0.0, high=5.0, read_only=True),
+    ParamSpec('localization.glitch_offset', [0.0, 0.0], 'a glitch moves the published '
+              'position by [dx, dy]', 'm', read_only=True),
+    ParamSpec('localization.glitch_start', 0.0, 'start of the glitch, in simulated time', 's',
               read_only=True),
+    ParamSpec('localization.glitch_duration', 0.0, 'length of the glitch; 0: none', 's',
+              low=0.0, read_only=True),
+    ParamSpec('localization.dropout_probability', 0.0, 'chance that a measurement is never '
+              'published (realtime only)', low=0.0, high=0.99, read_only=True),
+    ParamSpec('localization.outlier_probability', 0.0, 'chance that a published position '
+              'jumps by localization.outlier_size', low=0.0, high=0.99, read_only=True),
+    ParamSpec('localization.outlier_size', 0.0, 'length of an outlier jump, random direction',
+              'm', low=0.0, read_only=True),
 )
 
 
@@ -159,6 +190,15 @@ def validate(values):
                 raise ValueError(f'{name}: the random_walk mean {mean[0]!r} lies outside '
                                  f'slip.limits [{low}, {high}]')
     measurement_noise(values)
+    actuator_params(values)
+    faults = localization_settings(values)
+    if values['mode'] == 'lockstep':
+        for name, value in (('latency', faults.latency),
+                            ('dropout_probability', faults.dropout_probability)):
+            if value:
+                raise ValueError(f'localization.{name}: needs mode realtime (a lockstep loop '
+                                 'waits for each state; lhd_smpc.scenario models it without '
+                                 'ROS)')
 
 
 class KinematicSim(Node):
@@ -172,7 +212,8 @@ class KinematicSim(Node):
         initial = (values['initial.x'], values['initial.y'], values['initial.yaw'],
                    values['initial.articulation'])
         self.sim = Simulator(vehicle_params(values), state=initial, speed=values['speed'],
-                             slip=slip_profile_of(values), dt=values['integration_step'])
+                             slip=slip_profile_of(values), dt=values['integration_step'],
+                             actuator=actuator_params(values))
         self.noise = measurement_noise(values)
         # Deep enough for a lockstep burst.
         qos = sensor_qos(values['sensor_qos'],
@@ -190,6 +231,10 @@ class KinematicSim(Node):
         now = self._now()
         start = values['start_time']
         self.t0 = start if (self.lockstep and start >= 0.0) else now
+        # The glitch starts at localization.glitch_start of simulated time, t0 on the stamps.
+        faults = localization_settings(values)
+        self.localization = Localization(replace(
+            faults, glitch_start=faults.glitch_start + self.t0))
         self.command = 0.0
         self.commands = 0  # accepted commands
         self.applied_rate = 0.0  # mean articulation rate over the last interval [rad/s]
@@ -333,27 +378,11 @@ class KinematicSim(Node):
     def _messages_now(self):
         values = self.parameters.values
         stamp = seconds_to_stamp(self.stamp)
-        measured = self.noise.apply(self.sim.state)
-        variance = self.noise.variance
-
-        odom = Odometry()
-        odom.header.stamp = stamp
-        odom.header.frame_id = values['odom_frame']
-        odom.child_frame_id = values['base_frame']
-        fill_pose(odom.pose.pose, measured[X], measured[Y], measured[THETA])
-        covariance = [0.0] * 36
-        covariance[0], covariance[7], covariance[35] = variance[X], variance[Y], variance[THETA]
-        odom.pose.covariance = covariance
-        # What wheel odometry reports: the wheel speed along the body, and the yaw rate.
-        odom.twist.twist.linear.x = self.sim.speed
-        odom.twist.twist.angular.z = self.sim.yaw_rate()
-
-        joints = JointState()
-        joints.header.stamp = stamp
-        joints.header.frame_id = values['base_frame']
-        joints.name = [values['joint_name']]
-        joints.position = [float(measured[GAMMA])]
-        joints.velocity = [float(self.applied_rate)]
+        # The measurement now, then those the localisation delivers now (late, or none).
+        self.localization.push(self.stamp, self.noise.apply(self.sim.state), self.sim.speed,
+                               self.sim.yaw_rate(), self.applied_rate)
+        measurements = [self._measurement_messages(values, *sample)
+                        for sample in self.localization.deliver(self.stamp)]
 
         slip = Vector3Stamped()
         slip.header.stamp = stamp
@@ -362,37 +391,64 @@ class KinematicSim(Node):
         slip.vector.y = self.sim.alpha
 
         # Evaluation only: the true pose, the true velocity in base_link (slip included) and
-        # the true articulation.
+        # the true articulation and its rate now.
         state = self.sim.state
         truth = Odometry()
-        truth.header = odom.header
-        truth.child_frame_id = odom.child_frame_id
+        truth.header.stamp = stamp
+        truth.header.frame_id = values['odom_frame']
+        truth.child_frame_id = values['base_frame']
         fill_pose(truth.pose.pose, state[X], state[Y], state[THETA])
         truth.twist.twist.linear.x = self.sim.speed * math.cos(self.sim.beta)
         truth.twist.twist.linear.y = self.sim.speed * math.sin(self.sim.beta)
-        truth.twist.twist.angular.z = odom.twist.twist.angular.z
+        truth.twist.twist.angular.z = self.sim.yaw_rate()
         truth_joints = JointState()
-        truth_joints.header = joints.header
-        truth_joints.name = joints.name
+        truth_joints.header.stamp = stamp
+        truth_joints.header.frame_id = values['base_frame']
+        truth_joints.name = [values['joint_name']]
         truth_joints.position = [float(state[GAMMA])]
-        truth_joints.velocity = joints.velocity
+        truth_joints.velocity = [float(self.applied_rate)]
 
         clock = None
         if self._clock_pub is not None:
             clock = ClockMsg()
             clock.clock = stamp
-        return clock, odom, joints, slip, truth, truth_joints
+        return clock, measurements, slip, truth, truth_joints
+
+    def _measurement_messages(self, values, stamp, measured, speed, yaw_rate, applied_rate):
+        """Return the ``odom`` and ``joint_states`` of one measurement, with its stamp."""
+        variance = self.noise.variance
+        odom = Odometry()
+        odom.header.stamp = seconds_to_stamp(stamp)
+        odom.header.frame_id = values['odom_frame']
+        odom.child_frame_id = values['base_frame']
+        fill_pose(odom.pose.pose, measured[X], measured[Y], measured[THETA])
+        covariance = [0.0] * 36
+        covariance[0], covariance[7], covariance[35] = variance[X], variance[Y], variance[THETA]
+        odom.pose.covariance = covariance
+        # What wheel odometry reports: the wheel speed along the body, and the yaw rate.
+        odom.twist.twist.linear.x = speed
+        odom.twist.twist.angular.z = yaw_rate
+
+        joints = JointState()
+        joints.header.stamp = odom.header.stamp
+        joints.header.frame_id = values['base_frame']
+        joints.name = [values['joint_name']]
+        joints.position = [float(measured[GAMMA])]
+        # The rate the hinge actually turned at over the interval, not the command.
+        joints.velocity = [float(applied_rate)]
+        return odom, joints
 
     def _publish(self, messages):
-        clock, odom, joints, slip, truth, truth_joints = messages
+        clock, measurements, slip, truth, truth_joints = messages
         if clock is not None:
             self._clock_pub.publish(clock)
         # Evaluation topics first: a consumer answering odom at once finds the truth recorded.
         self._slip_pub.publish(slip)
         self._truth_odom_pub.publish(truth)
         self._truth_joint_pub.publish(truth_joints)
-        self._odom_pub.publish(odom)
-        self._joint_pub.publish(joints)
+        for odom, joints in measurements:
+            self._odom_pub.publish(odom)
+            self._joint_pub.publish(joints)
         self._last_publish_wall = self._wall_now()
 
 

@@ -1,0 +1,131 @@
+"""The articulation actuator, the command buffer and the localisation faults (core)."""
+
+import math
+
+from lhd_smpc.actuator import (ActuatorParams, CommandBuffer, lag_response, LagState)
+from lhd_smpc.localization import Localization, LocalizationSettings
+from lhd_smpc.vehicle import GAMMA, Simulator, VehicleParams
+import numpy as np
+import pytest
+
+
+def step_gamma(t, rate, tau, delay):
+    """Articulation after a rate step at t = 0 through dead time and lag (closed form)."""
+    s = max(t - delay, 0.0)
+    return rate * (s - tau * (1.0 - math.exp(-s / tau))) if tau else rate * s
+
+
+def test_lag_response_is_the_exact_exponential_and_its_mean():
+    end, mean = lag_response(0.1, 0.4, 0.2, 0.3)
+    assert end == pytest.approx(0.4 - 0.3 * math.exp(-0.2 / 0.3), abs=1e-15)
+    assert mean == pytest.approx(0.4 - 0.3 * 0.3 / 0.2 * (1.0 - math.exp(-0.2 / 0.3)),
+                                 abs=1e-15)
+    assert lag_response(0.1, 0.4, 0.2, 0.0) == (0.4, 0.4)
+
+
+def test_simulator_articulation_follows_dead_time_and_lag_exactly():
+    sim = Simulator(actuator=ActuatorParams(time_constant=0.3, delay=0.1))
+    for k in range(1, 11):
+        sim.advance(0.2, 0.2)
+        assert sim.state[GAMMA] == pytest.approx(step_gamma(0.2 * k, 0.2, 0.3, 0.1),
+                                                 abs=1e-12)
+    assert sim.gamma_rate == pytest.approx(0.2 * (1.0 - math.exp(-1.9 / 0.3)), abs=1e-12)
+
+
+def test_simulator_dead_time_splits_steps_where_the_delayed_command_changes():
+    sim = Simulator(actuator=ActuatorParams(delay=0.07), dt=0.05)
+    sim.advance(0.3, 0.2)
+    sim.advance(-0.1, 0.2)
+    # 0.13 s at 0.3, then 0.2 s at 0.3 -> 0.07 s at 0.3 and 0.13 s at -0.1.
+    assert sim.state[GAMMA] == pytest.approx(0.3 * 0.2 - 0.1 * 0.13, abs=1e-12)
+
+
+def test_simulator_actuator_stops_at_the_articulation_bound():
+    params = VehicleParams()
+    sim = Simulator(params, actuator=ActuatorParams(time_constant=0.2))
+    for _ in range(30):
+        sim.advance(params.gamma_rate_max, 0.2)
+    assert sim.state[GAMMA] == pytest.approx(params.gamma_max, abs=1e-12)
+    assert sim.gamma_rate == 0.0
+
+
+def test_simulator_ideal_actuator_is_the_paper_plant_bit_for_bit():
+    runs = []
+    for actuator in (None, ActuatorParams()):
+        sim = Simulator(state=(0.0, 0.0, 0.2, 0.1), actuator=actuator)
+        for u in (0.3, -0.2, 0.5, 0.0):
+            sim.advance(u, 0.2)
+        runs.append(sim.state)
+    assert np.array_equal(runs[0], runs[1])
+
+
+def test_actuator_params_refuse_negative_values():
+    with pytest.raises(ValueError, match='time_constant'):
+        ActuatorParams(time_constant=-0.1)
+    with pytest.raises(ValueError, match='delay'):
+        ActuatorParams(delay=math.nan)
+
+
+def test_command_buffer_segments_cover_the_interval_through_the_dead_time():
+    buffer = CommandBuffer()
+    buffer.push(0.0, 1.0)
+    buffer.push(0.2, 2.0)
+    buffer.push(0.4, 3.0)
+    pieces = buffer.segments(0.25, 0.55, delay=0.1)
+    assert [c for _, c in pieces] == [1.0, 2.0, 3.0]
+    assert [d for d, _ in pieces] == pytest.approx([0.05, 0.2, 0.05])
+    assert buffer.value_at(-1.0) == 0.0 and buffer.value_at(0.3) == 2.0
+
+
+def test_lag_state_follows_the_commands_as_the_plant_does():
+    params = ActuatorParams(time_constant=0.3, delay=0.1)
+    sim = Simulator(actuator=params)
+    buffer = CommandBuffer()
+    lag = LagState(params, buffer)
+    lag.rate_at(0.0)
+    for k, u in enumerate((0.2, -0.1, 0.3, 0.3, 0.0)):
+        buffer.push(0.2 * k, u)
+        sim.advance(u, 0.2)
+        assert lag.rate_at(0.2 * (k + 1)) == pytest.approx(sim.gamma_rate, abs=1e-12)
+
+
+def test_localization_delivers_late_with_the_true_stamp():
+    faults = Localization(LocalizationSettings(latency=0.05))
+    delivered = []
+    for k in range(10):
+        faults.push(0.02 * k, np.full(4, float(k)))
+        delivered += [(0.02 * k, stamp) for stamp, *_ in faults.deliver(0.02 * k)]
+    assert delivered and all(now - stamp >= 0.05 - 1e-9 for now, stamp in delivered)
+    assert all(now - stamp < 0.07 for now, stamp in delivered)
+
+
+def test_localization_glitch_moves_the_position_for_its_duration_only():
+    faults = Localization(LocalizationSettings(glitch_offset=(0.0, 0.5), glitch_start=1.0,
+                                               glitch_duration=0.5))
+    for k in range(20):
+        faults.push(0.1 * k, np.zeros(4))
+    samples = faults.deliver(10.0)
+    moved = [stamp for stamp, state in samples if state[1] == 0.5]
+    assert moved == pytest.approx([1.0, 1.1, 1.2, 1.3, 1.4])
+    assert all(state[0] == 0.0 for _, state in samples)
+
+
+def test_localization_dropouts_and_outliers_are_seeded():
+    settings = LocalizationSettings(dropout_probability=0.2, outlier_probability=0.1,
+                                    outlier_size=1.0, seed=3)
+    counts = []
+    for _ in range(2):
+        faults = Localization(settings)
+        for k in range(1000):
+            faults.push(0.01 * k, np.zeros(4))
+        samples = faults.deliver(100.0)
+        jumps = [np.hypot(*state[:2]) for _, state in samples if state[:2].any()]
+        assert jumps == pytest.approx([1.0] * len(jumps))
+        counts.append((faults.dropped, len(jumps)))
+    assert counts[0] == counts[1]
+    assert 150 < counts[0][0] < 250 and 50 < counts[0][1] < 120
+
+
+def test_localization_refuses_a_certain_dropout():
+    with pytest.raises(ValueError, match='dropout_probability'):
+        LocalizationSettings(dropout_probability=1.0)
