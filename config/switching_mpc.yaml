@@ -39,3 +39,5 @@ switching_mpc:
     slip_timeout: 1.0            # slip_estimate silence (once received) -> 0.0, ERROR [s]
     joint_name: articulation_joint
     sensor_qos: reliable         # reliable | best_effort (read-only)
+    actuator_time_constant: 0.0  # articulation lag tau, a model state; 0: gamma_dot = u [s]
+    actuator_delay: 0.0          # dead time, predicted through the commands sent [s]

@@ -213,3 +213,70 @@ class Actuator:
         """Forget the commands and set the lag state to ``rate``."""
         self.buffer = CommandBuffer(keep=self.params.delay + 1.0)
         self.rate = float(rate)
+
+
+#: Oldest measurement a controller predicts forward from [s]: older inputs are stale anyway.
+MAX_AGE = 2.0
+
+
+class DelayCompensation:
+    """
+    What a controller needs to predict its state to the instant a new command takes effect.
+
+    A measurement stamped ``t_m`` answered at ``now`` gives a command that reaches the valve at
+    ``now + d``. Between ``t_m`` and ``now + d`` the vehicle moves under the commands already
+    sent (the ones sent in ``[t_m - d, now]``), which the buffer holds: the controller predicts
+    its state through them (:meth:`segments`), from the lag's rate at ``t_m``
+    (:meth:`rate_at`), and plans from ``now + d``. The age ``now - t_m`` comes from the stamps,
+    never from a setting. This is Autoware's ``input_delay`` and Nav2's latency compensation,
+    with the measurement age added to the dead time.
+
+    :param params: :class:`ActuatorParams` the controller is told (or has identified)
+    """
+
+    def __init__(self, params):
+        self.params = params
+        self.buffer = CommandBuffer(keep=params.delay + MAX_AGE)
+        self.lag = LagState(params, self.buffer)
+
+    @property
+    def needed(self):
+        """Return whether the actuator is not ideal (a measurement of age 0 still needs it)."""
+        return not self.params.ideal
+
+    def set_params(self, params):
+        """Use other actuator values from now on (identified ones); the commands stay."""
+        self.params = params
+        self.buffer.keep = params.delay + MAX_AGE
+        rate, time = self.lag.rate, self.lag.time
+        self.lag = LagState(params, self.buffer)
+        self.lag.rate, self.lag.time = rate, time
+
+    def record(self, now, command):
+        """Record the command sent at ``now``."""
+        self.buffer.push(now, command)
+
+    def rate_at(self, stamp):
+        """Return the rate the lag has at ``stamp`` by the commands sent [rad/s]."""
+        return self.lag.rate_at(stamp) if self.params.time_constant > 0.0 else \
+            self.buffer.value_at(stamp - self.params.delay)
+
+    def interval(self, stamp, now):
+        """
+        Return ``(start, end)``: the measurement instant and the instant the command acts.
+
+        A stamp after ``now`` or older than :data:`MAX_AGE` is not on the controller's clock
+        (or too old to predict from): it counts as ``now``.
+        """
+        start = stamp if now - MAX_AGE <= stamp <= now else now
+        return start, now + self.params.delay
+
+    def segments(self, stamp, now):
+        """Return the commands acting from ``stamp`` to ``now + d`` (:meth:`interval`)."""
+        start, end = self.interval(stamp, now)
+        return self.buffer.segments(start, end, self.params.delay)
+
+    def reset(self):
+        """Forget the commands and the lag state."""
+        self.buffer = CommandBuffer(keep=self.params.delay + MAX_AGE)
+        self.lag = LagState(self.params, self.buffer)

@@ -66,6 +66,10 @@ class MpcSettings:
     :param max_iter: OSQP iteration limit
     :param inaccurate_tolerance: a 'solved inaccurate' result is used when its primal and dual
         residuals are below this; otherwise the fallback applies
+    :param actuator_time_constant: lag ``tau`` of the articulation actuator the prediction
+        model carries as a state [s]; 0: the paper's ideal actuator
+    :param actuator_delay: dead time ``d`` from the command to the actuator [s]; the
+        controller predicts the state through it (:class:`lhd_smpc.switching.SwitchingController`)
     :raises ValueError: naming the field
     """
 
@@ -86,6 +90,8 @@ class MpcSettings:
     eps_rel: float = 1e-6
     max_iter: int = 4000
     inaccurate_tolerance: float = 1e-3
+    actuator_time_constant: float = 0.0
+    actuator_delay: float = 0.0
 
     def __post_init__(self):
         if self.model not in prediction.MODELS:
@@ -117,6 +123,8 @@ class MpcSettings:
         for name in ('eps_abs', 'eps_rel'):
             finite_number(name, getattr(self, name), 0.0, strict=True)
         finite_number('linearization_curvature', self.linearization_curvature)
+        for name in ('actuator_time_constant', 'actuator_delay'):
+            finite_number(name, getattr(self, name), 0.0)
 
 
 @dataclass
@@ -216,10 +224,10 @@ class Mpc:
         n_p, n_c = s.prediction_horizon, s.control_horizon
         self.model = prediction.ErrorModel(
             s.model, speed, self.alpha, self.beta, s.period, n_p, n_c, self.params,
-            s.error_definition, s.linearization_curvature)
+            s.error_definition, s.linearization_curvature, s.actuator_time_constant)
         self.speed = float(speed)
         cond = self.model.condensed
-        n_x = prediction.STATE_SIZE
+        n_x = self._n_x = self.model.state_size
         outputs = np.zeros((n_p * 3, n_p * n_x))
         for k in range(n_p):
             outputs[3 * k:3 * k + 3, n_x * k:n_x * k + 3] = np.eye(3)
@@ -297,11 +305,20 @@ class Mpc:
         return self._qp(*step_inputs(errors, gamma, speed, curvature_preview, alpha_hat,
                                      beta_hat, u_prev, self.settings.prediction_horizon))
 
-    def _qp(self, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev):
-        """:meth:`qp` on inputs that :func:`step_inputs` has checked."""
+    def _qp(self, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev,
+            x0=None):
+        """
+        :meth:`qp` on inputs that :func:`step_inputs` has checked.
+
+        ``x0``: the initial state when it is not ``[errors, gamma]`` (a lag's rate, or a state
+        predicted through the dead time); its ``gamma`` is then the one the bounds act on.
+        """
         self._maybe_rebuild(speed)
         model = self.model
-        x0 = model.initial_state(errors, gamma)
+        if x0 is None:
+            x0 = model.initial_state(errors, gamma)
+        else:
+            gamma = float(x0[prediction.GAMMA])
         affine, reference, setpoint = model.step_terms(curvature_preview, alpha_hat, beta_hat,
                                                        speed)
         cond = model.condensed
@@ -326,7 +343,7 @@ class Mpc:
         # The bounds minus the free response, written straight into their rows.
         np.subtract(self._bounds, outputs, out=upper[self._upper_rows])
         np.subtract(self._negative_bounds, outputs, out=lower[self._lower_rows])
-        gamma_free = free[prediction.GAMMA::prediction.STATE_SIZE]
+        gamma_free = free[prediction.GAMMA::self._n_x]
         # Hard articulation bound, moved to the nearest reachable value when out of reach.
         params = self.params
         rows = self._gamma_rows
@@ -365,11 +382,13 @@ class Mpc:
                                                self.settings.prediction_horizon))
 
     def _solve(self, start, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat,
-               u_prev):
+               u_prev, x0=None):
         """:meth:`solve` on inputs that :func:`step_inputs` has checked (timed from ``start``)."""
         n_c = self.settings.control_horizon
         _, q, _, lower, upper = self._qp(errors, gamma, speed, curvature_preview, alpha_hat,
-                                         beta_hat, u_prev)
+                                         beta_hat, u_prev, x0)
+        if x0 is not None:
+            gamma = float(x0[prediction.GAMMA])
         raw = self._raw
         status, status_val, iterations, z = REFUSED_STATUS, -1, 0, None
         if raw is not None:
@@ -415,10 +434,10 @@ class Mpc:
         plan[0] = u
         self._plan = plan
         # The predicted states x_0..x_Np, one row each: the errors and gamma are views of it.
-        states = np.empty((free.size // prediction.STATE_SIZE + 1, prediction.STATE_SIZE))
+        n_x = self._n_x
+        states = np.empty((free.size // n_x + 1, n_x))
         states[0] = x0
-        states[1:] = (free + self.model.condensed.gamma @ plan).reshape(
-            -1, prediction.STATE_SIZE)
+        states[1:] = (free + self.model.condensed.gamma @ plan).reshape(-1, n_x)
         predicted_gamma = states[:, prediction.GAMMA]
         next_gamma = float(predicted_gamma[1])
         tol = 1e-4

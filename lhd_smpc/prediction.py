@@ -26,8 +26,12 @@ Two models, one per mode ``i`` with nominal slip ``(alpha_i, beta_i)``:
   curvature shift ``~(beta_hat - alpha_hat) / (l_f + l_r)``. At constant slip on a circle the
   equilibrium ``x = 0, u = 0`` of this model is the true one: it is offset-free.
 
-Discretisation is the exact zero-order hold (``A`` is nilpotent for ``kappa_l = 0``, so the
-series ends; otherwise a scaled and squared Taylor series to machine precision).
+With an actuator lag ``tau > 0`` (:mod:`lhd_smpc.actuator`) the state gains the rate the hinge
+actually turns at, ``x = [e_d, e_h, e_c, gamma, r]``, and the input is the commanded rate:
+wherever ``u`` acted it is ``r`` now, and ``dr/dt = (u - r) / tau`` (:func:`lag_matrices`).
+
+Discretisation is the exact zero-order hold (``A`` is nilpotent for ``kappa_l = 0`` without a
+lag, so the series ends; otherwise a scaled and squared Taylor series to machine precision).
 """
 
 from dataclasses import dataclass
@@ -41,6 +45,8 @@ ERROR_DEFINITIONS = ('paper', 'slip_aware')
 STATE_SIZE = 4
 OUTPUT_SIZE = 3
 E_D, E_H, E_C, GAMMA = range(STATE_SIZE)
+#: Index of the actual articulation rate in the state of a model with an actuator lag.
+RATE = STATE_SIZE
 
 
 def paper_matrices(speed, alpha, beta, params):
@@ -86,6 +92,25 @@ def slip_aware_matrices(speed, alpha, beta, params, curvature=0.0):
                   float(vehicle.curvature_sensitivity(gamma_star, alpha, beta, params)),
                   1.0])
     return a, b
+
+
+def lag_matrices(a, b, time_constant):
+    """
+    Return ``(A, B)`` with the actuator lag as a state: ``x = [..., r]``, input ``u_cmd``.
+
+    ``dx/dt = A x + B r`` and ``dr/dt = (u_cmd - r) / tau`` (:mod:`lhd_smpc.actuator`):
+    ``A_lag = [[A, B], [0, -1/tau]]``, ``B_lag = [0, ..., 1/tau]``. ``tau = 0``: ``(A, B)``.
+    """
+    if time_constant == 0.0:
+        return a, b
+    n = a.shape[0]
+    lagged = np.zeros((n + 1, n + 1))
+    lagged[:n, :n] = a
+    lagged[:n, n] = b
+    lagged[n, n] = -1.0 / time_constant
+    command = np.zeros(n + 1)
+    command[n] = 1.0 / time_constant
+    return lagged, command
 
 
 def expm(matrix):
@@ -166,11 +191,11 @@ class Condensed:
     lam: np.ndarray
 
     def predict(self, x0, inputs, affine=None):
-        """Return the states ``x_1..x_Np`` as an (N_p, 4) array."""
+        """Return the states ``x_1..x_Np`` as an (N_p, n) array."""
         stacked = self.phi @ np.asarray(x0, dtype=float) + self.gamma @ np.asarray(inputs)
         if affine is not None:
             stacked = stacked + self.lam @ np.asarray(affine, dtype=float).ravel()
-        return stacked.reshape(-1, STATE_SIZE)
+        return stacked.reshape(-1, self.phi.shape[1])
 
 
 def condense(a_d, b_d, prediction_horizon, control_horizon):
@@ -234,11 +259,14 @@ class ErrorModel:
     :param error_definition: which heading error the inputs carry: ``'paper'`` (body,
         ``theta_f - theta_p``) or ``'slip_aware'`` (course, ``theta_f + beta_hat - theta_p``)
     :param linearization_curvature: ``kappa_l`` of the slip-aware model [1/m]
+    :param actuator_time_constant: ``tau`` of the actuator lag [s]; > 0 appends the actual
+        rate ``r`` to the state (:func:`lag_matrices`)
     :raises ValueError: naming the bad argument
     """
 
     def __init__(self, model, speed, alpha, beta, period, prediction_horizon, control_horizon,
-                 params, error_definition='slip_aware', linearization_curvature=0.0):
+                 params, error_definition='slip_aware', linearization_curvature=0.0,
+                 actuator_time_constant=0.0):
         if model not in MODELS:
             raise ValueError(f'model: expected one of {MODELS}, got {model!r}')
         if error_definition not in ERROR_DEFINITIONS:
@@ -262,13 +290,42 @@ class ErrorModel:
         else:
             self.a, self.b = slip_aware_matrices(self.speed, self.alpha, self.beta, params,
                                                  linearization_curvature)
+        if not (math.isfinite(actuator_time_constant) and actuator_time_constant >= 0.0):
+            raise ValueError(f'actuator_time_constant: must be >= 0, got '
+                             f'{actuator_time_constant!r}')
+        self.time_constant = float(actuator_time_constant)
+        self.a, self.b = lag_matrices(self.a, self.b, self.time_constant)
+        self.state_size = self.a.shape[0]
         self.a_d, self.b_d, self.e_d = discretize(self.a, self.b, self.period)
         self.condensed = condense(self.a_d, self.b_d, self.prediction_horizon,
                                   self.control_horizon)
 
-    def initial_state(self, errors, gamma):
-        """Return ``x_0 = [e_d, e_h, e_c, gamma]``."""
-        return np.array([errors[0], errors[1], errors[2], gamma], dtype=float)
+    def initial_state(self, errors, gamma, rate=0.0):
+        """Return ``x_0 = [e_d, e_h, e_c, gamma]`` (``[..., gamma, rate]`` with a lag)."""
+        if self.state_size == STATE_SIZE:
+            return np.array([errors[0], errors[1], errors[2], gamma], dtype=float)
+        return np.array([errors[0], errors[1], errors[2], gamma, rate], dtype=float)
+
+    def propagate(self, x0, segments, speed, beta_hat):
+        """
+        Predict the state through the commands already sent, exactly (zero-order hold).
+
+        :param x0: the state at the measurement's stamp
+        :param segments: ``[(duration [s], command [rad/s]), ...]`` in order
+            (:meth:`lhd_smpc.actuator.CommandBuffer.segments`)
+        :param speed: front speed [m/s]
+        :param beta_hat: estimated front slip [rad]: the drift ``v beta_hat`` of ``e_d`` when
+            the heading error is the body's (``error_definition='paper'``, slip-aware model)
+        :return: the state at the end of the last segment
+        """
+        x = np.asarray(x0, dtype=float)
+        drift = self.model == 'slip_aware' and self.error_definition == 'paper' and beta_hat
+        for duration, command in segments:
+            a_d, b_d, e_d = discretize(self.a, self.b, duration)
+            x = a_d @ x + b_d * command
+            if drift:
+                x = x + e_d[:, E_D] * (speed * beta_hat)
+        return x
 
     def affine_terms(self, curvature_preview, alpha_hat, beta_hat, speed, none_if_zero=False):
         """
@@ -285,7 +342,7 @@ class ErrorModel:
             not (curvature == curvature[0]).all()
         if none_if_zero and not (drift or varies):
             return None
-        terms = np.zeros((self.prediction_horizon, STATE_SIZE))
+        terms = np.zeros((self.prediction_horizon, self.state_size))
         if drift:
             terms += self.e_d[:, E_D] * (speed * beta_hat)
         if varies:
@@ -307,7 +364,7 @@ class ErrorModel:
         varies = slip_aware and len(values) > 1 and values.count(values[0]) < len(values)
         affine = reference = setpoint = None
         if drift or varies:
-            affine = np.zeros((self.prediction_horizon, STATE_SIZE))
+            affine = np.zeros((self.prediction_horizon, self.state_size))
             if drift:
                 affine += self.e_d[:, E_D] * (speed * beta_hat)
                 reference = np.array([0.0, -beta_hat, 0.0])

@@ -9,12 +9,20 @@ articulation ``gamma*`` of that curvature at the estimated slip (``kappa_ss(gamm
 eq. 14 with ``u = 0``) is the target, clipped to the articulation bounds, and the articulation
 rate command is ``u = k_gamma (gamma* - gamma)``, saturated to the rate bound and so that
 ``gamma`` stays within its bounds over the period.
+
+With an actuator (``actuator_time_constant`` ``tau``, ``actuator_delay`` ``d``) or a late
+measurement, the pose and articulation are first predicted from the measurement's stamp to the
+instant the new command takes effect, through the commands already sent
+(:class:`lhd_smpc.actuator.DelayCompensation`, eqs. 9, 10, 14 with the estimated slip), and the
+rate law acts on the articulation the lag is heading for, ``gamma + tau r``: its derivative is
+the command itself, so the lag drops out of the loop.
 """
 
 from dataclasses import dataclass
 import math
 
 from lhd_smpc import vehicle
+from lhd_smpc.actuator import ActuatorParams, DelayCompensation, lag_response
 from lhd_smpc.geometry import wrap_angle
 from lhd_smpc.validation import finite_number, MAX_SLIP_ESTIMATE, plausible
 import numpy as np
@@ -28,16 +36,22 @@ class PurePursuitSettings:
     :param lookahead: lookahead distance ``L_d`` [m]
     :param gain: articulation gain ``k_gamma`` of ``u = k_gamma (gamma* - gamma)`` [1/s]
     :param period: control period the command is held for [s]
+    :param actuator_time_constant: lag ``tau`` of the articulation actuator [s]
+    :param actuator_delay: dead time ``d`` of the articulation actuator [s]
     :raises ValueError: naming the field
     """
 
     lookahead: float = 2.0
     gain: float = 2.0
     period: float = 0.2
+    actuator_time_constant: float = 0.0
+    actuator_delay: float = 0.0
 
     def __post_init__(self):
         for name in ('lookahead', 'gain', 'period'):
             finite_number(name, getattr(self, name), 0.0, strict=True)
+        for name in ('actuator_time_constant', 'actuator_delay'):
+            finite_number(name, getattr(self, name), 0.0)
 
 
 @dataclass
@@ -99,12 +113,19 @@ class PurePursuit:
     def __init__(self, settings=None, params=None):
         self.settings = settings if settings is not None else PurePursuitSettings()
         self.params = params if params is not None else vehicle.VehicleParams()
+        self.compensation = DelayCompensation(ActuatorParams(
+            self.settings.actuator_time_constant, self.settings.actuator_delay))
+        self.steps = 0
 
-    def step(self, pose, gamma, reference_xy, alpha_hat=0.0, beta_hat=0.0):
+    def step(self, pose, gamma, reference_xy, alpha_hat=0.0, beta_hat=0.0, speed=None,
+             now=None, measured_at=None):
         """
         Return the :class:`PursuitResult` for the front-axle pose ``(x, y, theta_f)``.
 
         :param reference_xy: the preview points (K, 2) in the pose's frame [m]
+        :param speed: front speed for the delay prediction [m/s] (default the nominal)
+        :param now: time of the command [s] (default steps times the period)
+        :param measured_at: stamp of the pose [s] (default ``now``)
         :raises ValueError: a non-finite argument, or a slip beyond
             :data:`~lhd_smpc.validation.MAX_SLIP_ESTIMATE`
         """
@@ -114,6 +135,34 @@ class PurePursuit:
             raise ValueError(f'pose, gamma, alpha_hat, beta_hat: must be finite, got {values}')
         plausible('alpha_hat', alpha_hat, MAX_SLIP_ESTIMATE)
         plausible('beta_hat', beta_hat, MAX_SLIP_ESTIMATE)
+        s, p = self.settings, self.params
+        if now is None:
+            now = self.steps * s.period
+        stamp = now if measured_at is None else measured_at
+        lead = 0.0  # tau r: how far the lag will still move the articulation
+        if self.compensation.needed or stamp < now:
+            x, y, theta, gamma, lead = self._predict(
+                (x, y, theta, float(gamma)), p.speed if speed is None else speed, alpha_hat,
+                beta_hat, stamp, now)
+        result = self._pursue(x, y, theta, gamma, lead, reference_xy, alpha_hat, beta_hat)
+        self.compensation.record(now, result.u)
+        self.steps += 1
+        return result
+
+    def _predict(self, state, speed, alpha_hat, beta_hat, stamp, now):
+        """Return ``(x, y, theta, gamma, tau r)`` when the new command takes effect."""
+        compensation = self.compensation
+        tau = compensation.params.time_constant
+        start, _ = compensation.interval(stamp, now)
+        rate = compensation.rate_at(start)
+        for duration, command in compensation.segments(start, now):
+            rate, mean = lag_response(rate, command, duration, tau)
+            state, _ = vehicle.integrate(state, speed, mean, alpha_hat, beta_hat, duration,
+                                         self.params)
+        x, y, theta, gamma = (float(v) for v in state)
+        return x, y, theta, gamma, tau * rate
+
+    def _pursue(self, x, y, theta, gamma, lead, reference_xy, alpha_hat, beta_hat):
         s, p = self.settings, self.params
         target = lookahead_point((x, y), reference_xy, s.lookahead)
         dx, dy = target[0] - x, target[1] - y
@@ -126,7 +175,7 @@ class PurePursuit:
         gamma_star = float(vehicle.steady_articulation(clipped_curvature, alpha_hat, beta_hat,
                                                        p))
         clipped = min(max(gamma_star, p.gamma_min), p.gamma_max)
-        raw = s.gain * (clipped - gamma)
+        raw = s.gain * (clipped - gamma - lead)
         u = vehicle.saturate_rate(gamma, raw, s.period, p)
         saturated = clipped_curvature != curvature or abs(u - raw) > 1e-12
         return PursuitResult(u=float(u), curvature=curvature, gamma_target=clipped,

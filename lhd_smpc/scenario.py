@@ -127,11 +127,12 @@ def run(parameters, duration=None):
             speed = sim.speed if abs(sim.speed) >= min_speed else preview_speed
             _, xy, heading, _ = tracker.preview(speed, period, horizon)
             if use_pursuit:
-                u = pursuit.step(latest[1][:3], gamma, xy, alpha_hat, beta_hat).u
+                u = pursuit.step(latest[1][:3], gamma, xy, alpha_hat, beta_hat, sim.speed,
+                                 now=stamp, measured_at=latest[0]).u
             else:
                 result = controller.step(errors.as_array(), gamma, sim.speed,
                                          curvature_from_poses(xy, heading), alpha_hat,
-                                         beta_hat, now=stamp)
+                                         beta_hat, now=stamp, measured_at=latest[0])
                 u, mode = result.u, result.mode
         else:
             beta_hat = alpha_hat = math.nan

@@ -131,7 +131,9 @@ def _controllers(values):
                       slack_linear_weight=float(values['slack_linear_weight']),
                       linearization_curvature=float(values['linearization_curvature']),
                       speed_tolerance=float(values['speed_tolerance']), eps_abs=tolerance,
-                      eps_rel=tolerance, max_iter=int(values['max_iterations']))
+                      eps_rel=tolerance, max_iter=int(values['max_iterations']),
+                      actuator_time_constant=float(values.get('actuator_time_constant', 0.0)),
+                      actuator_delay=float(values.get('actuator_delay', 0.0)))
     switching = SwitchingSettings(set_bounds=tuple(values['slip_set_bounds']),
                                   nominal_alpha=tuple(values['mode_alpha']),
                                   nominal_beta=tuple(values['mode_beta']),
@@ -140,7 +142,10 @@ def _controllers(values):
                                   enabled=bool(values['switching']))
     pursuit = PurePursuitSettings(lookahead=float(values['lookahead']),
                                   gain=float(values['pursuit_gain']),
-                                  period=float(values['control_period']))
+                                  period=float(values['control_period']),
+                                  actuator_time_constant=float(
+                                      values.get('actuator_time_constant', 0.0)),
+                                  actuator_delay=float(values.get('actuator_delay', 0.0)))
     return SwitchingController(mpc, switching, params), PurePursuit(pursuit, params)
 
 

@@ -13,6 +13,12 @@ Transfer is bumpless: all modes share the last applied input (the ``du_0`` of eq
 new mode is warm-started from the previous mode's plan. Slip beyond the last set selects the
 last mode and raises ``beyond_last_set``. One set, or ``enabled=False`` (mode 1 always), is the
 non-switching controller.
+
+The actuator (``actuator_time_constant``, ``actuator_delay`` of the MPC settings): the lag is a
+state of every mode's model; before each solve the state is predicted from the measurement's
+stamp to the instant the new command takes effect, through the commands already sent
+(:class:`lhd_smpc.actuator.DelayCompensation`), and the curvature preview is moved along by
+that time. The ideal actuator with a measurement of age 0 solves on the measured state itself.
 """
 
 from dataclasses import dataclass, field
@@ -20,7 +26,8 @@ import math
 import time
 from typing import Optional, Tuple
 
-from lhd_smpc import vehicle
+from lhd_smpc import prediction, vehicle
+from lhd_smpc.actuator import ActuatorParams, DelayCompensation
 from lhd_smpc.mpc import Mpc, MpcSettings, step_inputs
 from lhd_smpc.validation import finite_number
 import numpy as np
@@ -191,6 +198,10 @@ class SwitchingController:
         self.selector = ModeSelector(self.switching)
         self.u_prev = 0.0
         self.steps = 0
+        self.compensation = DelayCompensation(ActuatorParams(
+            self.mpc_settings.actuator_time_constant, self.mpc_settings.actuator_delay))
+        #: The time [s] the last solve predicted over: the measurement's age plus the delay.
+        self.compensated = 0.0
 
     @property
     def mode(self):
@@ -198,7 +209,7 @@ class SwitchingController:
         return 1 if self.selector.mode is None else self.selector.mode + 1
 
     def step(self, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat,
-             now: Optional[float] = None):
+             now: Optional[float] = None, measured_at: Optional[float] = None):
         """
         Select the mode and solve its MPC.
 
@@ -208,7 +219,11 @@ class SwitchingController:
         :param curvature_preview: curvature of the ``N_p`` prediction intervals [1/m]
         :param alpha_hat: estimated rear slip [rad]
         :param beta_hat: estimated front slip [rad]
-        :param now: time [s] for the dwell time; default: steps times ``T_s``
+        :param now: time [s] for the dwell time and the command's stamp; default: steps times
+            ``T_s``
+        :param measured_at: stamp [s] of the measurement the inputs come from (default
+            ``now``): with a later ``now`` or a non-ideal actuator, the state is predicted to
+            ``now + actuator_delay`` through the commands sent
         :return: :class:`ControlResult`
         :raises ValueError: naming a non-finite, implausible or wrongly shaped argument
         """
@@ -222,9 +237,16 @@ class SwitchingController:
         controller = self.controllers[index]
         if switched and previous is not None:
             controller.warm_start_from(self.controllers[previous].plan)
+        x0 = None
+        stamp = now if measured_at is None else measured_at
+        if self.compensation.needed or stamp < now:
+            controller._maybe_rebuild(speed)
+            x0, preview = self._predict(controller.model, errors, gamma, speed, preview,
+                                        beta_hat, stamp, now)
         # Checked above: the mode's MPC skips step_inputs (Mpc._solve).
         solution = controller._solve(time.perf_counter(), errors, gamma, speed, preview,
-                                     alpha_hat, beta_hat, u_prev)
+                                     alpha_hat, beta_hat, u_prev, x0)
+        self.compensation.record(now, solution.u)
         self.u_prev = solution.u
         self.steps += 1
         return ControlResult(
@@ -234,10 +256,37 @@ class SwitchingController:
             solve_time=solution.solve_time, slack=solution.slack,
             saturated=solution.saturated, beyond_last_set=beyond, fallback=solution.fallback)
 
+    def _predict(self, model, errors, gamma, speed, preview, beta_hat, stamp, now):
+        """
+        Return ``(x0, preview)`` at the instant the new command takes effect.
+
+        The state at ``stamp`` (with the lag's rate then) goes through the commands acting up
+        to ``now + d`` (:meth:`lhd_smpc.prediction.ErrorModel.propagate`); the preview,
+        sampled every ``T_s`` from ``stamp``, is interpolated that much further along (its
+        last value held).
+        """
+        compensation = self.compensation
+        start, end = compensation.interval(stamp, now)
+        x0 = model.initial_state(errors, gamma, compensation.rate_at(start))
+        x0 = model.propagate(x0, compensation.segments(start, now), speed, beta_hat)
+        self.compensated = end - start
+        shift = self.compensated / self.mpc_settings.period
+        if shift > 0.0 and preview.size > 1:
+            index = np.arange(preview.size, dtype=float)
+            preview = np.interp(index + shift, index, preview)
+        # The hinge stops at its bounds, which the linear model does not know.
+        x0[prediction.GAMMA] = min(max(x0[prediction.GAMMA], self.params.gamma_min),
+                                   self.params.gamma_max)
+        return x0, preview
+
     def carry_over(self, other):
         """Take the last input, mode and plan of another controller (after a rebuild)."""
         self.u_prev = other.u_prev
         self.steps = other.steps
+        self.compensation.buffer = other.compensation.buffer
+        self.compensation.set_params(self.compensation.params)
+        self.compensation.lag.rate = other.compensation.lag.rate
+        self.compensation.lag.time = other.compensation.lag.time
         if other.selector.mode is not None:
             mode = min(other.selector.mode, len(self.controllers) - 1)
             self.selector.mode = mode
@@ -249,5 +298,6 @@ class SwitchingController:
         self.selector.reset()
         self.u_prev = 0.0
         self.steps = 0
+        self.compensation.reset()
         for controller in self.controllers:
             controller.reset()

@@ -200,3 +200,41 @@ def test_predicted_poses_offset_along_the_left_normal():
     np.testing.assert_allclose(body, [0.1, 0.0])
     with pytest.raises(ValueError, match='shapes'):
         prediction.predicted_poses(xy, yaw, errors[:1])
+
+
+def test_lag_model_is_the_exact_zero_order_hold_of_the_augmented_system():
+    model = prediction.ErrorModel('slip_aware', 2.0, 0.03, 0.03, 0.2, 10, 5, PARAMS,
+                                  actuator_time_constant=0.3)
+    rate = prediction.RATE
+    assert model.state_size == 5 and model.a[rate, rate] == pytest.approx(-1.0 / 0.3)
+    block = np.zeros((6, 6))
+    block[:5, :5] = model.a
+    block[:5, 5] = model.b
+    exact = scipy_expm(block * 0.2)
+    np.testing.assert_allclose(model.a_d, exact[:5, :5], atol=1e-13)
+    np.testing.assert_allclose(model.b_d, exact[:5, 5], atol=1e-13)
+    # The actual rate, not the command, turns the hinge: one period of command 0.2 from rest.
+    x1 = model.a_d @ np.zeros(5) + model.b_d * 0.2
+    assert x1[prediction.RATE] == pytest.approx(0.2 * (1.0 - np.exp(-0.2 / 0.3)))
+    assert x1[3] == pytest.approx(0.2 * (0.2 - 0.3 * (1.0 - np.exp(-0.2 / 0.3))))
+
+
+def test_model_without_lag_keeps_the_paper_state():
+    plain = prediction.ErrorModel('paper', 2.0, 0.01, 0.01, 0.2, 10, 5, PARAMS)
+    lagless = prediction.ErrorModel('paper', 2.0, 0.01, 0.01, 0.2, 10, 5, PARAMS,
+                                    actuator_time_constant=0.0)
+    assert plain.state_size == 4
+    assert np.array_equal(plain.a_d, lagless.a_d) and np.array_equal(plain.b_d, lagless.b_d)
+
+
+def test_propagate_through_commands_equals_stepping_the_discrete_model():
+    model = prediction.ErrorModel('slip_aware', 2.0, 0.03, 0.03, 0.2, 10, 5, PARAMS,
+                                  actuator_time_constant=0.2)
+    x0 = np.array([0.1, -0.02, 0.01, 0.05, 0.1])
+    segments = [(0.05, 0.3), (0.12, -0.1)]
+    expected = x0
+    for duration, command in segments:
+        a_d, b_d, _ = prediction.discretize(model.a, model.b, duration)
+        expected = a_d @ expected + b_d * command
+    np.testing.assert_allclose(model.propagate(x0, segments, 2.0, 0.03), expected,
+                               atol=1e-15)

@@ -37,6 +37,13 @@ bound is counted (``saturated_steps``), flagged (``saturated`` true, ``saturatio
 integrator and re-solves from the measured state every step, so nothing winds up: the error
 returns when the path becomes feasible again.
 
+Actuator and measurement age: with ``actuator_time_constant`` the lag is a state of the
+prediction model; before each step the state is predicted from the ``tracking_error`` stamp to
+the instant the new command acts (``now + actuator_delay``) through the commands already sent
+(``compensated_s`` in diagnostics), now being the node clock with ``trigger: timer``, and the
+input's stamp in lockstep (the simulator waits for the answer: the age is 0). Pure pursuit does
+the same.
+
 Timing: the measured timer periods (node clock) and the compute latency of every step (from the
 trigger to the published command, wall clock) are kept for the last ``TIMING_WINDOW`` steps
 (:attr:`SwitchingMpc.timing`) and shown in the diagnostics (``period_ms_*``, ``latency_ms_*``).
@@ -123,6 +130,13 @@ PARAMETERS = (
     ParamSpec('hysteresis', 0.005, 'band past a set boundary before the mode changes', 'rad',
               low=0.0),
     ParamSpec('dwell_time', 1.0, 'minimum time in a mode', 's', low=0.0),
+    ParamSpec('actuator_time_constant', 0.0, 'first-order lag tau of the articulation '
+              'actuator, a state of the prediction model (dr/dt = (u - r) / tau); 0: the '
+              "paper's ideal actuator gamma_dot = u", 's', low=0.0, high=10.0),
+    ParamSpec('actuator_delay', 0.0, 'dead time from the command to the articulation '
+              'actuator: the state is predicted through the commands sent to the instant '
+              'the new command acts, from the measurement stamp (its age from the stamps); '
+              'pure pursuit too', 's', low=0.0, high=5.0),
     ParamSpec('lookahead', 2.0, 'pure pursuit: lookahead distance', 'm', low=1e-3),
     ParamSpec('pursuit_gain', 2.0, 'pure pursuit: u = gain (gamma* - gamma)', '1/s',
               low=1e-6),
@@ -355,7 +369,8 @@ class SwitchingMpc(Node):
             return  # a measurement between two control instants: consumed, not answered
         self._answered = stamp
         self._resynced = None
-        self._control(values, values['tracking_error'][1], stamp, time.perf_counter())
+        self._control(values, values['tracking_error'][1], stamp, time.perf_counter(),
+                      measured_at=stamp)
 
     def _resync(self, stamp):
         """Answer a lockstep state the simulator re-published and nobody upstream answered."""
@@ -380,7 +395,8 @@ class SwitchingMpc(Node):
                                    f'{self._odom_receptions - 1} times without an answer; '
                                    'answered with the newest slip estimate')
             values = {kind: value for kind, (_, value) in self.latest.items()}
-            self._control(values, values['tracking_error'][1], stamp, time.perf_counter())
+            self._control(values, values['tracking_error'][1], stamp, time.perf_counter(),
+                          measured_at=stamp)
             return
         self.get_logger().warn(f'lockstep: state {stamp:.3f} s re-published '
                                f'{self._odom_receptions - 1} times without its tracking_error; '
@@ -411,11 +427,14 @@ class SwitchingMpc(Node):
             stale.append('slip_estimate')
         return stale
 
-    def _control(self, values, stamp_msg, now, start):
+    def _control(self, values, stamp_msg, now, start, measured_at=None):
         errors, _ = values['tracking_error']
         xy, yaw, curvature, frame = values['tracking_reference']
         gamma = values['joint_states']
         x, y, theta, speed, odom_frame = values['odom']
+        if measured_at is None:
+            # The stamp of the measurement the errors come from: its age is now minus it.
+            measured_at = self.latest['tracking_error'][0]
         slip = values.get('slip_estimate')
         beta, alpha = slip if slip is not None else (0.0, 0.0)
         self._refusal = None
@@ -424,7 +443,8 @@ class SwitchingMpc(Node):
                 if odom_frame != frame:
                     raise ValueError(f'frame mismatch: tracking_reference in {frame!r}, odom in '
                                      f'{odom_frame!r}')
-                result = self.pursuit.step((x, y, theta), gamma, xy, alpha, beta)
+                result = self.pursuit.step((x, y, theta), gamma, xy, alpha, beta, speed,
+                                           now=now, measured_at=measured_at)
                 self._publish_command(result.u)
                 self.timing.latencies.append(time.perf_counter() - start)
                 self.last_result = result
@@ -434,7 +454,7 @@ class SwitchingMpc(Node):
                 self._saturation(result, result.gamma_target)
             else:
                 result = self.controller.step(errors, gamma, speed, curvature, alpha, beta,
-                                              now=now)
+                                              now=now, measured_at=measured_at)
                 self._publish_command(result.u)
                 self.timing.latencies.append(time.perf_counter() - start)
                 self._mode_pub.publish(UInt8(data=int(result.mode)))
@@ -451,7 +471,8 @@ class SwitchingMpc(Node):
                     'solve_time_us': f'{result.solve_time * 1e6:.0f}',
                     'slack_used': ' '.join(f'{v:.4g}' for v in result.slack),
                     'fallback': result.fallback or 'none',
-                    'beyond_last_set': result.beyond_last_set})
+                    'beyond_last_set': result.beyond_last_set,
+                    'compensated_s': f'{self.controller.compensated:.3f}'})
                 self._saturation(result, result.predicted_gamma[1])
                 if result.fallback:
                     self.get_logger().warn(f'solver {result.status}: {result.fallback} used',

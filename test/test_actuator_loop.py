@@ -1,0 +1,70 @@
+"""Closed loops without ROS on the honest plant: the actuator lag, dead time and latency."""
+
+import os
+
+from lhd_smpc.metrics import summarize
+from lhd_smpc.scenario import run, scenario_parameters
+import numpy as np
+import pytest
+
+CONFIG = os.path.join(os.path.dirname(__file__), '..', 'config')
+DURATION = 60.0
+
+
+def loop(plant=(0.0, 0.0), told=(0.0, 0.0), controller='mpc', latency=0.0, pieces=1, **mpc):
+    """Run the paper circle (noise 0.02 m, slip steps) on a plant; return its metrics."""
+    parameters = scenario_parameters(CONFIG, os.path.join(CONFIG, 'paper_circle.yaml'))
+    sim, control = parameters['kinematic_sim'], parameters['switching_mpc']
+    sim['actuator_time_constant'], sim['actuator_delay'] = plant
+    sim['localization.latency'] = latency
+    sim['measurements_per_command'] = pieces
+    control['actuator_time_constant'], control['actuator_delay'] = told
+    control['controller'] = controller
+    control.update(mpc)
+    trace = run(parameters, duration=DURATION).trace
+    metrics = summarize(trace)
+    metrics['rms_du'] = float(np.sqrt(np.mean(np.square(np.diff(trace.u)))))
+    return metrics
+
+
+def test_mpc_told_the_lag_and_dead_time_tracks_the_hydraulic_actuator():
+    told = loop(plant=(0.3, 0.1), told=(0.3, 0.1))
+    assert told['gamma_violations'] == 0 and told['non_finite_commands'] == 0
+    assert told['rms_e_d_m'] < 0.025, told['rms_e_d_m']
+    assert told['max_e_d_m'] < 0.1, told['max_e_d_m']
+
+
+def test_mpc_told_nothing_fails_on_the_hydraulic_actuator():
+    # The same plant with the paper's ideal actuator model: what the issue measured.
+    blind = loop(plant=(0.3, 0.1))
+    assert blind['rms_e_d_m'] > 0.2, blind['rms_e_d_m']
+
+
+def test_mpc_predicts_through_the_localisation_latency_from_the_stamps():
+    late = loop(plant=(0.3, 0.1), told=(0.3, 0.1), latency=0.15, pieces=4)
+    assert late['rms_e_d_m'] < 0.03, late['rms_e_d_m']
+    assert late['max_e_d_m'] < 0.12, late['max_e_d_m']
+
+
+@pytest.mark.parametrize('tau', [0.15, 0.45])
+def test_mpc_told_a_time_constant_half_off_stays_stable(tau):
+    off = loop(plant=(0.3, 0.1), told=(tau, 0.1))
+    assert off['rms_e_d_m'] < 0.05, off['rms_e_d_m']
+
+
+def test_pure_pursuit_with_the_same_compensation_tracks_the_hydraulic_actuator():
+    told = loop(plant=(0.3, 0.1), told=(0.3, 0.1), controller='pure_pursuit')
+    blind = loop(plant=(0.3, 0.1), controller='pure_pursuit')
+    assert told['rms_e_d_m'] < 0.05, told['rms_e_d_m']
+    assert blind['rms_e_d_m'] > 10.0 * told['rms_e_d_m'], blind['rms_e_d_m']
+
+
+def test_ideal_actuator_with_zero_settings_is_the_paper_loop_bit_for_bit():
+    parameters = scenario_parameters(CONFIG, os.path.join(CONFIG, 'paper_circle.yaml'))
+    plain = run(parameters, duration=10.0).trace
+    for node in ('kinematic_sim', 'switching_mpc'):
+        parameters[node]['actuator_time_constant'] = 0.0
+        parameters[node]['actuator_delay'] = 0.0
+    zero = run(parameters, duration=10.0).trace
+    for name in ('x', 'y', 'u', 'beta_hat'):
+        assert np.array_equal(getattr(plain, name), getattr(zero, name)), name
