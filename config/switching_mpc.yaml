@@ -41,3 +41,4 @@ switching_mpc:
     sensor_qos: reliable         # reliable | best_effort (read-only)
     actuator_time_constant: 0.0  # articulation lag tau, a model state; 0: gamma_dot = u [s]
     actuator_delay: 0.0          # dead time, predicted through the commands sent [s]
+    actuator_identification: false  # true: use the lag and dead time identified online

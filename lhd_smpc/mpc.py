@@ -70,6 +70,8 @@ class MpcSettings:
         model carries as a state [s]; 0: the paper's ideal actuator
     :param actuator_delay: dead time ``d`` from the command to the actuator [s]; the
         controller predicts the state through it (:class:`lhd_smpc.switching.SwitchingController`)
+    :param actuator_identification: the switching controller replaces the two above by the
+        values it identifies online (:mod:`lhd_smpc.identification`) once it has them
     :raises ValueError: naming the field
     """
 
@@ -92,6 +94,7 @@ class MpcSettings:
     inaccurate_tolerance: float = 1e-3
     actuator_time_constant: float = 0.0
     actuator_delay: float = 0.0
+    actuator_identification: bool = False
 
     def __post_init__(self):
         if self.model not in prediction.MODELS:
@@ -125,6 +128,9 @@ class MpcSettings:
         finite_number('linearization_curvature', self.linearization_curvature)
         for name in ('actuator_time_constant', 'actuator_delay'):
             finite_number(name, getattr(self, name), 0.0)
+        if not isinstance(self.actuator_identification, bool):
+            raise ValueError(f'actuator_identification: expected a bool, got '
+                             f'{self.actuator_identification!r}')
 
 
 @dataclass

@@ -117,6 +117,7 @@ def run(parameters, duration=None):
         localization.push(stamp, noise.apply(state), sim.speed, applied)
         for sample in localization.deliver(stamp):
             estimate = estimator.step(*sample)
+            controller.observe_rate(sample[0], sample[3])
             latest = sample
         u, mode = 0.0, math.nan  # nothing measured yet: hold the articulation
         if latest is not None and estimate is not None:
@@ -145,6 +146,7 @@ def run(parameters, duration=None):
                                   applied)
                 for sample in localization.deliver(stamp_of(sim.time)):
                     estimate = estimator.step(*sample)
+                    controller.observe_rate(sample[0], sample[3])
                     latest = sample
             applied = sim.advance(u, piece)
     wall = time.perf_counter() - start

@@ -133,7 +133,9 @@ def _controllers(values):
                       speed_tolerance=float(values['speed_tolerance']), eps_abs=tolerance,
                       eps_rel=tolerance, max_iter=int(values['max_iterations']),
                       actuator_time_constant=float(values.get('actuator_time_constant', 0.0)),
-                      actuator_delay=float(values.get('actuator_delay', 0.0)))
+                      actuator_delay=float(values.get('actuator_delay', 0.0)),
+                      actuator_identification=bool(values.get('actuator_identification',
+                                                              False)))
     switching = SwitchingSettings(set_bounds=tuple(values['slip_set_bounds']),
                                   nominal_alpha=tuple(values['mode_alpha']),
                                   nominal_beta=tuple(values['mode_beta']),

@@ -19,18 +19,32 @@ state of every mode's model; before each solve the state is predicted from the m
 stamp to the instant the new command takes effect, through the commands already sent
 (:class:`lhd_smpc.actuator.DelayCompensation`), and the curvature preview is moved along by
 that time. The ideal actuator with a measurement of age 0 solves on the measured state itself.
+
+The controller identifies the actuator from its own commands and the measured articulation rate
+(:meth:`SwitchingController.observe_rate`, :mod:`lhd_smpc.identification`) every
+``IDENTIFICATION_PERIOD``; with ``actuator_identification`` it then uses the identified lag and
+dead time (every mode rebuilt, warm-started from its plan, when they move by more than
+``RETUNE_SHARE`` or ``RETUNE_DELAY``).
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 import time
 from typing import Optional, Tuple
 
 from lhd_smpc import prediction, vehicle
 from lhd_smpc.actuator import ActuatorParams, DelayCompensation
+from lhd_smpc.identification import ActuatorIdentifier
 from lhd_smpc.mpc import Mpc, MpcSettings, step_inputs
 from lhd_smpc.validation import finite_number
 import numpy as np
+
+#: Time between two fits of the actuator identification [s].
+IDENTIFICATION_PERIOD = 1.0
+#: An identified lag this share (or RETUNE_LAG seconds) away from the one in use retunes.
+RETUNE_SHARE, RETUNE_LAG = 0.1, 0.02
+#: An identified dead time this far from the one in use retunes [s].
+RETUNE_DELAY = 0.015
 
 
 @dataclass(frozen=True)
@@ -202,6 +216,8 @@ class SwitchingController:
             self.mpc_settings.actuator_time_constant, self.mpc_settings.actuator_delay))
         #: The time [s] the last solve predicted over: the measurement's age plus the delay.
         self.compensated = 0.0
+        self.identifier = ActuatorIdentifier()
+        self._next_fit = -math.inf
 
     @property
     def mode(self):
@@ -237,6 +253,12 @@ class SwitchingController:
         controller = self.controllers[index]
         if switched and previous is not None:
             controller.warm_start_from(self.controllers[previous].plan)
+        if now >= self._next_fit:
+            self._next_fit = now + IDENTIFICATION_PERIOD
+            estimate = self.identifier.fit()
+            if estimate is not None and self.mpc_settings.actuator_identification:
+                self._retune(estimate.time_constant, estimate.delay)
+                controller = self.controllers[index]
         x0 = None
         stamp = now if measured_at is None else measured_at
         if self.compensation.needed or stamp < now:
@@ -247,6 +269,7 @@ class SwitchingController:
         solution = controller._solve(time.perf_counter(), errors, gamma, speed, preview,
                                      alpha_hat, beta_hat, u_prev, x0)
         self.compensation.record(now, solution.u)
+        self.identifier.command(now, solution.u)
         self.u_prev = solution.u
         self.steps += 1
         return ControlResult(
@@ -255,6 +278,26 @@ class SwitchingController:
             status=solution.status, iterations=solution.iterations,
             solve_time=solution.solve_time, slack=solution.slack,
             saturated=solution.saturated, beyond_last_set=beyond, fallback=solution.fallback)
+
+    def observe_rate(self, stamp, rate):
+        """Take the measured articulation rate (``joint_states`` velocity) at ``stamp``."""
+        self.identifier.sample(stamp, rate)
+
+    def _retune(self, time_constant, delay):
+        """Use the actuator values ``time_constant``, ``delay`` if they moved enough."""
+        s = self.mpc_settings
+        lag_moved = abs(time_constant - s.actuator_time_constant) > max(
+            RETUNE_LAG, RETUNE_SHARE * s.actuator_time_constant)
+        if not lag_moved and abs(delay - s.actuator_delay) <= RETUNE_DELAY:
+            return
+        self.mpc_settings = replace(s, actuator_time_constant=time_constant,
+                                    actuator_delay=delay)
+        old = self.controllers
+        self.controllers = [Mpc(self.mpc_settings, self.params, mpc.alpha, mpc.beta)
+                            for mpc in old]
+        for new, previous in zip(self.controllers, old):
+            new.warm_start_from(previous.plan)
+        self.compensation.set_params(ActuatorParams(time_constant, delay))
 
     def _predict(self, model, errors, gamma, speed, preview, beta_hat, stamp, now):
         """
@@ -287,6 +330,7 @@ class SwitchingController:
         self.compensation.set_params(self.compensation.params)
         self.compensation.lag.rate = other.compensation.lag.rate
         self.compensation.lag.time = other.compensation.lag.time
+        self.identifier = other.identifier
         if other.selector.mode is not None:
             mode = min(other.selector.mode, len(self.controllers) - 1)
             self.selector.mode = mode
@@ -299,5 +343,7 @@ class SwitchingController:
         self.u_prev = 0.0
         self.steps = 0
         self.compensation.reset()
+        self.identifier = ActuatorIdentifier()
+        self._next_fit = -math.inf
         for controller in self.controllers:
             controller.reset()

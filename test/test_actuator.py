@@ -3,6 +3,7 @@
 import math
 
 from lhd_smpc.actuator import (ActuatorParams, CommandBuffer, lag_response, LagState)
+from lhd_smpc.identification import ActuatorIdentifier
 from lhd_smpc.localization import Localization, LocalizationSettings
 from lhd_smpc.vehicle import GAMMA, Simulator, VehicleParams
 import numpy as np
@@ -129,3 +130,28 @@ def test_localization_dropouts_and_outliers_are_seeded():
 def test_localization_refuses_a_certain_dropout():
     with pytest.raises(ValueError, match='dropout_probability'):
         LocalizationSettings(dropout_probability=1.0)
+
+
+@pytest.mark.parametrize('tau, delay, pieces', [(0.3, 0.1, 10), (0.0, 0.0, 10), (0.5, 0.2, 4),
+                                                (0.1, 0.0, 1)])
+def test_identifier_recovers_lag_and_dead_time_from_commands_and_rates(tau, delay, pieces):
+    rng = np.random.default_rng(1)
+    sim = Simulator(actuator=ActuatorParams(tau, delay))
+    identifier = ActuatorIdentifier()
+    for _ in range(60):
+        u = 0.05 * rng.standard_normal()
+        identifier.command(sim.time, u)
+        for _ in range(pieces):
+            identifier.sample(sim.time + 0.2 / pieces, sim.advance(u, 0.2 / pieces))
+    estimate = identifier.fit()
+    assert estimate.time_constant == pytest.approx(tau, abs=1e-6)
+    assert estimate.delay == pytest.approx(delay, abs=1e-9)
+
+
+def test_identifier_gives_nothing_without_excitation():
+    identifier = ActuatorIdentifier()
+    sim = Simulator(actuator=ActuatorParams(0.3, 0.1))
+    for _ in range(60):
+        identifier.command(sim.time, 0.1)
+        identifier.sample(sim.time + 0.2, sim.advance(0.1, 0.2))
+    assert identifier.fit() is None and identifier.estimate is None

@@ -68,3 +68,9 @@ def test_ideal_actuator_with_zero_settings_is_the_paper_loop_bit_for_bit():
     zero = run(parameters, duration=10.0).trace
     for name in ('x', 'y', 'u', 'beta_hat'):
         assert np.array_equal(getattr(plain, name), getattr(zero, name)), name
+
+
+def test_mpc_identifying_the_actuator_online_tracks_without_being_told():
+    identified = loop(plant=(0.3, 0.1), actuator_identification=True)
+    assert identified['rms_e_d_m'] < 0.05, identified['rms_e_d_m']
+    assert identified['gamma_violations'] == 0

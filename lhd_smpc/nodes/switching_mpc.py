@@ -137,6 +137,10 @@ PARAMETERS = (
               'actuator: the state is predicted through the commands sent to the instant '
               'the new command acts, from the measurement stamp (its age from the stamps); '
               'pure pursuit too', 's', low=0.0, high=5.0),
+    ParamSpec('actuator_identification', False, 'use the lag and dead time identified online '
+              'from the commands and the joint_states velocity (always reported in '
+              'diagnostics: identified_time_constant_s, identified_delay_s) instead of '
+              'actuator_time_constant and actuator_delay, once identified'),
     ParamSpec('lookahead', 2.0, 'pure pursuit: lookahead distance', 'm', low=1e-3),
     ParamSpec('pursuit_gain', 2.0, 'pure pursuit: u = gain (gamma* - gamma)', '1/s',
               low=1e-6),
@@ -341,7 +345,23 @@ class SwitchingMpc(Node):
         except ValueError as error:
             self.diagnostics.reject('joint_states', str(error))
             return
-        self._store('joint_states', stamp_to_seconds(msg.header.stamp), float(gamma))
+        stamp = stamp_to_seconds(msg.header.stamp)
+        self._store('joint_states', stamp, float(gamma))
+        self._identify(msg, stamp)
+
+    def _identify(self, msg, stamp):
+        """Give the measured articulation rate to the actuator identification."""
+        try:
+            _, rate = joint_state_of(msg, self._params['joint_name'], velocity=True)
+        except ValueError:
+            return  # a joint_states without velocity: nothing to identify from
+        self.controller.observe_rate(stamp, rate)
+        estimate = self.controller.identifier.estimate
+        if estimate is not None:
+            self.diagnostics.values.update({
+                'identified_time_constant_s': f'{estimate.time_constant:.3f}',
+                'identified_delay_s': f'{estimate.delay:.3f}',
+                'identification_residual_rad_s': f'{estimate.residual:.2g}'})
 
     def _on_odom(self, msg):
         try:

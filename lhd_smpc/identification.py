@@ -1,0 +1,167 @@
+"""
+Online identification of the articulation actuator: its lag and dead time, from the streams.
+
+The data: the commands the controller sent, with their stamps, and the articulation rate the
+hinge turned at (``joint_states`` velocity: the mean over the interval that ends at its stamp).
+The model is the one of :mod:`lhd_smpc.actuator`: the valve gets ``c(t) = u(t - d)`` and the
+rate follows ``dr/dt = (c - r) / tau``. Over an interval ``h`` with ``c`` held at ``c_k`` the
+exact solution gives, for the mean rates ``m_k`` of consecutive intervals (unit static gain),
+
+``m_k - c_{k-1} = a (m_{k-1} - c_{k-1}) + b (c_k - c_{k-1})``,  ``a = e^(-h / tau)``,
+
+with ``c_k`` the mean of the delayed command over interval ``k`` (exact where the command is
+constant over the interval; it changes only every control period). For each dead time on a grid
+the two coefficients come from linear least squares over a sliding window; the dead time of the
+smallest residual wins, and ``tau = -h / ln(a)`` with ``h`` the median interval. ``a <= 0`` is a
+lag faster than the samples resolve (``tau = 0``); ``a >= 1`` or too little excitation in the
+commands gives no estimate.
+"""
+
+import bisect
+from dataclasses import dataclass
+import math
+from typing import Optional
+
+from lhd_smpc.actuator import CommandBuffer
+from lhd_smpc.validation import finite_number
+import numpy as np
+
+
+@dataclass(frozen=True)
+class IdentificationSettings:
+    """
+    The sliding window and the dead-time grid of :class:`ActuatorIdentifier`.
+
+    :param window: length of the window of samples [s]
+    :param max_delay: largest dead time tried [s]
+    :param delay_step: step of the dead-time grid [s]
+    :param min_excitation: smallest standard deviation of the commands in the window that
+        gives an estimate [rad/s]
+    :param min_samples: fewest samples in the window that give an estimate
+    :raises ValueError: naming the field
+    """
+
+    window: float = 8.0
+    max_delay: float = 0.4
+    delay_step: float = 0.01
+    min_excitation: float = 0.005
+    min_samples: int = 20
+
+    def __post_init__(self):
+        for name in ('window', 'delay_step'):
+            finite_number(name, getattr(self, name), 0.0, strict=True)
+        for name in ('max_delay', 'min_excitation'):
+            finite_number(name, getattr(self, name), 0.0)
+        if isinstance(self.min_samples, bool) or not isinstance(self.min_samples, int) \
+                or self.min_samples < 3:
+            raise ValueError(f'min_samples: expected an integer >= 3, got {self.min_samples!r}')
+
+
+@dataclass(frozen=True)
+class ActuatorEstimate:
+    """
+    One fit of :class:`ActuatorIdentifier`.
+
+    :param time_constant: identified lag ``tau`` [s]
+    :param delay: identified dead time ``d`` [s]
+    :param residual: RMS of the fit's residual [rad/s]
+    :param samples: samples in the fit
+    :param stamp: stamp of the newest sample [s]
+    """
+
+    time_constant: float
+    delay: float
+    residual: float
+    samples: int
+    stamp: float
+
+
+class ActuatorIdentifier:
+    """
+    Least squares on a sliding window, one fit per dead time of a grid.
+
+    :param settings: :class:`IdentificationSettings`
+    """
+
+    def __init__(self, settings=None):
+        self.settings = settings if settings is not None else IdentificationSettings()
+        s = self.settings
+        self.commands = CommandBuffer(keep=s.window + s.max_delay + 1.0)
+        self.delays = np.arange(0.0, s.max_delay + 0.5 * s.delay_step, s.delay_step)
+        self.stamps = []
+        self.rates = []
+        self.estimate: Optional[ActuatorEstimate] = None
+
+    def command(self, stamp, command):
+        """Record the command sent at ``stamp``."""
+        self.commands.push(stamp, command)
+
+    def sample(self, stamp, rate):
+        """
+        Record the mean articulation rate over the interval that ends at ``stamp``.
+
+        A stamp not after the newest is ignored; non-finite values are ignored.
+        """
+        if not (math.isfinite(stamp) and math.isfinite(rate)):
+            return
+        if self.stamps and stamp <= self.stamps[-1]:
+            return
+        self.stamps.append(float(stamp))
+        self.rates.append(float(rate))
+        old = bisect.bisect_left(self.stamps, stamp - self.settings.window)
+        if old > 0:
+            del self.stamps[:old], self.rates[:old]
+
+    def _command_integral(self, times):
+        """Return the integral of the command from the buffer's first stamp to ``times``."""
+        buffer = self.commands
+        stamps = np.asarray(buffer.stamps)
+        values = np.asarray(buffer.commands)
+        cumulative = np.concatenate(([0.0], np.cumsum(values[:-1] * np.diff(stamps))))
+        # Before the first stamp the command is buffer.initial; after the last, the last.
+        before = np.minimum(times - stamps[0], 0.0) * buffer.initial
+        after = np.maximum(times - stamps[-1], 0.0) * values[-1]
+        inside = np.interp(np.clip(times, stamps[0], stamps[-1]), stamps, cumulative)
+        return inside + before + after
+
+    def fit(self):
+        """
+        Fit the window now; return the :class:`ActuatorEstimate` or ``None``.
+
+        ``None`` (the last estimate kept in :attr:`estimate`) while the window has too few
+        samples or commands, too little excitation, or no dead time gives a lag.
+        """
+        s = self.settings
+        if len(self.stamps) < s.min_samples or len(self.commands) < 2:
+            return None
+        stamps = np.asarray(self.stamps)
+        rates = np.asarray(self.rates)
+        h = np.diff(stamps)
+        times = stamps[None, :] - self.delays[:, None]          # (delays, samples)
+        integral = self._command_integral(times)
+        means = np.diff(integral, axis=1) / h                     # c_k of intervals 1..n-1
+        if means.shape[1] < 3 or float(np.std(means[0])) < s.min_excitation:
+            return None
+        m = rates[1:]                                             # m_k of the same intervals
+        y = m[1:] - means[:, :-1]                                 # m_k - c_{k-1}
+        x1 = m[:-1] - means[:, :-1]                               # m_{k-1} - c_{k-1}
+        x2 = means[:, 1:] - means[:, :-1]                         # c_k - c_{k-1}
+        s11, s12, s22 = (x1 * x1).sum(1), (x1 * x2).sum(1), (x2 * x2).sum(1)
+        r1, r2 = (x1 * y).sum(1), (x2 * y).sum(1)
+        determinant = s11 * s22 - s12 * s12
+        valid = determinant > 1e-12 * np.maximum(s11 * s22, 1e-300)
+        safe = np.where(valid, determinant, 1.0)
+        a = (s22 * r1 - s12 * r2) / safe
+        b = (s11 * r2 - s12 * r1) / safe
+        residual = y - a[:, None] * x1 - b[:, None] * x2
+        cost = np.where(valid & (a < 1.0), (residual ** 2).mean(1), np.inf)
+        best = int(np.argmin(cost))
+        if not math.isfinite(cost[best]):
+            return None
+        step = float(np.median(h))
+        tau = 0.0 if a[best] <= 0.0 else -step / math.log(a[best])
+        self.estimate = ActuatorEstimate(time_constant=float(tau),
+                                         delay=float(self.delays[best]),
+                                         residual=float(math.sqrt(cost[best])),
+                                         samples=int(y.shape[1]), stamp=float(stamps[-1]))
+        return self.estimate
