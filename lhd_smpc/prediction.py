@@ -306,7 +306,7 @@ class ErrorModel:
             return np.array([errors[0], errors[1], errors[2], gamma], dtype=float)
         return np.array([errors[0], errors[1], errors[2], gamma, rate], dtype=float)
 
-    def propagate(self, x0, segments, speed, beta_hat):
+    def propagate(self, x0, segments, speed, beta_hat, curvature_preview=None):
         """
         Predict the state through the commands already sent, exactly (zero-order hold).
 
@@ -316,15 +316,34 @@ class ErrorModel:
         :param speed: front speed [m/s]
         :param beta_hat: estimated front slip [rad]: the drift ``v beta_hat`` of ``e_d`` when
             the heading error is the body's (``error_definition='paper'``, slip-aware model)
+        :param curvature_preview: the path curvature of the intervals of ``T_s`` from the
+            stamp (slip-aware model): ``e_c`` jumps by ``-(kappa_k+1 - kappa_k)`` at the end of
+            interval ``k``, as in :meth:`affine_terms`
         :return: the state at the end of the last segment
         """
         x = np.asarray(x0, dtype=float)
         drift = self.model == 'slip_aware' and self.error_definition == 'paper' and beta_hat
-        for duration, command in segments:
-            a_d, b_d, e_d = discretize(self.a, self.b, duration)
-            x = a_d @ x + b_d * command
-            if drift:
-                x = x + e_d[:, E_D] * (speed * beta_hat)
+        preview = None
+        if self.model == 'slip_aware' and curvature_preview is not None:
+            preview = np.asarray(curvature_preview, dtype=float).ravel()
+        elapsed, boundary = 0.0, 1
+        pieces = list(segments)
+        while pieces:
+            duration, command = pieces.pop(0)
+            cut = boundary * self.period - elapsed
+            if preview is not None and boundary < preview.size and cut < duration - 1e-12:
+                pieces.insert(0, (duration - cut, command))
+                duration = cut
+            if duration > 0.0:
+                a_d, b_d, e_d = discretize(self.a, self.b, duration)
+                x = a_d @ x + b_d * command
+                if drift:
+                    x = x + e_d[:, E_D] * (speed * beta_hat)
+            elapsed += duration
+            if preview is not None and boundary < preview.size and \
+                    elapsed >= boundary * self.period - 1e-12:
+                x[E_C] -= preview[boundary] - preview[boundary - 1]
+                boundary += 1
         return x
 
     def affine_terms(self, curvature_preview, alpha_hat, beta_hat, speed, none_if_zero=False):

@@ -311,7 +311,7 @@ class SwitchingController:
         compensation = self.compensation
         start, end = compensation.interval(stamp, now)
         x0 = model.initial_state(errors, gamma, compensation.rate_at(start))
-        x0 = model.propagate(x0, compensation.segments(start, now), speed, beta_hat)
+        x0 = model.propagate(x0, compensation.segments(start, now), speed, beta_hat, preview)
         self.compensated = end - start
         shift = self.compensated / self.mpc_settings.period
         if shift > 0.0 and preview.size > 1:

@@ -238,3 +238,15 @@ def test_propagate_through_commands_equals_stepping_the_discrete_model():
         expected = a_d @ expected + b_d * command
     np.testing.assert_allclose(model.propagate(x0, segments, 2.0, 0.03), expected,
                                atol=1e-15)
+
+
+def test_propagate_applies_the_curvature_jumps_of_the_preview():
+    model = prediction.ErrorModel('slip_aware', 2.0, 0.0, 0.0, 0.2, 10, 5, PARAMS)
+    preview = [0.05, 0.07] + [0.07] * 8
+    x0 = np.zeros(4)
+    straight = model.propagate(x0, [(0.3, 0.0)], 2.0, 0.0)
+    turning = model.propagate(x0, [(0.3, 0.0)], 2.0, 0.0, preview)
+    assert straight[prediction.E_C] == 0.0
+    assert turning[prediction.E_C] == pytest.approx(-0.02)
+    # The jump at 0.2 s, then 0.1 s of v e_c in e_h.
+    assert turning[prediction.E_H] == pytest.approx(-0.02 * 2.0 * 0.1)

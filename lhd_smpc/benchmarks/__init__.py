@@ -7,15 +7,24 @@ Performance is measured here, never asserted by a timed test.
 
 import importlib
 
-NAMES = ('vehicle', 'projection', 'mpc', 'ekf', 'ekf_seeds', 'ekf_limit', 'loop')
+NAMES = ('vehicle', 'projection', 'mpc', 'ekf', 'ekf_seeds', 'ekf_limit', 'loop', 'robustness')
 
 
-def run(names=NAMES):
-    """Run the named benchmarks in order, each printing its own table."""
+def run(names=NAMES, options=()):
+    """
+    Run the named benchmarks in order, each printing its own table.
+
+    :param options: command-line options (``--quick``, say) for the benchmarks that take them
+        (a ``main(argv)``); given, every named benchmark must take them
+    """
     for name in names:
         if name not in NAMES:
             raise ValueError(f'names: unknown benchmark {name!r}; expected some of {NAMES}')
+    for name in names:
         module = importlib.import_module(f'{__name__}.{name}')
         print(f'## {name}\n')
-        module.main()
+        if options:
+            module.main(list(options))
+        else:
+            module.main()
         print()

@@ -1,8 +1,16 @@
-"""Run benchmarks: ``python -m lhd_smpc.benchmarks [name ...]`` (all of ``NAMES`` without)."""
+"""
+Run benchmarks: ``python -m lhd_smpc.benchmarks [name ...] [--option ...]``.
+
+All of ``NAMES`` without a name; options (``robustness --quick``) go to the named benchmarks.
+"""
 
 import sys
 
 from lhd_smpc.benchmarks import NAMES, run
 
 if __name__ == '__main__':
-    run(sys.argv[1:] or NAMES)
+    arguments = sys.argv[1:]
+    names = [argument for argument in arguments if not argument.startswith('-')
+             and not argument.isdigit()]
+    options = [argument for argument in arguments if argument not in names]
+    run(names or NAMES, options)
