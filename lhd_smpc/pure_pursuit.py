@@ -34,21 +34,21 @@ class PurePursuitSettings:
     Tuning of the pure-pursuit baseline.
 
     :param lookahead: lookahead distance ``L_d`` [m]
-    :param gain: articulation gain ``k_gamma`` of ``u = k_gamma (gamma* - gamma)`` [1/s]
-    :param period: control period the command is held for [s]
+    :param pursuit_gain: articulation gain ``k_gamma`` of ``u = k_gamma (gamma* - gamma)`` [1/s]
+    :param control_period: control period the command is held for [s]
     :param actuator_time_constant: lag ``tau`` of the articulation actuator [s]
     :param actuator_delay: dead time ``d`` of the articulation actuator [s]
     :raises ValueError: naming the field
     """
 
     lookahead: float = 2.0
-    gain: float = 2.0
-    period: float = 0.2
+    pursuit_gain: float = 2.0
+    control_period: float = 0.2
     actuator_time_constant: float = 0.0
     actuator_delay: float = 0.0
 
     def __post_init__(self):
-        for name in ('lookahead', 'gain', 'period'):
+        for name in ('lookahead', 'pursuit_gain', 'control_period'):
             finite_number(name, getattr(self, name), 0.0, strict=True)
         for name in ('actuator_time_constant', 'actuator_delay'):
             finite_number(name, getattr(self, name), 0.0)
@@ -137,7 +137,7 @@ class PurePursuit:
         plausible('beta_hat', beta_hat, MAX_SLIP_ESTIMATE)
         s, p = self.settings, self.params
         if now is None:
-            now = self.steps * s.period
+            now = self.steps * s.control_period
         stamp = now if measured_at is None else measured_at
         lead = 0.0  # tau r: how far the lag will still move the articulation
         if self.compensation.needed or stamp < now:
@@ -175,8 +175,8 @@ class PurePursuit:
         gamma_star = float(vehicle.steady_articulation(clipped_curvature, alpha_hat, beta_hat,
                                                        p))
         clipped = min(max(gamma_star, p.gamma_min), p.gamma_max)
-        raw = s.gain * (clipped - gamma - lead)
-        u = vehicle.saturate_rate(gamma, raw, s.period, p)
+        raw = s.pursuit_gain * (clipped - gamma - lead)
+        u = vehicle.saturate_rate(gamma, raw, s.control_period, p)
         saturated = clipped_curvature != curvature or abs(u - raw) > 1e-12
         return PursuitResult(u=float(u), curvature=curvature, gamma_target=clipped,
                              lookahead_point=target, saturated=bool(saturated))

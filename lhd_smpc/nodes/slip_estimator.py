@@ -4,13 +4,14 @@ The slip_estimator node: the tyre slip angles from odometry and the articulation
 Runs the slip EKF of :mod:`lhd_smpc.ekf` (state ``[x_f, y_f, theta_f, gamma, alpha, beta]``,
 measurements pose and articulation, known inputs wheel speed and articulation rate) once per new
 ``odom`` stamp when ``joint_states`` of the same stamp (within ``sync_tolerance``) is there
-(``StampSync``), and publishes ``slip_estimate`` (geometry_msgs/Vector3Stamped, x = beta_hat,
-y = alpha_hat [rad]) stamped with the measurement's stamp, for every stamp it fires on: a
-measurement the filter rejects (gate) still gets the predicted estimate, so a lockstep loop that
-waits for the estimate never stalls. The inputs: the speed is ``odom`` twist ``linear.x`` (the
-wheel speed), the articulation rate the ``joint_states`` velocity of ``joint_name`` (the rate
-applied over the interval that ends at the stamp, as kinematic_sim reports it; see the
-``input_timing`` parameter), not ``cmd_articulation_rate``.
+(``StampSync``), and publishes ``slip_estimate`` (geometry_msgs/TwistWithCovarianceStamped:
+twist.linear x = beta_hat, y = alpha_hat [rad], their covariance in the x-y block; see
+:mod:`lhd_smpc.nodes.conversions`) stamped with the measurement's stamp, for every stamp it
+fires on: a measurement the filter rejects (gate) still gets the predicted estimate, so a
+lockstep loop that waits for the estimate never stalls. The inputs: the speed is ``odom``
+twist ``linear.x`` (the wheel speed), the articulation rate the ``joint_states`` velocity of
+``joint_name`` (the rate applied over the interval that ends at the stamp, as kinematic_sim
+reports it; see the ``input_timing`` parameter), not the command.
 
 A ``std_msgs/Empty`` on ``~/reset`` re-initialises the filter (the next measurement sets the
 pose; the slip restarts from ``initial_alpha``/``initial_beta``). Tuning is validated as a whole
@@ -20,18 +21,21 @@ came out non-finite is never published (the filter starts over).
 
 Stopped streams: no ``odom`` or no ``joint_states`` for ``input_timeout`` seconds (node clock)
 is an ERROR (no estimate is published meanwhile: the measurement set is incomplete); the status
-recovers by itself with the next estimate.
+recovers by itself with the next estimate. An odometry stamp that comes again after it was
+answered (the lockstep simulator re-publishing a state nobody answered) gets the same estimate
+again (``resent``).
 """
 
 from dataclasses import fields
 import math
 
-from geometry_msgs.msg import Vector3Stamped
+from geometry_msgs.msg import TwistWithCovarianceStamped
 from lhd_smpc.ekf import EkfSettings, INPUT_TIMINGS, SLIP_MODELS, SlipEKF
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, NodeParameters, ParamSpec,
-                                   run_node, sensor_qos, SENSOR_QOS_CHOICES, StampOrder,
-                                   StampSync)
-from lhd_smpc.nodes.conversions import joint_state_of, odometry_planar, stamp_to_seconds
+                                   run_node, sensor_qos, SENSOR_QOS_CHOICES,
+                                   shared_parameters, StampOrder, StampSync)
+from lhd_smpc.nodes.conversions import (joint_state_of, odometry_planar, slip_estimate_msg,
+                                        stamp_to_seconds)
 from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -99,11 +103,7 @@ FILTER_PARAMETERS = (
               'interval_end: the inputs of a measurement were held over the interval ending at '
               'it; interval_start: those of the previous measurement', choices=INPUT_TIMINGS),
 )
-NODE_PARAMETERS = (
-    ParamSpec('l_f', 0.6, 'front body length, front axle to hinge', 'm', low=1e-3,
-              read_only=True),
-    ParamSpec('l_r', 0.8, 'rear body length, hinge to rear axle', 'm', low=1e-3,
-              read_only=True),
+NODE_PARAMETERS = shared_parameters('l_f', 'l_r', read_only=True) + (
     ParamSpec('sync_tolerance', 0.05,
               'largest stamp difference between odom and joint_states', 's', low=0.0),
     ParamSpec('restart_timeout', 1.0, 'only stamps older than the last for this long (wall '
@@ -152,7 +152,10 @@ class SlipEstimator(Node):
         # In lockstep (sync_tolerance 0) pairs odom and joint_states by stamp over the last
         # queue_size of each, so that a burst whose two streams interleave loses nothing.
         self._sync = StampSync('odom', ['joint_states'], self._fire,
-                               tolerance=values['sync_tolerance'], history=values['queue_size'])
+                               tolerance=values['sync_tolerance'], history=values['queue_size'],
+                               repeat=self._on_repeat)
+        self._last_output = None  # the last slip_estimate published
+        self.resent = 0  # estimates sent again for a repeated odometry stamp
         self.last_estimate = None
         self.published = 0
         self._order = StampOrder()
@@ -160,7 +163,8 @@ class SlipEstimator(Node):
         self._received = {}  # node clock time [s] of the last accepted message, per input
         self.stale = []
         qos = sensor_qos(values['sensor_qos'], depth=values['queue_size'])
-        self._estimate_pub = self.create_publisher(Vector3Stamped, 'slip_estimate', LATEST_QOS)
+        self._estimate_pub = self.create_publisher(TwistWithCovarianceStamped, 'slip_estimate',
+                                                   LATEST_QOS)
         self._odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, qos)
         self._joint_sub = self.create_subscription(JointState, 'joint_states',
                                                    self._on_joint_states, qos)
@@ -247,14 +251,20 @@ class SlipEstimator(Node):
             kind, _, reason = estimate.reason.partition(': ')
             self.diagnostics.reject(kind, reason)
         self.last_estimate = estimate
-        output = Vector3Stamped()
-        output.header.stamp = stamp_msg
-        output.header.frame_id = frame
-        output.vector.x = estimate.beta
-        output.vector.y = estimate.alpha
+        output = slip_estimate_msg(estimate.beta, estimate.alpha, estimate.covariance, stamp_msg,
+                                   frame)
         self._estimate_pub.publish(output)
+        self._last_output = output
         self.published += 1
         self._set_status(estimate)
+
+    def _on_repeat(self, stamp):
+        """Send the estimate of a repeated odometry stamp again (a restarted reader missed it)."""
+        if self._last_output is not None and \
+                stamp_to_seconds(self._last_output.header.stamp) == stamp:
+            self._estimate_pub.publish(self._last_output)
+            self.resent += 1
+            self.diagnostics.values['resent'] = self.resent
 
     def _stale_inputs(self):
         now = self._now()
