@@ -20,10 +20,11 @@ stamp to the instant the new command takes effect, through the commands already 
 (:class:`lhd_smpc.actuator.DelayCompensation`), and the curvature preview is moved along by
 that time. The ideal actuator with a measurement of age 0 solves on the measured state itself.
 
-The controller identifies the actuator from its own commands and the measured articulation rate
-(:meth:`SwitchingController.observe_rate`, :mod:`lhd_smpc.identification`) every
-``IDENTIFICATION_PERIOD``; with ``actuator_identification`` it then uses the identified lag and
-dead time (every mode rebuilt, warm-started from its plan, when they move by more than
+The controller keeps its own commands and the measured articulation rate
+(:meth:`SwitchingController.observe_rate`) for the identification of the actuator
+(:mod:`lhd_smpc.identification`, its ``identifier``: the node fits it for its diagnostics); with
+``actuator_identification`` it fits every ``IDENTIFICATION_PERIOD`` and uses the identified lag
+and dead time (every mode rebuilt, warm-started from its plan, when they move by more than
 ``RETUNE_SHARE`` or ``RETUNE_DELAY``).
 """
 
@@ -253,10 +254,10 @@ class SwitchingController:
         controller = self.controllers[index]
         if switched and previous is not None:
             controller.warm_start_from(self.controllers[previous].plan)
-        if now >= self._next_fit:
+        if self.mpc_settings.actuator_identification and now >= self._next_fit:
             self._next_fit = now + IDENTIFICATION_PERIOD
             estimate = self.identifier.fit()
-            if estimate is not None and self.mpc_settings.actuator_identification:
+            if estimate is not None:
                 self._retune(estimate.time_constant, estimate.delay)
                 controller = self.controllers[index]
         x0 = None

@@ -355,3 +355,37 @@ def test_realtime_localization_latency_delays_odom_with_its_true_stamp(make, spi
 def test_lockstep_refuses_latency_and_dropouts(context, name, value):
     with pytest.raises(ParameterError, match=f'{name}: needs mode realtime'.replace('.', r'\.')):
         KinematicSim(context=context, parameter_overrides=[Parameter(name, value=value)])
+
+
+def test_realtime_dropouts_leave_gaps_in_the_odometry(make, spin_until):
+    sim, probe = make([Parameter('mode', value='realtime'), Parameter('publish_rate', value=50.0),
+                       Parameter('localization.dropout_probability', value=0.5),
+                       Parameter('seed', value=5)])
+    assert spin_until(lambda: sim.localization.dropped >= 5 and len(probe.odom) >= 5)
+    gaps = np.diff(probe.stamps())
+    assert gaps.max() > 1.5 / 50.0, 'a lost fix leaves a gap of two ticks or more'
+    assert abs(len(probe.odom) - len(probe.joints)) <= 1  # the two travel together
+
+
+def test_lockstep_outliers_jump_the_published_position_by_their_size(make, spin_until):
+    sim, probe = make(LOCKSTEP + [Parameter('localization.outlier_probability', value=0.5),
+                                  Parameter('localization.outlier_size', value=1.0),
+                                  Parameter('seed', value=2),
+                                  Parameter('measurements_per_command', value=10)])
+    assert spin_until(lambda: probe.at(5.0, probe.odom))
+    probe.send(0.0)
+    assert spin_until(lambda: probe.at(5.2, probe.odom))
+    core = Simulator(sim.sim.params, state=(1.0, 2.0, 0.3, 0.1), slip=sim.sim.slip)
+    truth = {}
+    for k in range(1, 11):
+        core.advance(0.0, 0.02)
+        truth[k] = core.state
+    jumps = []
+    for odom in probe.odom:
+        k = round((stamp_to_seconds(odom.header.stamp) - 5.0) / 0.02)
+        if k in truth:
+            jumps.append(math.hypot(odom.pose.pose.position.x - truth[k][X],
+                                    odom.pose.pose.position.y - truth[k][Y]))
+    jumped = [j for j in jumps if j > 1e-6]
+    assert jumps and jumped, 'half the fixes jump'
+    assert jumped == pytest.approx([1.0] * len(jumped), abs=1e-9)

@@ -369,7 +369,13 @@ class SwitchingMpc(Node):
         except ValueError:
             return  # a joint_states without velocity: nothing to identify from
         self.controller.observe_rate(stamp, rate)
-        estimate = self.controller.identifier.estimate
+
+    def _report_identification(self):
+        """Fit the actuator identification and show it in diagnostics (once a status period)."""
+        identifier = self.controller.identifier
+        if not self.controller.mpc_settings.actuator_identification:
+            identifier.fit()  # the controller fits it itself when it uses it
+        estimate = identifier.estimate
         if estimate is not None:
             self.diagnostics.values.update({
                 'identified_time_constant_s': f'{estimate.time_constant:.3f}',
@@ -552,6 +558,7 @@ class SwitchingMpc(Node):
     # ----------------------------------------------------------------------------------- status
     def _on_status_timer(self):
         self.diagnostics.values.update(self.timing.summary())
+        self._report_identification()
         if self._params['trigger'] == 'input':
             self.diagnostics.values['skipped_stamps'] = self.skipped
         self._update_status()
