@@ -22,9 +22,10 @@ articulation beyond its bound / with ``|e_d|`` beyond the 0.2 m error bound). Th
 the issue follow, each with what it measured, then the paper scenario (400 s, ideal plant) for
 the "no worse than today" target.
 
-``python -m lhd_smpc.benchmarks robustness [--quick] [--jobs N]``: ``--quick`` runs 30 s
-instead of 60 s and only the paper circle; the runs go to ``--jobs`` processes (default: the
-CPU count, at most 2).
+``python -m lhd_smpc.benchmarks robustness [--quick] [--jobs N] [--r-weight R]``: ``--quick``
+runs 30 s instead of 40 s and only the paper circle; the runs go to ``--jobs`` processes
+(default: the CPU count, at most 2); ``--r-weight`` detunes the MPCs (the default weights'
+margin against a larger R).
 """
 
 import argparse
@@ -119,10 +120,15 @@ def parameters(path_file, duration, tau, delay, plant, knowledge, controller):
 
 
 def measure(job):
-    """Run one job ``(path label, file, duration, case, knowledge, controller)``; metrics."""
-    path, path_file, duration, (label, tau, delay, plant), knowledge, controller = job
-    trace = run(parameters(path_file, duration, tau, delay, plant, knowledge, controller),
-                duration=duration).trace
+    """
+    Run one job ``(path label, file, duration, case, knowledge, controller, mpc overrides)``.
+
+    :return: ``((path, case label, knowledge, controller), metrics)``
+    """
+    path, path_file, duration, (label, tau, delay, plant), knowledge, controller, tune = job
+    values = parameters(path_file, duration, tau, delay, plant, knowledge, controller)
+    values['switching_mpc'].update(tune)
+    trace = run(values, duration=duration).trace
     metrics = summarize(trace, settle_time=SETTLE)
     after = trace.t >= SETTLE
     metrics['rms_du'] = float(np.sqrt(np.mean(np.square(np.diff(trace.u[after])))))
@@ -130,7 +136,7 @@ def measure(job):
     return (path, label, knowledge, controller), metrics
 
 
-def jobs(paths, duration):
+def jobs(paths, duration, tune=None):
     """Return every job of the benchmark, in the order the tables print them."""
     result = []
     for path, path_file in paths:
@@ -139,7 +145,8 @@ def jobs(paths, duration):
                 for controller, _ in CONTROLLERS:
                     if knowledge == 'identified' and controller == 'pure pursuit':
                         continue
-                    result.append((path, path_file, duration, case, knowledge, controller))
+                    result.append((path, path_file, duration, case, knowledge, controller,
+                                   dict(tune or {})))
     return result
 
 
@@ -235,13 +242,17 @@ def main(argv=None):
     parser = argparse.ArgumentParser(prog='python -m lhd_smpc.benchmarks robustness')
     parser.add_argument('--quick', action='store_true', help='30 s runs, paper circle only')
     parser.add_argument('--jobs', type=int, default=min(2, os.cpu_count() or 1))
+    parser.add_argument('--r-weight', type=float, default=None,
+                        help='input-rate weight R of the MPCs instead of the default (detuning)')
     options = parser.parse_args(argv or [])
     duration = QUICK_DURATION if options.quick else DURATION
     paths = PATHS[:1] if options.quick else PATHS
-    work = jobs(paths, duration)
+    tune = {} if options.r_weight is None else {'r_weight': options.r_weight}
+    work = jobs(paths, duration, tune)
     start = time.perf_counter()
     print(f'{len(work)} runs of {duration:.0f} s on {options.jobs} processes; load average '
-          f'{os.getloadavg()[0]:.1f}\n')
+          f'{os.getloadavg()[0]:.1f}' + (f'; r_weight {options.r_weight:g}' if tune else '')
+          + '\n')
     if options.jobs > 1:
         with ProcessPoolExecutor(max_workers=options.jobs) as pool:
             results = dict(pool.map(measure, work, chunksize=4))
