@@ -317,7 +317,13 @@ class SwitchingController:
         shift = self.compensated / self.mpc_settings.control_period
         if shift > 0.0 and preview.size > 1:
             index = np.arange(preview.size, dtype=float)
-            preview = np.interp(index + shift, index, preview)
+            shifted = np.interp(index + shift, index, preview)
+            if model.model == 'slip_aware':
+                # e_c relative to the shifted preview's first curvature, not to the one of the
+                # interval it ends in (propagate applied the jumps up to there).
+                reached = min(int(math.floor(shift + 1e-9)), preview.size - 1)
+                x0[prediction.E_C] -= shifted[0] - preview[reached]
+            preview = shifted
         # The hinge stops at its bounds, which the linear model does not know.
         x0[prediction.GAMMA] = min(max(x0[prediction.GAMMA], self.params.gamma_min),
                                    self.params.gamma_max)

@@ -178,3 +178,14 @@ def test_slip_steps_rms_lateral_error_slip_aware_under_1cm_paper_over_5cm():
         assert set(modes) == {1, 2, 3}
     assert rms['slip_aware'] < 0.01, f'slip-aware RMS e_d {rms["slip_aware"]:.4f} m'
     assert rms['paper'] > 0.05, f'paper RMS e_d {rms["paper"]:.4f} m'
+
+
+def test_dead_time_prediction_moves_the_preview_and_keeps_e_c_relative_to_it():
+    controller = SwitchingController(MpcSettings(actuator_delay=0.1), SwitchingSettings())
+    preview = np.array([0.05] + [0.07] * 9)
+    x0, moved = controller._predict(controller.controllers[0].model, np.zeros(3), 0.0, 2.0,
+                                    preview, 0.0, 1.0, 1.0)
+    # Half a period ahead: the preview half-way to the next curvature, e_c measured against it.
+    assert moved[0] == pytest.approx(0.06) and moved[1] == pytest.approx(0.07)
+    assert x0[2] == pytest.approx(-0.01)
+    assert controller.compensated == pytest.approx(0.1)
