@@ -3,12 +3,12 @@
 #   --params-file paper_circle.yaml --params-file realism_actuator.yaml
 # The controller is told the actuator (switching_mpc actuator_*); leave those out to see the
 # paper's controller on this plant.
-kinematic_sim:
+/**/kinematic_sim:
   ros__parameters:
     actuator_time_constant: 0.3  # [s]
     actuator_delay: 0.1          # [s]
 
-switching_mpc:
+/**/switching_mpc:
   ros__parameters:
     actuator_time_constant: 0.3  # [s]
     actuator_delay: 0.1          # [s]

@@ -1,5 +1,5 @@
 # Realism case: the published position jumps 0.5 m sideways for 1 s at t = 30 s, then returns.
-kinematic_sim:
+/**/kinematic_sim:
   ros__parameters:
     localization:
       glitch_offset: [0.0, 0.5]  # [m]

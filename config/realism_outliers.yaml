@@ -1,5 +1,5 @@
 # Realism case: 2 % of the localisation fixes jump 1 m in a random direction.
-kinematic_sim:
+/**/kinematic_sim:
   ros__parameters:
     localization:
       outlier_probability: 0.02
