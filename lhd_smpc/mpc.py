@@ -95,6 +95,12 @@ class MpcSettings:
     :param max_iterations: iteration limit of the solver
     :param inaccurate_tolerance: a 'solved inaccurate' result is used when its primal and dual
         residuals are below this; otherwise the fallback applies
+    :param actuator_time_constant: lag ``tau`` of the articulation actuator the prediction
+        model carries as a state [s]; 0: the paper's ideal actuator
+    :param actuator_delay: dead time ``d`` from the command to the actuator [s]; the
+        controller predicts the state through it (:class:`lhd_smpc.switching.SwitchingController`)
+    :param actuator_identification: the switching controller replaces the two above by the
+        values it identifies online (:mod:`lhd_smpc.identification`) once it has them
     :raises ValueError: naming the field
     """
 
@@ -116,6 +122,9 @@ class MpcSettings:
     solver_tolerance: float = 1e-6
     max_iterations: int = 4000
     inaccurate_tolerance: float = 1e-3
+    actuator_time_constant: float = 0.0
+    actuator_delay: float = 0.0
+    actuator_identification: bool = False
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
@@ -173,6 +182,11 @@ class MpcSettings:
         low, high = self.speed_range
         return tuple(k * tolerance for k in range(math.ceil(low / tolerance - 1e-9),
                                                   math.floor(high / tolerance + 1e-9) + 1))
+        for name in ('actuator_time_constant', 'actuator_delay'):
+            finite_number(name, getattr(self, name), 0.0)
+        if not isinstance(self.actuator_identification, bool):
+            raise ValueError(f'actuator_identification: expected a bool, got '
+                             f'{self.actuator_identification!r}')
 
 
 @dataclass
@@ -290,10 +304,10 @@ class Mpc:
         n_p, n_c = s.prediction_horizon, s.control_horizon
         self.model = prediction.ErrorModel(
             s.model, speed, self.alpha, self.beta, s.control_period, n_p, n_c, self.params,
-            s.error_definition, s.linearization_curvature)
+            s.error_definition, s.linearization_curvature, s.actuator_time_constant)
         self.speed = float(speed)
         cond = self.model.condensed
-        n_x = prediction.STATE_SIZE
+        n_x = self._n_x = self.model.state_size
         n_y = prediction.OUTPUT_SIZE
         outputs = np.zeros((n_p * n_y, n_p * n_x))
         for k in range(n_p):
@@ -350,15 +364,16 @@ class Mpc:
         """
         Build the matrix that maps the step's data ``theta`` to ``[q, l, u, x_0..x_Np]``.
 
-        ``theta = [x_0 (4), jumps (N_p - 1), v beta_hat, beta_hat, s_0..s_{Np-2}, u_prev, 1]``
-        with the curvature jumps ``kappa_k+1 - kappa_k`` of the preview; the drift, the
-        jumps and the set-points have zero columns where the model has no such term
+        ``theta = [x_0, jumps (N_p - 1), v beta_hat, beta_hat, s_0..s_{Np-2}, u_prev, 1]``
+        (``x_0`` of 4 states, 5 with a lag) with the curvature jumps ``kappa_k+1 - kappa_k`` of
+        the preview; the drift, the jumps and the set-points have zero columns where the model
+        has no such term
         (:meth:`lhd_smpc.prediction.ErrorModel.step_terms` gives the same terms one by one).
         """
         s, model = self.settings, self.model
         cond = model.condensed
         n_p, n_c = s.prediction_horizon, s.control_horizon
-        n_x, n_y = prediction.STATE_SIZE, prediction.OUTPUT_SIZE
+        n_x, n_y = self._n_x, prediction.OUTPUT_SIZE
         jumps = slice(n_x, n_x + n_p - 1)
         drift, ref = n_x + n_p - 1, n_x + n_p
         setpoints = slice(n_x + n_p + 1, n_x + 2 * n_p)
@@ -457,16 +472,22 @@ class Mpc:
                                                    self.settings.prediction_horizon))
         return self._hessian, q.copy(), self._constraints, lower.copy(), upper.copy()
 
-    def _qp(self, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev):
+    def _qp(self, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev,
+            x0=None):
         """
         Return ``(q, l, u, x_0..x_Np free)`` of inputs that :func:`step_inputs` has checked.
 
+        ``x0``: the initial state when it is not ``[errors, gamma]`` (a lag's rate, or a state
+        predicted through the dead time); its ``gamma`` is then the one the bounds act on.
         Views of one array, valid until the next step.
         """
         self._maybe_rebuild(speed)
         values = curvature_preview.tolist()
-        theta = errors.tolist()
-        theta.append(gamma)
+        if x0 is None:
+            theta = self.model.initial_state(errors, gamma).tolist()
+        else:
+            theta = [float(value) for value in x0]
+            gamma = theta[prediction.GAMMA]
         if self._slip_aware:
             jumps = [b - a for a, b in zip(values, values[1:])]
             theta += jumps
@@ -490,7 +511,7 @@ class Mpc:
         reach = self._first_reach
         if not params.gamma_min - reach < gamma < params.gamma_max + reach:
             rows = self._rows['gamma']
-            gamma_free = states[prediction.STATE_SIZE + prediction.GAMMA::prediction.STATE_SIZE]
+            gamma_free = states[self._n_x + prediction.GAMMA::self._n_x]
             lower[rows] = np.minimum(params.gamma_min, gamma + self._reach) - gamma_free
             upper[rows] = np.maximum(params.gamma_max, gamma - self._reach) - gamma_free
         return q, lower, upper, states
@@ -562,11 +583,13 @@ class Mpc:
                                                self.settings.prediction_horizon))
 
     def _solve(self, start, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat,
-               u_prev):
+               u_prev, x0=None):
         """:meth:`solve` on inputs that :func:`step_inputs` has checked (timed from ``start``)."""
         n_c = self.settings.control_horizon
         q, lower, upper, states = self._qp(errors, gamma, speed, curvature_preview, alpha_hat,
-                                           beta_hat, u_prev)
+                                           beta_hat, u_prev, x0)
+        if x0 is not None:
+            gamma = float(x0[prediction.GAMMA])
         if self._daqp is not None:
             status, status_val, iterations, z, accepted = self._solve_daqp(q, lower, upper)
         else:
@@ -593,7 +616,7 @@ class Mpc:
         plan = np.array(plan)
         self._plan = plan
         # The predicted states x_0..x_Np, one row each: the errors and gamma are views of it.
-        states = (states + self._plan_states @ plan).reshape(-1, prediction.STATE_SIZE)
+        states = (states + self._plan_states @ plan).reshape(-1, self._n_x)
         predicted_gamma = states[:, prediction.GAMMA]
         next_gamma = float(predicted_gamma[1])
         tol = 1e-4

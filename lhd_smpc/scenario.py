@@ -16,6 +16,12 @@ One control period ``T_s`` per step, as the lockstep loop over ROS does it:
    ``measurements_per_command`` N > 1 it does so in N equal pieces, and the EKF fuses the
    measurement at the end of each piece but the last (which is step 1 of the next period).
 
+The plant is the simulator's (its ``actuator_time_constant`` and ``actuator_delay``,
+:mod:`lhd_smpc.actuator`), and the measurements go through its localisation faults
+(``localization.*``, :mod:`lhd_smpc.localization`): the EKF fuses each measurement when it is
+delivered, and steps 3 and 4 work on the newest one delivered (nothing delivered yet: the
+command is 0). With both off, every measurement is delivered at once: the paper's loop.
+
 Every object is built by :mod:`lhd_smpc.settings` from the parameter files the nodes read, so
 ``run(load_parameters(...))`` is the ROS scenario without the transport: the tests and the
 benchmarks use it, and the report checks the ROS loop against it. Given ``poses`` (the
@@ -30,12 +36,14 @@ import time
 
 from lhd_smpc.direction import DEFAULT_CUSP_TOLERANCE, heading_curvature, RouteTracker
 from lhd_smpc.ekf import filtered_pose, gated_pose, SlipEKF
+from lhd_smpc.localization import Localization
 from lhd_smpc.metrics import Trace
 from lhd_smpc.path import build_path
 from lhd_smpc.route import DEFAULT_CLOSED_TOLERANCE
-from lhd_smpc.settings import (controllers, ekf_settings, load_parameters, measurement_noise,
-                               path_spec, planner_route, projection_settings,
-                               slip_profile_of, speed_profile_of, vehicle_params)
+from lhd_smpc.settings import (actuator_params, controllers, ekf_settings, load_parameters,
+                               localization_settings, measurement_noise, path_spec,
+                               planner_route, projection_settings, slip_profile_of,
+                               speed_profile_of, vehicle_params)
 from lhd_smpc.tracking import Tracker
 from lhd_smpc.vehicle import Simulator
 import numpy as np
@@ -117,8 +125,10 @@ def run(parameters, duration=None, measurement_transform=None, poses=None):
     sim = Simulator(plant, state=(sim_values['initial.x'], sim_values['initial.y'],
                                   sim_values['initial.yaw'], sim_values['initial.articulation']),
                     speed=profile(0.0, 0.0) if varying else sim_values['speed'],
-                    slip=slip_profile_of(sim_values), dt=sim_values['integration_step'])
+                    slip=slip_profile_of(sim_values), dt=sim_values['integration_step'],
+                    actuator=actuator_params(sim_values))
     noise = measurement_noise(sim_values)
+    localization = Localization(localization_settings(sim_values))
     estimator = SlipEKF(plant, ekf_settings(parameters['slip_estimator']))
     projection = projection_settings(tracking_values)
     model = vehicle_params(tracking_values)
@@ -155,40 +165,51 @@ def run(parameters, duration=None, measurement_transform=None, poses=None):
     # The articulation rate the EKF is given: the mean applied over the last interval, as
     # kinematic_sim publishes it (not the rate of its last RK4 step, 0 on an articulation bound).
     applied = 0.0
+    # The newest measurement delivered (stamp, [x, y, theta, gamma], speed, rate) and the
+    # slip estimate after it: the localisation may deliver late, or not at all.
+    latest, estimate = None, None
     start = time.perf_counter()
     for k in range(steps + 1):
         t = sim.time
         state = sim.state
-        measured = measure(t, state)
         stamp = stamp_of(t)  # what the nodes see (the paper scenario's stamps start at 0)
-        estimate = estimator.step(stamp, measured, sim.speed, applied)
-        beta_hat, alpha_hat = estimate.beta, estimate.alpha
-        # The measurement as Python floats (the same values, cheaper to pass on one by one).
-        x, y, theta, gamma = measured.tolist()
-        if pose_source == 'filtered':
-            pose = filtered_pose(estimate, sim.speed, applied, plant)
-            x, y, theta = pose.x, pose.y, pose.yaw
-        elif pose_source == 'gated':
-            pose = gated_pose(estimate, measured, sim.speed, applied, plant,
-                              estimator.settings)
-            x, y, theta = pose.x, pose.y, pose.yaw
-        errors = route.update(x, y, theta, gamma, alpha_hat, beta_hat, sim.speed)
-        _, xy, heading, _ = route.preview(sim.speed, period, horizon, preview_speed, min_speed)
-        segments.append(route.index)
-        if goal_reached_at is None and route.goal_reached:
-            goal_reached_at = t
-        if goal_reached_at is not None:
-            result = _ZERO
-            mode = math.nan
-        elif use_pursuit:
-            result = pursuit.step(measured[:3], gamma, xy, alpha_hat, beta_hat, sim.speed)
-            mode = math.nan
+        localization.push(stamp, measure(t, state), sim.speed, applied)
+        for sample in localization.deliver(stamp):
+            estimate = estimator.step(*sample)
+            controller.observe_rate(sample[0], sample[3])
+            latest = sample
+        u, mode = 0.0, math.nan  # nothing measured yet: hold the articulation
+        if latest is not None and estimate is not None:
+            beta_hat, alpha_hat = estimate.beta, estimate.alpha
+            measured_at, measured, speed_then, applied_then = latest
+            # The measurement as Python floats (the same values, cheaper to pass on one by one).
+            x, y, theta, gamma = measured.tolist()
+            if pose_source == 'filtered':
+                pose = filtered_pose(estimate, speed_then, applied_then, plant)
+                x, y, theta = pose.x, pose.y, pose.yaw
+            elif pose_source == 'gated':
+                pose = gated_pose(estimate, measured, speed_then, applied_then, plant,
+                                  estimator.settings)
+                x, y, theta = pose.x, pose.y, pose.yaw
+            errors = route.update(x, y, theta, gamma, alpha_hat, beta_hat, sim.speed)
+            _, xy, heading, _ = route.preview(sim.speed, period, horizon, preview_speed,
+                                              min_speed)
+            if goal_reached_at is None and route.goal_reached:
+                goal_reached_at = t
+            if goal_reached_at is not None:
+                pass  # past the end of an open path: command 0
+            elif use_pursuit:
+                u = pursuit.step(measured[:3], gamma, xy, alpha_hat, beta_hat, sim.speed,
+                                 now=stamp, measured_at=measured_at).u
+            else:
+                result = controller.step(errors.as_array(), gamma, sim.speed,
+                                         heading_curvature(xy, heading), alpha_hat, beta_hat,
+                                         now=stamp, measured_at=measured_at)
+                u, mode = result.u, result.mode
         else:
-            result = controller.step(errors.as_array(), gamma, sim.speed,
-                                     heading_curvature(xy, heading), alpha_hat, beta_hat,
-                                     now=stamp)
-            mode = result.mode
-        records.append((t, *state.tolist(), result.u, mode, sim.alpha, sim.beta, alpha_hat,
+            beta_hat = alpha_hat = math.nan
+        segments.append(route.index)
+        records.append((t, *state.tolist(), u, mode, sim.alpha, sim.beta, alpha_hat,
                         beta_hat))
         if k < steps:
             for index in range(pieces):
@@ -196,10 +217,14 @@ def run(parameters, duration=None, measurement_transform=None, poses=None):
                     sim.speed = profile.over(piece, sim.time, sim.distance, sim.speed)
                 if index == pieces - 1:
                     break
-                applied = sim.advance(result.u, piece)
-                estimator.step(stamp_of(sim.time), measure(sim.time, sim.state), sim.speed,
-                               applied)
-            applied = sim.advance(result.u, piece)
+                applied = sim.advance(u, piece)
+                localization.push(stamp_of(sim.time), measure(sim.time, sim.state), sim.speed,
+                                  applied)
+                for sample in localization.deliver(stamp_of(sim.time)):
+                    estimate = estimator.step(*sample)
+                    controller.observe_rate(sample[0], sample[3])
+                    latest = sample
+            applied = sim.advance(u, piece)
     wall = time.perf_counter() - start
     rows = np.full((steps + 1, 14), math.nan)
     rows[:, :11] = records

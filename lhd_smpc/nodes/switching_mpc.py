@@ -44,6 +44,13 @@ bound is counted (``saturated_steps``), flagged (``saturated`` true, ``saturatio
 integrator and re-solves from the measured state every step, so nothing winds up: the error
 returns when the path becomes feasible again.
 
+Actuator and measurement age: with ``actuator_time_constant`` the lag is a state of the
+prediction model; before each step the state is predicted from the ``tracking_error`` stamp to
+the instant the new command acts (``now + actuator_delay``) through the commands already sent
+(``compensated_s`` in diagnostics), now being the node clock with ``trigger: timer``, and the
+input's stamp in lockstep (the simulator waits for the answer: the age is 0). Pure pursuit does
+the same.
+
 Timing: the measured timer periods (node clock) and the compute latency of every step (from the
 trigger to the published command, wall clock) are kept for the last ``TIMING_WINDOW`` steps
 (:attr:`SwitchingMpc.timing`) and shown in the diagnostics (``period_ms_*``, ``latency_ms_*``).
@@ -126,6 +133,17 @@ PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
     ParamSpec('hysteresis', 0.005, 'band past a set boundary before the mode changes', 'rad',
               low=0.0),
     ParamSpec('dwell_time', 1.0, 'minimum time in a mode', 's', low=0.0),
+    ParamSpec('actuator_time_constant', 0.0, 'first-order lag tau of the articulation '
+              'actuator, a state of the prediction model (dr/dt = (u - r) / tau); 0: the '
+              "paper's ideal actuator gamma_dot = u", 's', low=0.0, high=10.0),
+    ParamSpec('actuator_delay', 0.0, 'dead time from the command to the articulation '
+              'actuator: the state is predicted through the commands sent to the instant '
+              'the new command acts, from the measurement stamp (its age from the stamps); '
+              'pure pursuit too', 's', low=0.0, high=5.0),
+    ParamSpec('actuator_identification', False, 'use the lag and dead time identified online '
+              'from the commands and the joint_states velocity (always reported in '
+              'diagnostics: identified_time_constant_s, identified_delay_s) instead of '
+              'actuator_time_constant and actuator_delay, once identified'),
     ParamSpec('lookahead', 2.0, 'pure pursuit: lookahead distance', 'm', low=1e-3),
     ParamSpec('pursuit_gain', 2.0, 'pure pursuit: u = gain (gamma* - gamma)', '1/s',
               low=1e-6),
@@ -376,7 +394,29 @@ class SwitchingMpc(ManagedNode):
         except ValueError as error:
             self.diagnostics.reject('joint_states', str(error))
             return
-        self._store('joint_states', stamp_to_seconds(msg.header.stamp), float(gamma))
+        stamp = stamp_to_seconds(msg.header.stamp)
+        self._store('joint_states', stamp, float(gamma))
+        self._identify(msg, stamp)
+
+    def _identify(self, msg, stamp):
+        """Give the measured articulation rate to the actuator identification."""
+        try:
+            _, rate = joint_state_of(msg, self._params['joint_name'], velocity=True)
+        except ValueError:
+            return  # a joint_states without velocity: nothing to identify from
+        self.controller.observe_rate(stamp, rate)
+
+    def _report_identification(self):
+        """Fit the actuator identification and show it in diagnostics (once a status period)."""
+        identifier = self.controller.identifier
+        if not self.controller.mpc_settings.actuator_identification:
+            identifier.fit()  # the controller fits it itself when it uses it
+        estimate = identifier.estimate
+        if estimate is not None:
+            self.diagnostics.values.update({
+                'identified_time_constant_s': f'{estimate.time_constant:.3f}',
+                'identified_delay_s': f'{estimate.delay:.3f}',
+                'identification_residual_rad_s': f'{estimate.residual:.2g}'})
 
     def _on_odom(self, msg):
         try:
@@ -395,7 +435,8 @@ class SwitchingMpc(ManagedNode):
             return  # a measurement between two control instants: consumed, not answered
         self._answered = stamp
         self._waited = None
-        self._control(values, values['tracking_error'][1], stamp, time.perf_counter())
+        self._control(values, values['tracking_error'][1], stamp, time.perf_counter(),
+                      measured_at=stamp)
 
     def _on_repeat(self, stamp):
         """
@@ -425,7 +466,8 @@ class SwitchingMpc(ManagedNode):
             "command: is the simulator's control_period shorter? Answered",
             throttle_duration_sec=5.0)
         values = {kind: value for kind, (_, value) in self.latest.items()}
-        self._control(values, values['tracking_error'][1], stamp, time.perf_counter())
+        self._control(values, values['tracking_error'][1], stamp, time.perf_counter(),
+                      measured_at=stamp)
 
     def _on_timer(self):
         start = time.perf_counter()
@@ -450,11 +492,14 @@ class SwitchingMpc(ManagedNode):
             stale.append('slip_estimate')
         return stale
 
-    def _control(self, values, stamp_msg, now, start):
+    def _control(self, values, stamp_msg, now, start, measured_at=None):
         errors, answered = values['tracking_error']  # the command carries the state's stamp
         xy, yaw, curvature, frame = values['tracking_reference']
         gamma = values['joint_states']
         x, y, theta, speed, odom_frame = values['odom']
+        if measured_at is None:
+            # The stamp of the measurement the errors come from: its age is now minus it.
+            measured_at = self.latest['tracking_error'][0]
         slip = values.get('slip_estimate')
         beta, alpha = slip if slip is not None else (0.0, 0.0)
         self._refusal = None
@@ -469,7 +514,8 @@ class SwitchingMpc(ManagedNode):
                 if odom_frame != frame:
                     raise ValueError(f'frame mismatch: tracking_reference in {frame!r}, odom in '
                                      f'{odom_frame!r}')
-                result = self.pursuit.step((x, y, theta), gamma, xy, alpha, beta, speed)
+                result = self.pursuit.step((x, y, theta), gamma, xy, alpha, beta, speed,
+                                           now=now, measured_at=measured_at)
                 self._publish_command(result.u, answered)
                 self.timing.latencies.append(time.perf_counter() - start)
                 self.last_result = result
@@ -479,7 +525,7 @@ class SwitchingMpc(ManagedNode):
                 self._saturation(result, result.gamma_target)
             else:
                 result = self.controller.step(errors, gamma, speed, curvature, alpha, beta,
-                                              now=now)
+                                              now=now, measured_at=measured_at)
                 self._publish_command(result.u, answered)
                 self.timing.latencies.append(time.perf_counter() - start)
                 self._mode_pub.publish(UInt8(data=int(result.mode)))
@@ -497,7 +543,8 @@ class SwitchingMpc(ManagedNode):
                     'solve_time_us': f'{result.solve_time * 1e6:.0f}',
                     'slack_used': ' '.join(f'{v:.4g}' for v in result.slack),
                     'fallback': result.fallback or 'none',
-                    'beyond_last_set': result.beyond_last_set})
+                    'beyond_last_set': result.beyond_last_set,
+                    'compensated_s': f'{self.controller.compensated:.3f}'})
                 self._saturation(result, result.predicted_gamma[1])
                 if result.fallback:
                     self.get_logger().warn(f'solver {result.status}: {result.fallback} used',
@@ -553,6 +600,7 @@ class SwitchingMpc(ManagedNode):
     # ----------------------------------------------------------------------------------- status
     def _on_status_timer(self):
         self.diagnostics.values.update(self.timing.summary())
+        self._report_identification()
         if self._params['trigger'] == 'input':
             self.diagnostics.values['skipped_stamps'] = self.skipped
         self._update_status()
