@@ -19,6 +19,7 @@ from rcl_interfaces.msg import Log
 import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 BOUND = 0.2          # error_bounds[0]: the displacement bound [m]
 RECOVERY = 8.0       # the error must be back within the bound this long after the tight part [s]
@@ -41,13 +42,20 @@ def _hairpin(radius, leg=20.0, back=50.0):
 
 
 class RosoutListener(Node):
-    """Collect the ``/rosout`` records of one logger."""
+    """
+    Collect the ``/rosout`` records of one logger.
+
+    Transient local, as rcl publishes ``/rosout`` (depth 1000, 10 s lifespan): a record logged
+    before the listener discovered the node's publisher (a busy machine) still arrives.
+    """
 
     def __init__(self, logger, **kwargs):
         super().__init__('rosout_listener', **kwargs)
         self.records = []
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.create_subscription(Log, '/rosout', lambda msg: self.records.append(msg)
-                                 if msg.name == logger else None, 100)
+                                 if msg.name == logger else None, qos)
 
 
 def _run(overrides, steps):
