@@ -25,19 +25,19 @@
     control_period: 0.2          # T_s [s]
     prediction_horizon: 10       # N_p
 
-bringup:
+/**/bringup:
   ros__parameters:
     duration: 92.0               # [s]: the cycle and 2 s at the dump
     laps: 0.0
     progress_period: 20.0        # [s]
 
-path_planner:
+/**/path_planner:
   ros__parameters:
     path.type: route
     path.route_file: config/lhd_cycle_route.csv
     frame_id: odom
 
-kinematic_sim:
+/**/kinematic_sim:
   ros__parameters:
     use_sim_time: false
     mode: lockstep
@@ -64,17 +64,17 @@ kinematic_sim:
       articulation_std: 0.002    # [rad]
     seed: 7
 
-slip_estimator:
+/**/slip_estimator:
   ros__parameters:
     sync_tolerance: 0.0
 
-tracking_error:
+/**/tracking_error:
   ros__parameters:
     definition: slip_aware
     wait_for_slip: true
     sync_tolerance: 0.0
 
-switching_mpc:
+/**/switching_mpc:
   ros__parameters:
     controller: mpc
     model: slip_aware
