@@ -76,6 +76,7 @@
 
 /**/switching_mpc:
   ros__parameters:
+    speed_range: [-1.5, 2.0]     # the cycle's speeds: their QPs set up at configure [m/s]
     controller: mpc
     model: slip_aware
     error_definition: slip_aware

@@ -18,7 +18,7 @@ switching_mpc:
     slack_linear_weight: 100.0   # linear slack penalty
     linearization_curvature: 0.0 # kappa of the slip-aware linearisation [1/m]
     speed_tolerance: 0.1         # speed change that rebuilds the QPs [m/s]
-    speed_range: [-3.0, 3.0]     # speeds whose QPs are set up at configure [m/s]
+    speed_range: [0.0, 0.0]      # speeds whose QPs are set up at configure [m/s]
     solver: daqp                 # daqp (dense active set, PyPI daqp) | osqp (ADMM)
     solver_tolerance: 1.0e-06    # OSQP eps_abs = eps_rel; DAQP primal tolerance
     max_iterations: 4000         # solver iteration limit

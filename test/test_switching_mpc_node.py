@@ -308,7 +308,13 @@ def test_live_parameter_changes_are_validated_and_take_effect(context, executor,
 
 
 def test_the_qps_of_speed_range_are_set_up_when_the_node_configures(context):
-    node = SwitchingMpc(context=context)
+    default = SwitchingMpc(context=context)
+    try:  # by default standstill only, besides the nominal speed
+        assert all(sorted(mpc._builds) == [0.0, 2.0] for mpc in default.controller.controllers)
+    finally:
+        default.destroy_node()
+    node = SwitchingMpc(context=context,
+                        parameter_overrides=[Parameter('speed_range', value=[-3.0, 3.0])])
     try:
         for mpc in node.controller.controllers:  # -3 ... 3 m/s every 0.1 m/s
             assert len(mpc._builds) == 61 and mpc.speed == 2.0

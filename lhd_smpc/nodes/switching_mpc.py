@@ -118,8 +118,9 @@ PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
               '(the -v kappa^2 e_d term)', '1/m'),
     ParamSpec('speed_tolerance', 0.1, 'speed change that rebuilds the QP matrices', 'm/s',
               low=0.0),
-    ParamSpec('speed_range', [-3.0, 3.0], 'lowest and highest speed whose QPs are set up when '
-              'the node configures (on the speed_tolerance grid)', 'm/s'),
+    ParamSpec('speed_range', [0.0, 0.0], 'lowest and highest speed whose QPs are set up when '
+              'the node configures (on the speed_tolerance grid; about 1 ms each per mode); '
+              'other speeds are set up when first met', 'm/s'),
     ParamSpec('solver', 'daqp', 'QP solver: daqp (dense dual active set, PyPI daqp) or osqp '
               '(ADMM)', choices=SOLVERS),
     ParamSpec('solver_tolerance', 1e-6, 'OSQP eps_abs and eps_rel; DAQP primal tolerance', '',
