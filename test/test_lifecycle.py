@@ -5,6 +5,7 @@ Managed nodes: every node is a lifecycle node, driven through the standard servi
 ``/<node>/change_state`` and the graph; these tests call the same with rclpy clients.
 """
 
+import gc
 import os
 from pathlib import Path
 import signal
@@ -168,3 +169,22 @@ def test_autostart_brings_a_node_up_active(context, executor, manager):
     finally:
         executor.remove_node(node)
         node.destroy_node()
+
+
+@pytest.mark.parametrize('name', NODES)
+def test_a_destroyed_node_leaves_the_graph_without_waiting_for_the_garbage_collector(
+        context, spin_until, manager, name):
+    # rclpy's LifecycleNode leaves its state machine (which holds the node's handle) to the
+    # cycle collector: a node destroyed but not collected keeps its participant, its threads and
+    # its discovery traffic. With the collector off, the graph shows whether it really went.
+    gc.collect()
+    gc.disable()
+    try:
+        node = NODES[name](context=context)
+        assert spin_until(lambda: name in manager.node.get_node_names())
+        node.destroy_node()
+        del node
+        assert spin_until(lambda: name not in manager.node.get_node_names()), \
+            f'{name} is still in the graph after destroy_node()'
+    finally:
+        gc.enable()

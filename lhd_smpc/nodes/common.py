@@ -325,6 +325,18 @@ class ManagedNode(LifecycleNode):
         self.active = False
         self._managed = []  # subscriptions and timers of the active state
 
+    def destroy_node(self):
+        """
+        Destroy the node and its lifecycle state machine.
+
+        rclpy's ``LifecycleNode`` leaves its state machine, which holds the node's handle, to the
+        garbage collector: until a cycle collection the node and its DDS participant stay alive
+        (with the participant's threads and discovery traffic), so a process that creates and
+        destroys managed nodes would accumulate them.
+        """
+        super().destroy_node()
+        self._state_machine.destroy_when_not_in_use()
+
     def start(self):
         """Configure and activate now when ``autostart`` is set (end of ``__init__``)."""
         if self.get_parameter('autostart').value:
