@@ -9,7 +9,10 @@ without local-only discovery are checked too.
 """
 
 from lhd_smpc import soak
+from lhd_smpc.nodes.kinematic_sim import SPECS
 import pytest
+
+RESEND_PERIOD = next(spec.default for spec in SPECS if spec.name == 'resend_period')
 
 
 def test_slip_schedule_repeats_the_paper_steps_to_the_end():
@@ -34,9 +37,11 @@ def test_one_minute_soak_passes():
     assert 0.0 < result.max_abs_e_d < result.bound == 0.2
     assert 0.0 < result.max_abs_command <= 0.5 and result.max_abs_gamma < 0.785
     assert result.rss_growth_mb < 20.0
-    # No state re-published unanswered. The longest wall time between two states is the
+    # No state re-published unanswered: in one process nothing is lost, so the simulator
+    # re-publishes a state (after resend_period of wall time without its command) only when the
+    # machine stalled the loop that long. The longest wall time between two states is the
     # machine's figure (in result.summary(), printed), not asserted.
-    assert result.resent == 0
+    assert result.resent == 0 or result.max_gap_s >= RESEND_PERIOD, result.summary()
     assert 'ERROR' not in result.worst_levels.values()
     assert lines[0].startswith('soak: 60 s simulated') and 'RSS' in lines[-1]
 
