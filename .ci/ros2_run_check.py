@@ -84,7 +84,7 @@ def observe(topics, timeout):
     from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
     from nav_msgs.msg import Odometry, Path
     from std_msgs.msg import Float64
-    from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS
+    from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS
     types = {'odom': (Odometry, qos_profile_sensor_data), 'reference_path': (Path, LATCHED_QOS),
              'slip_estimate': (TwistWithCovarianceStamped, LATEST_QOS),
              'tracking_error': (Vector3Stamped, LATEST_QOS),

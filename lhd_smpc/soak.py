@@ -27,8 +27,8 @@ from typing import List
 
 from diagnostic_msgs.msg import DiagnosticArray
 from lhd_smpc.nodes.bringup import config_path, Loop
-from lhd_smpc.nodes.common import LATEST_QOS, sensor_qos
 from lhd_smpc.nodes.conversions import stamp_to_seconds
+from lhd_smpc.nodes.qos import LATEST_QOS, sensor_qos
 from lhd_smpc.path import ProjectionSettings
 from nav_msgs.msg import Odometry
 import rclpy

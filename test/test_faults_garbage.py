@@ -18,11 +18,11 @@ import math
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
-from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, sensor_qos
 from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
                                         seconds_to_stamp, slip_estimate_msg, stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.path_planner import PathPlanner
+from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 from lhd_smpc.nodes.tracking_error import TrackingError

@@ -23,10 +23,10 @@ from lhd_smpc.benchmarks.processes import start_process, stop_process
 from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.nodes import (kinematic_sim, path_planner, slip_estimator, switching_mpc,
                             tracking_error)
-from lhd_smpc.nodes.common import (LATCHED_QOS, LATEST_QOS, NodeParameters, ParameterError,
-                                   sensor_qos)
 from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
                                         seconds_to_stamp, slip_estimate_msg)
+from lhd_smpc.nodes.parameters import NodeParameters, ParameterError
+from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos
 from lhd_smpc.path import ReferencePath
 from lhd_smpc.slip import paper_harsh_switching
 from lhd_smpc.vehicle import integrate, VehicleParams

@@ -216,8 +216,8 @@ def observe(window):
     """
     import rclpy
     from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
-    from lhd_smpc.nodes.common import sensor_qos
     from lhd_smpc.nodes.conversions import stamp_to_seconds
+    from lhd_smpc.nodes.qos import sensor_qos
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import JointState
     rclpy.init()

@@ -5,10 +5,11 @@ import os
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
-from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos, SHARED_PARAMETERS
 from lhd_smpc.nodes.conversions import (articulation_command, pose_yaw, seconds_to_stamp,
                                         stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim, SPECS
+from lhd_smpc.nodes.parameters import ParameterError, SHARED_PARAMETERS
+from lhd_smpc.nodes.qos import LATEST_QOS, sensor_qos
 from lhd_smpc.vehicle import (GAMMA, integrate, Simulator, THETA, VehicleParams, X, Y,
                               yaw_rate)
 from nav_msgs.msg import Odometry

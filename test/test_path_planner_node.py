@@ -5,10 +5,11 @@ from pathlib import Path as Path_
 import shutil
 
 from ament_index_python.packages import PackageNotFoundError
-from lhd_smpc.nodes import common
-from lhd_smpc.nodes.common import LATCHED_QOS, ParameterError
+from lhd_smpc.nodes import runner
 from lhd_smpc.nodes.conversions import msg_to_path
+from lhd_smpc.nodes.parameters import ParameterError
 from lhd_smpc.nodes.path_planner import PathPlanner
+from lhd_smpc.nodes.qos import LATCHED_QOS
 from nav_msgs.msg import Path
 import numpy as np
 import pytest
@@ -187,7 +188,7 @@ def fake_share(monkeypatch, share):
         if share is None:
             raise PackageNotFoundError(package)
         return str(share)
-    monkeypatch.setattr(common, 'get_package_share_directory', lookup)
+    monkeypatch.setattr(runner, 'get_package_share_directory', lookup)
 
 
 def test_a_relative_route_file_is_found_in_the_share_directory_from_elsewhere(

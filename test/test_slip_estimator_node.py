@@ -6,11 +6,12 @@ import os
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistWithCovarianceStamped
 from lhd_smpc.ekf import EkfSettings
-from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos, SHARED_PARAMETERS
 from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, pose_yaw,
                                         seconds_to_stamp, slip_covariance_of, slip_of,
                                         stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
+from lhd_smpc.nodes.parameters import ParameterError, SHARED_PARAMETERS
+from lhd_smpc.nodes.qos import LATEST_QOS, sensor_qos
 from lhd_smpc.nodes.slip_estimator import (FILTER_PARAMETERS, PARAMETERS, SETTINGS_FIELDS,
                                            SlipEstimator)
 from lhd_smpc.vehicle import integrate, steady_articulation, VehicleParams

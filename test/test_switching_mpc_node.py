@@ -3,9 +3,10 @@
 import math
 
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
-from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, ParameterError, sensor_qos
 from lhd_smpc.nodes.conversions import (fill_pose, msg_to_path, path_to_msg,
                                         seconds_to_stamp, slip_estimate_msg)
+from lhd_smpc.nodes.parameters import ParameterError
+from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 from nav_msgs.msg import Odometry, Path
 import numpy as np

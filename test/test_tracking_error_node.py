@@ -4,10 +4,10 @@ import math
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
-from lhd_smpc.nodes.common import LATCHED_QOS, LATEST_QOS, sensor_qos
 from lhd_smpc.nodes.conversions import (fill_pose, msg_to_path, path_to_msg, seconds_to_stamp,
                                         slip_estimate_msg)
 from lhd_smpc.nodes.path_planner import PathPlanner
+from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
 from lhd_smpc.nodes.tracking_error import TrackingError
 from lhd_smpc.path import curvature_from_poses, ReferencePath

@@ -56,8 +56,8 @@ RSS_GROWTH = 2.0         # [MB]
 def publish(duration, rate, input_rate=INPUT_RATE):
     """Publish the inputs of switching_mpc, odom at ``rate`` [Hz] for ``duration`` [s]."""
     from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
-    from lhd_smpc.nodes.common import LATEST_QOS, sensor_qos
     from lhd_smpc.nodes.conversions import fill_pose, path_to_msg, slip_estimate_msg
+    from lhd_smpc.nodes.qos import LATEST_QOS, sensor_qos
     from nav_msgs.msg import Odometry, Path as PathMsg
     import rclpy
     from sensor_msgs.msg import JointState
@@ -179,7 +179,7 @@ def run_flood(context, executor, duration=DURATION, rate=FLOOD_RATE, warmup=WARM
     :param parameters: more ``rclpy.parameter.Parameter`` overrides of switching_mpc
     :raises RuntimeError: when the flood never reaches the controller or the publisher fails
     """
-    from lhd_smpc.nodes.common import LATEST_QOS
+    from lhd_smpc.nodes.qos import LATEST_QOS
     from lhd_smpc.nodes.switching_mpc import SwitchingMpc
     from rclpy.node import Node
     from rclpy.parameter import Parameter

@@ -31,8 +31,8 @@ import time
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.benchmarks.loop import check_isolation
 from lhd_smpc.nodes.bringup import config_path
-from lhd_smpc.nodes.common import EXECUTOR_VARIABLE, EXECUTORS
 from lhd_smpc.nodes.conversions import stamp_to_seconds
+from lhd_smpc.nodes.runner import EXECUTOR_VARIABLE, EXECUTORS
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor

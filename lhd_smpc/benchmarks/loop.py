@@ -13,7 +13,7 @@ control steps of 0.2 s), and the lockstep loop through all five nodes at least 2
   about).
 - **ROS lockstep**: :class:`lhd_smpc.nodes.bringup.Loop` in a fresh ``rclpy.Context`` (as
   :func:`lhd_smpc.report.run_once` does), ``ROS_DURATION`` simulated seconds per controller,
-  on each executor of :data:`lhd_smpc.nodes.common.EXECUTORS` in turn (the EventsExecutor
+  on each executor of :data:`lhd_smpc.nodes.runner.EXECUTORS` in turn (the EventsExecutor
   and, as the reference, rclpy's SingleThreadedExecutor; the ratio of their wall times carries
   the claim); the real-time factor counts from the start of :meth:`Loop.run` (discovery
   included). One more run of the default controller per executor with a subscriber to ``odom``
@@ -33,9 +33,9 @@ import statistics
 import time
 
 from lhd_smpc.nodes.bringup import config_path, isolated_loop
-from lhd_smpc.nodes.common import EXECUTORS
 from lhd_smpc.nodes.conversions import stamp_to_seconds
 from lhd_smpc.nodes.recorder import TopicRecorder
+from lhd_smpc.nodes.runner import EXECUTORS
 from lhd_smpc.report import RUNS
 from lhd_smpc.scenario import run, scenario_parameters
 from nav_msgs.msg import Odometry
@@ -98,7 +98,7 @@ def ros_loop(table, duration=ROS_DURATION, record=False, executor=None):
 
     :param table: parameter overrides per node (a :data:`lhd_smpc.report.RUNS` entry's)
     :param record: add a subscriber to ``odom`` and ``cmd_articulation_rate`` (for the latency)
-    :param executor: one of :data:`lhd_smpc.nodes.common.EXECUTORS` (``None``: the default)
+    :param executor: one of :data:`lhd_smpc.nodes.runner.EXECUTORS` (``None``: the default)
     :return: ``(simulated seconds, wall seconds, recorder or None)``
     """
     def recorder_of(context):

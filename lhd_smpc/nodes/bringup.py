@@ -19,10 +19,10 @@ import sys
 import time
 
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
-from lhd_smpc.nodes.common import (DEFAULT_EXECUTOR, EXECUTORS, make_executor, NodeParameters,
-                                   ParameterError, ParamSpec)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
+from lhd_smpc.nodes.parameters import NodeParameters, ParameterError, ParamSpec
 from lhd_smpc.nodes.path_planner import PathPlanner
+from lhd_smpc.nodes.runner import DEFAULT_EXECUTOR, EXECUTORS, make_executor
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 from lhd_smpc.nodes.tracking_error import TrackingError

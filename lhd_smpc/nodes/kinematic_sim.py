@@ -52,10 +52,13 @@ import math
 
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.localization import Localization
-from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, LIFECYCLE_PARAMETERS, ManagedNode,
-                                   NodeParameters, ParamSpec, run_node, SENSOR_DEPTH,
-                                   sensor_qos, SENSOR_QOS_OVERRIDES, shared_parameters)
 from lhd_smpc.nodes.conversions import command_of, fill_pose, seconds_to_stamp, stamp_to_seconds
+from lhd_smpc.nodes.diagnostics import Diagnostics
+from lhd_smpc.nodes.managed import ManagedNode
+from lhd_smpc.nodes.parameters import (LIFECYCLE_PARAMETERS, NodeParameters, ParamSpec,
+                                       shared_parameters)
+from lhd_smpc.nodes.qos import LATEST_QOS, SENSOR_DEPTH, sensor_qos, SENSOR_QOS_OVERRIDES
+from lhd_smpc.nodes.runner import run_node
 from lhd_smpc.settings import (actuator_params, localization_settings, measurement_noise,
                                slip_profile_of, speed_profile_of, SPEED_PROFILE_TYPES,
                                vehicle_params)

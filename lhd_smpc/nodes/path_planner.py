@@ -25,10 +25,13 @@ in neither is refused naming every place tried.
 
 import math
 
-from lhd_smpc.nodes.common import (data_directories, Diagnostics, LATCHED_QOS,
-                                   LIFECYCLE_PARAMETERS, ManagedNode, NodeParameters, ParamSpec,
-                                   run_node, shared_parameters)
 from lhd_smpc.nodes.conversions import path_to_msg
+from lhd_smpc.nodes.diagnostics import Diagnostics
+from lhd_smpc.nodes.managed import ManagedNode
+from lhd_smpc.nodes.parameters import (LIFECYCLE_PARAMETERS, NodeParameters, ParamSpec,
+                                       shared_parameters)
+from lhd_smpc.nodes.qos import LATCHED_QOS
+from lhd_smpc.nodes.runner import data_directories, run_node
 from lhd_smpc.path import build_path, DIRECTIONS, MAX_KNOTS, PATH_TYPES, resampling_error
 from lhd_smpc.settings import path_spec, planner_route, resolve_data_files
 from nav_msgs.msg import Path

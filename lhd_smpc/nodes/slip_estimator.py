@@ -44,12 +44,15 @@ import math
 from geometry_msgs.msg import TwistWithCovarianceStamped
 from lhd_smpc.ekf import (EkfSettings, filtered_pose, gated_pose, INPUT_TIMINGS, SLIP_MODELS,
                           SlipEKF)
-from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, LIFECYCLE_PARAMETERS, ManagedNode,
-                                   NodeParameters, ParamSpec, run_node, sensor_qos,
-                                   SENSOR_QOS_OVERRIDES, shared_parameters, StampOrder,
-                                   StampSync)
 from lhd_smpc.nodes.conversions import (filtered_odometry_msg, joint_state_of,
                                         odometry_planar, slip_estimate_msg, stamp_to_seconds)
+from lhd_smpc.nodes.diagnostics import Diagnostics
+from lhd_smpc.nodes.managed import ManagedNode
+from lhd_smpc.nodes.parameters import (LIFECYCLE_PARAMETERS, NodeParameters, ParamSpec,
+                                       shared_parameters)
+from lhd_smpc.nodes.qos import LATEST_QOS, sensor_qos, SENSOR_QOS_OVERRIDES
+from lhd_smpc.nodes.runner import run_node
+from lhd_smpc.nodes.sync import StampOrder, StampSync
 from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry
 import numpy as np

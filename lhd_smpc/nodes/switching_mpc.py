@@ -63,13 +63,16 @@ import time
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.direction import heading_curvature
 from lhd_smpc.mpc import SOLVERS
-from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, LIFECYCLE_PARAMETERS,
-                                   ManagedNode, NodeParameters, ParamSpec, run_node, sensor_qos,
-                                   SENSOR_QOS_OVERRIDES, shared_parameters, StampOrder,
-                                   StampSync)
 from lhd_smpc.nodes.conversions import (articulation_command, joint_state_of, msg_to_path,
                                         odometry_planar, path_to_msg, pose_spacing,
                                         seconds_to_stamp, slip_of, stamp_to_seconds)
+from lhd_smpc.nodes.diagnostics import Diagnostics
+from lhd_smpc.nodes.managed import ManagedNode
+from lhd_smpc.nodes.parameters import (LIFECYCLE_PARAMETERS, NodeParameters, ParamSpec,
+                                       shared_parameters)
+from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos, SENSOR_QOS_OVERRIDES
+from lhd_smpc.nodes.runner import run_node
+from lhd_smpc.nodes.sync import StampOrder, StampSync
 from lhd_smpc.prediction import ERROR_DEFINITIONS, MODELS, predicted_poses
 from lhd_smpc.settings import controllers
 from nav_msgs.msg import Odometry, Path

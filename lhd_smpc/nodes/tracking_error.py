@@ -51,12 +51,15 @@ import math
 
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.direction import DEFAULT_CUSP_TOLERANCE, FORWARD, RouteTracker
-from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, LIFECYCLE_PARAMETERS,
-                                   ManagedNode, NodeParameters, ParamSpec, run_node,
-                                   sensor_qos, SENSOR_QOS_OVERRIDES, shared_parameters,
-                                   StampOrder, StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
                                         path_to_msg, slip_of, stamp_to_seconds)
+from lhd_smpc.nodes.diagnostics import Diagnostics
+from lhd_smpc.nodes.managed import ManagedNode
+from lhd_smpc.nodes.parameters import (LIFECYCLE_PARAMETERS, NodeParameters, ParamSpec,
+                                       shared_parameters)
+from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos, SENSOR_QOS_OVERRIDES
+from lhd_smpc.nodes.runner import run_node
+from lhd_smpc.nodes.sync import StampOrder, StampSync
 from lhd_smpc.path import ReferencePath
 from lhd_smpc.route import CLOSED_CHOICES, closed_of, DEFAULT_CLOSED_TOLERANCE
 from lhd_smpc.settings import projection_settings, vehicle_params

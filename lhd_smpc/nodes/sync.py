@@ -1,0 +1,136 @@
+"""
+Stamp synchronisation of a node's inputs.
+
+:class:`StampOrder` keeps each stream's stamps in order and notices a source that restarted;
+:class:`StampSync` fires once per stamp when the inputs agree (the lockstep loop is
+deterministic).
+"""
+
+import math
+import time
+
+
+class StampSync:
+    """
+    Collect the latest message of several inputs; fire once per stamp when they agree.
+
+    ``update(key, stamp, value)`` stores a value. The callback ``fire(stamp, values)`` runs when
+    the ``primary`` input holds a stamp newer than the last fired one and every other required
+    input holds a stamp within ``tolerance`` seconds of it. With ``tolerance = 0`` (the lockstep
+    simulation, where every stream carries the simulator's stamp) the loop is deterministic.
+    A callback that returns ``False`` could not use the set (no path yet, say): the stamp is not
+    consumed, and the same stamp fires again when an input arrives anew (the simulator
+    re-publishes a state nobody answered).
+
+    With ``history`` > 1 and ``tolerance = 0``, the last ``history`` stamps of every input are
+    kept, and each primary stamp newer than the last fired fires in order once every partner
+    holds that very stamp, also when the next primary came first (a lockstep burst whose
+    streams interleave between processes); ``values`` then holds the partners of that stamp.
+    A primary stamp passed by a later one that fired is dropped (counted in ``passed``). With a
+    tolerance the newest values are paired, as with ``history = 1``.
+
+    ``repeat(stamp)``, if given, runs when the primary comes again with the stamp last fired:
+    the lockstep simulator re-publishes a state nobody answered, and a node that answered it
+    already sends its answer again (the one downstream may have restarted and missed it).
+    """
+
+    def __init__(self, primary, others, fire, tolerance=0.0, history=1, repeat=None):
+        self.primary = primary
+        self.required = set(others)
+        self.tolerance = tolerance
+        self.history = int(history)
+        self._fire = fire
+        self._repeat = repeat
+        self.latest = {}
+        self._recent = {}  # key -> {stamp: value}, insertion ordered, at most history
+        self.last_fired = -math.inf
+        self.passed = 0    # primary stamps dropped unfired because a later one fired
+
+    def update(self, key, stamp, value):
+        """Store ``value`` of input ``key`` at ``stamp`` [s]; fire if the set is complete."""
+        if key == self.primary and stamp == self.last_fired and self._repeat is not None:
+            self._repeat(stamp)
+        self.latest[key] = (stamp, value)
+        if self.history > 1:
+            recent = self._recent.setdefault(key, {})
+            recent.pop(stamp, None)
+            recent[stamp] = value
+            if len(recent) > self.history:
+                del recent[next(iter(recent))]
+        self.try_fire()
+
+    def try_fire(self):
+        """Fire if the primary is new and the required inputs agree with it; return whether."""
+        if self.history > 1 and self.tolerance == 0.0:
+            return self._try_fire_history()
+        if self.primary not in self.latest:
+            return False
+        stamp, _ = self.latest[self.primary]
+        if stamp <= self.last_fired:
+            return False
+        for key in self.required:
+            if key not in self.latest or abs(self.latest[key][0] - stamp) > self.tolerance:
+                return False
+        if self._fire(stamp, {key: value for key, (_, value) in self.latest.items()}) is False:
+            return False
+        self.last_fired = stamp
+        return True
+
+    def _try_fire_history(self):
+        pending = sorted(stamp for stamp in self._recent.get(self.primary, {})
+                         if stamp > self.last_fired)
+        fired = False
+        for stamp in pending:  # ascending: each fired stamp is below the next
+            if not all(stamp in self._recent.get(key, {}) for key in self.required):
+                continue
+            values = {key: value for key, (_, value) in self.latest.items()}
+            values[self.primary] = self._recent[self.primary][stamp]
+            values.update((key, self._recent[key][stamp]) for key in self.required)
+            if self._fire(stamp, values) is False:
+                return fired
+            self.passed += sum(1 for other in pending if self.last_fired < other < stamp)
+            self.last_fired = stamp
+            fired = True
+        return fired
+
+    def reset(self):
+        """Forget everything (after a restart of an upstream node, or a reset)."""
+        self.latest.clear()
+        self._recent.clear()
+        self.last_fired = -math.inf
+
+
+class StampOrder:
+    """
+    Keep each input stream's stamps in order, and notice a source that restarted.
+
+    A stamp older than the newest accepted one of its stream is refused. When a stream sends only
+    older stamps for longer than ``restart_after`` seconds of wall time, its source restarted
+    with a new timeline: the history of every stream is forgotten and the stamp accepted.
+    A repeated stamp (the simulator re-sending a state) is accepted.
+    """
+
+    ACCEPT, REJECT, RESTART = 'accept', 'reject', 'restart'
+
+    def __init__(self):
+        self.last = {}       # stream -> newest accepted stamp [s]
+        self._accepted = {}  # stream -> monotonic time of its last acceptance [s]
+
+    def check(self, kind, stamp, restart_after):
+        """Return ``ACCEPT``, ``REJECT`` (out of order) or ``RESTART`` (accepted, all cleared)."""
+        now = time.monotonic()
+        last = self.last.get(kind)
+        verdict = self.ACCEPT
+        if last is not None and stamp < last:
+            if now - self._accepted.get(kind, now) <= restart_after:
+                return self.REJECT
+            self.clear()
+            verdict = self.RESTART
+        self.last[kind] = stamp
+        self._accepted[kind] = now
+        return verdict
+
+    def clear(self):
+        """Forget every stream's history (in place: ``last`` stays the same dict)."""
+        self.last.clear()
+        self._accepted.clear()

@@ -1,0 +1,63 @@
+"""StampSync without a node: history, passed stamps, refused sets, tolerance."""
+
+from lhd_smpc.nodes.sync import StampSync
+
+
+def _sync(**kwargs):
+    fired = []
+    sync = StampSync('odom', ['joints'], lambda stamp, values: fired.append(
+        (stamp, values['odom'], values['joints'])), **kwargs)
+    return sync, fired
+
+
+def test_with_a_history_an_interleaved_burst_fires_every_stamp_in_order():
+    sync, fired = _sync(history=10)
+    for stamp in (1.0, 1.1):
+        sync.update('odom', stamp, f'o{stamp}')
+    for stamp in (1.0, 1.1):
+        sync.update('joints', stamp, f'j{stamp}')
+    assert fired == [(1.0, 'o1.0', 'j1.0'), (1.1, 'o1.1', 'j1.1')]
+    assert sync.passed == 0
+    # Newest only (history 1): the first measurement of the burst is lost.
+    sync, fired = _sync()
+    for kind in ('odom', 'joints'):
+        for stamp in (1.0, 1.1):
+            sync.update(kind, stamp, f'{kind[0]}{stamp}')
+    assert fired == [(1.1, 'o1.1', 'j1.1')]
+
+
+def test_a_stamp_passed_by_a_later_one_is_dropped_and_counted():
+    sync, fired = _sync(history=10)
+    sync.update('odom', 1.0, 'o1')
+    sync.update('odom', 1.1, 'o2')
+    sync.update('joints', 1.1, 'j2')       # the partner of 1.0 never came
+    sync.update('joints', 1.0, 'j1')       # too late: 1.1 fired
+    assert fired == [(1.1, 'o2', 'j2')] and sync.passed == 1
+
+
+def test_a_refused_set_is_not_consumed_and_fires_again():
+    answers = [False, None]
+    fired = []
+
+    def fire(stamp, values):
+        fired.append(stamp)
+        return answers.pop(0)
+    sync = StampSync('odom', ['joints'], fire, history=4)
+    sync.update('joints', 2.0, 'j')
+    sync.update('odom', 2.0, 'o')
+    assert fired == [2.0] and sync.last_fired < 2.0
+    sync.update('odom', 2.0, 'o')          # the state re-published
+    assert fired == [2.0, 2.0] and sync.last_fired == 2.0
+
+
+def test_with_a_tolerance_the_newest_values_are_paired_as_without_a_history():
+    # joint_states with a gap: odom 0.1 has no joint within 0 s; with 0.05 s tolerance the
+    # newest pairing fires 0.0 and 0.12 and never pairs 0.1 with the joint of 0.12.
+    for history in (1, 10):
+        sync, fired = _sync(tolerance=0.05, history=history)
+        sync.update('joints', 0.0, 'j0')
+        sync.update('odom', 0.0, 'o0')
+        sync.update('odom', 0.1, 'o1')
+        sync.update('odom', 0.12, 'o2')
+        sync.update('joints', 0.12, 'j2')
+        assert fired == [(0.0, 'o0', 'j0'), (0.12, 'o2', 'j2')], history
