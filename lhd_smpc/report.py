@@ -30,14 +30,13 @@ import math
 import os
 from pathlib import Path
 import pickle
-import signal
-import subprocess
 import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.bag import write_mcap
+from lhd_smpc.benchmarks.processes import start_process, stop_process
 from lhd_smpc.direction import RouteTracker
 from lhd_smpc.metrics import Evaluation, markdown_table, segment_metrics, summarize, Trace
 from lhd_smpc.nodes.bringup import config_path, isolated_loop
@@ -261,22 +260,6 @@ def worker_environment(index, environ=None):
     return environ
 
 
-def _end_group(process, grace=5.0):
-    """End the worker's whole process group: SIGINT, then SIGKILL after ``grace`` seconds."""
-    if process.poll() is not None:
-        return
-    for sig, wait in ((signal.SIGINT, grace), (signal.SIGKILL, None)):
-        try:
-            os.killpg(process.pid, sig)
-        except ProcessLookupError:
-            return
-        try:
-            process.wait(timeout=wait)
-            return
-        except subprocess.TimeoutExpired:
-            continue
-
-
 def _run_parallel(argv, runs, output, jobs):
     """
     Run each of ``runs`` in a worker process, ``jobs`` at a time; return their results in order.
@@ -298,9 +281,8 @@ def _run_parallel(argv, runs, output, jobs):
                 part = output / 'parts' / f'{name}.pickle'
                 if part.exists():
                     part.unlink()
-                running[name] = (label, subprocess.Popen(
-                    argv + ['--runs', name], env=worker_environment(index),
-                    start_new_session=True))
+                running[name] = (label, start_process(
+                    argv + ['--runs', name], env=worker_environment(index)))
             time.sleep(0.2)
             for name, (label, process) in list(running.items()):
                 if process.poll() is None:
@@ -311,7 +293,7 @@ def _run_parallel(argv, runs, output, jobs):
                                        f'{process.returncode}')
     finally:
         for _, process in running.values():
-            _end_group(process)
+            stop_process(process)
     results = []
     for _, name, _ in runs:
         part = output / 'parts' / f'{name}.pickle'

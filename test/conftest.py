@@ -12,7 +12,6 @@ import os
 import random
 import re
 import tempfile
-import time
 
 # The largest domain whose DDS ports stay below Linux's ephemeral port range (the ROS 2 docs'
 # 'choose a domain ID between 0 and 101').
@@ -39,6 +38,7 @@ os.environ['ROS_DOMAIN_ID'] = str(worker_domain_id(os.environ['ROS_DOMAIN_ID'],
                                                    os.environ.get('PYTEST_XDIST_WORKER')))
 os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='lhd_smpc_ros_log_'))
 
+from lhd_smpc.benchmarks import spinning  # noqa: E402
 from lhd_smpc.benchmarks.processes import start_process, stop_process  # noqa: E402
 import pytest  # noqa: E402
 import rclpy  # noqa: E402
@@ -70,12 +70,7 @@ def executor(context):
 def spin_until(executor):
     """Spin until ``predicate()`` holds or ``timeout`` [s] runs out; return whether it held."""
     def spin(predicate, timeout=5.0):
-        deadline = time.monotonic() + timeout
-        while not predicate():
-            if time.monotonic() >= deadline:
-                return False
-            executor.spin_once(timeout_sec=0.01)
-        return True
+        return spinning.spin_until(executor, predicate, timeout)
     return spin
 
 

@@ -35,6 +35,7 @@ from typing import List
 
 from lhd_smpc.benchmarks.loop import check_isolation
 from lhd_smpc.benchmarks.processes import start_process, stop_process
+from lhd_smpc.benchmarks.spinning import spin_until
 from lhd_smpc.soak import rss_mb
 import numpy as np
 
@@ -158,15 +159,6 @@ def _cpu_time():
     return usage.ru_utime + usage.ru_stime
 
 
-def _spin_until(executor, predicate, timeout):
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() >= deadline:
-            return False
-        executor.spin_once(timeout_sec=0.01)
-    return True
-
-
 def run_flood(context, executor, duration=DURATION, rate=FLOOD_RATE, warmup=WARMUP,
               parameters=()):
     """
@@ -218,17 +210,17 @@ def run_flood(context, executor, duration=DURATION, rate=FLOOD_RATE, warmup=WARM
 
 def _measure(executor, mpc, received, process, duration, warmup):
     # Warm-up: the flood has reached the controller and it commands from real inputs.
-    if not _spin_until(executor, lambda: process.poll() is not None or (
+    if not spin_until(executor, lambda: process.poll() is not None or (
             mpc.received['odom'] > 10 and mpc.last_result is not None), 90.0):
         raise RuntimeError('flood: no odom reached switching_mpc within 90 s')
     warm = time.monotonic() + warmup
-    _spin_until(executor, lambda: process.poll() is not None or time.monotonic() > warm,
-                warmup + 1.0)
+    spin_until(executor, lambda: process.poll() is not None or time.monotonic() > warm,
+               warmup + 1.0)
     mpc.timing.clear()
     received.clear()
     odom_start, commands_start, rss_start = mpc.received['odom'], mpc.commands, rss_mb()
     cpu_start, wall_start = _cpu_time(), time.monotonic()
-    if not _spin_until(executor, lambda: process.poll() is not None, duration + 120.0):
+    if not spin_until(executor, lambda: process.poll() is not None, duration + 120.0):
         raise RuntimeError(f'flood: the publisher still runs {duration + 120.0:.0f} s after '
                            'the measurement started')
     wall = time.monotonic() - wall_start
@@ -241,7 +233,7 @@ def _measure(executor, mpc, received, process, duration, warmup):
     stale = list(mpc.stale)
     fallback = mpc.last_result.fallback if mpc.last_result is not None else 'no result'
     # The commands in flight reach the subscriber.
-    _spin_until(executor, lambda: len(received) >= commands, 2.0)
+    spin_until(executor, lambda: len(received) >= commands, 2.0)
     output = process.stdout.read()
     if process.returncode != 0:
         raise RuntimeError(f'flood: the publisher exited with {process.returncode}: {output}')

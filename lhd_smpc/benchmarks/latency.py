@@ -23,13 +23,13 @@ reference (``LHD_SMPC_EXECUTOR``), one after the other. Target: p99 <= 5 ms. Run
 """
 
 import os
-import signal
 import subprocess
 import sys
 import time
 
 from geometry_msgs.msg import Vector3Stamped
-from lhd_smpc.benchmarks.loop import check_isolation
+from lhd_smpc.benchmarks.loop import check_isolation, percentile_row
+from lhd_smpc.benchmarks.processes import start_process, stop_process
 from lhd_smpc.nodes.bringup import config_path
 from lhd_smpc.nodes.conversions import stamp_to_seconds
 from lhd_smpc.nodes.runner import EXECUTOR_VARIABLE, EXECUTORS
@@ -66,21 +66,6 @@ class Probe(Node):
             self.latencies.append(time.time() - stamp_to_seconds(msg.header.stamp))
 
 
-def _end_group(process, grace=5.0):
-    """End a node's process group: SIGINT, then SIGKILL after ``grace`` seconds."""
-    for sig, wait in ((signal.SIGINT, grace), (signal.SIGKILL, None)):
-        if process.poll() is not None:
-            return
-        try:
-            os.killpg(process.pid, sig)
-        except ProcessLookupError:
-            return
-        try:
-            process.wait(timeout=wait)
-        except subprocess.TimeoutExpired:
-            continue
-
-
 def deployed_run(trigger, executor, domain):
     """
     Run the five node processes and the probe; return ``(latencies, pipeline)`` [s].
@@ -104,10 +89,10 @@ def deployed_run(trigger, executor, domain):
         spinner.add_node(probe)
         for name in NODES:
             extra = ['-p', f'trigger:={trigger}'] if name == 'switching_mpc' else []
-            processes.append(subprocess.Popen(
+            processes.append(start_process(
                 [sys.executable, '-m', f'lhd_smpc.nodes.{name}', '--ros-args', *files,
                  '--log-level', 'warn', *extra],
-                env=environ, start_new_session=True, stdout=subprocess.DEVNULL))
+                env=environ, stdout=subprocess.DEVNULL))
         for measuring, seconds in ((False, WARMUP), (True, MEASURE)):
             probe.measuring = measuring
             end = time.monotonic() + seconds
@@ -120,20 +105,12 @@ def deployed_run(trigger, executor, domain):
         return np.array(probe.latencies), np.array(probe.pipeline)
     finally:
         for process in processes:
-            _end_group(process)
+            stop_process(process)
         if spinner is not None:
             spinner.shutdown()
         if probe is not None:
             probe.destroy_node()
         rclpy.try_shutdown(context=context)
-
-
-def _row(values):
-    values = 1e3 * np.asarray(values)
-    if values.size == 0:
-        return 'n/a | n/a | n/a'
-    return (f'{np.percentile(values, 50):.2f} | {np.percentile(values, 99):.2f} | '
-            f'{values.max():.2f}')
 
 
 def main():
@@ -154,5 +131,5 @@ def main():
         for executor in EXECUTORS:
             index += 1
             latencies, pipeline = deployed_run(trigger, executor, (base + index) % 100 + 1)
-            print(f'| {trigger} | {executor} | {latencies.size} | {_row(latencies)} | '
-                  f'{_row(pipeline).replace(" | ", " / ")} |', flush=True)
+            print(f'| {trigger} | {executor} | {latencies.size} | {percentile_row(latencies)} | '
+                  f'{percentile_row(pipeline).replace(" | ", " / ")} |', flush=True)

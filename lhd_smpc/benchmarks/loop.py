@@ -132,7 +132,8 @@ def latencies(recorder):
     return np.diff(commands), answer
 
 
-def _percentiles(values):
+def percentile_row(values):
+    """Return the Markdown cells ``p50 | p99 | max`` of ``values`` [s], in milliseconds."""
     values = 1e3 * np.asarray(values)
     if values.size == 0:
         return 'n/a | n/a | n/a'
@@ -185,9 +186,9 @@ def main():
         simulated, wall, recorder = ros_loop(table, record=True, executor=executor)
         cycles, answers = latencies(recorder)
         print(f'| {executor} ({simulated / wall:.1f}x real time) | cycle: command to command | '
-              f'{cycles.size} | {_percentiles(cycles)} |')
+              f'{cycles.size} | {percentile_row(cycles)} |')
         print(f'| {executor} | odom received to command received | {answers.size} | '
-              f'{_percentiles(answers)} |', flush=True)
+              f'{percentile_row(answers)} |', flush=True)
         budget = 0.2 / 20.0
         shares[executor] = float(np.mean(cycles <= budget)) if cycles.size else math.nan
     fits = '; '.join(f'{executor}: {100.0 * share:.1f} %' for executor, share in shares.items())
