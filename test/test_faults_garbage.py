@@ -17,12 +17,12 @@ measurement when the articulation reaches its bound within a period.
 import math
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
+from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
                                         seconds_to_stamp, slip_estimate_msg, stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.path_planner import PathPlanner
-from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos
+from lhd_smpc.nodes.qos import LATCHED_QOS
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 from lhd_smpc.nodes.tracking_error import TrackingError
@@ -33,7 +33,7 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, UInt8
+from topic_driver import TOPICS
 
 BAD = (('nan', math.nan), ('inf', math.inf), ('minus_inf', -math.inf))
 JOINT = 'articulation_joint'
@@ -163,26 +163,11 @@ def line_path_msg():
 
 
 # ------------------------------------------------------------------------------------ harness
-TOPICS = {
-    'odom': (Odometry, sensor_qos('reliable')),
-    'joint_states': (JointState, sensor_qos('reliable')),
-    'slip_estimate': (TwistWithCovarianceStamped, LATEST_QOS),
-    'tracking_error': (Vector3Stamped, LATEST_QOS),
-    'tracking_reference': (Path, LATEST_QOS),
-    'reference_path': (Path, LATCHED_QOS),
-    'cmd_articulation': (JointState, LATEST_QOS),
-}
 OUTPUTS = {
-    'tracking_error': (('tracking_error', Vector3Stamped, LATEST_QOS),
-                       ('tracking_reference', Path, LATEST_QOS)),
-    'slip_estimator': (('slip_estimate', TwistWithCovarianceStamped, LATEST_QOS),),
-    'switching_mpc': (('cmd_articulation_rate', Float64, LATEST_QOS),
-                      ('switching_mode', UInt8, LATEST_QOS),
-                      ('predicted_path', Path, LATEST_QOS)),
-    'kinematic_sim': (('odom', Odometry, sensor_qos('reliable')),
-                      ('joint_states', JointState, sensor_qos('reliable')),
-                      ('true_slip', Vector3Stamped, LATEST_QOS),
-                      ('ground_truth/odom', Odometry, sensor_qos('reliable'))),
+    'tracking_error': ('tracking_error', 'tracking_reference'),
+    'slip_estimator': ('slip_estimate',),
+    'switching_mpc': ('cmd_articulation_rate', 'switching_mode', 'predicted_path'),
+    'kinematic_sim': ('odom', 'joint_states', 'true_slip', 'ground_truth/odom'),
 }
 
 
@@ -195,8 +180,9 @@ class Harness:
         self.pub = {topic: self.driver.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
                     for topic in inputs}
         self.out = {}
-        for topic, kind, qos in OUTPUTS[node.get_name()]:
+        for topic in OUTPUTS[node.get_name()]:
             self.out[topic] = []
+            kind, qos = TOPICS[topic]
             self.driver.create_subscription(kind, topic, self.out[topic].append, qos)
         self.diagnostics = []
         self.driver.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,

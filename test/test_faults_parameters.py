@@ -18,25 +18,18 @@ from pathlib import Path as FilePath
 import subprocess
 import sys
 
-from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.benchmarks.processes import start_process, stop_process
 from lhd_smpc.ekf import EkfSettings
 from lhd_smpc.nodes import (kinematic_sim, path_planner, slip_estimator, switching_mpc,
                             tracking_error)
-from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
-                                        seconds_to_stamp, slip_estimate_msg)
+from lhd_smpc.nodes.conversions import path_to_msg, seconds_to_stamp
 from lhd_smpc.nodes.parameters import NodeParameters, ParameterError
-from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos
 from lhd_smpc.path import ReferencePath
 from lhd_smpc.slip import paper_harsh_switching
 from lhd_smpc.vehicle import integrate, VehicleParams
-from nav_msgs.msg import Odometry, Path
-import numpy as np
 import pytest
-from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from topic_driver import Driver
 
 ROOT = FilePath(__file__).resolve().parents[1]
 
@@ -213,61 +206,11 @@ def test_every_spec_has_cases_and_the_defaults_start(context):
 
 
 # ----------------------------------------------------------------------------------- live
-class Driver:
-    """Test-side publishers and subscribers for the behaviour checks after refused sets."""
-
-    def __init__(self, context, executor):
-        self.node = Node('parameter_faults_driver', context=context)
-        node = self.node
-        qos = sensor_qos('reliable')
-        self.path_pub = node.create_publisher(Path, 'reference_path', LATCHED_QOS)
-        self.odom_pub = node.create_publisher(Odometry, 'odom', qos)
-        self.joint_pub = node.create_publisher(JointState, 'joint_states', qos)
-        self.slip_pub = node.create_publisher(TwistWithCovarianceStamped, 'slip_estimate',
-                                              LATEST_QOS)
-        self.error_pub = node.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
-        self.reference_pub = node.create_publisher(Path, 'tracking_reference', LATEST_QOS)
-        self.cmd_pub = node.create_publisher(JointState, 'cmd_articulation', LATEST_QOS)
-        self.received = {key: [] for key in ('odom', 'joint_states', 'slip_estimate',
-                                             'tracking_error', 'tracking_reference',
-                                             'cmd_articulation_rate', 'predicted_path',
-                                             'reference_path')}
-        for topic, kind, qos_profile in (
-                ('odom', Odometry, qos), ('joint_states', JointState, qos),
-                ('slip_estimate', TwistWithCovarianceStamped, LATEST_QOS),
-                ('tracking_error', Vector3Stamped, LATEST_QOS),
-                ('tracking_reference', Path, LATEST_QOS),
-                ('cmd_articulation_rate', Float64, LATEST_QOS),
-                ('predicted_path', Path, LATEST_QOS), ('reference_path', Path, LATCHED_QOS)):
-            node.create_subscription(kind, topic, self.received[topic].append, qos_profile)
-        executor.add_node(node)
-
-    def send_pose(self, stamp, x, y, theta, gamma=0.0, rate=0.0, speed=2.0):
-        """Publish odom and joint_states at one stamp [s]."""
-        odom = Odometry()
-        odom.header.stamp = seconds_to_stamp(stamp)
-        odom.header.frame_id = 'odom'
-        odom.child_frame_id = 'base_link'
-        fill_pose(odom.pose.pose, x, y, theta)
-        odom.twist.twist.linear.x = speed
-        joints = JointState(name=['articulation_joint'], position=[gamma], velocity=[rate])
-        joints.header.stamp = odom.header.stamp
-        self.joint_pub.publish(joints)
-        self.odom_pub.publish(odom)
-
-    def send_mpc_inputs(self, stamp, y=0.1):
-        """Publish a full switching_mpc input set at ``stamp`` on a straight path along x."""
-        self.send_pose(stamp, 0.0, y, 0.0)
-        self.slip_pub.publish(slip_estimate_msg(0.01, 0.01, None, seconds_to_stamp(stamp),
-                                                'base_link'))
-        xy = np.column_stack((0.4 * np.arange(11), np.zeros(11)))
-        self.reference_pub.publish(path_to_msg(xy, np.zeros(11), 'odom',
-                                               seconds_to_stamp(stamp), spacing=0.2))
-        error = Vector3Stamped()
-        error.header.stamp = seconds_to_stamp(stamp)
-        error.header.frame_id = 'odom'
-        error.vector.x = y
-        self.error_pub.publish(error)
+# The inputs and outputs of every node, for the behaviour checks after refused sets.
+DRIVEN = ('reference_path', 'odom', 'joint_states', 'slip_estimate', 'tracking_error',
+          'tracking_reference', 'cmd_articulation')
+RECORDED = ('odom', 'joint_states', 'slip_estimate', 'tracking_error', 'tracking_reference',
+            'cmd_articulation_rate', 'predicted_path', 'reference_path')
 
 
 def _works_kinematic_sim(node, driver, spin_until):
@@ -275,7 +218,7 @@ def _works_kinematic_sim(node, driver, spin_until):
     # core integrates the default slip (beta = alpha = 0.01 before t = 50 s).
     assert spin_until(lambda: node.count_subscribers('odom') and node.count_publishers(
         'cmd_articulation'))
-    driver.cmd_pub.publish(articulation_command(0.1, seconds_to_stamp(5.0), 'articulation_joint'))
+    driver.send_command(0.1, 5.0)
     assert spin_until(lambda: any(m.header.stamp == seconds_to_stamp(5.2)
                                   for m in driver.received['odom']))
     odom = [m for m in driver.received['odom'] if m.header.stamp == seconds_to_stamp(5.2)][0]
@@ -296,8 +239,8 @@ def _works_slip_estimator(node, driver, spin_until):
     assert node.ekf.settings == EkfSettings()
     assert node._sync.tolerance == 0.05
     assert node._params.values['input_timeout'] == 1.0
-    assert spin_until(lambda: driver.odom_pub.get_subscription_count()
-                      and driver.joint_pub.get_subscription_count()
+    assert spin_until(lambda: driver.pub['odom'].get_subscription_count()
+                      and driver.pub['joint_states'].get_subscription_count()
                       and node.count_subscribers('slip_estimate'))
     driver.send_pose(1.0, 0.0, 0.0, 0.0)
     assert spin_until(lambda: driver.received['slip_estimate'])
@@ -306,20 +249,20 @@ def _works_slip_estimator(node, driver, spin_until):
 
 def _works_switching_mpc(node, driver, spin_until):
     assert node.controller.mpc_settings.control_horizon == 5
-    assert spin_until(lambda: all(publisher.get_subscription_count() for publisher in (
-        driver.error_pub, driver.reference_pub, driver.odom_pub, driver.joint_pub,
-        driver.slip_pub)) and node.count_subscribers('predicted_path'))
+    assert spin_until(lambda: driver.connected('tracking_error', 'tracking_reference', 'odom',
+                                               'joint_states', 'slip_estimate')
+                      and node.count_subscribers('predicted_path'))
     driver.send_mpc_inputs(1.0)
     assert spin_until(lambda: driver.received['predicted_path'])
     assert len(driver.received['predicted_path'][-1].poses) == 11  # N_p + 1 still in force
-    assert driver.received['cmd_articulation_rate'][-1].data < -0.01
+    assert driver.received['cmd_articulation_rate'][-1] < -0.01
 
 
 def _works_tracking_error(node, driver, spin_until):
     xy, yaw = ReferencePath.line((0.0, 0.0), (20.0, 0.0)).sample(0.1)
-    driver.path_pub.publish(path_to_msg(xy, yaw, 'odom', seconds_to_stamp(0.0)))
-    assert spin_until(lambda: node.path is not None and driver.odom_pub.get_subscription_count()
-                      and driver.joint_pub.get_subscription_count()
+    driver.pub['reference_path'].publish(path_to_msg(xy, yaw, 'odom', seconds_to_stamp(0.0)))
+    assert spin_until(lambda: node.path is not None and driver.pub['odom'].get_subscription_count()
+                      and driver.pub['joint_states'].get_subscription_count()
                       and node.count_subscribers('tracking_reference'))
     driver.send_pose(1.0, 2.0, 0.3, 0.0)
     assert spin_until(lambda: driver.received['tracking_reference'])
@@ -367,7 +310,7 @@ def test_bad_live_values_are_refused_and_the_old_values_stay_in_force(context, e
     node = node_class(context=context,
                       parameter_overrides=_parameters(LIVE_BASE[node_name]))
     executor.add_node(node)
-    driver = Driver(context, executor)
+    driver = Driver(context, executor, DRIVEN, RECORDED, 'parameter_faults_driver')
     try:
         problems = []
         for spec in specs:

@@ -15,12 +15,12 @@ a stall of the executor makes the node miss messages the driver did send, which 
 silence for the node.
 """
 
-from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
+from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, path_to_msg,
                                         seconds_to_stamp, slip_estimate_msg, stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.path_planner import PathPlanner
-from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos
+from lhd_smpc.nodes.qos import LATCHED_QOS
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 from lhd_smpc.nodes.tracking_error import TrackingError
@@ -31,7 +31,7 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from topic_driver import TOPICS
 
 RATE = 20.0        # [Hz] of every driven stream
 TIMEOUT = 0.5      # [s] input_timeout / slip_timeout / command_timeout of the node under test
@@ -39,16 +39,6 @@ MARGIN = 5.0       # [s] allowed beyond the timeout for detection and recovery (
 SPEED = 2.0        # [m/s]
 MPC_PERIOD = 0.05  # the MPC's control_period, the tracking_reference pose spacing [s]
 JOINT = 'articulation_joint'
-
-TOPICS = {
-    'odom': (Odometry, sensor_qos('reliable')),
-    'joint_states': (JointState, sensor_qos('reliable')),
-    'slip_estimate': (TwistWithCovarianceStamped, LATEST_QOS),
-    'tracking_error': (Vector3Stamped, LATEST_QOS),
-    'tracking_reference': (Path, LATEST_QOS),
-    'cmd_articulation_rate': (Float64, LATEST_QOS),
-    'cmd_articulation': (JointState, LATEST_QOS),
-}
 
 
 def _odom(stamp, t0):
@@ -113,8 +103,9 @@ class Streamer:
         self.last_sent = {}
         self.sent = dict.fromkeys(streams, 0)
         self.received = {}
-        for topic, kind, qos in outputs:
+        for topic in outputs:
             self.received[topic] = []
+            kind, qos = TOPICS[topic]
             self.node.create_subscription(kind, topic, self._recorder(topic), qos)
         self.t0 = self.now()
         self.node.create_timer(1.0 / RATE, self._tick)
@@ -175,7 +166,7 @@ def test_switching_mpc_commands_zero_while_a_stream_is_stopped_and_recovers(
         Parameter('dwell_time', value=0.0)])
     executor.add_node(node)
     driver = Streamer(context, executor, MPC_STREAMS,
-                      [('cmd_articulation_rate', Float64, LATEST_QOS)])
+                      ['cmd_articulation_rate'])
     commands = driver.received['cmd_articulation_rate']
     try:
         assert spin_until(lambda: commands and commands[-1][1].data < -0.01
@@ -214,7 +205,7 @@ def tracking(context, executor, spin_until):
         Parameter('pose_source', value='raw')])
     executor.add_node(node)
     driver = Streamer(context, executor, ('slip_estimate', 'joint_states', 'odom'),
-                      [('tracking_error', Vector3Stamped, LATEST_QOS)])
+                      ['tracking_error'])
     path_pub = driver.node.create_publisher(Path, 'reference_path', LATCHED_QOS)
     xy = np.column_stack((np.linspace(-10.0, 200.0, 2101), np.zeros(2101)))
     path_pub.publish(path_to_msg(xy, np.zeros(len(xy)), 'odom', seconds_to_stamp(0.0)))
@@ -275,7 +266,7 @@ def test_the_latched_path_stays_in_force_when_the_planner_stops(context, executo
     executor.add_node(planner)
     executor.add_node(node)
     driver = Streamer(context, executor, ('slip_estimate', 'joint_states', 'odom'),
-                      [('tracking_error', Vector3Stamped, LATEST_QOS)])
+                      ['tracking_error'])
     try:
         assert spin_until(lambda: driver.received['tracking_error']
                           and node.diagnostics.level == 'OK')
@@ -301,7 +292,7 @@ def test_slip_estimator_reports_a_stopped_stream_and_recovers(context, executor,
         Parameter('input_timeout', value=TIMEOUT)])
     executor.add_node(node)
     driver = Streamer(context, executor, ('joint_states', 'odom'),
-                      [('slip_estimate', TwistWithCovarianceStamped, LATEST_QOS)])
+                      ['slip_estimate'])
     try:
         assert spin_until(lambda: len(driver.received['slip_estimate']) > 3
                           and node.diagnostics.level != 'ERROR')
@@ -335,7 +326,7 @@ def test_kinematic_sim_holds_the_articulation_while_commands_stop_and_recovers(
         Parameter('slip.beta', value=[0.0])])
     executor.add_node(node)
     driver = Streamer(context, executor, ('cmd_articulation',),
-                      [('joint_states', JointState, sensor_qos('reliable'))])
+                      ['joint_states'])
     joints = driver.received['joint_states']
     try:
         driver.stop('cmd_articulation')  # nothing yet: waiting, gamma_dot = 0, WARN
@@ -369,7 +360,7 @@ def test_lockstep_simulator_freezes_while_no_command_comes(context, executor, sp
         Parameter('start_time', value=5.0), Parameter('resend_period', value=0.05)])
     executor.add_node(node)
     driver = Streamer(context, executor, ('cmd_articulation',),
-                      [('odom', Odometry, sensor_qos('reliable'))])
+                      ['odom'])
     odom = driver.received['odom']
     # Lockstep pairs a command with its state by stamp: each answers the newest state.
     driver.makers['cmd_articulation'] = lambda now, t0: articulation_command(

@@ -3,25 +3,20 @@
 import math
 import os
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import TwistWithCovarianceStamped
+from diagnostic_msgs.msg import DiagnosticStatus
 from lhd_smpc.ekf import EkfSettings
-from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, pose_yaw,
-                                        seconds_to_stamp, slip_covariance_of, slip_of,
-                                        stamp_to_seconds)
+from lhd_smpc.nodes.conversions import (articulation_command, pose_yaw, slip_covariance_of,
+                                        slip_of, stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.parameters import ParameterError, SHARED_PARAMETERS
-from lhd_smpc.nodes.qos import LATEST_QOS, sensor_qos
 from lhd_smpc.nodes.slip_estimator import (FILTER_PARAMETERS, PARAMETERS, SETTINGS_FIELDS,
                                            SlipEstimator)
 from lhd_smpc.vehicle import integrate, steady_articulation, VehicleParams
-from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
-from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
+from topic_driver import Driver
 import yaml
 
 CONFIG = os.path.join(os.path.dirname(__file__), '..', 'config', 'slip_estimator.yaml')
@@ -29,58 +24,8 @@ PARAMS = VehicleParams()
 LOCKSTEP = [Parameter('sync_tolerance', value=0.0)]
 
 
-class Probe:
-    """Test-side publishers and subscribers around one slip_estimator node."""
-
-    def __init__(self, context, executor):
-        self.node = Node('slip_probe', context=context)
-        qos = sensor_qos('reliable')
-        self.odom_pub = self.node.create_publisher(Odometry, 'odom', qos)
-        self.joint_pub = self.node.create_publisher(JointState, 'joint_states', qos)
-        self.cmd_pub = self.node.create_publisher(JointState, 'cmd_articulation', LATEST_QOS)
-        self.reset = self.node.create_client(Trigger, 'slip_estimator/reset')
-        self.estimates, self.joints, self.diagnostics = [], [], []
-        self.node.create_subscription(TwistWithCovarianceStamped, 'slip_estimate',
-                                      self.estimates.append, LATEST_QOS)
-        self.node.create_subscription(JointState, 'joint_states', self.joints.append, qos)
-        self.poses, self.gated = [], []
-        self.node.create_subscription(Odometry, 'odometry/filtered', self.poses.append, qos)
-        self.node.create_subscription(Odometry, 'odometry/gated', self.gated.append, qos)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diagnostics.append,
-                                      10)
-        executor.add_node(self.node)
-
-    def connected(self):
-        return (self.odom_pub.get_subscription_count() > 0
-                and self.joint_pub.get_subscription_count() > 0
-                and self.reset.service_is_ready())
-
-    def send(self, stamp, z, speed=2.0, rate=0.0, joint='articulation_joint',
-             parts=('joint_states', 'odom')):
-        """Publish ``parts`` (odom, joint_states) with one stamp [s]; return the odom message."""
-        odom = Odometry()
-        odom.header.stamp = seconds_to_stamp(stamp)
-        odom.header.frame_id = 'odom'
-        odom.child_frame_id = 'base_link'
-        fill_pose(odom.pose.pose, z[0], z[1], z[2])
-        odom.twist.twist.linear.x = float(speed)
-        joints = JointState()
-        joints.header.stamp = odom.header.stamp
-        joints.name = [joint]
-        joints.position = [float(z[3])]
-        joints.velocity = [float(rate)]
-        for part in parts:
-            (self.joint_pub.publish(joints) if part == 'joint_states'
-             else self.odom_pub.publish(odom))
-        return odom
-
-    def status(self, name='slip_estimator'):
-        """Return the newest DiagnosticStatus of ``name`` as (level, message, values)."""
-        for array in reversed(self.diagnostics):
-            for status in array.status:
-                if status.name == name:
-                    return status.level, status.message, {v.key: v.value for v in status.values}
-        return None
+INPUTS = ('odom', 'joint_states', 'cmd_articulation')
+OUTPUTS = ('slip_estimate', 'joint_states', 'odometry/filtered', 'odometry/gated', '/diagnostics')
 
 
 @pytest.fixture
@@ -94,7 +39,7 @@ def make(context, executor):
         return node
 
     def probe():
-        made = Probe(context, executor)
+        made = Driver(context, executor, INPUTS, OUTPUTS, 'slip_probe')
         nodes.append(made.node)
         return made
     build.probe = probe
@@ -127,15 +72,16 @@ def _lockstep(make, spin_until):
     """Start a lockstep slip_estimator and a connected probe; return both."""
     estimator = make(SlipEstimator, LOCKSTEP)
     probe = make.probe()
-    assert spin_until(probe.connected, 5.0)
+    assert spin_until(lambda: probe.connected('odom', 'joint_states'), 5.0)
     return estimator, probe
 
 
 def _first_estimate(make, spin_until, vehicle):
     """:func:`_lockstep`, then one measurement of ``vehicle`` at 1 s, fused and received."""
     estimator, probe = _lockstep(make, spin_until)
-    probe.send(1.0, vehicle.measure())
-    assert spin_until(lambda: estimator.published == 1 and len(probe.estimates) == 1, 5.0)
+    probe.send_pose(1.0, *vehicle.measure())
+    assert spin_until(lambda: estimator.published == 1
+                      and len(probe.received['slip_estimate']) == 1, 5.0)
     return estimator, probe
 
 
@@ -156,26 +102,26 @@ def test_converges_to_the_constant_slip_of_kinematic_sim(make, spin_until):
     answered = set()
 
     def answer():
-        if not probe.estimates or not probe.joints:
+        if not probe.received['slip_estimate'] or not probe.received['joint_states']:
             return
-        stamp = stamp_to_seconds(probe.estimates[-1].header.stamp)
+        stamp = stamp_to_seconds(probe.received['slip_estimate'][-1].header.stamp)
         if stamp in answered:
             return
-        joints = [m for m in probe.joints if stamp_to_seconds(m.header.stamp) == stamp]
+        joints = probe.at(stamp, 'joint_states')
         if not joints:
             return
         answered.add(stamp)
         gamma = joints[-1].position[0]
         u = float(np.clip((target - gamma) / 0.4, -0.5, 0.5))
-        probe.cmd_pub.publish(articulation_command(u, joints[-1].header.stamp,
-                                                   'articulation_joint'))
+        probe.pub['cmd_articulation'].publish(articulation_command(u, joints[-1].header.stamp,
+                                                                   'articulation_joint'))
 
     steps = 100  # 20 s of driving
     assert spin_until(lambda: answer() or len(answered) >= steps, 60.0)
-    stamps = [stamp_to_seconds(m.header.stamp) for m in probe.estimates]
+    stamps = [stamp_to_seconds(m.header.stamp) for m in probe.received['slip_estimate']]
     assert stamps == sorted(set(stamps)), 'one estimate per simulator stamp, in order'
     assert stamps[0] == pytest.approx(100.0)
-    late = np.array([slip_of(m) for m in probe.estimates[-25:]])  # last 5 s
+    late = np.array([slip_of(m) for m in probe.received['slip_estimate'][-25:]])  # last 5 s
     print(f'\nbehind kinematic_sim, constant beta {beta}, alpha {alpha}: last 5 s '
           f'beta_hat {late[:, 0].mean():.4f} (max error {np.abs(late[:, 0] - beta).max():.4f}),'
           f' alpha_hat {late[:, 1].mean():.4f} (max error '
@@ -192,23 +138,25 @@ def test_converges_on_messages_from_the_core_plant(make, spin_until):
     for k in range(75):  # 15 s at 5 Hz, one message pair after the other
         if k:
             vehicle.advance(0.2)
-        sent = probe.send(10.0 + 0.2 * k, vehicle.measure())
-        assert spin_until(lambda: len(probe.estimates) > k, 5.0)
-        assert probe.estimates[-1].header.stamp == sent.header.stamp
-        assert probe.estimates[-1].header.frame_id == 'base_link'
-    late = np.array([slip_of(m) for m in probe.estimates[-15:]])
+        sent = probe.send_pose(10.0 + 0.2 * k, *vehicle.measure())
+        assert spin_until(lambda: len(probe.received['slip_estimate']) > k, 5.0)
+        assert probe.received['slip_estimate'][-1].header.stamp == sent.header.stamp
+        assert probe.received['slip_estimate'][-1].header.frame_id == 'base_link'
+    late = np.array([slip_of(m) for m in probe.received['slip_estimate'][-15:]])
     assert np.max(np.abs(late - 0.04)) < 0.005
-    assert spin_until(lambda: (probe.status() or (0, '', {}))[2].get('published') == '75', 3.0)
-    level, message, values = probe.status()
+    assert spin_until(lambda: (probe.status('slip_estimator')
+                               or (0, '', {}))[2].get('published') == '75', 3.0)
+    level, message, values = probe.status('slip_estimator')
     assert level == DiagnosticStatus.OK and 'beta' in message
-    assert float(values['beta']) == pytest.approx(slip_of(probe.estimates[-1])[0], abs=1e-5)
+    assert float(values['beta']) == pytest.approx(
+        slip_of(probe.received['slip_estimate'][-1])[0], abs=1e-5)
     assert 0.0 < float(values['std_beta']) < 0.005
     # The estimate carries the filter's covariance of [alpha, beta]; the other axes: -1.
-    covariance = slip_covariance_of(probe.estimates[-1])
+    covariance = slip_covariance_of(probe.received['slip_estimate'][-1])
     assert math.sqrt(covariance[1, 1]) == pytest.approx(float(values['std_beta']), rel=1e-2)
     assert math.sqrt(covariance[0, 0]) == pytest.approx(float(values['std_alpha']), rel=1e-2)
     assert covariance[0, 1] == covariance[1, 0]
-    unused = np.diag(np.reshape(probe.estimates[-1].twist.covariance, (6, 6)))[2:]
+    unused = np.diag(np.reshape(probe.received['slip_estimate'][-1].twist.covariance, (6, 6)))[2:]
     assert list(unused) == [-1.0] * 4
     assert values['frozen'] == 'False'
     assert {'std_alpha', 'cov_alpha_beta', 'change_probability', 'nis'} <= set(values)
@@ -225,10 +173,11 @@ def test_the_filtered_pose_is_published_with_its_covariance_and_ignores_a_gated_
         z = vehicle.measure()
         if k == 25:
             z[1] += 0.8
-        sent = probe.send(10.0 + 0.2 * k, z, rate=rate)
-        assert spin_until(lambda: len(probe.gated) > k and len(probe.poses) > k
-                          and len(probe.estimates) > k, 5.0)
-        pose, gated = probe.poses[-1], probe.gated[-1]
+        sent = probe.send_pose(10.0 + 0.2 * k, *z, rate=rate)
+        assert spin_until(lambda: len(probe.received['odometry/gated']) > k
+                          and len(probe.received['odometry/filtered']) > k
+                          and len(probe.received['slip_estimate']) > k, 5.0)
+        pose, gated = probe.received['odometry/filtered'][-1], probe.received['odometry/gated'][-1]
         for each in (pose, gated):
             assert each.header.stamp == sent.header.stamp
             assert (each.header.frame_id, each.child_frame_id) == ('odom', 'base_link')
@@ -262,9 +211,10 @@ def test_the_filtered_pose_is_published_with_its_covariance_and_ignores_a_gated_
     assert pose.twist.twist.angular.z == pytest.approx(truth, abs=0.01)
     assert pose.twist.twist.angular.z == estimator.last_pose.yaw_rate
     # The state again (a lockstep simulator nobody answered): the same poses again.
-    probe.send(10.0 + 0.2 * 25, z, rate=rate)
-    assert spin_until(lambda: len(probe.poses) == 27 and len(probe.gated) == 27, 5.0)
-    assert probe.poses[-1] == pose and probe.gated[-1] == gated
+    probe.send_pose(10.0 + 0.2 * 25, *z, rate=rate)
+    poses, gates = probe.received['odometry/filtered'], probe.received['odometry/gated']
+    assert spin_until(lambda: len(poses) == 27 and len(gates) == 27, 5.0)
+    assert poses[-1] == pose and gates[-1] == gated
 
 
 def test_bad_input_is_dropped_and_counted(make, spin_until):
@@ -276,24 +226,25 @@ def test_bad_input_is_dropped_and_counted(make, spin_until):
            (1.3, 'joint_states', (0.4, 0.0, 0.0, 0.0), {'rate': math.inf})]
     for stamp, kind, z, kwargs in bad:
         before = estimator.diagnostics.rejected[kind]
-        probe.send(stamp, z, **kwargs)
+        probe.send_pose(stamp, *z, **kwargs)
         assert spin_until(lambda: estimator.diagnostics.rejected[kind] > before, 5.0), kind
     vehicle.advance(0.4)
-    probe.send(1.4, vehicle.measure())
-    assert spin_until(lambda: len(probe.estimates) == 2, 5.0)
-    probe.send(0.6, vehicle.measure())  # older than the last stamp
+    probe.send_pose(1.4, *vehicle.measure())
+    assert spin_until(lambda: len(probe.received['slip_estimate']) == 2, 5.0)
+    probe.send_pose(0.6, *vehicle.measure())  # older than the last stamp
     assert spin_until(lambda: estimator.diagnostics.rejected['out_of_order'] >= 2, 5.0)
     # An outlier of 2 m is gated: rejected and counted, the predicted estimate still published.
     vehicle.advance(0.2)
-    probe.send(1.6, vehicle.measure() + (0.0, 2.0, 0.0, 0.0))
-    assert spin_until(lambda: len(probe.estimates) == 3, 5.0)
+    probe.send_pose(1.6, *vehicle.measure() + (0.0, 2.0, 0.0, 0.0))
+    assert spin_until(lambda: len(probe.received['slip_estimate']) == 3, 5.0)
     assert estimator.diagnostics.rejected['gate'] == 1
-    assert spin_until(lambda: 'rejected.gate' in (probe.status() or (0, '', {}))[2], 3.0)
-    level, message, values = probe.status()
+    assert spin_until(lambda: 'rejected.gate' in (probe.status('slip_estimator')
+                                                  or (0, '', {}))[2], 3.0)
+    level, message, values = probe.status('slip_estimator')
     assert level == DiagnosticStatus.WARN and 'gate' in message
     assert {'rejected.odom', 'rejected.joint_states', 'rejected.out_of_order'} <= set(values)
     assert all(all(math.isfinite(v) for v in slip_of(m))
-               for m in probe.estimates)
+               for m in probe.received['slip_estimate'])
 
 
 def test_a_burst_whose_streams_interleave_is_fused_whole(make, spin_until):
@@ -306,10 +257,10 @@ def test_a_burst_whose_streams_interleave_is_fused_whole(make, spin_until):
         vehicle.advance(0.02)
         burst.append((stamp, vehicle.measure()))
     for stamp, z in burst:
-        probe.send(stamp, z, parts=('odom',))
+        probe.send_pose(stamp, *z, parts=('odom',))
         assert spin_until(lambda: estimator._last_stamp.get('odom') == stamp, 5.0)
     for stamp, z in burst:
-        probe.send(stamp, z, parts=('joint_states',))
+        probe.send_pose(stamp, *z, parts=('joint_states',))
         assert spin_until(lambda: estimator._last_stamp.get('joint_states') == stamp, 5.0)
     assert spin_until(lambda: estimator.published == 3, 5.0)
     assert estimator.last_estimate.stamp == pytest.approx(1.04)
@@ -320,11 +271,12 @@ def test_frozen_at_standstill_is_reported(make, spin_until):
     _, probe = _lockstep(make, spin_until)
     vehicle = Vehicle(beta=0.02, alpha=0.02)
     for k in range(3):
-        probe.send(0.2 * k, vehicle.measure(), speed=0.0)
-        assert spin_until(lambda: len(probe.estimates) > k, 5.0)
-    assert len({slip_of(m) for m in probe.estimates[1:]}) == 1
-    assert spin_until(lambda: (probe.status() or (0, '', {}))[2].get('frozen') == 'True', 3.0)
-    level, message, _ = probe.status()
+        probe.send_pose(0.2 * k, *vehicle.measure(), speed=0.0)
+        assert spin_until(lambda: len(probe.received['slip_estimate']) > k, 5.0)
+    assert len({slip_of(m) for m in probe.received['slip_estimate'][1:]}) == 1
+    assert spin_until(lambda: (probe.status('slip_estimator')
+                               or (0, '', {}))[2].get('frozen') == 'True', 3.0)
+    level, message, _ = probe.status('slip_estimator')
     assert level == DiagnosticStatus.WARN and 'frozen' in message
 
 
@@ -334,16 +286,19 @@ def test_reset_service_reinitialises_the_filter(make, spin_until):
     for k in range(40):
         if k:
             vehicle.advance(0.2)
-        probe.send(0.2 * k, vehicle.measure())
-        assert spin_until(lambda: len(probe.estimates) > k, 5.0)
-    assert abs(slip_of(probe.estimates[-1])[0] - 0.05) < 0.01
-    future = probe.reset.call_async(Trigger.Request())
+        probe.send_pose(0.2 * k, *vehicle.measure())
+        assert spin_until(lambda: len(probe.received['slip_estimate']) > k, 5.0)
+    assert abs(slip_of(probe.received['slip_estimate'][-1])[0] - 0.05) < 0.01
+    reset = probe.node.create_client(Trigger, 'slip_estimator/reset')
+    assert spin_until(reset.service_is_ready, 5.0)
+    future = reset.call_async(Trigger.Request())
     assert spin_until(future.done, 5.0)
     assert future.result().success and not estimator.ekf.initialised
     vehicle.advance(0.2)
-    probe.send(8.0, vehicle.measure())
-    assert spin_until(lambda: len(probe.estimates) == 41, 5.0)
-    assert slip_of(probe.estimates[-1])[0] == 0.0 and slip_of(probe.estimates[-1])[1] == 0.0
+    probe.send_pose(8.0, *vehicle.measure())
+    assert spin_until(lambda: len(probe.received['slip_estimate']) == 41, 5.0)
+    last = probe.received['slip_estimate'][-1]
+    assert slip_of(last)[0] == 0.0 and slip_of(last)[1] == 0.0
 
 
 @pytest.mark.parametrize('overrides, reason', [

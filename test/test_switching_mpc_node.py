@@ -2,73 +2,30 @@
 
 import math
 
-from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
-from lhd_smpc.nodes.conversions import (fill_pose, msg_to_path, path_to_msg,
-                                        seconds_to_stamp, slip_estimate_msg)
+from lhd_smpc.nodes.conversions import msg_to_path, seconds_to_stamp
 from lhd_smpc.nodes.parameters import ParameterError
-from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos
+from lhd_smpc.nodes.qos import LATCHED_QOS
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
-from nav_msgs.msg import Odometry, Path
 import numpy as np
 import pytest
-from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64, UInt8
+from std_msgs.msg import Bool
+from topic_driver import Driver
+
+INPUTS = ('tracking_error', 'tracking_reference', 'slip_estimate', 'joint_states', 'odom')
+OUTPUTS = ('cmd_articulation_rate', 'cmd_articulation', 'switching_mode', 'predicted_path')
 
 
-class Driver:
-    """Publish synthetic inputs of the node and collect its outputs."""
+def _driver(context, executor, spacing=0.2):
+    """
+    Return a driver of the node's inputs, and its records of the outputs.
 
-    def __init__(self, context, executor, spacing=0.2):
-        self.spacing = spacing  # of the tracking_reference poses' stamps [s]
-        self.node = Node('switching_mpc_driver', context=context)
-        node = self.node
-        self.error_pub = node.create_publisher(Vector3Stamped, 'tracking_error', LATEST_QOS)
-        self.reference_pub = node.create_publisher(Path, 'tracking_reference', LATEST_QOS)
-        self.slip_pub = node.create_publisher(TwistWithCovarianceStamped, 'slip_estimate',
-                                              LATEST_QOS)
-        self.joint_pub = node.create_publisher(JointState, 'joint_states',
-                                               sensor_qos('reliable'))
-        self.odom_pub = node.create_publisher(Odometry, 'odom', sensor_qos('reliable'))
-        self.commands, self.modes, self.paths, self.stamped = [], [], [], []
-        node.create_subscription(Float64, 'cmd_articulation_rate',
-                                 lambda m: self.commands.append(m.data), LATEST_QOS)
-        node.create_subscription(JointState, 'cmd_articulation', self.stamped.append,
-                                 LATEST_QOS)
-        node.create_subscription(UInt8, 'switching_mode', lambda m: self.modes.append(m.data),
-                                 LATEST_QOS)
-        node.create_subscription(Path, 'predicted_path', self.paths.append, LATEST_QOS)
-        executor.add_node(node)
-
-    def publish(self, t, errors=(0.1, 0.0, 0.0), gamma=0.0, slip=(0.01, 0.01), x=0.0,
-                y=0.1, poses=11):
-        """Publish one complete input set at stamp ``t`` for a straight path along x."""
-        stamp = seconds_to_stamp(t)
-        joint = JointState(name=['articulation_joint'], position=[gamma])
-        joint.header.stamp = stamp
-        self.joint_pub.publish(joint)
-        odom = Odometry()
-        odom.header.stamp = stamp
-        odom.header.frame_id = 'odom'
-        fill_pose(odom.pose.pose, x, y, 0.0)
-        odom.twist.twist.linear.x = 2.0
-        self.odom_pub.publish(odom)
-        if slip is not None:
-            beta, alpha = slip
-            self.slip_pub.publish(slip_estimate_msg(beta, alpha, None, stamp, 'base_link'))
-        xy = np.column_stack((x + 0.4 * np.arange(poses), np.zeros(poses)))
-        self.reference_pub.publish(path_to_msg(xy, np.zeros(poses), 'odom', stamp,
-                                               spacing=self.spacing))
-        error = Vector3Stamped()
-        error.header.stamp = stamp
-        error.header.frame_id = 'odom'
-        error.vector.x, error.vector.y, error.vector.z = errors
-        self.error_pub.publish(error)
-
-    def destroy(self, executor):
-        executor.remove_node(self.node)
-        self.node.destroy_node()
+    :param spacing: between the stamps of the tracking_reference poses [s]
+    :return: ``driver, (commands, stamped commands, modes, predicted paths)``
+    """
+    driver = Driver(context, executor, INPUTS, OUTPUTS, 'switching_mpc_driver',
+                    reference_spacing=spacing)
+    return driver, tuple(driver.received[topic] for topic in OUTPUTS)
 
 
 def _start(context, executor, **overrides):
@@ -88,25 +45,25 @@ def _stop(executor, *nodes):
 def test_input_trigger_answers_each_stamp_once_with_command_mode_and_path(context, executor,
                                                                           spin_until):
     node = _start(context, executor, trigger='input', dwell_time=0.0, sync_tolerance=0.0)
-    driver = Driver(context, executor)
+    driver, (commands, stamped, modes, paths) = _driver(context, executor)
     try:
-        driver.publish(1.0)
-        assert spin_until(lambda: driver.commands and driver.modes and driver.paths)
-        u = driver.commands[0]
+        driver.send_mpc_inputs(1.0)
+        assert spin_until(lambda: commands and modes and paths)
+        u = commands[0]
         assert math.isfinite(u) and u < -0.01, f'left of the path must steer right, got {u}'
-        assert driver.modes[0] == 1
-        xy, _ = msg_to_path(driver.paths[0])
-        assert driver.paths[0].header.frame_id == 'odom' and len(xy) == 11
+        assert modes[0] == 1
+        xy, _ = msg_to_path(paths[0])
+        assert paths[0].header.frame_id == 'odom' and len(xy) == 11
         np.testing.assert_allclose(xy[0], [0.0, 0.1], atol=1e-12)
         assert abs(xy[-1, 1]) < 0.1, 'the prediction approaches the path'
         # The same stamp again: answered once; the same command is sent again, not solved again.
-        driver.publish(1.0)
-        assert spin_until(lambda: len(driver.commands) == 2)
-        assert driver.commands[1] == u and node.commands == 1 and node.resent == 1
+        driver.send_mpc_inputs(1.0)
+        assert spin_until(lambda: len(commands) == 2)
+        assert commands[1] == u and node.commands == 1 and node.resent == 1
         # Slip 0.06 selects mode 3.
-        driver.publish(1.2, slip=(0.06, 0.06))
-        assert spin_until(lambda: len(driver.modes) >= 2)
-        assert driver.modes[-1] == 3 and node.diagnostics.values['mode'] == 3
+        driver.send_mpc_inputs(1.2, slip=(0.06, 0.06))
+        assert spin_until(lambda: len(modes) >= 2)
+        assert modes[-1] == 3 and node.diagnostics.values['mode'] == 3
         assert node.diagnostics.values['solver_status'] == 'solved'
         assert node.diagnostics.level == 'OK'
     finally:
@@ -116,21 +73,21 @@ def test_input_trigger_answers_each_stamp_once_with_command_mode_and_path(contex
 
 def test_input_trigger_answers_the_control_instants_only(context, executor, spin_until):
     node = _start(context, executor, trigger='input', sync_tolerance=0.0, control_period=0.2)
-    driver = Driver(context, executor)
+    driver, (commands, stamped, modes, paths) = _driver(context, executor)
     try:
-        driver.publish(1.0)
-        assert spin_until(lambda: driver.commands)
+        driver.send_mpc_inputs(1.0)
+        assert spin_until(lambda: commands)
         # Faster odometry: the measurements between two control instants are not answered.
         for count, stamp in enumerate((1.05, 1.1, 1.15), start=1):
-            driver.publish(stamp)
+            driver.send_mpc_inputs(stamp)
             assert spin_until(lambda: node.skipped == count), stamp
-        assert len(driver.commands) == 1
-        driver.publish(1.2)
-        assert spin_until(lambda: len(driver.commands) == 2)
-        driver.publish(1.25)
+        assert len(commands) == 1
+        driver.send_mpc_inputs(1.2)
+        assert spin_until(lambda: len(commands) == 2)
+        driver.send_mpc_inputs(1.25)
         assert spin_until(lambda: node.skipped == 4)
-        driver.publish(1.4)
-        assert spin_until(lambda: len(driver.commands) == 3)
+        driver.send_mpc_inputs(1.4)
+        assert spin_until(lambda: len(commands) == 3)
         assert spin_until(lambda: node.diagnostics.values.get('skipped_stamps') == 4)
     finally:
         driver.destroy(executor)
@@ -141,17 +98,17 @@ def test_a_repeated_state_gets_the_same_stamped_command_again(context, executor,
     # The lockstep simulator re-publishes a state nobody answered (its command was lost, or
     # the simulator restarted): tracking_error sends its answer again, and so does the MPC.
     node = _start(context, executor, trigger='input', sync_tolerance=0.0, control_period=0.2)
-    driver = Driver(context, executor)
+    driver, (commands, stamped, modes, paths) = _driver(context, executor)
     try:
-        driver.publish(1.0)
-        assert spin_until(lambda: driver.commands and driver.stamped)
-        first = driver.stamped[-1]
+        driver.send_mpc_inputs(1.0)
+        assert spin_until(lambda: commands and stamped)
+        first = stamped[-1]
         assert first.header.stamp == seconds_to_stamp(1.0)
         assert list(first.name) == ['articulation_joint'] and len(first.position) == 0
-        assert first.velocity[0] == driver.commands[-1]
-        driver.publish(1.0)
-        assert spin_until(lambda: len(driver.stamped) == 2)
-        assert driver.stamped[-1] == first and node.resent == 1
+        assert first.velocity[0] == commands[-1]
+        driver.send_mpc_inputs(1.0)
+        assert spin_until(lambda: len(stamped) == 2)
+        assert stamped[-1] == first and node.resent == 1
         assert node.last_result is not None and node.commands == 1  # not solved again
     finally:
         driver.destroy(executor)
@@ -163,22 +120,22 @@ def test_a_skipped_state_the_simulator_waits_on_is_answered_and_the_periods_name
     # The simulator's control period (0.1 s) shorter than the MPC's (0.2 s): the state the MPC
     # skipped comes again (the simulator waits on it), and is answered instead of stalling.
     node = _start(context, executor, trigger='input', sync_tolerance=0.0, control_period=0.2)
-    driver = Driver(context, executor)
+    driver, (commands, stamped, modes, paths) = _driver(context, executor)
     try:
-        driver.publish(1.0)
-        assert spin_until(lambda: driver.commands)
-        driver.publish(1.1)
+        driver.send_mpc_inputs(1.0)
+        assert spin_until(lambda: commands)
+        driver.send_mpc_inputs(1.1)
         assert spin_until(lambda: node.skipped == 1)
-        driver.publish(1.1)
-        assert spin_until(lambda: len(driver.commands) == 2 and len(driver.stamped) == 2)
-        assert node.period_mismatches == 1 and math.isfinite(driver.commands[-1])
-        assert driver.stamped[-1].header.stamp == seconds_to_stamp(1.1)
+        driver.send_mpc_inputs(1.1)
+        assert spin_until(lambda: len(commands) == 2 and len(stamped) == 2)
+        assert node.period_mismatches == 1 and math.isfinite(commands[-1])
+        assert stamped[-1].header.stamp == seconds_to_stamp(1.1)
         # Answered with the controller (its inputs were there), not with 0.0.
-        assert driver.commands[-1] != 0.0
+        assert commands[-1] != 0.0
         assert spin_until(lambda: node.diagnostics.level == 'WARN'
                           and 'control_period = 0.2 s' in node.diagnostics.message)
-        driver.publish(1.3)
-        assert spin_until(lambda: len(driver.commands) == 3)
+        driver.send_mpc_inputs(1.3)
+        assert spin_until(lambda: len(commands) == 3)
     finally:
         driver.destroy(executor)
         _stop(executor, node)
@@ -187,14 +144,13 @@ def test_a_skipped_state_the_simulator_waits_on_is_answered_and_the_periods_name
 def test_wait_for_slip_holds_the_step_until_the_slip_of_that_stamp(context, executor,
                                                                    spin_until):
     node = _start(context, executor, trigger='input', wait_for_slip=True, sync_tolerance=0.0)
-    driver = Driver(context, executor)
+    driver, (commands, stamped, modes, paths) = _driver(context, executor)
     try:
-        driver.publish(2.0, slip=None)
-        assert not spin_until(lambda: driver.commands, 0.3)
-        driver.slip_pub.publish(slip_estimate_msg(0.03, 0.03, None, seconds_to_stamp(2.0),
-                                                  'base_link'))
-        assert spin_until(lambda: driver.commands and driver.modes)
-        assert driver.modes[-1] == 2
+        driver.send_mpc_inputs(2.0, slip=None)
+        assert not spin_until(lambda: commands, 0.3)
+        driver.send_slip(2.0, 0.03, 0.03)
+        assert spin_until(lambda: commands and modes)
+        assert modes[-1] == 2
     finally:
         driver.destroy(executor)
         _stop(executor, node)
@@ -203,18 +159,19 @@ def test_wait_for_slip_holds_the_step_until_the_slip_of_that_stamp(context, exec
 def test_a_preview_spaced_by_another_period_is_refused_naming_both(context, executor,
                                                                    spin_until):
     node = _start(context, executor, trigger='input', sync_tolerance=0.0, control_period=0.2)
-    driver = Driver(context, executor, spacing=0.1)  # tracking_error with T_s 0.1 s
+    # The tracking_reference of a tracking_error with T_s 0.1 s.
+    driver, (commands, stamped, modes, paths) = _driver(context, executor, spacing=0.1)
     try:
-        driver.publish(1.0)
+        driver.send_mpc_inputs(1.0)
         assert spin_until(lambda: node.diagnostics.rejected['tracking_reference'] == 1)
         reason = node.diagnostics.reasons['tracking_reference']
         assert '0.1 s apart' in reason and 'control_period is 0.2 s' in reason, reason
         assert spin_until(lambda: node.diagnostics.level == 'ERROR')
         assert 'control_period is 0.2 s' in node.diagnostics.message
-        assert not spin_until(lambda: driver.commands, 0.3)
-        driver.spacing = 0.2
-        driver.publish(1.2)
-        assert spin_until(lambda: driver.commands)
+        assert not spin_until(lambda: commands, 0.3)
+        driver.reference_spacing = 0.2
+        driver.send_mpc_inputs(1.2)
+        assert spin_until(lambda: commands)
         assert node.diagnostics.level != 'ERROR'
     finally:
         driver.destroy(executor)
@@ -223,20 +180,20 @@ def test_a_preview_spaced_by_another_period_is_refused_naming_both(context, exec
 
 def test_nan_input_is_rejected_and_counted_nothing_published(context, executor, spin_until):
     node = _start(context, executor, trigger='input')
-    driver = Driver(context, executor)
+    driver, (commands, stamped, modes, paths) = _driver(context, executor)
     try:
-        driver.publish(1.0, errors=(math.nan, 0.0, 0.0))
+        driver.send_mpc_inputs(1.0, errors=(math.nan, 0.0, 0.0))
         assert spin_until(lambda: node.diagnostics.rejected['tracking_error'] == 1)
         assert 'non-finite' in node.diagnostics.reasons['tracking_error']
-        driver.publish(1.2, gamma=math.inf)
+        driver.send_mpc_inputs(1.2, gamma=math.inf)
         assert spin_until(lambda: node.diagnostics.rejected['joint_states'] == 1)
-        driver.publish(1.4, poses=5)
+        driver.send_mpc_inputs(1.4, poses=5)
         assert spin_until(lambda: node.diagnostics.rejected['tracking_reference'] == 1)
         assert 'N_p + 1 = 11' in node.diagnostics.reasons['tracking_reference']
-        assert not driver.commands
-        driver.publish(1.6)
-        assert spin_until(lambda: driver.commands)
-        assert all(math.isfinite(u) for u in driver.commands)
+        assert not commands
+        driver.send_mpc_inputs(1.6)
+        assert spin_until(lambda: commands)
+        assert all(math.isfinite(u) for u in commands)
     finally:
         driver.destroy(executor)
         _stop(executor, node)
@@ -247,23 +204,23 @@ def test_timer_watchdog_commands_zero_on_stale_input_and_recovers(context, execu
     # The timeouts leave a busy machine's executor 1.5 s between a message and the next step.
     node = _start(context, executor, trigger='timer', control_period=0.05, input_timeout=1.5,
                   slip_timeout=1.5, dwell_time=0.0)
-    driver = Driver(context, executor, spacing=0.05)
+    driver, (commands, stamped, modes, paths) = _driver(context, executor, spacing=0.05)
     try:
-        driver.publish(1.0, slip=None)
-        assert spin_until(lambda: driver.modes and driver.commands
-                          and driver.commands[-1] < -0.01)
+        driver.send_mpc_inputs(1.0, slip=None)
+        assert spin_until(lambda: modes and commands
+                          and commands[-1] < -0.01)
         # No slip estimate yet: zero slip, mode 1, WARN.
-        assert driver.modes[-1] == 1 and node.diagnostics.level == 'WARN'
+        assert modes[-1] == 1 and node.diagnostics.level == 'WARN'
         assert 'no slip estimate' in node.diagnostics.message
         # Silence: after input_timeout the command is 0.0 and the status ERROR.
-        assert spin_until(lambda: driver.commands[-1] == 0.0 and node.stale, 6.0)
+        assert spin_until(lambda: commands[-1] == 0.0 and node.stale, 6.0)
         assert spin_until(lambda: node.diagnostics.level == 'ERROR')
         assert 'tracking_error' in node.diagnostics.message
         # Fresh data (now with a slip estimate): the loop runs again by itself.
-        count = len(driver.commands)
-        driver.publish(2.0, slip=(0.05, 0.05))
-        assert spin_until(lambda: len(driver.commands) > count and driver.commands[-1] < -0.01
-                          and driver.modes[-1] == 3)
+        count = len(commands)
+        driver.send_mpc_inputs(2.0, slip=(0.05, 0.05))
+        assert spin_until(lambda: len(commands) > count and commands[-1] < -0.01
+                          and modes[-1] == 3)
         assert spin_until(lambda: node.diagnostics.level == 'OK')
     finally:
         driver.destroy(executor)
@@ -281,7 +238,7 @@ def test_bad_parameters_refuse_to_start(context, name, value):
 
 def test_live_parameter_changes_are_validated_and_take_effect(context, executor, spin_until):
     node = _start(context, executor, trigger='input')
-    driver = Driver(context, executor)
+    driver, (commands, stamped, modes, paths) = _driver(context, executor)
     try:
         for name, value, reason in (('control_horizon', 20, 'control_horizon'),
                                     ('slip_set_bounds', [0.05, 0.04, 0.09], 'increasing'),
@@ -291,18 +248,18 @@ def test_live_parameter_changes_are_validated_and_take_effect(context, executor,
             result = node.set_parameters([Parameter(name, value=value)])[0]
             assert not result.successful and reason in result.reason, result.reason
         assert node.controller.mpc_settings.control_horizon == 5
-        driver.publish(1.0)
-        assert spin_until(lambda: driver.commands)
-        before = driver.commands[-1]
+        driver.send_mpc_inputs(1.0)
+        assert spin_until(lambda: commands)
+        before = commands[-1]
         result = node.set_parameters([Parameter('model', value='paper'),
                                       Parameter('prediction_horizon', value=8)])
         assert all(r.successful for r in result)
         assert node.controller.mpc_settings.model == 'paper'
         assert node.controller.u_prev == pytest.approx(before)     # carried over
-        driver.publish(1.2)
-        assert spin_until(lambda: len(driver.commands) >= 2 and len(driver.paths) >= 2)
-        assert len(driver.paths[-1].poses) == 9
-        assert driver.commands[-1] != pytest.approx(before, abs=1e-9)
+        driver.send_mpc_inputs(1.2)
+        assert spin_until(lambda: len(commands) >= 2 and len(paths) >= 2)
+        assert len(paths[-1].poses) == 9
+        assert commands[-1] != pytest.approx(before, abs=1e-9)
     finally:
         driver.destroy(executor)
         _stop(executor, node)
@@ -331,11 +288,11 @@ def test_the_qps_of_speed_range_are_set_up_when_the_node_configures(context):
 
 def test_pure_pursuit_controller_steers_back_to_the_path(context, executor, spin_until):
     node = _start(context, executor, trigger='input', controller='pure_pursuit')
-    driver = Driver(context, executor)
+    driver, (commands, stamped, modes, paths) = _driver(context, executor)
     try:
-        driver.publish(1.0, y=0.5)
-        assert spin_until(lambda: driver.commands)
-        assert driver.commands[-1] < -0.1 and node.diagnostics.values['controller'] == \
+        driver.send_mpc_inputs(1.0, y=0.5)
+        assert spin_until(lambda: commands)
+        assert commands[-1] < -0.1 and node.diagnostics.values['controller'] == \
             'pure_pursuit'
     finally:
         driver.destroy(executor)
@@ -344,25 +301,25 @@ def test_pure_pursuit_controller_steers_back_to_the_path(context, executor, spin
 
 def test_goal_reached_commands_zero_until_it_is_false_again(context, executor, spin_until):
     node = _start(context, executor, trigger='input', dwell_time=0.0, sync_tolerance=0.0)
-    driver = Driver(context, executor)
+    driver, (commands, stamped, modes, paths) = _driver(context, executor)
     goal = driver.node.create_publisher(Bool, 'goal_reached', LATCHED_QOS)
     try:
-        driver.publish(1.0)
-        assert spin_until(lambda: driver.commands)
-        assert driver.commands[-1] < -0.01
+        driver.send_mpc_inputs(1.0)
+        assert spin_until(lambda: commands)
+        assert commands[-1] < -0.01
         goal.publish(Bool(data=True))
         assert spin_until(lambda: node.goal_reached)
-        driver.publish(1.2)
-        assert spin_until(lambda: len(driver.commands) == 2)
-        assert driver.commands[-1] == 0.0
+        driver.send_mpc_inputs(1.2)
+        assert spin_until(lambda: len(commands) == 2)
+        assert commands[-1] == 0.0
         assert node.diagnostics.level == 'OK'
         assert node.diagnostics.message == 'goal reached: commanding 0.0'
         assert node.diagnostics.values['goal_reached'] is True
         goal.publish(Bool(data=False))
         assert spin_until(lambda: not node.goal_reached)
-        driver.publish(1.4)
-        assert spin_until(lambda: len(driver.commands) == 3)
-        assert driver.commands[-1] < -0.01
+        driver.send_mpc_inputs(1.4)
+        assert spin_until(lambda: len(commands) == 3)
+        assert commands[-1] < -0.01
     finally:
         driver.destroy(executor)
         _stop(executor, node)
