@@ -8,8 +8,8 @@ within the rate bound, and the true lateral error stays within the MPC's bound a
 """
 
 import math
-import time
 
+from lhd_smpc.benchmarks import spinning
 from lhd_smpc.nodes.bringup import config_path, Loop
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
@@ -42,11 +42,8 @@ def loop():
 
 
 def _spin_until(loop, predicate, timeout=5.0):
-    """Spin the loop's executor one callback at a time until ``predicate()`` holds."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, 'timed out'
-        loop.executor.spin_once(timeout_sec=0.05)
+    """Spin the loop's executor until ``predicate()`` holds; fail after ``timeout`` [s]."""
+    assert spinning.spin_until(loop.executor, predicate, timeout), 'timed out'
 
 
 def _restart(loop, name, node_type):
