@@ -13,7 +13,7 @@ control steps of 0.2 s), and the lockstep loop through all five nodes at least 2
   about).
 - **ROS lockstep**: :class:`lhd_smpc.nodes.bringup.Loop` in a fresh ``rclpy.Context`` (as
   :func:`lhd_smpc.report.run_once` does), ``ROS_DURATION`` simulated seconds per controller,
-  on each executor of :data:`lhd_smpc.nodes.common.EXECUTORS` in turn (the EventsExecutor
+  on each executor of :data:`lhd_smpc.nodes.runner.EXECUTORS` in turn (the EventsExecutor
   and, as the reference, rclpy's SingleThreadedExecutor; the ratio of their wall times carries
   the claim); the real-time factor counts from the start of :meth:`Loop.run` (discovery
   included). One more run of the default controller per executor with a subscriber to ``odom``
@@ -33,9 +33,9 @@ import statistics
 import time
 
 from lhd_smpc.nodes.bringup import config_path, isolated_loop
-from lhd_smpc.nodes.common import EXECUTORS
 from lhd_smpc.nodes.conversions import stamp_to_seconds
 from lhd_smpc.nodes.recorder import TopicRecorder
+from lhd_smpc.nodes.runner import EXECUTORS
 from lhd_smpc.report import RUNS
 from lhd_smpc.scenario import run, scenario_parameters
 from nav_msgs.msg import Odometry
@@ -98,7 +98,7 @@ def ros_loop(table, duration=ROS_DURATION, record=False, executor=None):
 
     :param table: parameter overrides per node (a :data:`lhd_smpc.report.RUNS` entry's)
     :param record: add a subscriber to ``odom`` and ``cmd_articulation_rate`` (for the latency)
-    :param executor: one of :data:`lhd_smpc.nodes.common.EXECUTORS` (``None``: the default)
+    :param executor: one of :data:`lhd_smpc.nodes.runner.EXECUTORS` (``None``: the default)
     :return: ``(simulated seconds, wall seconds, recorder or None)``
     """
     def recorder_of(context):
@@ -132,7 +132,8 @@ def latencies(recorder):
     return np.diff(commands), answer
 
 
-def _percentiles(values):
+def percentile_row(values):
+    """Return the Markdown cells ``p50 | p99 | max`` of ``values`` [s], in milliseconds."""
     values = 1e3 * np.asarray(values)
     if values.size == 0:
         return 'n/a | n/a | n/a'
@@ -185,9 +186,9 @@ def main():
         simulated, wall, recorder = ros_loop(table, record=True, executor=executor)
         cycles, answers = latencies(recorder)
         print(f'| {executor} ({simulated / wall:.1f}x real time) | cycle: command to command | '
-              f'{cycles.size} | {_percentiles(cycles)} |')
+              f'{cycles.size} | {percentile_row(cycles)} |')
         print(f'| {executor} | odom received to command received | {answers.size} | '
-              f'{_percentiles(answers)} |', flush=True)
+              f'{percentile_row(answers)} |', flush=True)
         budget = 0.2 / 20.0
         shares[executor] = float(np.mean(cycles <= budget)) if cycles.size else math.nan
     fits = '; '.join(f'{executor}: {100.0 * share:.1f} %' for executor, share in shares.items())
