@@ -247,16 +247,18 @@ def argv_of(options, config, output):
 
 def worker_environment(index, environ=None):
     """
-    Return the environment of worker ``index``: a ROS_DOMAIN_ID of its own, DDS on the machine.
+    Return the environment of worker ``index``: DDS discovery off, on a domain of its own.
 
-    The domains follow the report's own (1 to 100, wrapping), so that workers running at once
-    never hear each other, and the discovery range stays LOCALHOST (or OFF).
+    A worker runs its whole loop in one process and one context (one DDS participant), so it
+    needs no discovery: ``ROS_AUTOMATIC_DISCOVERY_RANGE=OFF`` keeps it from hearing any other
+    process on the machine, whichever domain that one uses (a neighbouring domain is only a
+    convention: a test worker of pytest-xdist takes the next domain too). The domains still
+    follow the report's own (1 to 100, wrapping).
     """
     environ = dict(os.environ if environ is None else environ)
     base = int(environ.get('ROS_DOMAIN_ID', '0') or 0)
     environ['ROS_DOMAIN_ID'] = str((base + index) % 100 + 1)
-    if environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') not in ('LOCALHOST', 'OFF'):
-        environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'OFF'
     return environ
 
 

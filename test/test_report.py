@@ -26,8 +26,10 @@ def test_report_in_worker_processes_has_the_rows_and_figures_of_one_process(tmp_
     assert not (parallel_dir / 'parts').exists()
 
 
-def test_a_worker_gets_a_domain_of_its_own_and_local_discovery():
+def test_a_worker_gets_a_domain_of_its_own_and_no_discovery():
     environ = {'ROS_DOMAIN_ID': '99', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'}
     domains = [report.worker_environment(index, environ)['ROS_DOMAIN_ID'] for index in range(5)]
     assert domains == ['100', '1', '2', '3', '4']
-    assert report.worker_environment(0, environ)['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert report.worker_environment(0, environ)['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'OFF'
+    environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    assert report.worker_environment(0, environ)['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'OFF'
