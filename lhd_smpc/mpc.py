@@ -1,43 +1,27 @@
 """
-One constrained MPC of the error model on OSQP or DAQP (Nayl et al., MED 2012, §III, eq. 22).
+One constrained MPC of the error model on DAQP or OSQP (Nayl et al., MED 2012, §III, eq. 22).
 
-Decision ``z = [u_0..u_{Nc-1}, eps_d, eps_h, eps_c]``: the articulation rates of the control
-horizon (the last one held up to ``N_p``) and one slack per error bound. Cost (eq. 22 with
-``N_w = 1``; its input set-point sum runs over the ``N_p`` inputs that act within the horizon,
-``n = 0..N_p-1``, where the paper writes ``n = N_w..N_p``):
+The QP (decision, cost, constraints) is the condensed one of :mod:`lhd_smpc.condensed_qp`,
+solved by :mod:`lhd_smpc.qp_solvers`; this module holds the settings, the checks of a step's
+inputs and :class:`Mpc`, which keeps one QP build per speed and turns a solution into the
+command.
 
-``J = sum_{n=1}^{Np} (y_n - r_n)' Q (y_n - r_n) + sum_{n=0}^{Nc-1} R du_n^2
-+ sum_{n=0}^{Np-1} N (u_n - s_n)^2 + sum_j (rho_2 eps_j^2 + rho_1 eps_j)``
-
-with ``y = [e_d, e_h, e_c]``, ``du_0 = u_0 - u_prev`` (the step from the last applied input) and
-the set-points ``r``, ``s`` of :class:`lhd_smpc.prediction.ErrorModel`. Constraints: the rate
-bound ``|u_n| <= u_max``; the articulation bound ``gamma_min <= gamma_n <= gamma_max`` for
-``n = 1..Np`` (hard; where the measured ``gamma_0`` lies so far out that the bound is out of
-reach, it is moved to the nearest reachable value, so the QP stays feasible); the error bounds
-``|y_n| <= e_max + eps`` (soft, ``eps >= 0``), so the QP is always feasible.
-
-The QP is condensed and set up once; each step updates only ``q``, ``l`` and ``u`` and
-warm-starts (OSQP: from the shifted previous solution; DAQP, a dense dual active-set solver:
-from the last active set). ``q``, ``l``, ``u`` and the free response are linear in the step's
-data (``x_0``, the curvature jumps, the drift, the set-points, ``u_prev``), so one precomputed
-matrix gives them all in one product. The matrices are rebuilt only when the speed moves by more
-than ``speed_tolerance`` from the one they were built for, and then for the nearest multiple of
-``speed_tolerance`` (at most half of it off): each such build is kept (:data:`SPEED_BUILDS`), so
-a vehicle that speeds up, slows down, stops and reverses sets up each QP once and then only
-switches between them. :meth:`Mpc.prepare` sets up the grid within ``speed_range`` ahead (the
-switching_mpc node does it when it configures), so even the first pass over a speed profile
-only switches. A switch starts the new build's OSQP solver from the primal and the dual of the
-last solve (the constraint rows mean the same at every speed): a problem never solved would
-otherwise start from a zero dual and take hundreds of iterations.
+The QP is set up once per build; each step writes its data into the build's buffers, updates
+only ``q``, ``l`` and ``u`` and warm-starts (OSQP: from the shifted previous solution; DAQP, a
+dense dual active-set solver: from the last active set). The matrices are rebuilt only when the
+speed moves by more than ``speed_tolerance`` from the one they were built for, and then for the
+nearest multiple of ``speed_tolerance`` (at most half of it off): each such build is kept
+(:data:`SPEED_BUILDS`), so a vehicle that speeds up, slows down, stops and reverses sets up each
+QP once and then only switches between them. :meth:`Mpc.prepare` sets up the grid within
+``speed_range`` ahead (the switching_mpc node does it when it configures), so even the first
+pass over a speed profile only switches. A switch starts the new build's OSQP solver from the
+primal and the dual of the last solve (the constraint rows mean the same at every speed): a
+problem never solved would otherwise start from a zero dual and take hundreds of iterations.
 
 Any speed is valid, negative and zero included: at ``v = 0`` the model keeps ``de_h/dt = g u``
 and ``de_c/dt = k u`` (eq. 14 with ``v = 0``: the articulation still turns the front body) while
 ``e_d`` cannot change, so a stopped vehicle holds its lateral error and steers its heading and
 articulation error to zero; nothing divides by the speed.
-
-Constraint rows, in the order DAQP takes them (simple bounds first): the rate bounds, the
-slacks ``eps >= 0``, the articulation bounds, ``y_n - eps <= e_max`` and ``y_n + eps >= -e_max``.
-Both solvers get the same QP, the soft error bounds as the explicit slacks above.
 """
 
 from dataclasses import dataclass, field
@@ -46,22 +30,13 @@ import time
 from typing import Tuple
 
 from lhd_smpc import prediction, vehicle
+from lhd_smpc.condensed_qp import CondensedQp
+from lhd_smpc.qp_solvers import DaqpSolver, setup_osqp, solve_osqp
 from lhd_smpc.validation import (finite_number, MAX_ARTICULATION, MAX_CURVATURE,
                                  MAX_LATERAL_ERROR, MAX_SLIP_ESTIMATE, MAX_SPEED, plausible)
 import numpy as np
-import osqp
-from scipy import sparse
 
-OSQP_INFINITY = 1e30
 SOLVERS = ('osqp', 'daqp')
-ACCEPTED_STATUS = int(osqp.SolverStatus.OSQP_SOLVED)
-INACCURATE_STATUS = int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
-# The status of a step whose data OSQP refused (update_data_vec's exit flag).
-REFUSED_STATUS = 'data refused'
-# DAQP's exit flags, in the words OSQP uses where they mean the same.
-DAQP_STATUS = {1: 'solved', 2: 'solved (soft constraints violated)', -1: 'primal infeasible',
-               -2: 'cycling', -3: 'unbounded', -4: 'maximum iterations reached',
-               -5: 'non convex', -6: 'overdetermined initial active set'}
 # The most QP builds, one per speed, kept for reuse.
 SPEED_BUILDS = 128
 # A heading error as tracking_error publishes it: wrapped to (-pi, pi].
@@ -270,7 +245,7 @@ def step_inputs(errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_
 
 class Mpc:
     """
-    The condensed MPC of one mode, on one OSQP or DAQP problem that is set up once.
+    The condensed MPC of one mode, on one OSQP or DAQP problem per speed build.
 
     :param settings: :class:`MpcSettings`
     :param params: :class:`lhd_smpc.vehicle.VehicleParams` (bounds, lengths, nominal speed)
@@ -300,160 +275,25 @@ class Mpc:
     # -- construction ------------------------------------------------------------------------
 
     def _build(self, speed):
+        """Set up the model, the QP and its solver at ``speed``: the current build."""
         s = self.settings
-        n_p, n_c = s.prediction_horizon, s.control_horizon
         self.model = prediction.ErrorModel(
-            s.model, speed, self.alpha, self.beta, s.control_period, n_p, n_c, self.params,
-            s.error_definition, s.linearization_curvature, s.actuator_time_constant)
+            s.model, speed, self.alpha, self.beta, s.control_period, s.prediction_horizon,
+            s.control_horizon, self.params, s.error_definition, s.linearization_curvature,
+            s.actuator_time_constant)
         self.speed = float(speed)
-        cond = self.model.condensed
-        n_x = self._n_x = self.model.state_size
-        n_y = prediction.OUTPUT_SIZE
-        outputs = np.zeros((n_p * n_y, n_p * n_x))
-        for k in range(n_p):
-            outputs[n_y * k:n_y * k + n_y, n_x * k:n_x * k + n_y] = np.eye(n_y)
-        gammas = np.zeros((n_p, n_p * n_x))
-        gammas[np.arange(n_p), n_x * np.arange(n_p) + prediction.GAMMA] = 1.0
-        f = outputs @ cond.gamma                                  # (3 N_p, N_c)
-        q_bar = np.kron(np.eye(n_p), np.diag(s.q_weights))
-        diff = np.eye(n_c) - np.eye(n_c, k=-1)
-        mapping = prediction.input_map(n_p, n_c)
-        hessian = 2.0 * (f.T @ q_bar @ f + s.r_weight * diff.T @ diff
-                         + s.n_weight * mapping.T @ mapping)
-        n_z = n_c + n_y
-        p = np.zeros((n_z, n_z))
-        p[:n_c, :n_c] = hessian
-        p[n_c:, n_c:] = 2.0 * s.slack_weight * np.eye(n_y)
-        # Constraints: rate bounds, slack >= 0, articulation bounds, soft error bounds.
-        g = gammas @ cond.gamma                                   # (N_p, N_c)
-        slack_columns = np.kron(np.ones((n_p, 1)), np.eye(n_y))
-        a = np.vstack((np.eye(n_z), np.hstack((g, np.zeros((n_p, n_y)))),
-                       np.hstack((f, -slack_columns)), np.hstack((f, slack_columns))))
-        m = a.shape[0]
-        self._rows = {'rate': slice(0, n_c), 'slack': slice(n_c, n_z),
-                      'gamma': slice(n_z, n_z + n_p),
-                      'upper': slice(n_z + n_p, n_z + (1 + n_y) * n_p),
-                      'lower': slice(n_z + (1 + n_y) * n_p, m)}
-        self._step_map(f, q_bar, diff, mapping, outputs, gammas, n_z, m)
-        self._reach = s.control_period * self.params.gamma_rate_max * np.arange(1, n_p + 1)
-        self._first_reach = float(self._reach[0])
-        self._f = f
-        self._g = g
-        self._mapping = mapping
-        self._hessian = p
-        self._constraints = a
-        # The predicted states x_0..x_Np of a plan: x_0 and the free response plus this.
-        self._plan_states = np.vstack((np.zeros((n_x, n_c)), cond.gamma))
+        qp = self._condensed = CondensedQp(s, self.params, self.model)
+        self._hessian = qp.hessian
+        self._constraints = qp.constraints
         self._daqp = self._raw = self._solver = None
         if s.solver == 'daqp':
             self._setup_daqp()
-            return
-        lower, upper = self._bounds_at_rest()
-        self._solver = osqp.OSQP()
-        self._solver.setup(sparse.triu(sparse.csc_matrix(p), format='csc'), self._q_rest,
-                           sparse.csc_matrix(a), lower, upper, verbose=False,
-                           polishing=False, warm_starting=True, eps_abs=s.solver_tolerance,
-                           eps_rel=s.solver_tolerance, max_iter=s.max_iterations,
-                           check_termination=5)
-        raw = getattr(self._solver, '_solver', None)
-        fast = self._fast and all(hasattr(raw, name) for name in (
-            'update_data_vec', 'warm_start', 'solve', 'info', 'solution'))
-        self._raw = raw if fast else None
-
-    def _step_map(self, f, q_bar, diff, mapping, outputs, gammas, n_z, m):
-        """
-        Build the matrix that maps the step's data ``theta`` to ``[q, l, u, x_0..x_Np]``.
-
-        ``theta = [x_0, jumps (N_p - 1), v beta_hat, beta_hat, s_0..s_{Np-2}, u_prev, 1]``
-        (``x_0`` of 4 states, 5 with a lag) with the curvature jumps ``kappa_k+1 - kappa_k`` of
-        the preview; the drift, the jumps and the set-points have zero columns where the model
-        has no such term
-        (:meth:`lhd_smpc.prediction.ErrorModel.step_terms` gives the same terms one by one).
-        """
-        s, model = self.settings, self.model
-        cond = model.condensed
-        n_p, n_c = s.prediction_horizon, s.control_horizon
-        n_x, n_y = self._n_x, prediction.OUTPUT_SIZE
-        jumps = slice(n_x, n_x + n_p - 1)
-        drift, ref = n_x + n_p - 1, n_x + n_p
-        setpoints = slice(n_x + n_p + 1, n_x + 2 * n_p)
-        u_prev, one = n_x + 2 * n_p, n_x + 2 * n_p + 1
-        n_theta = one + 1
-        # The stacked affine terms c_0..c_{Np-1} of theta (prediction.ErrorModel.step_terms).
-        affine = np.zeros((n_p * n_x, n_theta))
-        slip_aware = s.model == 'slip_aware'
-        if slip_aware:
-            steps = np.arange(n_p - 1)
-            affine[n_x * steps + prediction.E_C, jumps.start + steps] = -1.0
-            if s.error_definition == 'paper':
-                affine[:, drift] = np.tile(model.e_d[:, prediction.E_D], n_p)
-        free = np.zeros((n_p * n_x, n_theta))
-        free[:, :n_x] = cond.phi
-        free += cond.lam @ affine
-        out = outputs @ free                                      # (3 N_p, n_theta)
-        self._h_free = 2.0 * f.T @ q_bar
-        linear = self._h_free @ out
-        if slip_aware and s.error_definition == 'paper':
-            # r = [0, -beta_hat, 0]: the output minus r adds beta_hat to every e_h.
-            linear[:, ref] = self._h_free @ np.tile(np.eye(n_y)[prediction.E_H], n_p)
-        linear[:, u_prev] = -2.0 * s.r_weight * diff.T[:, 0]
-        if slip_aware:
-            linear[:, setpoints] = -2.0 * s.n_weight * mapping.T[:, :n_p - 1]
-        gamma_free = gammas @ free
-        rows = self._rows
-        step = np.zeros((n_z + 2 * m + (n_p + 1) * n_x, n_theta))
-        q, lower, upper = step[:n_z], step[n_z:n_z + m], step[n_z + m:n_z + 2 * m]
-        q[:n_c] = linear
-        q[n_c:, one] = s.slack_linear_weight
-        u_max = self.params.gamma_rate_max
-        lower[rows['rate'], one], upper[rows['rate'], one] = -u_max, u_max
-        upper[rows['slack'], one] = OSQP_INFINITY
-        lower[rows['gamma']] = -gamma_free
-        upper[rows['gamma']] = -gamma_free
-        lower[rows['gamma'], one] += self.params.gamma_min
-        upper[rows['gamma'], one] += self.params.gamma_max
-        bounds = np.tile(np.asarray(s.error_bounds), n_p)
-        upper[rows['upper']] = -out
-        upper[rows['upper'], one] += bounds
-        lower[rows['upper'], one] = -OSQP_INFINITY
-        lower[rows['lower']] = -out
-        lower[rows['lower'], one] -= bounds
-        upper[rows['lower'], one] = OSQP_INFINITY
-        states = step[n_z + 2 * m:]
-        states[:n_x, :n_x] = np.eye(n_x)
-        states[n_x:] = free
-        self._step = step
-        self._theta_size = n_theta
-        self._slices = (slice(0, n_z), slice(n_z, n_z + m), slice(n_z + m, n_z + 2 * m),
-                        slice(n_z + 2 * m, None))
-        self._slip_aware = slip_aware
-        self._drift = slip_aware and s.error_definition == 'paper'
-
-    def _bounds_at_rest(self):
-        """Return ``(l, u)`` of the zero step data, to set a solver up with."""
-        theta = np.zeros(self._theta_size)
-        theta[-1] = 1.0
-        values = self._step @ theta
-        q, lower, upper, _ = (values[part] for part in self._slices)
-        self._q_rest = q.copy()
-        return lower.copy(), upper.copy()
+        else:
+            self._solver, self._raw = setup_osqp(qp, s, self._fast)
 
     def _setup_daqp(self):
-        try:
-            import daqp
-        except ImportError:
-            raise ValueError("solver: 'daqp' needs the Python package daqp "
-                             '(pip install daqp), which is not installed') from None
-        lower, upper = self._bounds_at_rest()
-        n_z = self._hessian.shape[0]
-        solver = daqp.Model()
-        flag, _ = solver.setup(self._hessian, self._q_rest,
-                               np.ascontiguousarray(self._constraints[n_z:]), upper, lower)
-        if flag < 0:
-            raise ValueError(f'solver: DAQP refused the QP of this mode (exit flag {flag})')
-        solver.settings = {'primal_tol': self.settings.solver_tolerance,
-                           'iter_limit': self.settings.max_iterations}
-        self._daqp = solver
+        """Set DAQP up anew on the current build (its settings from :attr:`settings`)."""
+        self._daqp = DaqpSolver(self._condensed, self.settings)
 
     # -- the QP of one step --------------------------------------------------------------------
 
@@ -467,54 +307,13 @@ class Mpc:
         :raises ValueError: naming a non-finite, implausible or wrongly shaped argument
             (:func:`step_inputs`)
         """
-        q, lower, upper, _ = self._qp(*step_inputs(errors, gamma, speed, curvature_preview,
-                                                   alpha_hat, beta_hat, u_prev,
-                                                   self.settings.prediction_horizon))
-        return self._hessian, q.copy(), self._constraints, lower.copy(), upper.copy()
-
-    def _qp(self, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev,
-            x0=None):
-        """
-        Return ``(q, l, u, x_0..x_Np free)`` of inputs that :func:`step_inputs` has checked.
-
-        ``x0``: the initial state when it is not ``[errors, gamma]`` (a lag's rate, or a state
-        predicted through the dead time); its ``gamma`` is then the one the bounds act on.
-        Views of one array, valid until the next step.
-        """
+        errors, gamma, speed, preview, alpha_hat, beta_hat, u_prev = step_inputs(
+            errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev,
+            self.settings.prediction_horizon)
         self._maybe_rebuild(speed)
-        values = curvature_preview.tolist()
-        if x0 is None:
-            theta = self.model.initial_state(errors, gamma).tolist()
-        else:
-            theta = [float(value) for value in x0]
-            gamma = theta[prediction.GAMMA]
-        if self._slip_aware:
-            jumps = [b - a for a, b in zip(values, values[1:])]
-            theta += jumps
-            theta += (speed * beta_hat, beta_hat)
-            if any(jumps):
-                gamma_star = vehicle.steady_articulation_closed_form(
-                    curvature_preview, alpha_hat, beta_hat, self.params).tolist()
-                period = self.settings.control_period
-                theta += [(b - a) / period for a, b in zip(gamma_star, gamma_star[1:])]
-            else:
-                theta += [0.0] * len(jumps)
-        else:
-            theta += [0.0] * (2 * len(values))
-        theta += (u_prev, 1.0)
-        result = self._step @ np.array(theta)
-        parts = self._slices
-        q, lower, upper, states = result[parts[0]], result[parts[1]], result[parts[2]], \
-            result[parts[3]]
-        # The hard articulation bound, moved to the nearest reachable value when out of reach.
-        params = self.params
-        reach = self._first_reach
-        if not params.gamma_min - reach < gamma < params.gamma_max + reach:
-            rows = self._rows['gamma']
-            gamma_free = states[self._n_x + prediction.GAMMA::self._n_x]
-            lower[rows] = np.minimum(params.gamma_min, gamma + self._reach) - gamma_free
-            upper[rows] = np.maximum(params.gamma_max, gamma - self._reach) - gamma_free
-        return q, lower, upper, states
+        q, lower, upper, _ = self._condensed.evaluate(errors, gamma, None, speed, preview,
+                                                      alpha_hat, beta_hat, u_prev)
+        return self._hessian, q.copy(), self._constraints, lower.copy(), upper.copy()
 
     def _snapshot(self):
         return {name: getattr(self, name) for name in self._build_names}
@@ -584,16 +383,34 @@ class Mpc:
 
     def _solve(self, start, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat,
                u_prev, x0=None):
-        """:meth:`solve` on inputs that :func:`step_inputs` has checked (timed from ``start``)."""
-        n_c = self.settings.control_horizon
-        q, lower, upper, states = self._qp(errors, gamma, speed, curvature_preview, alpha_hat,
-                                           beta_hat, u_prev, x0)
+        """
+        :meth:`solve` on inputs that :func:`step_inputs` has checked (timed from ``start``).
+
+        ``x0``: the initial state when it is not ``[errors, gamma]`` (a lag's rate, or a state
+        predicted through the dead time); its ``gamma`` is then the one the bounds act on.
+        """
+        settings = self.settings
+        if abs(speed - self.speed) > settings.speed_tolerance:
+            self._maybe_rebuild(speed)
+        condensed = self._condensed
         if x0 is not None:
             gamma = float(x0[prediction.GAMMA])
-        if self._daqp is not None:
-            status, status_val, iterations, z, accepted = self._solve_daqp(q, lower, upper)
+        q, lower, upper, states = condensed.evaluate(errors, gamma, x0, speed,
+                                                     curvature_preview, alpha_hat, beta_hat,
+                                                     u_prev)
+        daqp = self._daqp
+        if daqp is not None:
+            status, status_val, iterations, z, accepted = daqp.solve(q, lower, upper)
+            if status_val != 1:
+                self._daqp_failed()
         else:
-            status, status_val, iterations, z, accepted = self._solve_osqp(q, lower, upper)
+            status, status_val, iterations, z, accepted, dual = solve_osqp(
+                self._solver, self._raw, q, lower, upper, self._z, self._dual,
+                settings.inaccurate_tolerance)
+            self._dual = None
+            if self._raw is None:
+                self._public_dual = dual
+        n_c = settings.control_horizon
         values = z.tolist() if accepted and z is not None else None
         u_max = self.params.gamma_rate_max
         if values is not None and all(map(math.isfinite, values)):
@@ -602,84 +419,42 @@ class Mpc:
             slack = np.maximum(z[n_c:], 0.0)
             fallback = ''
             self._failures = 0
-            if self._daqp is None:
+            if daqp is None:
                 self._z = self._shift(z)
         else:
             plan, fallback = self._fallback_plan()
             plan = plan.tolist()
             slack = np.zeros(prediction.OUTPUT_SIZE)
             self._z = None
-        u = vehicle.saturate_rate(gamma, plan[0], self.settings.control_period, self.params)
+        u = vehicle.saturate_rate(gamma, plan[0], settings.control_period, self.params)
         if not math.isfinite(u):
             u, plan, fallback = 0.0, [0.0] * n_c, 'zero'
         plan[0] = u
         plan = np.array(plan)
         self._plan = plan
         # The predicted states x_0..x_Np, one row each: the errors and gamma are views of it.
-        states = (states + self._plan_states @ plan).reshape(-1, self._n_x)
-        predicted_gamma = states[:, prediction.GAMMA]
+        predicted = condensed.plan_states @ plan
+        predicted += states
+        predicted = predicted.reshape(-1, condensed.n_x)
+        predicted_gamma = predicted[:, prediction.GAMMA]
         next_gamma = float(predicted_gamma[1])
         tol = 1e-4
         params = self.params
         saturated = (abs(u) >= u_max - tol
                      or next_gamma >= params.gamma_max - tol
                      or next_gamma <= params.gamma_min + tol)
-        return MpcSolution(u=u, plan=plan, predicted=states[:, :prediction.OUTPUT_SIZE],
+        return MpcSolution(u=u, plan=plan, predicted=predicted[:, :prediction.OUTPUT_SIZE],
                            predicted_gamma=predicted_gamma, status=status,
                            status_val=int(status_val), iterations=int(iterations),
                            solve_time=time.perf_counter() - start, slack=slack,
                            saturated=saturated, fallback=fallback)
 
-    def _solve_osqp(self, q, lower, upper):
-        """Return ``(status, status_val, iterations, z, accepted)`` of one OSQP solve."""
-        raw = self._raw
-        if raw is not None:
-            # The extension object behind osqp.OSQP: the same calls without the wrapper's
-            # per-call overhead (clipping to OSQP_INFTY, which the bounds already respect,
-            # and copying the info into a namespace), about 40 us a step. Unlike the wrapper,
-            # it returns update's exit flag: when OSQP refuses the data it keeps the last
-            # step's, and solving would repeat the last command as "solved".
-            if raw.update_data_vec(q=q, l=lower, u=upper) != 0:
-                return REFUSED_STATUS, -1, 0, None, False
-            if self._z is not None:
-                raw.warm_start(self._z, self._dual)
-            raw.solve()
-            info = raw.info
-            z = raw.solution.x
-        else:
-            solver = self._solver
-            solver.update(q=q, l=lower, u=upper)
-            if self._z is not None:
-                solver.warm_start(x=self._z, y=self._dual)
-            result = solver.solve(raise_error=False)
-            info = result.info
-            z = result.x
-            self._public_dual = result.y
-        self._dual = None
-        status_val = info.status_val
-        tolerance = self.settings.inaccurate_tolerance
-        accepted = (status_val == ACCEPTED_STATUS
-                    or (status_val == INACCURATE_STATUS and info.prim_res <= tolerance
-                        and info.dual_res <= tolerance))
-        return info.status, status_val, info.iter, z, accepted
-
-    def _solve_daqp(self, q, lower, upper):
-        """
-        Return ``(status, exit flag, iterations, z, accepted)`` of one DAQP solve.
-
-        DAQP starts from the active set of its last solve; after a failure it is set up anew,
-        so a bad active set does not carry over.
-        """
-        solver = self._daqp
-        solver.update(f=q, bupper=upper, blower=lower)
-        z, _, flag, info = solver.solve()
-        if flag != 1:
-            self._setup_daqp()
-            build = self._builds.get(self.speed)
-            if build is not None:  # the kept build of this speed gets the new solver too
-                build['_daqp'] = self._daqp
-        return DAQP_STATUS.get(flag, f'exit flag {flag}'), flag, info['iterations'], z, \
-            flag == 1
+    def _daqp_failed(self):
+        """Set DAQP up anew after a failed solve, so a bad active set does not carry over."""
+        self._setup_daqp()
+        build = self._builds.get(self.speed)
+        if build is not None:  # the kept build of this speed gets the new solver too
+            build['_daqp'] = self._daqp
 
     def _shift(self, z):
         n_c = self.settings.control_horizon

@@ -1,0 +1,227 @@
+"""
+The condensed QP of one MPC build and the map of a step's data to it (Nayl et al., eq. 22).
+
+Decision ``z = [u_0..u_{Nc-1}, eps_d, eps_h, eps_c]``: the articulation rates of the control
+horizon (the last one held up to ``N_p``) and one slack per error bound. Cost (eq. 22 with
+``N_w = 1``; its input set-point sum runs over the ``N_p`` inputs that act within the horizon,
+``n = 0..N_p-1``, where the paper writes ``n = N_w..N_p``):
+
+``J = sum_{n=1}^{Np} (y_n - r_n)' Q (y_n - r_n) + sum_{n=0}^{Nc-1} R du_n^2
++ sum_{n=0}^{Np-1} N (u_n - s_n)^2 + sum_j (rho_2 eps_j^2 + rho_1 eps_j)``
+
+with ``y = [e_d, e_h, e_c]``, ``du_0 = u_0 - u_prev`` (the step from the last applied input) and
+the set-points ``r``, ``s`` of :class:`lhd_smpc.prediction.ErrorModel`. Constraints: the rate
+bound ``|u_n| <= u_max``; the articulation bound ``gamma_min <= gamma_n <= gamma_max`` for
+``n = 1..Np`` (hard; where the measured ``gamma_0`` lies so far out that the bound is out of
+reach, it is moved to the nearest reachable value, so the QP stays feasible); the error bounds
+``|y_n| <= e_max + eps`` (soft, ``eps >= 0``), so the QP is always feasible.
+
+Constraint rows, in the order DAQP takes them (simple bounds first): the rate bounds, the
+slacks ``eps >= 0``, the articulation bounds, ``y_n - eps <= e_max`` and ``y_n + eps >= -e_max``.
+Both solvers get the same QP, the soft error bounds as the explicit slacks above.
+
+Everything that depends only on the build (speed, settings, vehicle, the mode's slip) is
+computed once here. ``q``, ``l``, ``u`` and the free response are linear in the step's data
+``theta`` (``x_0``, the curvature jumps, the drift, the set-points, ``u_prev``), so one
+precomputed matrix gives them all in one product, written into an array allocated with the
+build (:meth:`CondensedQp.evaluate`): a step allocates nothing for its QP.
+"""
+
+from lhd_smpc import prediction, vehicle
+import numpy as np
+
+#: The bound OSQP and DAQP take as "none".
+OSQP_INFINITY = 1e30
+
+
+class CondensedQp:
+    """
+    The QP of one build: Hessian, constraint matrix and the step map, with their buffers.
+
+    :param settings: :class:`lhd_smpc.mpc.MpcSettings`
+    :param params: :class:`lhd_smpc.vehicle.VehicleParams`
+    :param model: the build's :class:`lhd_smpc.prediction.ErrorModel`
+    """
+
+    def __init__(self, settings, params, model):
+        s = self.settings = settings
+        self.params = params
+        self.model = model
+        n_p, n_c = s.prediction_horizon, s.control_horizon
+        cond = model.condensed
+        n_x = self.n_x = model.state_size
+        n_y = prediction.OUTPUT_SIZE
+        outputs = np.zeros((n_p * n_y, n_p * n_x))
+        for k in range(n_p):
+            outputs[n_y * k:n_y * k + n_y, n_x * k:n_x * k + n_y] = np.eye(n_y)
+        gammas = np.zeros((n_p, n_p * n_x))
+        gammas[np.arange(n_p), n_x * np.arange(n_p) + prediction.GAMMA] = 1.0
+        f = outputs @ cond.gamma                                  # (3 N_p, N_c)
+        q_bar = np.kron(np.eye(n_p), np.diag(s.q_weights))
+        diff = np.eye(n_c) - np.eye(n_c, k=-1)
+        mapping = prediction.input_map(n_p, n_c)
+        hessian = 2.0 * (f.T @ q_bar @ f + s.r_weight * diff.T @ diff
+                         + s.n_weight * mapping.T @ mapping)
+        n_z = n_c + n_y
+        p = np.zeros((n_z, n_z))
+        p[:n_c, :n_c] = hessian
+        p[n_c:, n_c:] = 2.0 * s.slack_weight * np.eye(n_y)
+        # Constraints: rate bounds, slack >= 0, articulation bounds, soft error bounds.
+        g = gammas @ cond.gamma                                   # (N_p, N_c)
+        slack_columns = np.kron(np.ones((n_p, 1)), np.eye(n_y))
+        a = np.vstack((np.eye(n_z), np.hstack((g, np.zeros((n_p, n_y)))),
+                       np.hstack((f, -slack_columns)), np.hstack((f, slack_columns))))
+        m = a.shape[0]
+        self.rows = {'rate': slice(0, n_c), 'slack': slice(n_c, n_z),
+                     'gamma': slice(n_z, n_z + n_p),
+                     'upper': slice(n_z + n_p, n_z + (1 + n_y) * n_p),
+                     'lower': slice(n_z + (1 + n_y) * n_p, m)}
+        self._step_map(f, q_bar, diff, mapping, outputs, gammas, n_z, m)
+        self.reach = s.control_period * params.gamma_rate_max * np.arange(1, n_p + 1)
+        self.first_reach = float(self.reach[0])
+        self.f = f
+        self.g = g
+        self.mapping = mapping
+        self.hessian = p
+        self.constraints = a
+        #: The general constraints (all rows after the simple bounds), as DAQP takes them.
+        self.general = np.ascontiguousarray(a[n_z:])
+        # The predicted states x_0..x_Np of a plan: x_0 and the free response plus this.
+        self.plan_states = np.vstack((np.zeros((n_x, n_c)), cond.gamma))
+        # The buffers of one step: theta in, [q, l, u, x_0..x_Np free] out (views of it).
+        self.theta = np.zeros(self.theta_size)
+        self.theta[-1] = 1.0
+        self.values = np.empty(self.step.shape[0])
+        self.q, self.lower, self.upper, self.states = (self.values[part]
+                                                       for part in self.slices)
+        self.gamma_free = self.states[n_x + prediction.GAMMA::n_x]
+        self._varied = False  # the last step wrote curvature jumps and set-points
+
+    def _step_map(self, f, q_bar, diff, mapping, outputs, gammas, n_z, m):
+        """
+        Build the matrix that maps the step's data ``theta`` to ``[q, l, u, x_0..x_Np]``.
+
+        ``theta = [x_0, jumps (N_p - 1), v beta_hat, beta_hat, s_0..s_{Np-2}, u_prev, 1]``
+        (``x_0`` of 4 states, 5 with a lag) with the curvature jumps ``kappa_k+1 - kappa_k`` of
+        the preview; the drift, the jumps and the set-points have zero columns where the model
+        has no such term
+        (:meth:`lhd_smpc.prediction.ErrorModel.step_terms` gives the same terms one by one).
+        """
+        s, model, params = self.settings, self.model, self.params
+        cond = model.condensed
+        n_p, n_c = s.prediction_horizon, s.control_horizon
+        n_x, n_y = self.n_x, prediction.OUTPUT_SIZE
+        jumps = slice(n_x, n_x + n_p - 1)
+        drift, ref = n_x + n_p - 1, n_x + n_p
+        setpoints = slice(n_x + n_p + 1, n_x + 2 * n_p)
+        u_prev, one = n_x + 2 * n_p, n_x + 2 * n_p + 1
+        n_theta = one + 1
+        # The stacked affine terms c_0..c_{Np-1} of theta (prediction.ErrorModel.step_terms).
+        affine = np.zeros((n_p * n_x, n_theta))
+        slip_aware = s.model == 'slip_aware'
+        if slip_aware:
+            steps = np.arange(n_p - 1)
+            affine[n_x * steps + prediction.E_C, jumps.start + steps] = -1.0
+            if s.error_definition == 'paper':
+                affine[:, drift] = np.tile(model.e_d[:, prediction.E_D], n_p)
+        free = np.zeros((n_p * n_x, n_theta))
+        free[:, :n_x] = cond.phi
+        free += cond.lam @ affine
+        out = outputs @ free                                      # (3 N_p, n_theta)
+        h_free = 2.0 * f.T @ q_bar
+        linear = h_free @ out
+        if slip_aware and s.error_definition == 'paper':
+            # r = [0, -beta_hat, 0]: the output minus r adds beta_hat to every e_h.
+            linear[:, ref] = h_free @ np.tile(np.eye(n_y)[prediction.E_H], n_p)
+        linear[:, u_prev] = -2.0 * s.r_weight * diff.T[:, 0]
+        if slip_aware:
+            linear[:, setpoints] = -2.0 * s.n_weight * mapping.T[:, :n_p - 1]
+        gamma_free = gammas @ free
+        rows = self.rows
+        step = np.zeros((n_z + 2 * m + (n_p + 1) * n_x, n_theta))
+        q, lower, upper = step[:n_z], step[n_z:n_z + m], step[n_z + m:n_z + 2 * m]
+        q[:n_c] = linear
+        q[n_c:, one] = s.slack_linear_weight
+        u_max = params.gamma_rate_max
+        lower[rows['rate'], one], upper[rows['rate'], one] = -u_max, u_max
+        upper[rows['slack'], one] = OSQP_INFINITY
+        lower[rows['gamma']] = -gamma_free
+        upper[rows['gamma']] = -gamma_free
+        lower[rows['gamma'], one] += params.gamma_min
+        upper[rows['gamma'], one] += params.gamma_max
+        bounds = np.tile(np.asarray(s.error_bounds), n_p)
+        upper[rows['upper']] = -out
+        upper[rows['upper'], one] += bounds
+        lower[rows['upper'], one] = -OSQP_INFINITY
+        lower[rows['lower']] = -out
+        lower[rows['lower'], one] -= bounds
+        upper[rows['lower'], one] = OSQP_INFINITY
+        states = step[n_z + 2 * m:]
+        states[:n_x, :n_x] = np.eye(n_x)
+        states[n_x:] = free
+        self.step = step
+        self.theta_size = n_theta
+        self.slices = (slice(0, n_z), slice(n_z, n_z + m), slice(n_z + m, n_z + 2 * m),
+                       slice(n_z + 2 * m, None))
+        self._jumps, self._drift, self._ref = jumps, drift, ref
+        self._setpoints, self._u_prev = setpoints, u_prev
+        self.slip_aware = slip_aware
+
+    def at_rest(self):
+        """Return copies of ``(q, l, u)`` of the zero step data, to set a solver up with."""
+        theta = np.zeros(self.theta_size)
+        theta[-1] = 1.0
+        values = self.step @ theta
+        return tuple(values[part].copy() for part in self.slices[:3])
+
+    def evaluate(self, errors, gamma, x0, speed, curvature_preview, alpha_hat, beta_hat,
+                 u_prev):
+        """
+        Return ``(q, l, u, x_0..x_Np free)`` of one step's checked data.
+
+        :param errors: ``[e_d, e_h, e_c]`` (an array)
+        :param gamma: the measured articulation
+        :param x0: the initial state when it is not ``[errors, gamma]`` (a lag's rate, or a
+            state predicted through the dead time; its ``gamma`` is the one the bounds act on),
+            else ``None``
+        :param curvature_preview: the ``N_p`` curvatures (an array)
+        :return: views of the build's buffer, valid until its next step
+        """
+        theta = self.theta
+        if x0 is None:
+            theta[:prediction.OUTPUT_SIZE] = errors
+            theta[prediction.GAMMA] = gamma
+            if self.n_x > prediction.STATE_SIZE:
+                theta[prediction.RATE] = 0.0
+        else:
+            theta[:self.n_x] = x0
+            gamma = float(x0[prediction.GAMMA])
+        if self.slip_aware:
+            values = curvature_preview.tolist()
+            # Not every value equal to the first (on Python floats: faster for a few values).
+            varies = values.count(values[0]) < len(values)
+            if varies:
+                np.subtract(curvature_preview[1:], curvature_preview[:-1],
+                            out=theta[self._jumps])
+                gamma_star = vehicle.steady_articulation_closed_form(
+                    curvature_preview, alpha_hat, beta_hat, self.params)
+                rates = theta[self._setpoints]
+                np.subtract(gamma_star[1:], gamma_star[:-1], out=rates)
+                rates /= self.settings.control_period
+            elif self._varied:
+                theta[self._jumps] = 0.0
+                theta[self._setpoints] = 0.0
+            self._varied = varies
+            theta[self._drift] = speed * beta_hat
+            theta[self._ref] = beta_hat
+        theta[self._u_prev] = u_prev
+        np.dot(self.step, theta, out=self.values)
+        lower, upper = self.lower, self.upper
+        # The hard articulation bound, moved to the nearest reachable value when out of reach.
+        params = self.params
+        reach = self.first_reach
+        if not params.gamma_min - reach < gamma < params.gamma_max + reach:
+            rows = self.rows['gamma']
+            lower[rows] = np.minimum(params.gamma_min, gamma + self.reach) - self.gamma_free
+            upper[rows] = np.maximum(params.gamma_max, gamma - self.reach) - self.gamma_free
+        return self.q, lower, upper, self.states
