@@ -377,17 +377,27 @@ class Mpc:
         :raises ValueError: naming a non-finite, implausible or wrongly shaped argument
         """
         start = time.perf_counter()
-        return self._solve(start, *step_inputs(errors, gamma, speed, curvature_preview,
-                                               alpha_hat, beta_hat, u_prev,
-                                               self.settings.prediction_horizon))
+        u, plan, predicted, predicted_gamma, status, status_val, iterations, slack, \
+            saturated, fallback = self._step(*step_inputs(errors, gamma, speed,
+                                                          curvature_preview, alpha_hat,
+                                                          beta_hat, u_prev,
+                                                          self.settings.prediction_horizon))
+        return MpcSolution(u=u, plan=plan, predicted=predicted,
+                           predicted_gamma=predicted_gamma, status=status,
+                           status_val=status_val, iterations=iterations,
+                           solve_time=time.perf_counter() - start, slack=slack,
+                           saturated=saturated, fallback=fallback)
 
-    def _solve(self, start, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat,
-               u_prev, x0=None):
+    def _step(self, errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev,
+              x0=None):
         """
-        :meth:`solve` on inputs that :func:`step_inputs` has checked (timed from ``start``).
+        :meth:`solve` on inputs that :func:`step_inputs` has checked, as a tuple.
 
         ``x0``: the initial state when it is not ``[errors, gamma]`` (a lag's rate, or a state
         predicted through the dead time); its ``gamma`` is then the one the bounds act on.
+
+        :return: ``(u, plan, predicted, predicted_gamma, status, status_val, iterations,
+            slack, saturated, fallback)``, the fields of :class:`MpcSolution` but the time
         """
         settings = self.settings
         if abs(speed - self.speed) > settings.speed_tolerance:
@@ -443,11 +453,8 @@ class Mpc:
         saturated = (abs(u) >= u_max - tol
                      or next_gamma >= params.gamma_max - tol
                      or next_gamma <= params.gamma_min + tol)
-        return MpcSolution(u=u, plan=plan, predicted=predicted[:, :prediction.OUTPUT_SIZE],
-                           predicted_gamma=predicted_gamma, status=status,
-                           status_val=int(status_val), iterations=int(iterations),
-                           solve_time=time.perf_counter() - start, slack=slack,
-                           saturated=saturated, fallback=fallback)
+        return (u, plan, predicted[:, :prediction.OUTPUT_SIZE], predicted_gamma, status,
+                int(status_val), int(iterations), slack, saturated, fallback)
 
     def _daqp_failed(self):
         """Set DAQP up anew after a failed solve, so a bad active set does not carry over."""

@@ -169,8 +169,8 @@ class ControlResult:
     :param plan: the active mode's ``u_0..u_{Nc-1}`` [rad/s]
     :param predicted: predicted ``[e_d, e_h, e_c]`` at ``k = 0..N_p`` (N_p + 1, 3)
     :param predicted_gamma: predicted ``gamma`` at ``k = 0..N_p`` [rad]
-    :param status: OSQP status text
-    :param iterations: OSQP iterations
+    :param status: solver status text
+    :param iterations: solver iterations
     :param solve_time: time of update, solve and extraction [s]
     :param slack: slack used per error bound
     :param saturated: the input is limited by the rate or articulation bound
@@ -266,19 +266,21 @@ class SwitchingController:
             controller._maybe_rebuild(speed)
             x0, preview = self._predict(controller.model, errors, gamma, speed, preview,
                                         beta_hat, stamp, now)
-        # Checked above: the mode's MPC skips step_inputs (Mpc._solve).
-        solution = controller._solve(time.perf_counter(), errors, gamma, speed, preview,
-                                     alpha_hat, beta_hat, u_prev, x0)
-        self.compensation.record(now, solution.u)
-        self.identifier.command(now, solution.u)
-        self.u_prev = solution.u
+        # Checked above: the mode's MPC skips step_inputs (Mpc._step).
+        start = time.perf_counter()
+        u, plan, predicted, predicted_gamma, status, _, iterations, slack, saturated, \
+            fallback = controller._step(errors, gamma, speed, preview, alpha_hat, beta_hat,
+                                        u_prev, x0)
+        solve_time = time.perf_counter() - start
+        self.compensation.record(now, u)
+        self.identifier.command(now, u)
+        self.u_prev = u
         self.steps += 1
         return ControlResult(
-            u=solution.u, mode=index + 1, switched=switched, plan=solution.plan,
-            predicted=solution.predicted, predicted_gamma=solution.predicted_gamma,
-            status=solution.status, iterations=solution.iterations,
-            solve_time=solution.solve_time, slack=solution.slack,
-            saturated=solution.saturated, beyond_last_set=beyond, fallback=solution.fallback)
+            u=u, mode=index + 1, switched=switched, plan=plan, predicted=predicted,
+            predicted_gamma=predicted_gamma, status=status, iterations=iterations,
+            solve_time=solve_time, slack=slack, saturated=saturated, beyond_last_set=beyond,
+            fallback=fallback)
 
     def prepare(self):
         """Set up every mode's QPs within ``speed_range`` (:meth:`lhd_smpc.mpc.Mpc.prepare`)."""

@@ -4,19 +4,22 @@ Benchmark the switching MPC: per-step latency over a closed loop of the paper sc
 The loop: the paper circle (R = 10 m, v = 2 m/s, T_s = 0.2 s, N_p = 10, N_c = 5) for 400 s
 under the paper's "harsh switching" slip (steps between 0.01, 0.03 and 0.07 every 50 s, known
 to the controller), plant :func:`lhd_smpc.vehicle.integrate`. One row per model, solver
-(``solver: osqp`` and ``daqp``, run one after the other) and mode: the latency of
-:meth:`lhd_smpc.switching.SwitchingController.step` (input checks, mode selection, update of
-``q``, ``l``, ``u``, warm-started solve, extraction), p50 / p99 / max in microseconds, and the
-solver's iterations. Target: p50 <= 30 us and p99 <= 100 us.
+(``solver: osqp`` and ``daqp``, run one after the other) and mode: the latency of the whole
+:meth:`lhd_smpc.switching.SwitchingController.step` (input checks, mode selection, the step
+map, the warm-started solve, extraction), p50 / p99 / max in microseconds, and the solver's
+iterations. Target: p50 <= 30 us and p99 <= 100 us.
 
-Beside it, in the same run and on the same QPs (every ``SAMPLE``-th step): OSQP set up anew
-for every step (cold), the QP as a typical Python user writes it in cvxpy (state and input
-variables, dynamics as constraints, problem rebuilt and solved each step), and a raw solve of
-the condensed dense QP by the dual active-set solver DAQP (the near-limit reference). cvxpy and
-daqp are optional: a missing one is reported, not an error.
+The references, in the same run and on the same QPs, so that a ratio carries the claim on a
+machine of any speed and load: the raw solve of the condensed dense QP by DAQP
+(``daqp.solve``, the near-limit reference) right after every step, interleaved with it, so
+both see the same load; every ``SAMPLE``-th step OSQP set up anew (cold); every
+``CVXPY_SAMPLE``-th step the QP as a typical Python user writes it in cvxpy (state and input
+variables, dynamics as constraints, problem rebuilt and solved each step). cvxpy and daqp are
+optional: a missing one is reported, not an error.
 """
 
 import math
+import os
 import time
 
 from lhd_smpc import prediction
@@ -34,6 +37,8 @@ PERIOD = 0.2
 RADIUS = 10.0
 SPEED = 2.0
 SAMPLE = 10
+CVXPY_SAMPLE = 40
+TARGET_P50, TARGET_P99 = 30e-6, 100e-6
 
 
 def _errors(state, alpha, beta, definition, params):
@@ -46,7 +51,15 @@ def _errors(state, alpha, beta, definition, params):
 
 
 def closed_loop(model, solver='osqp'):
-    """Run the scenario; return per-step records and the QPs of every SAMPLE-th step."""
+    """
+    Run the scenario; return per-step records, the raw DAQP times and the sampled QPs.
+
+    Each record is ``(mode, step time, iterations, e_d, solved, step CPU time)``, the CPU time
+    that of this thread (:func:`time.thread_time`: without the time other processes held the
+    core). After every step, outside its
+    time, the same step's QP is solved raw by DAQP (``None`` without daqp); every
+    ``SAMPLE``-th step's ``(mpc, args, u_prev, QP)`` is kept for the other references.
+    """
     params = VehicleParams()
     definition = 'slip_aware' if model == 'slip_aware' else 'paper'
     controller = SwitchingController(MpcSettings(model=model, error_definition=definition,
@@ -55,23 +68,27 @@ def closed_loop(model, solver='osqp'):
     slip = slip_profile(paper_harsh_switching(DURATION))
     state = np.zeros(4)
     preview = np.full(controller.mpc_settings.prediction_horizon, 1.0 / RADIUS)
-    records, problems = [], []
+    records, raw, problems = [], [], []
     for k in range(int(round(DURATION / PERIOD))):
         alpha, beta = slip(k * PERIOD, state[0], state[1], SPEED * k * PERIOD)
         errors = _errors(state, alpha, beta, definition, params)
         args = (errors, state[3], SPEED, preview, alpha, beta)
-        if k % SAMPLE == 0:
-            mpc = controller.controllers[min(controller.mode - 1,
-                                             len(controller.controllers) - 1)]
-            problems.append((mpc, args, controller.u_prev,
-                             mpc.qp(*args, controller.u_prev)))
+        u_prev = controller.u_prev
+        cpu = time.thread_time()
         start = time.perf_counter()
         result = controller.step(*args)
         elapsed = time.perf_counter() - start
+        cpu = time.thread_time() - cpu
+        # The QP this step solved (its mode's MPC, the same data), solved raw right after it.
+        mpc = controller.controllers[result.mode - 1]
+        problem = mpc.qp(*args, u_prev)
+        raw.append(_optional(_daqp, problem))
+        if k % SAMPLE == 0:
+            problems.append((mpc, args, u_prev, problem))
         records.append((result.mode, elapsed, result.iterations, errors[0],
-                        result.status == 'solved'))
+                        result.status == 'solved', cpu))
         state, _ = integrate(state, SPEED, result.u, alpha, beta, PERIOD, params)
-    return records, problems
+    return records, raw, problems
 
 
 def _osqp_cold(problem):
@@ -144,19 +161,46 @@ def _solvers():
     return SOLVERS
 
 
+def _percentiles(values):
+    """Return ``(p50, p99)`` of ``values`` [s], or ``None`` when any is missing."""
+    if not values or any(value is None for value in values):
+        return None
+    return tuple(np.percentile(values, (50.0, 99.0)))
+
+
+def _cell(figures, reference=None):
+    """``p50 / p99`` in us, with ``(ratio to reference p50)`` when given; 'not installed'."""
+    if figures is None:
+        return 'not installed'
+    text = f'{figures[0] * 1e6:.0f} / {figures[1] * 1e6:.0f}'
+    if reference is not None:
+        text += f' ({figures[0] / reference[0]:.1f}x)'
+    return text
+
+
+def _met(figures):
+    """Say whether ``(p50, p99)`` meet the targets."""
+    if figures is None:
+        return 'n/a'
+    return ', '.join(f'{name} {"yes" if value <= target else "no"}' for name, value, target in
+                     (('p50', figures[0], TARGET_P50), ('p99', figures[1], TARGET_P99)))
+
+
 def main():
-    """Print the latency table and the comparison with the other formulations."""
+    """Print the latency table and the comparison with the references, the targets beside."""
     print(f'Closed loop: paper circle R {RADIUS:g} m, v {SPEED:g} m/s, {DURATION:g} s '
-          f'({int(DURATION / PERIOD)} steps), harsh switching slip, N_p 10, N_c 5. '
-          'Target for the whole step: p50 <= 30 us, p99 <= 100 us.\n')
+          f'({int(DURATION / PERIOD)} steps), harsh switching slip, N_p 10, N_c 5; this machine '
+          f'({os.cpu_count()} cores, load average '
+          f'{", ".join(f"{v:.2f}" for v in os.getloadavg())} at the start). Target for the '
+          f'whole step: p50 <= {TARGET_P50 * 1e6:.0f} us, p99 <= {TARGET_P99 * 1e6:.0f} us.\n')
     print('| model | solver | mode | steps | p50 [us] | p99 [us] | max [us] '
           '| iterations p50 / p99 | solved | RMS e_d [m] |')
     print('|---|---|---|---|---|---|---|---|---|---|')
     comparisons = {}
     for model in prediction.MODELS[::-1]:
-        steps = {}
+        steps, raw, cpu = {}, {}, {}
         for solver in _solvers():
-            records, problems = closed_loop(model, solver)
+            records, raw[solver], problems = closed_loop(model, solver)
             modes = np.array([r[0] for r in records])
             times = np.array([r[1] for r in records])
             iterations = np.array([r[2] for r in records])
@@ -172,29 +216,26 @@ def main():
                       f'{solved[pick].sum()}/{pick.sum()} | '
                       f'{rms if mode == "all" else "":{".4f" if mode == "all" else ""}} |')
             steps[solver] = times
+            cpu[solver] = np.array([r[5] for r in records])
         cold = [_osqp_cold(problem) for _, _, _, problem in problems]
-        daqp_times = [_optional(_daqp, problem) for _, _, _, problem in problems]
-        cvx = [_optional(_cvxpy, mpc, args, u_prev) for mpc, args, u_prev, _ in problems]
-        comparisons[model] = (steps, cold, daqp_times, cvx)
-    print(f'\nSame run, same QPs (every {SAMPLE}th step): p50 [us] and, in brackets, how many '
-          "times the solver: daqp controller's p50 step it takes:\n")
-    print('| model | step, solver: osqp | step, solver: daqp | OSQP set up each step '
-          '| cvxpy, rebuilt each step | DAQP raw dense solve |')
-    print('|---|---|---|---|---|---|')
-    for model, (steps, cold, daqp_times, cvx) in comparisons.items():
-        reference = np.median(steps.get('daqp', steps['osqp']))
-        cells = []
-        for solver in SOLVERS:
-            if solver not in steps:
-                cells.append('not installed')
-                continue
-            times = steps[solver]
-            cells.append(f'{np.median(times) * 1e6:.0f} ({np.median(times) / reference:.1f}x; '
-                         f'p99 {np.percentile(times, 99) * 1e6:.0f})')
-        for values in (cold, cvx, daqp_times):
-            if any(v is None for v in values):
-                cells.append('not installed')
-            else:
-                other = np.median(values)
-                cells.append(f'{other * 1e6:.0f} ({other / reference:.1f}x)')
-        print(f'| {model} | ' + ' | '.join(cells) + ' |')
+        cvx = [_optional(_cvxpy, mpc, args, u_prev)
+               for mpc, args, u_prev, _ in problems[::CVXPY_SAMPLE // SAMPLE]]
+        comparisons[model] = (steps, raw, cold, cvx, cpu)
+    print('\nThe whole step against the references in the same run, p50 / p99 [us]; in brackets '
+          'the p50 as a multiple of the raw DAQP solve of the same QPs, interleaved with the '
+          f'steps of that run (OSQP cold: every {SAMPLE}th step; cvxpy: every {CVXPY_SAMPLE}th). '
+          "The step's CPU time is that of its thread: the wall time less the time other "
+          'processes held the core.\n')
+    print('| model | step, solver: daqp | target p50 / p99 | met | its CPU time (met) '
+          '| DAQP raw dense solve | step, solver: osqp | OSQP set up each step '
+          '| cvxpy, rebuilt each step |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    for model, (steps, raw, cold, cvx, cpu) in comparisons.items():
+        reference = _percentiles(raw.get('daqp', []))
+        step = _percentiles(list(steps.get('daqp', [])))
+        step_cpu = _percentiles(list(cpu.get('daqp', [])))
+        osqp_step = _cell(_percentiles(list(steps['osqp'])), _percentiles(raw['osqp']))
+        print(f'| {model} | {_cell(step, reference)} | {TARGET_P50 * 1e6:.0f} / '
+              f'{TARGET_P99 * 1e6:.0f} | {_met(step)} | {_cell(step_cpu)} ({_met(step_cpu)}) '
+              f'| {_cell(reference, reference)} | {osqp_step} | '
+              f'{_cell(_percentiles(cold), reference)} | {_cell(_percentiles(cvx), reference)} |')
