@@ -6,15 +6,21 @@ The five nodes run as five processes (``python -m lhd_smpc.nodes.<node> --ros-ar
 its 50 Hz timer, every node on the wall clock), each in a process group of its own that ends
 with the run (SIGINT, then SIGKILL), on a ROS_DOMAIN_ID of its own per run. A probe node in
 this process takes ``cmd_articulation`` (stamped with the odometry stamp of the
-``tracking_error`` it answers) and ``tracking_error``; the latency of a command is its receipt
-minus its stamp:
+``tracking_error`` it answers) and every message of the chain before it (``odom``,
+``odometry/filtered``, ``tracking_error``). The latency of a command is its DDS reception
+timestamp in the probe's process minus its stamp (the instant it reached another process, not
+when the probe got round to it; that is printed too). The DDS source timestamp of each message
+(when its node published it) minus the odometry stamp it carries times every stage of the
+chain: the table "where the time goes". With:
 
 - ``trigger: timer`` (realtime.yaml as deployed): the MPC runs every T_s on the newest inputs,
   so the age of the odometry it takes is part of the latency (up to one odometry period,
   20 ms at 50 Hz, by the phase of the timer against the samples);
 - ``trigger: input`` (``switching_mpc`` answers each new ``tracking_error`` stamp at least T_s
   after the last): the pipeline alone (simulator publication, slip_estimator, tracking_error,
-  switching_mpc and every DDS hop).
+  switching_mpc and every DDS hop). Set by one more parameter file after realtime.yaml: a
+  ``-p trigger:=input`` on the command line loses against realtime.yaml's node block (an
+  earlier version of this benchmark measured the timer twice that way).
 
 Each trigger runs with the EventsExecutor and with rclpy's SingleThreadedExecutor as the
 reference (``LHD_SMPC_EXECUTOR``), one after the other. Target: p99 <= 5 ms. Run it as
@@ -26,13 +32,14 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 from geometry_msgs.msg import Vector3Stamped
 from lhd_smpc.benchmarks.loop import check_isolation
 from lhd_smpc.nodes.bringup import config_path
-from lhd_smpc.nodes.common import EXECUTOR_VARIABLE, EXECUTORS
-from lhd_smpc.nodes.conversions import stamp_to_seconds
+from lhd_smpc.nodes.common import EXECUTOR_VARIABLE, EXECUTORS, sensor_qos
+from nav_msgs.msg import Odometry
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
@@ -46,24 +53,57 @@ MEASURE = 20.0   # [s] of commands measured
 TARGET_P99 = 5e-3
 
 
+# The stages of the chain, in order: each is timed when its node published the message of an
+# odometry stamp (the DDS source timestamp), relative to that stamp.
+STAGES = (('odom', 'kinematic_sim publishes odom'),
+          ('odometry/filtered', 'slip_estimator publishes odometry/filtered'),
+          ('tracking_error', 'tracking_error publishes tracking_error'),
+          ('cmd_articulation', 'switching_mpc publishes cmd_articulation'))
+
+
 class Probe(Node):
-    """Take tracking_error and cmd_articulation; time each command from its odometry stamp."""
+    """
+    Take the messages of the chain and time each by its odometry stamp.
+
+    For every message: the DDS source timestamp (when its node published it) and reception
+    timestamp (when it arrived in this process), both on the system clock the stamps are on in
+    real time, and the instant this probe's callback ran; all minus the message's stamp.
+    """
 
     def __init__(self, **kwargs):
         super().__init__('latency_probe', **kwargs)
-        self.latencies = []      # command receipt - its odometry stamp [s]
-        self.pipeline = []       # tracking_error receipt - its odometry stamp [s]
         self.measuring = False
-        self.create_subscription(Vector3Stamped, 'tracking_error', self._on_error, 10)
-        self.create_subscription(JointState, 'cmd_articulation', self._on_command, 10)
+        self.published = {topic: {} for topic, _ in STAGES}   # topic -> {stamp ns: delay [s]}
+        self.received = []       # cmd_articulation DDS reception - its stamp [s]
+        self.latencies = []      # cmd_articulation callback in this probe - its stamp [s]
+        self.pipeline = []       # tracking_error callback in this probe - its stamp [s]
+        self.commands = []       # the stamps [ns] of the commands measured
+        for topic, msg_type, qos in (('odom', Odometry, sensor_qos()),
+                                     ('odometry/filtered', Odometry, sensor_qos()),
+                                     ('tracking_error', Vector3Stamped, 10),
+                                     ('cmd_articulation', JointState, 10)):
+            self.create_subscription(msg_type, topic, self._callback(topic), qos)
 
-    def _on_error(self, msg):
-        if self.measuring:
-            self.pipeline.append(time.time() - stamp_to_seconds(msg.header.stamp))
+    def _callback(self, topic):
+        def take(msg, info):
+            if not self.measuring:
+                return
+            now = time.time()
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            self.published[topic][stamp] = (info['source_timestamp'] - stamp) * 1e-9
+            if topic == 'tracking_error':
+                self.pipeline.append(now - stamp * 1e-9)
+            elif topic == 'cmd_articulation':
+                self.commands.append(stamp)
+                self.received.append((info['received_timestamp'] - stamp) * 1e-9)
+                self.latencies.append(now - stamp * 1e-9)
+        return take
 
-    def _on_command(self, msg):
-        if self.measuring:
-            self.latencies.append(time.time() - stamp_to_seconds(msg.header.stamp))
+    def stages(self):
+        """Return ``{topic: delays [s]}`` of the commanded stamps, stage by stage."""
+        return {topic: np.array([self.published[topic][stamp] for stamp in self.commands
+                                 if stamp in self.published[topic]])
+                for topic, _ in STAGES}
 
 
 def _end_group(process, grace=5.0):
@@ -83,7 +123,7 @@ def _end_group(process, grace=5.0):
 
 def deployed_run(trigger, executor, domain):
     """
-    Run the five node processes and the probe; return ``(latencies, pipeline)`` [s].
+    Run the five node processes and the probe; return the :class:`Probe` with its figures.
 
     :param domain: the ROS_DOMAIN_ID of this run (1..100)
     """
@@ -92,8 +132,14 @@ def deployed_run(trigger, executor, domain):
     root = str(config_path('paper_circle.yaml').parents[1])
     environ['PYTHONPATH'] = os.pathsep.join(
         [root] + [p for p in environ.get('PYTHONPATH', '').split(os.pathsep) if p])
+    # The trigger as one more parameter file after realtime.yaml, under the same node key: a
+    # `-p trigger:=...` on the command line is a /** override, which realtime.yaml's
+    # /**/switching_mpc block (the more specific) beats, so the node would stay on its timer.
+    overlay = tempfile.NamedTemporaryFile('w', suffix='.yaml', prefix='latency_trigger_')
+    overlay.write(f'/**/switching_mpc:\n  ros__parameters:\n    trigger: {trigger}\n')
+    overlay.flush()
     files = ['--params-file', str(config_path('paper_circle.yaml')),
-             '--params-file', str(config_path('realtime.yaml'))]
+             '--params-file', str(config_path('realtime.yaml')), '--params-file', overlay.name]
     processes = []
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
@@ -103,10 +149,9 @@ def deployed_run(trigger, executor, domain):
         spinner = SingleThreadedExecutor(context=context)
         spinner.add_node(probe)
         for name in NODES:
-            extra = ['-p', f'trigger:={trigger}'] if name == 'switching_mpc' else []
             processes.append(subprocess.Popen(
                 [sys.executable, '-m', f'lhd_smpc.nodes.{name}', '--ros-args', *files,
-                 '--log-level', 'warn', *extra],
+                 '--log-level', 'warn'],
                 env=environ, start_new_session=True, stdout=subprocess.DEVNULL))
         for measuring, seconds in ((False, WARMUP), (True, MEASURE)):
             probe.measuring = measuring
@@ -117,7 +162,7 @@ def deployed_run(trigger, executor, domain):
                     raise RuntimeError('latency: a node process ended early: ' + ', '.join(
                         name for name, process in zip(NODES, processes)
                         if process.poll() is not None))
-        return np.array(probe.latencies), np.array(probe.pipeline)
+        return probe
     finally:
         for process in processes:
             _end_group(process)
@@ -126,33 +171,53 @@ def deployed_run(trigger, executor, domain):
         if probe is not None:
             probe.destroy_node()
         rclpy.try_shutdown(context=context)
+        overlay.close()
 
 
-def _row(values):
+def _row(values, separator=' | '):
     values = 1e3 * np.asarray(values)
     if values.size == 0:
-        return 'n/a | n/a | n/a'
-    return (f'{np.percentile(values, 50):.2f} | {np.percentile(values, 99):.2f} | '
-            f'{values.max():.2f}')
+        return separator.join(('n/a',) * 3)
+    return separator.join((f'{np.percentile(values, 50):.2f}', f'{np.percentile(values, 99):.2f}',
+                           f'{values.max():.2f}'))
 
 
 def main():
-    """Print the latency of each trigger and executor as a Markdown table."""
+    """Print the latency of each trigger and executor, and where it goes, as Markdown tables."""
     check_isolation()
     base = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
     load = ', '.join(f'{value:.2f}' for value in os.getloadavg())
     print(f'Deployed mode: five node processes, paper_circle.yaml + realtime.yaml (odometry at '
           f'50 Hz, T_s 0.2 s), {MEASURE:.0f} s measured after {WARMUP:.0f} s; this machine '
-          f'({os.cpu_count()} cores, load average {load} at the start). Latency = '
-          'cmd_articulation receipt - its stamp (the odometry it answers). Target: p99 <= '
-          f'{1e3 * TARGET_P99:.0f} ms.\n')
-    print('| trigger | executor | commands | p50 [ms] | p99 [ms] | max [ms] | odometry stamp '
-          'to tracking_error: p50 / p99 / max [ms] |')
-    print('|---|---|---|---|---|---|---|')
+          f'({os.cpu_count()} cores, load average {load} at the start). Latency = the DDS '
+          'reception of cmd_articulation in another process minus its stamp (the odometry it '
+          f'answers). Target: p99 <= {1e3 * TARGET_P99:.0f} ms. The reference in the same run: '
+          "rclpy's SingleThreadedExecutor.\n")
+    print('| trigger | executor | commands | p50 [ms] | p99 [ms] | max [ms] | target met '
+          '| to the probe callback: p50 / p99 / max [ms] '
+          '| odometry stamp to tracking_error callback: p50 / p99 / max [ms] |')
+    print('|---|---|---|---|---|---|---|---|---|')
     index = 0
+    probes = {}
     for trigger in TRIGGERS:
         for executor in EXECUTORS:
             index += 1
-            latencies, pipeline = deployed_run(trigger, executor, (base + index) % 100 + 1)
-            print(f'| {trigger} | {executor} | {latencies.size} | {_row(latencies)} | '
-                  f'{_row(pipeline).replace(" | ", " / ")} |', flush=True)
+            probe = deployed_run(trigger, executor, (base + index) % 100 + 1)
+            probes[trigger, executor] = probe
+            received = np.array(probe.received)
+            met = 'n/a' if received.size == 0 else (
+                'yes' if np.percentile(received, 99) <= TARGET_P99 else 'no')
+            print(f'| {trigger} | {executor} | {received.size} | {_row(received)} | {met} | '
+                  f'{_row(probe.latencies, " / ")} | {_row(probe.pipeline, " / ")} |',
+                  flush=True)
+    print('\nWhere the time goes: when each node published the message of a commanded '
+          'odometry stamp (its DDS source timestamp), after that stamp, p50 / p99 / max [ms]. '
+          'The difference between two rows is the time of one node and one hop; with the timer '
+          "trigger, the last includes the odometry's age when the timer fired (up to one "
+          'odometry period).\n')
+    print('| stage | ' + ' | '.join(f'{t}, {e}' for t, e in probes) + ' |')
+    print('|---|' + '---|' * len(probes))
+    stages = {key: probe.stages() for key, probe in probes.items()}
+    for topic, label in STAGES:
+        print(f'| {label} | ' + ' | '.join(_row(stages[key][topic], ' / ') for key in probes)
+              + ' |')
