@@ -426,7 +426,9 @@ class Mpc:
         if values is not None and all(map(math.isfinite, values)):
             plan = [value if -u_max <= value <= u_max else math.copysign(u_max, value)
                     for value in values[:n_c]]
-            slack = np.maximum(z[n_c:], 0.0)
+            slack = z[n_c:]
+            if daqp is None or min(values[n_c:]) < 0.0:  # DAQP's z is new each solve
+                slack = np.maximum(slack, 0.0)
             fallback = ''
             self._failures = 0
             if daqp is None:

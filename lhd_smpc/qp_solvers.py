@@ -114,8 +114,8 @@ class DaqpSolver:
         self._solve = model.solve
 
     def solve(self, q, lower, upper):
-        """Return ``(status, exit flag, iterations, z, accepted)`` of one solve."""
+        """Return ``(status, exit flag, iterations, z, accepted)``; ``z`` is new each solve."""
         self._update(None, q, None, upper, lower)  # H, f, A, bupper, blower
         z, _, flag, info = self._solve()
-        return DAQP_STATUS.get(flag, f'exit flag {flag}'), flag, info['iterations'], z, \
-            flag == 1
+        status = DAQP_STATUS.get(flag) or f'exit flag {flag}'
+        return status, flag, info['iterations'], z, flag == 1
