@@ -67,7 +67,9 @@ class Probe(Node):
 
     For every message: the DDS source timestamp (when its node published it) and reception
     timestamp (when it arrived in this process), both on the system clock the stamps are on in
-    real time, and the instant this probe's callback ran; all minus the message's stamp.
+    real time, and the instant this probe's callback ran; all minus the message's stamp. A
+    message sent again with a stamp already taken (a node answering a repeated input) is left
+    out: the first one is the one that carried the answer.
     """
 
     def __init__(self, **kwargs):
@@ -90,6 +92,8 @@ class Probe(Node):
                 return
             now = time.time()
             stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            if stamp in self.published[topic]:
+                return  # sent again for the same stamp (a repeat): the first one counts
             self.published[topic][stamp] = (info['source_timestamp'] - stamp) * 1e-9
             if topic == 'tracking_error':
                 self.pipeline.append(now - stamp * 1e-9)
