@@ -426,8 +426,10 @@ class Mpc:
         if values is not None and all(map(math.isfinite, values)):
             plan = [value if -u_max <= value <= u_max else math.copysign(u_max, value)
                     for value in values[:n_c]]
+            # DAQP returns a new z each solve, so its slack can be a view of it; OSQP's is
+            # its own buffer, copied.
             slack = z[n_c:]
-            if daqp is None or min(values[n_c:]) < 0.0:  # DAQP's z is new each solve
+            if daqp is None or min(values[n_c:]) < 0.0:
                 slack = np.maximum(slack, 0.0)
             fallback = ''
             self._failures = 0
