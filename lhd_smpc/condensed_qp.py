@@ -166,6 +166,9 @@ class CondensedQp:
         self._jumps, self._drift, self._ref = jumps, drift, ref
         self._setpoints, self._u_prev = setpoints, u_prev
         self.slip_aware = slip_aware
+        # The drift and r columns are zero but for the body heading error (error_definition
+        # 'paper'): a step then need not write them.
+        self._drift_used = slip_aware and s.error_definition == 'paper'
 
     def at_rest(self):
         """Return copies of ``(q, l, u)`` of the zero step data, to set a solver up with."""
@@ -212,8 +215,9 @@ class CondensedQp:
                 theta[self._jumps] = 0.0
                 theta[self._setpoints] = 0.0
             self._varied = varies
-            theta[self._drift] = speed * beta_hat
-            theta[self._ref] = beta_hat
+            if self._drift_used:
+                theta[self._drift] = speed * beta_hat
+                theta[self._ref] = beta_hat
         theta[self._u_prev] = u_prev
         np.dot(self.step, theta, out=self.values)
         lower, upper = self.lower, self.upper
