@@ -7,7 +7,10 @@ to the controller), plant :func:`lhd_smpc.vehicle.integrate`. One row per model,
 (``solver: osqp`` and ``daqp``, run one after the other) and mode: the latency of the whole
 :meth:`lhd_smpc.switching.SwitchingController.step` (input checks, mode selection, the step
 map, the warm-started solve, extraction), p50 / p99 / max in microseconds, and the solver's
-iterations. Target: p50 <= 30 us and p99 <= 100 us.
+iterations. Target: p50 <= 30 us and p99 <= 100 us. The circle's curvature preview is
+constant; one more case gives the slip-aware model a preview that varies a little from step to
+step, as the node's does (``CASES``), so that the step computes the curvature jumps and the
+steady articulation set-points as it does in a deployed loop.
 
 The references, in the same run and on the same QPs, so that a ratio carries the claim on a
 machine of any speed and load: the raw solve of the condensed dense QP by DAQP
@@ -39,6 +42,9 @@ SPEED = 2.0
 SAMPLE = 10
 CVXPY_SAMPLE = 40
 TARGET_P50, TARGET_P99 = 30e-6, 100e-6
+# (model, relative ripple of the curvature preview): the circle's constant preview for both
+# models, and a varying one (as the node's) for the slip-aware model, the only one using it.
+CASES = tuple((model, 0.0) for model in prediction.MODELS[::-1]) + (('slip_aware', 1e-3),)
 
 
 def _errors(state, alpha, beta, definition, params):
@@ -50,7 +56,7 @@ def _errors(state, alpha, beta, definition, params):
     return np.array([e_d, e_h, e_c])
 
 
-def closed_loop(model, solver='osqp'):
+def closed_loop(model, solver='osqp', ripple=0.0):
     """
     Run the scenario; return per-step records, the raw DAQP times and the sampled QPs.
 
@@ -59,6 +65,11 @@ def closed_loop(model, solver='osqp'):
     core). After every step, outside its
     time, the same step's QP is solved raw by DAQP (``None`` without daqp); every
     ``SAMPLE``-th step's ``(mpc, args, u_prev, QP)`` is kept for the other references.
+
+    :param ripple: relative ripple of the curvature preview: 0 gives the circle's constant
+        preview; a ripple makes it vary from step to step, as the preview the switching_mpc
+        node takes from ``tracking_reference`` does (the curvature of poses), so the slip-aware
+        model computes the curvature jumps and the steady articulation set-points every step
     """
     params = VehicleParams()
     definition = 'slip_aware' if model == 'slip_aware' else 'paper'
@@ -67,9 +78,10 @@ def closed_loop(model, solver='osqp'):
                                      SwitchingSettings(), params)
     slip = slip_profile(paper_harsh_switching(DURATION))
     state = np.zeros(4)
-    preview = np.full(controller.mpc_settings.prediction_horizon, 1.0 / RADIUS)
+    n_p = controller.mpc_settings.prediction_horizon
     records, raw, problems = [], [], []
     for k in range(int(round(DURATION / PERIOD))):
+        preview = (1.0 + ripple * np.sin(k + np.arange(n_p))) / RADIUS
         alpha, beta = slip(k * PERIOD, state[0], state[1], SPEED * k * PERIOD)
         errors = _errors(state, alpha, beta, definition, params)
         args = (errors, state[3], SPEED, preview, alpha, beta)
@@ -197,10 +209,12 @@ def main():
           '| iterations p50 / p99 | solved | RMS e_d [m] |')
     print('|---|---|---|---|---|---|---|---|---|---|')
     comparisons = {}
-    for model in prediction.MODELS[::-1]:
+    for model, ripple in CASES:
         steps, raw, cpu = {}, {}, {}
+        if ripple:
+            model = f'{model}, preview varying {ripple:g}'
         for solver in _solvers():
-            records, raw[solver], problems = closed_loop(model, solver)
+            records, raw[solver], problems = closed_loop(model.split(',')[0], solver, ripple)
             modes = np.array([r[0] for r in records])
             times = np.array([r[1] for r in records])
             iterations = np.array([r[2] for r in records])
