@@ -132,13 +132,13 @@ def latencies(recorder):
     return np.diff(commands), answer
 
 
-def percentile_row(values):
+def percentile_row(values, separator=' | '):
     """Return the Markdown cells ``p50 | p99 | max`` of ``values`` [s], in milliseconds."""
     values = 1e3 * np.asarray(values)
     if values.size == 0:
-        return 'n/a | n/a | n/a'
-    return (f'{np.percentile(values, 50):.2f} | {np.percentile(values, 99):.2f} | '
-            f'{values.max():.2f}')
+        return separator.join(('n/a',) * 3)
+    return separator.join((f'{np.percentile(values, 50):.2f}', f'{np.percentile(values, 99):.2f}',
+                           f'{values.max():.2f}'))
 
 
 def main():
