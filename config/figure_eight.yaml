@@ -15,6 +15,9 @@
     speed: 2.0                   # [m/s]
     control_period: 0.2          # T_s [s]
     prediction_horizon: 10       # N_p
+    pose_source: gated           # tracking_error and pure pursuit: one fix per period, the fix
+                                 # unless the EKF gated it out (the filtered pose lags a slip
+                                 # step; realtime.yaml: filtered)
 
 /**/bringup:
   ros__parameters:
@@ -61,8 +64,6 @@
 
 /**/tracking_error:
   ros__parameters:
-    pose_source: gated           # one fix per period: the fix unless the EKF gated it out (the
-                                 # filtered pose lags a slip step; realtime.yaml: filtered)
     wait_for_slip: true
     sync_tolerance: 0.0
 

@@ -17,6 +17,9 @@
     speed: 2.0                   # [m/s]
     control_period: 0.2          # T_s [s]
     prediction_horizon: 10       # N_p
+    pose_source: gated           # tracking_error and pure pursuit: one fix per period, the fix
+                                 # unless the EKF gated it out (the filtered pose lags a slip
+                                 # step; realtime.yaml: filtered)
 
 /**/bringup:
   ros__parameters:
@@ -60,8 +63,6 @@
 
 /**/tracking_error:
   ros__parameters:
-    pose_source: gated           # one fix per period: the fix unless the EKF gated it out (the
-                                 # filtered pose lags a slip step; realtime.yaml: filtered)
     definition: slip_aware
     wait_for_slip: true          # lockstep: use the slip estimate of the same stamp
     sync_tolerance: 0.0

@@ -5,6 +5,7 @@
 /**:
   ros__parameters:
     use_sim_time: false
+    pose_source: filtered        # 50 Hz odometry: the EKF's filtered pose (both controllers)
 
 /**/kinematic_sim:
   ros__parameters:
@@ -19,7 +20,6 @@
 
 /**/tracking_error:
   ros__parameters:
-    pose_source: filtered        # 50 Hz odometry: the EKF's filtered pose
     wait_for_slip: false
     sync_tolerance: 0.05         # [s]
 

@@ -1,7 +1,7 @@
 # switching_mpc defaults (deployed, real time: trigger timer). The lockstep simulation configs
 # set trigger: input, wait_for_slip: true and sync_tolerance: 0.0.
-# The quantities the nodes share (l_f, l_r, gamma_*, speed, control_period, prediction_horizon)
-# are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
+# The quantities the nodes share (l_f, l_r, gamma_*, speed, control_period, prediction_horizon,
+# pose_source) are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
 switching_mpc:
   ros__parameters:
     autostart: true              # configure and activate at start (false: a lifecycle manager does)
@@ -37,4 +37,4 @@ switching_mpc:
     joint_name: articulation_joint
     actuator_time_constant: 0.0  # articulation lag tau, a model state; 0: gamma_dot = u [s]
     actuator_delay: 0.0          # dead time, predicted through the commands sent [s]
-    actuator_identification: false  # true: use the lag and dead time identified online
+    actuator_identification: true   # use the lag and dead time identified online, once identified

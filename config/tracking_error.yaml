@@ -1,12 +1,11 @@
 # tracking_error defaults (deployed, real time). The lockstep simulation configs set
 # wait_for_slip: true and sync_tolerance: 0.0.
-# The quantities the nodes share (l_f, l_r, gamma_*, speed, control_period, prediction_horizon)
-# are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
+# The quantities the nodes share (l_f, l_r, gamma_*, speed, control_period, prediction_horizon,
+# pose_source) are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
 tracking_error:
   ros__parameters:
     autostart: true              # configure and activate at start (false: a lifecycle manager does)
     definition: slip_aware       # slip_aware (e_h = theta_f + beta_hat - theta_p) | paper
-    pose_source: filtered        # filtered (odometry/filtered) | gated (odometry/gated) | raw (odom)
     preview_speed: 2.0           # preview speed while stopped [m/s]
     min_speed: 0.05              # |v| below this counts as stopped [m/s]
     wait_for_slip: false         # fire only with a slip_estimate of the odometry stamp

@@ -124,7 +124,7 @@ class MpcSettings:
     inaccurate_tolerance: float = 1e-3
     actuator_time_constant: float = 0.0
     actuator_delay: float = 0.0
-    actuator_identification: bool = False
+    actuator_identification: bool = True
 
     def __post_init__(self):
         if self.solver not in SOLVERS:

@@ -10,7 +10,8 @@ One control period ``T_s`` per step, as the lockstep loop over ROS does it:
    filtered pose (``pose_source: filtered``, the node default), the fix where the gate took it
    and the prediction where not (``gated``), or the fix (``raw``), with the measured
    articulation;
-4. the controller answers (``switching_mpc``: switching MPC or pure pursuit), or commands 0
+4. the controller answers (``switching_mpc``: switching MPC or pure pursuit, which steers
+   from the same pose as step 3), or commands 0
    once the vehicle is past the end of an open path (``goal_reached``);
 5. the simulator advances ``T_s`` with that articulation rate held (``kinematic_sim``); with
    ``measurements_per_command`` N > 1 it does so in N equal pieces, and the EKF fuses the
@@ -40,9 +41,9 @@ from lhd_smpc.localization import Localization
 from lhd_smpc.metrics import Trace
 from lhd_smpc.path import build_path
 from lhd_smpc.route import DEFAULT_CLOSED_TOLERANCE
-from lhd_smpc.settings import (actuator_params, controllers, ekf_settings, load_parameters,
-                               localization_settings, measurement_noise, path_spec,
-                               planner_route, projection_settings, slip_profile_of,
+from lhd_smpc.settings import (actuator_params, controllers, DEFAULT_POSE_SOURCE, ekf_settings,
+                               load_parameters, localization_settings, measurement_noise,
+                               path_spec, planner_route, projection_settings, slip_profile_of,
                                speed_profile_of, vehicle_params)
 from lhd_smpc.tracking import Tracker
 from lhd_smpc.vehicle import Simulator
@@ -150,7 +151,7 @@ def run(parameters, duration=None, measurement_transform=None, poses=None):
     controller, pursuit = controllers(mpc_values)
     use_pursuit = mpc_values['controller'] == 'pure_pursuit'
     horizon = int(tracking_values['prediction_horizon'])
-    pose_source = tracking_values['pose_source']
+    pose_source = tracking_values.get('pose_source', DEFAULT_POSE_SOURCE)
     if measurement_transform is None:
         def measure(_t, state):
             return noise.apply(state)
@@ -199,7 +200,7 @@ def run(parameters, duration=None, measurement_transform=None, poses=None):
             if goal_reached_at is not None:
                 pass  # past the end of an open path: command 0
             elif use_pursuit:
-                u = pursuit.step(measured[:3], gamma, xy, alpha_hat, beta_hat, sim.speed,
+                u = pursuit.step((x, y, theta), gamma, xy, alpha_hat, beta_hat, sim.speed,
                                  now=stamp, measured_at=measured_at).u
             else:
                 result = controller.step(errors.as_array(), gamma, sim.speed,

@@ -24,6 +24,10 @@ from lhd_smpc.vehicle import VehicleParams
 import yaml
 
 _VEHICLE_FIELDS = ('l_f', 'l_r', 'gamma_min', 'gamma_max', 'gamma_rate_max', 'speed')
+#: ``pose_source``, the pose both controllers use: the slip EKF's filtered pose (the default),
+#: the fix unless the EKF's gate rejected it (``gated``), or the fix itself (``raw``).
+POSE_SOURCES = ('filtered', 'gated', 'raw')
+DEFAULT_POSE_SOURCE = 'filtered'
 
 
 def vehicle_params(values):

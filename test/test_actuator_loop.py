@@ -2,6 +2,7 @@
 
 import os
 
+from lhd_smpc.benchmarks.glitch import lateral_glitch
 from lhd_smpc.metrics import summarize
 from lhd_smpc.scenario import run, scenario_parameters
 import numpy as np
@@ -34,10 +35,22 @@ def test_mpc_told_the_lag_and_dead_time_tracks_the_hydraulic_actuator():
     assert told['max_e_d_m'] < 0.1, told['max_e_d_m']
 
 
-def test_mpc_told_nothing_fails_on_the_hydraulic_actuator():
-    # The same plant with the paper's ideal actuator model: what the issue measured.
-    blind = loop(plant=(0.3, 0.1))
+def test_mpc_with_the_ideal_actuator_model_fails_on_the_hydraulic_actuator():
+    # The same plant with the paper's ideal actuator model and no identification: what the
+    # issue measured (a limit cycle between the articulation bounds).
+    blind = loop(plant=(0.3, 0.1), actuator_identification=False)
     assert blind['rms_e_d_m'] > 0.2, blind['rms_e_d_m']
+
+
+def test_default_settings_told_nothing_stay_stable_on_the_hydraulic_actuator():
+    # tau 0.3 s + 0.1 s dead time, the controller told nothing (every switching_mpc default):
+    # bounded and no limit cycle, in the error and in the command's change per period (the
+    # limit cycle of the ideal model: RMS e_d above 1 m, RMS du about 0.2 rad/s).
+    default = loop(plant=(0.3, 0.1))
+    assert default['gamma_violations'] == 0 and default['non_finite_commands'] == 0
+    assert default['rms_e_d_m'] < 0.05, default['rms_e_d_m']
+    assert default['max_e_d_m'] < 0.15, default['max_e_d_m']
+    assert default['rms_du'] < 0.16, default['rms_du']
 
 
 def test_mpc_predicts_through_the_localisation_latency_from_the_stamps():
@@ -74,3 +87,20 @@ def test_mpc_identifying_the_actuator_online_tracks_without_being_told():
     identified = loop(plant=(0.3, 0.1), actuator_identification=True)
     assert identified['rms_e_d_m'] < 0.05, identified['rms_e_d_m']
     assert identified['gamma_violations'] == 0
+
+
+@pytest.mark.parametrize('pose_source', ['filtered', 'gated'])
+def test_pure_pursuit_steers_from_the_pose_source_so_a_gated_glitch_moves_nothing(pose_source):
+    # A 0.5 m, 1 s localisation glitch the slip EKF's gate rejects: pure pursuit reads the
+    # same pose as tracking_error, so it does not follow the glitch; on the raw fix it does.
+    def peak(source, glitch):
+        parameters = scenario_parameters(CONFIG, os.path.join(CONFIG, 'paper_circle.yaml'))
+        parameters['switching_mpc']['controller'] = 'pure_pursuit'
+        parameters['tracking_error']['pose_source'] = source
+        trace = run(parameters, duration=30.0, measurement_transform=glitch).trace
+        return float(np.max(np.abs(trace.e_d[trace.t >= 10.0])))
+
+    glitch = lateral_glitch(15.0, 1.0)
+    clean, glitched = peak(pose_source, None), peak(pose_source, glitch)
+    assert glitched - clean < 0.04, (clean, glitched)
+    assert peak('raw', glitch) - peak('raw', None) > 0.2

@@ -27,9 +27,10 @@ def test_controller_knowledge_maps_to_the_mpc_parameters():
         pytest.approx(0.45)
     assert robustness.told('tau -50%', 0.3, 0.1)['actuator_time_constant'] == \
         pytest.approx(0.15)
-    assert robustness.told('identified', 0.3, 0.1) == {
-        'actuator_time_constant': 0.0, 'actuator_delay': 0.0, 'actuator_identification': True}
-    assert robustness.knowledge_of(0.0, 0.0) == ('told', 'identified')
+    assert robustness.told('nothing', 0.3, 0.1) == {}
+    assert robustness.told('nothing, fixed', 0.3, 0.1) == {
+        'actuator_time_constant': 0.0, 'actuator_delay': 0.0, 'actuator_identification': False}
+    assert robustness.knowledge_of(0.0, 0.0) == ('told', 'nothing')
 
 
 def test_one_run_measures_the_true_errors_and_the_command_change():

@@ -30,6 +30,9 @@ class Driver:
         self.joint_pub = node.create_publisher(JointState, 'joint_states',
                                                sensor_qos('reliable'))
         self.odom_pub = node.create_publisher(Odometry, 'odom', sensor_qos('reliable'))
+        # The slip EKF's pose (pose_source: filtered, the default), for pure pursuit.
+        self.filtered_pub = node.create_publisher(Odometry, 'odometry/filtered',
+                                                  sensor_qos('reliable'))
         self.commands, self.modes, self.paths, self.stamped = [], [], [], []
         node.create_subscription(Float64, 'cmd_articulation_rate',
                                  lambda m: self.commands.append(m.data), LATEST_QOS)
@@ -41,18 +44,24 @@ class Driver:
         executor.add_node(node)
 
     def publish(self, t, errors=(0.1, 0.0, 0.0), gamma=0.0, slip=(0.01, 0.01), x=0.0,
-                y=0.1, poses=11):
-        """Publish one complete input set at stamp ``t`` for a straight path along x."""
+                y=0.1, poses=11, filtered_y=None):
+        """
+        Publish one complete input set at stamp ``t`` for a straight path along x.
+
+        The odometry is at ``(x, y)``, the filtered pose at ``(x, filtered_y)`` (``y`` if None).
+        """
         stamp = seconds_to_stamp(t)
         joint = JointState(name=['articulation_joint'], position=[gamma])
         joint.header.stamp = stamp
         self.joint_pub.publish(joint)
-        odom = Odometry()
-        odom.header.stamp = stamp
-        odom.header.frame_id = 'odom'
-        fill_pose(odom.pose.pose, x, y, 0.0)
-        odom.twist.twist.linear.x = 2.0
-        self.odom_pub.publish(odom)
+        for publisher, lateral in ((self.odom_pub, y),
+                                   (self.filtered_pub, y if filtered_y is None else filtered_y)):
+            odom = Odometry()
+            odom.header.stamp = stamp
+            odom.header.frame_id = 'odom'
+            fill_pose(odom.pose.pose, x, lateral, 0.0)
+            odom.twist.twist.linear.x = 2.0
+            publisher.publish(odom)
         if slip is not None:
             beta, alpha = slip
             self.slip_pub.publish(slip_estimate_msg(beta, alpha, None, stamp, 'base_link'))
@@ -336,6 +345,23 @@ def test_pure_pursuit_controller_steers_back_to_the_path(context, executor, spin
         assert spin_until(lambda: driver.commands)
         assert driver.commands[-1] < -0.1 and node.diagnostics.values['controller'] == \
             'pure_pursuit'
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
+@pytest.mark.parametrize('pose_source, steer', [('filtered', 1.0), ('raw', -1.0)])
+def test_pure_pursuit_steers_from_the_pose_of_pose_source(context, executor, spin_until,
+                                                          pose_source, steer):
+    # The odometry 0.5 m left of the path, the filtered pose (a rejected fix) 0.5 m right.
+    overrides = {} if pose_source == 'filtered' else {'pose_source': pose_source}
+    node = _start(context, executor, trigger='input', controller='pure_pursuit', **overrides)
+    driver = Driver(context, executor)
+    try:
+        assert node.pose_topic == {'filtered': 'odometry/filtered', 'raw': 'odom'}[pose_source]
+        driver.publish(1.0, y=0.5, filtered_y=-0.5)
+        assert spin_until(lambda: driver.commands)
+        assert steer * driver.commands[-1] > 0.1, (pose_source, driver.commands[-1])
     finally:
         driver.destroy(executor)
         _stop(executor, node)

@@ -12,9 +12,11 @@ cases:
   hydraulic one (tau 0.3 s, 0.1 s dead time);
 - a glitch: the published position jumps 0.5 m for 1 s, on the same two actuators.
 
-Each case runs with the controller told the true actuator, told nothing (the paper's ideal
-actuator), told a lag 50 % too long and 50 % too short (the true dead time), and identifying
-the actuator online (``actuator_identification``; the MPCs only), for the paper MPC (eqs.
+Each case runs with the controller told the true actuator, told nothing (no actuator parameter:
+the node defaults, which identify the actuator online, ``actuator_identification``), told a
+lag 50 % too long and 50 % too short (the true dead time), and told nothing with the
+identification off (``nothing, fixed``: the paper's ideal actuator, the margin of the default
+weights alone; the MPCs only), for the paper MPC (eqs.
 20-22 on the paper's error definition), the slip-aware MPC (the default) and pure pursuit. A
 row prints per controller the RMS and the largest ``|e_d|`` after ``SETTLE`` seconds [m], the
 RMS change of the command per period [rad/s] and the bound violations (samples with the
@@ -59,7 +61,7 @@ CONTROLLERS = (
     ('slip-aware MPC', {}),
     ('pure pursuit', {'switching_mpc': {'controller': 'pure_pursuit'}}),
 )
-KNOWLEDGE = ('told', 'nothing', 'tau +50%', 'tau -50%', 'identified')
+KNOWLEDGE = ('told', 'nothing', 'tau +50%', 'tau -50%', 'nothing, fixed')
 # Targets (issue 16) [m].
 TOLD_RMS, TOLD_MAX, OFF_RMS, STABLE_MAX, GLITCH_ADDED, IDEAL_RMS = (
     0.03, 0.12, 0.05, 0.2, 0.04, 0.013)
@@ -77,22 +79,28 @@ def plant_cases():
 
 
 def told(knowledge, tau, delay):
-    """Return the switching_mpc actuator parameters of one kind of knowledge."""
+    """
+    Return the switching_mpc actuator parameters of one kind of knowledge.
+
+    ``nothing`` sets none (the node defaults); every other kind turns the identification off,
+    so that the column measures what the controller was told.
+    """
+    if knowledge == 'nothing':
+        return {}
+    if knowledge == 'nothing, fixed':
+        return {'actuator_time_constant': 0.0, 'actuator_delay': 0.0,
+                'actuator_identification': False}
     scale = {'tau +50%': 1.5, 'tau -50%': 0.5}.get(knowledge, 1.0)
-    if knowledge in ('nothing', 'identified'):
-        values = {'actuator_time_constant': 0.0, 'actuator_delay': 0.0}
-    else:
-        values = {'actuator_time_constant': scale * tau, 'actuator_delay': delay}
-    values['actuator_identification'] = knowledge == 'identified'
-    return values
+    return {'actuator_time_constant': scale * tau, 'actuator_delay': delay,
+            'actuator_identification': False}
 
 
 def knowledge_of(tau, delay):
-    """Return the kinds of knowledge that differ on a plant (the ideal one: told, identified)."""
+    """Return the kinds of knowledge that differ on a plant (the ideal one: told, nothing)."""
     if tau == 0.0 and delay == 0.0:
-        return ('told', 'identified')
+        return ('told', 'nothing')
     if tau == 0.0:
-        return ('told', 'nothing', 'identified')
+        return ('told', 'nothing', 'nothing, fixed')
     return KNOWLEDGE
 
 
@@ -143,8 +151,8 @@ def jobs(paths, duration, tune=None):
         for case in plant_cases():
             for knowledge in knowledge_of(case[1], case[2]):
                 for controller, _ in CONTROLLERS:
-                    if knowledge == 'identified' and controller == 'pure pursuit':
-                        continue
+                    if knowledge == 'nothing, fixed' and controller == 'pure pursuit':
+                        continue  # pure pursuit identifies nothing: the same as 'nothing'
                     result.append((path, path_file, duration, case, knowledge, controller,
                                    dict(tune or {})))
     return result
@@ -200,8 +208,18 @@ def targets(results, paths, controller='slip-aware MPC'):
     rows.append((f'the same: worst max |e_d| <= {TOLD_MAX} m', f'{peak:.3f} m',
                  peak <= TOLD_MAX))
     rows.append(('the same: no bound violation', f'{violations} samples', violations == 0))
+    every = [(path, label, 'nothing', controller) for path, _ in paths
+             for label, _, _, _ in cases]
+    peak, count = _worst(results, every, 'max_e_d_m')
+    rms, _ = _worst(results, every, 'rms_e_d_m')
+    violations = sum(results[key]['gamma_violations'] + results[key]['e_d_violations']
+                     for key in every if key in results)
+    rows.append((f'told nothing (the defaults), every case ({count} runs): stable (max |e_d| '
+                 f'within the {STABLE_MAX} m error bound, no bound violation)',
+                 f'max {peak:.3f} m, worst RMS {rms:.4f} m, {violations} samples',
+                 peak <= STABLE_MAX and violations == 0))
     for kinds, name in ((('tau +50%', 'tau -50%'), 'tau 50 % off'),
-                        (('identified',), 'identified online')):
+                        (('nothing',), 'identified online (told nothing)')):
         keys = [(path, label, kind, controller) for path, _ in paths
                 for label, tau, delay, _ in cases if _in_told_domain(label, tau, delay)
                 for kind in kinds]

@@ -31,6 +31,7 @@ from typing import Any, Callable, Dict, Iterable, Optional, Sequence
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from lhd_smpc.mpc import MpcSettings
+from lhd_smpc.settings import DEFAULT_POSE_SOURCE, POSE_SOURCES
 from lhd_smpc.vehicle import VehicleParams
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -276,6 +277,8 @@ class NodeParameters:
 
 _VEHICLE = VehicleParams()
 _MPC = MpcSettings()
+#: pose_source -> the topic the controllers read the vehicle pose from.
+POSE_TOPICS = dict(zip(POSE_SOURCES, ('odometry/filtered', 'odometry/gated', 'odom')))
 # The quantities several nodes share, one spec each with the core's default: every node reads
 # them under these names, and a scenario file writes them once, in its ``/**:`` block.
 SHARED_PARAMETERS = {spec.name: spec for spec in (
@@ -292,6 +295,11 @@ SHARED_PARAMETERS = {spec.name: spec for spec in (
               high=10.0),
     ParamSpec('prediction_horizon', _MPC.prediction_horizon, 'N_p: prediction steps '
               '(tracking_reference has N_p + 1 poses)', low=1, high=200),
+    ParamSpec('pose_source', DEFAULT_POSE_SOURCE,
+              'the pose the controllers use (tracking_error for the errors, pure pursuit for '
+              'its lookahead): filtered: odometry/filtered (slip_estimator: gated, so a '
+              'rejected fix moves nothing); gated: odometry/gated (the fix, or the prediction '
+              'where the gate rejected it); raw: the pose of odom', choices=tuple(POSE_TOPICS)),
 )}
 
 

@@ -8,10 +8,13 @@ Inputs: ``tracking_error`` (x = e_d, y = e_h, z = e_c), ``tracking_reference`` (
 stamped ``control_period`` apart, checked: a preview spaced otherwise is refused with an ERROR
 naming both periods; the curvature preview ``dpsi/dsigma`` along the vehicle heading by
 :func:`lhd_smpc.direction.heading_curvature`, so that a reverse preview carries its sign),
-``slip_estimate`` (x = beta_hat, y = alpha_hat), ``joint_states`` (gamma) and ``odom`` (signed
-speed twist.linear.x; the pose for pure pursuit). Outputs: ``cmd_articulation`` (the stamped
-command, ``sensor_msgs/JointState``: velocity [u] of ``joint_name``, stamped with the
-tracking_error stamp it answers; see :mod:`lhd_smpc.nodes.conversions`), with
+``slip_estimate`` (x = beta_hat, y = alpha_hat), ``joint_states`` (gamma), ``odom`` (signed
+speed twist.linear.x) and, for pure pursuit, the pose tracking_error reads (``pose_source``,
+shared with it: ``odometry/filtered`` by default, ``odometry/gated``, or the pose of ``odom``
+with ``raw``), so that a fix the slip EKF rejected moves neither controller. Outputs:
+``cmd_articulation`` (the stamped command, ``sensor_msgs/JointState``: velocity [u] of
+``joint_name``, stamped with the tracking_error stamp it answers; see
+:mod:`lhd_smpc.nodes.conversions`), with
 ``publish_rate_command`` also ``cmd_articulation_rate`` (``std_msgs/Float64``, the bare
 rate, for drivers that take one), ``switching_mode`` (1-based), ``predicted_path`` (the
 predicted errors laid along the reference preview, in its frame, its poses stamped
@@ -19,14 +22,14 @@ predicted errors laid along the reference preview, in its frame, its poses stamp
 
 ``trigger: input`` (lockstep) fires once per new ``tracking_error`` stamp when the
 ``tracking_reference``, ``joint_states`` and ``odom`` of that stamp (within ``sync_tolerance``)
-are there, and the ``slip_estimate`` too when ``wait_for_slip``; a stamp less than
-``control_period`` after the last one answered is a measurement between two control instants
-(the simulator's ``measurements_per_command``) and is skipped, so the loop gets one command per
-period whatever the odometry rate. ``trigger: timer`` (real time)
-runs every ``control_period`` on the node clock with the newest inputs; any input older than its
-timeout gives the command 0.0 and an ERROR diagnostic until fresh data returns. While
-``goal_reached`` (std_msgs/Bool from tracking_error, transient local) is true, the vehicle is
-past the end of its open path: every step commands 0.0 and the diagnostics say "goal
+are there (pure pursuit: and the pose), and the ``slip_estimate`` too when
+``wait_for_slip``; a stamp less than ``control_period`` after the last one answered is a
+measurement between two control instants (the simulator's ``measurements_per_command``) and is
+skipped, so the loop gets one command per period whatever the odometry rate. ``trigger:
+timer`` (real time) runs every ``control_period`` on the node clock with the newest inputs; any
+input older than its timeout gives the command 0.0 and an ERROR diagnostic until fresh data
+returns. While ``goal_reached`` (std_msgs/Bool from tracking_error, transient local) is true,
+the vehicle is past the end of its open path: every step commands 0.0 and the diagnostics say "goal
 reached". No slip estimate yet: zero slip, mode 1 and a WARN. A non-finite command is never
 published.
 
@@ -64,9 +67,9 @@ from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.direction import heading_curvature
 from lhd_smpc.mpc import SOLVERS
 from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, LIFECYCLE_PARAMETERS,
-                                   ManagedNode, NodeParameters, ParamSpec, run_node, sensor_qos,
-                                   SENSOR_QOS_OVERRIDES, shared_parameters, StampOrder,
-                                   StampSync)
+                                   ManagedNode, NodeParameters, ParamSpec, POSE_TOPICS,
+                                   run_node, sensor_qos, SENSOR_QOS_OVERRIDES,
+                                   shared_parameters, StampOrder, StampSync)
 from lhd_smpc.nodes.conversions import (articulation_command, joint_state_of, msg_to_path,
                                         odometry_planar, path_to_msg, pose_spacing,
                                         seconds_to_stamp, slip_of, stamp_to_seconds)
@@ -91,7 +94,7 @@ SATURATION_TOLERANCE = 1e-4
 
 PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
     'control_period', 'prediction_horizon', 'l_f', 'l_r', 'gamma_min', 'gamma_max',
-    'gamma_rate_max', 'speed') + (
+    'gamma_rate_max', 'speed') + shared_parameters('pose_source', read_only=True) + (
     ParamSpec('controller', 'mpc', 'mpc (the switching MPC) or pure_pursuit (the baseline)',
               choices=CONTROLLERS),
     ParamSpec('model', 'slip_aware', 'prediction model: slip_aware or paper (eqs. 20-21)',
@@ -141,7 +144,7 @@ PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
               'actuator: the state is predicted through the commands sent to the instant '
               'the new command acts, from the measurement stamp (its age from the stamps); '
               'pure pursuit too', 's', low=0.0, high=5.0),
-    ParamSpec('actuator_identification', False, 'use the lag and dead time identified online '
+    ParamSpec('actuator_identification', True, 'use the lag and dead time identified online '
               'from the commands and the joint_states velocity (always reported in '
               'diagnostics: identified_time_constant_s, identified_delay_s) instead of '
               'actuator_time_constant and actuator_delay, once identified'),
@@ -239,6 +242,7 @@ class SwitchingMpc(ManagedNode):
         self._answered = -math.inf  # input trigger: stamp of the last state answered
         self._skipped = None       # input trigger: stamp of the last state skipped
         self.goal_reached = False  # tracking_error: the vehicle is past the end of the path
+        self.pose_topic = POSE_TOPICS[values['pose_source']]  # pure pursuit's pose
         self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
                                float(values['sync_tolerance']), repeat=self._on_repeat)
         self._command_pub = self.create_lifecycle_publisher(JointState, 'cmd_articulation',
@@ -259,8 +263,11 @@ class SwitchingMpc(ManagedNode):
         self.managed_subscription(Path, 'tracking_reference', self._on_reference, LATEST_QOS)
         self.managed_subscription(TwistWithCovarianceStamped, 'slip_estimate', self._on_slip,
                                   LATEST_QOS)
-        for msg_type, topic, callback in ((JointState, 'joint_states', self._on_joint_states),
-                                          (Odometry, 'odom', self._on_odom)):
+        inputs = [(JointState, 'joint_states', self._on_joint_states),
+                  (Odometry, 'odom', self._on_odom)]
+        if self.pose_topic != 'odom':
+            inputs.append((Odometry, self.pose_topic, self._on_pose))
+        for msg_type, topic, callback in inputs:
             self.managed_subscription(msg_type, topic, callback, sensor_qos(),
                                       qos_overriding_options=SENSOR_QOS_OVERRIDES())
         self.managed_subscription(Bool, 'goal_reached', self._on_goal_reached, LATCHED_QOS)
@@ -276,9 +283,19 @@ class SwitchingMpc(ManagedNode):
 
     # ------------------------------------------------------------------------------ parameters
     @staticmethod
-    def _sync_inputs(values):
-        return ['tracking_reference', 'joint_states', 'odom'] + (
+    def _pose_input(values):
+        """Return ``['pose']`` where pure pursuit reads a pose other than odom's, else ``[]``."""
+        return ['pose'] if values['controller'] == 'pure_pursuit' and \
+            values['pose_source'] != 'raw' else []
+
+    @classmethod
+    def _sync_inputs(cls, values):
+        return ['tracking_reference', 'joint_states', 'odom'] + cls._pose_input(values) + (
             ['slip_estimate'] if values['wait_for_slip'] else [])
+
+    def _required(self):
+        """Return the inputs a step needs: :data:`REQUIRED`, and the pose for pure pursuit."""
+        return REQUIRED + tuple(self._pose_input(self._params.values))
 
     def _validate(self, values):
         if not str(values['joint_name']).strip():
@@ -428,6 +445,16 @@ class SwitchingMpc(ManagedNode):
         self._store('odom', stamp_to_seconds(msg.header.stamp),
                     (x, y, theta, speed, msg.header.frame_id.strip()))
 
+    def _on_pose(self, msg):
+        """Keep the pose of ``pose_source`` (pure pursuit's; the MPC gets it as the errors)."""
+        try:
+            x, y, theta, _ = odometry_planar(msg)
+        except ValueError as error:
+            self.diagnostics.reject('pose', str(error))
+            return
+        self._store('pose', stamp_to_seconds(msg.header.stamp),
+                    (x, y, theta, msg.header.frame_id.strip()))
+
     # ---------------------------------------------------------------------------------- control
     def _on_sync(self, stamp, values):
         if stamp < self._answered + self._params['control_period'] - STAMP_TOLERANCE:
@@ -475,7 +502,7 @@ class SwitchingMpc(ManagedNode):
         now = self._now()
         self.timing.start(now)
         self.stale = self._stale_inputs()
-        if self.stale or any(kind not in self.latest for kind in REQUIRED):
+        if self.stale or any(kind not in self.latest for kind in self._required()):
             self._publish_command(0.0, seconds_to_stamp(now))  # answers no state: stamped now
             self.timing.latencies.append(time.perf_counter() - start)
             self._update_status()
@@ -486,7 +513,7 @@ class SwitchingMpc(ManagedNode):
     def _stale_inputs(self):
         now = self._now()
         timeout = self._params['input_timeout']
-        stale = [kind for kind in REQUIRED
+        stale = [kind for kind in self._required()
                  if kind in self._received and now - self._received[kind] > timeout]
         if 'slip_estimate' in self._received and \
                 now - self._received['slip_estimate'] > self._params['slip_timeout']:
@@ -512,9 +539,11 @@ class SwitchingMpc(ManagedNode):
             return
         try:
             if self._params['controller'] == 'pure_pursuit':
+                if self._pose_input(self._params.values):
+                    x, y, theta, odom_frame = values['pose']
                 if odom_frame != frame:
-                    raise ValueError(f'frame mismatch: tracking_reference in {frame!r}, odom in '
-                                     f'{odom_frame!r}')
+                    raise ValueError(f'frame mismatch: tracking_reference in {frame!r}, '
+                                     f'{self.pose_topic} in {odom_frame!r}')
                 result = self.pursuit.step((x, y, theta), gamma, xy, alpha, beta, speed,
                                            now=now, measured_at=measured_at)
                 self._publish_command(result.u, answered)
@@ -610,7 +639,7 @@ class SwitchingMpc(ManagedNode):
         if not self.active:
             return  # the deactivation set the status
         now = self._now()
-        for kind in REQUIRED + ('slip_estimate',):
+        for kind in self._required() + ('slip_estimate',):
             if kind in self._received:
                 self.diagnostics.values[f'age.{kind}_s'] = f'{now - self._received[kind]:.3f}'
         stale = self._stale_inputs()
@@ -623,7 +652,7 @@ class SwitchingMpc(ManagedNode):
         if self._mismatch is not None:
             diagnostics.set_status('ERROR', self._mismatch)
             return
-        missing = [kind for kind in REQUIRED if kind not in self.latest]
+        missing = [kind for kind in self._required() if kind not in self.latest]
         if missing:
             diagnostics.set_status('WARN', 'waiting for ' + ', '.join(missing))
             return

@@ -52,9 +52,9 @@ import math
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.direction import DEFAULT_CUSP_TOLERANCE, FORWARD, RouteTracker
 from lhd_smpc.nodes.common import (Diagnostics, LATCHED_QOS, LATEST_QOS, LIFECYCLE_PARAMETERS,
-                                   ManagedNode, NodeParameters, ParamSpec, run_node,
-                                   sensor_qos, SENSOR_QOS_OVERRIDES, shared_parameters,
-                                   StampOrder, StampSync)
+                                   ManagedNode, NodeParameters, ParamSpec, POSE_TOPICS,
+                                   run_node, sensor_qos, SENSOR_QOS_OVERRIDES,
+                                   shared_parameters, StampOrder, StampSync)
 from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_planar,
                                         path_to_msg, slip_of, stamp_to_seconds)
 from lhd_smpc.path import ReferencePath
@@ -66,19 +66,12 @@ import numpy as np
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-# pose_source -> the topic the pose is read from.
-POSE_TOPICS = {'filtered': 'odometry/filtered', 'gated': 'odometry/gated', 'raw': 'odom'}
-
 PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
-    'prediction_horizon', 'control_period', 'l_f', 'l_r') + (
+    'prediction_horizon', 'control_period', 'l_f', 'l_r') + shared_parameters(
+    'pose_source', read_only=True) + (
     ParamSpec('definition', 'slip_aware',
               'error definition: slip_aware (course heading theta_f + beta_hat) or paper '
               '(body heading theta_f)', choices=DEFINITIONS),
-    ParamSpec('pose_source', 'filtered',
-              'filtered: the pose of odometry/filtered (slip_estimator: gated, so a rejected '
-              'fix moves nothing); gated: odometry/gated (the fix, or the prediction where the '
-              'gate rejected it); raw: the pose of odom', choices=tuple(POSE_TOPICS),
-              read_only=True),
     ParamSpec('preview_speed', 2.0, 'speed for the preview while the vehicle is stopped',
               'm/s', low=1e-3),
     ParamSpec('min_speed', 0.05, 'the vehicle counts as stopped while the magnitude of odom '
