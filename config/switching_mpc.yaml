@@ -35,6 +35,7 @@ switching_mpc:
     input_timeout: 1.0           # required input silence -> command 0.0, ERROR [s]
     slip_timeout: 1.0            # slip_estimate silence (once received) -> 0.0, ERROR [s]
     joint_name: articulation_joint
+    queue_size: 10               # joint_states kept (>= kinematic_sim measurements_per_command)
     actuator_time_constant: 0.0  # articulation lag tau, a model state; 0: gamma_dot = u [s]
     actuator_delay: 0.0          # dead time, predicted through the commands sent [s]
     actuator_identification: true   # use the lag and dead time identified online, once identified

@@ -13,8 +13,11 @@ with ``c_k`` the mean of the delayed command over interval ``k`` (exact where th
 constant over the interval; it changes only every control period). For each dead time on a grid
 the two coefficients come from linear least squares over a sliding window; the dead time of the
 smallest residual wins, and ``tau = -h / ln(a)`` with ``h`` the median interval. ``a <= 0`` is a
-lag faster than the samples resolve (``tau = 0``); ``a >= 1`` or too little excitation in the
-commands gives no estimate.
+lag faster than the samples resolve (``tau = 0``); so is a window where the rates follow the
+delayed commands to rounding (``m_{k-1} - c_{k-1}`` without energy against ``c_k - c_{k-1}``:
+:data:`UNRESOLVED`), where ``a`` would be fitted to the rounding: there ``a = 0`` and ``b`` is
+fitted alone. Dead times that fit equally well (to :data:`TIE`) give the shortest of them.
+``a >= 1`` or too little excitation in the commands gives no estimate.
 """
 
 import bisect
@@ -25,6 +28,13 @@ from typing import Optional
 from lhd_smpc.actuator import CommandBuffer
 from lhd_smpc.validation import finite_number
 import numpy as np
+
+
+#: Energy of the lag regressor ``m_{k-1} - c_{k-1}`` relative to the command's change below
+#: which the window resolves no lag (``tau = 0``).
+UNRESOLVED = 1e-6
+#: Residual energy, relative to the rates', within which two dead times fit equally well.
+TIE = 1e-12
 
 
 @dataclass(frozen=True)
@@ -153,11 +163,17 @@ class ActuatorIdentifier:
         safe = np.where(valid, determinant, 1.0)
         a = (s22 * r1 - s12 * r2) / safe
         b = (s11 * r2 - s12 * r1) / safe
+        unresolved = (s11 <= UNRESOLVED * s22) & (s22 > 0.0)
+        a = np.where(unresolved, 0.0, a)
+        b = np.where(unresolved, r2 / np.where(s22 > 0.0, s22, 1.0), b)
+        valid = valid | unresolved
         residual = y - a[:, None] * x1 - b[:, None] * x2
         cost = np.where(valid & (a < 1.0), (residual ** 2).mean(1), np.inf)
-        best = int(np.argmin(cost))
-        if not math.isfinite(cost[best]):
+        if not math.isfinite(float(cost.min())):
             return None
+        # The shortest dead time among the fits equal to rounding (TIE of the rates' energy):
+        # which of them is smallest would be decided by the rounding.
+        best = int(np.flatnonzero(cost <= cost.min() + TIE * float(np.mean(m * m)))[0])
         step = float(np.median(h))
         tau = 0.0 if a[best] <= 0.0 else -step / math.log(a[best])
         self.estimate = ActuatorEstimate(time_constant=float(tau),

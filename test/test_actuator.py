@@ -148,6 +148,22 @@ def test_identifier_recovers_lag_and_dead_time_from_commands_and_rates(tau, dela
     assert estimate.delay == pytest.approx(delay, abs=1e-9)
 
 
+@pytest.mark.parametrize('seed', range(6))
+def test_identifier_of_an_ideal_actuator_is_not_decided_by_the_rounding(seed):
+    # One sample per command and the rates equal to the commands but for rounding-sized
+    # differences: the lag's coefficient has nothing but the rounding to fit (a closed loop
+    # over ROS and the same loop without it then identified tau 0.14 s and 0 s).
+    rng = np.random.default_rng(seed)
+    sim = Simulator(actuator=ActuatorParams(0.0, 0.0))
+    identifier = ActuatorIdentifier()
+    for _ in range(40):
+        u = 0.05 * rng.standard_normal()
+        identifier.command(sim.time, u)
+        identifier.sample(sim.time + 0.2, sim.advance(u, 0.2) + 1e-15 * rng.standard_normal())
+    estimate = identifier.fit()
+    assert (estimate.time_constant, estimate.delay) == (0.0, 0.0)
+
+
 def test_identifier_gives_nothing_without_excitation():
     identifier = ActuatorIdentifier()
     sim = Simulator(actuator=ActuatorParams(0.3, 0.1))

@@ -144,6 +144,9 @@ PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
               'actuator: the state is predicted through the commands sent to the instant '
               'the new command acts, from the measurement stamp (its age from the stamps); '
               'pure pursuit too', 's', low=0.0, high=5.0),
+    ParamSpec('queue_size', 10, "joint_states kept: the subscription's depth; in lockstep at "
+              'least kinematic_sim measurements_per_command, so that the actuator '
+              'identification gets every rate of a burst', low=1, high=1000, read_only=True),
     ParamSpec('actuator_identification', True, 'use the lag and dead time identified online '
               'from the commands and the joint_states velocity (always reported in '
               'diagnostics: identified_time_constant_s, identified_delay_s) instead of '
@@ -263,12 +266,12 @@ class SwitchingMpc(ManagedNode):
         self.managed_subscription(Path, 'tracking_reference', self._on_reference, LATEST_QOS)
         self.managed_subscription(TwistWithCovarianceStamped, 'slip_estimate', self._on_slip,
                                   LATEST_QOS)
-        inputs = [(JointState, 'joint_states', self._on_joint_states),
-                  (Odometry, 'odom', self._on_odom)]
+        inputs = [(JointState, 'joint_states', self._on_joint_states,
+                   self._params['queue_size']), (Odometry, 'odom', self._on_odom, None)]
         if self.pose_topic != 'odom':
-            inputs.append((Odometry, self.pose_topic, self._on_pose))
-        for msg_type, topic, callback in inputs:
-            self.managed_subscription(msg_type, topic, callback, sensor_qos(),
+            inputs.append((Odometry, self.pose_topic, self._on_pose, None))
+        for msg_type, topic, callback, depth in inputs:
+            self.managed_subscription(msg_type, topic, callback, sensor_qos(depth=depth),
                                       qos_overriding_options=SENSOR_QOS_OVERRIDES())
         self.managed_subscription(Bool, 'goal_reached', self._on_goal_reached, LATCHED_QOS)
         self._configure_timer(self._params.values)
@@ -413,8 +416,10 @@ class SwitchingMpc(ManagedNode):
             self.diagnostics.reject('joint_states', str(error))
             return
         stamp = stamp_to_seconds(msg.header.stamp)
-        self._store('joint_states', stamp, float(gamma))
+        # The rate first: storing the angle may complete a step's inputs and run the step, which
+        # must see the rate of its own stamp (as the core loop does) whatever the arrival order.
         self._identify(msg, stamp)
+        self._store('joint_states', stamp, float(gamma))
 
     def _identify(self, msg, stamp):
         """Give the measured articulation rate to the actuator identification."""
