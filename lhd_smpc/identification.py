@@ -17,7 +17,8 @@ lag faster than the samples resolve (``tau = 0``); so is a window where the rate
 delayed commands to rounding (``m_{k-1} - c_{k-1}`` without energy against ``c_k - c_{k-1}``:
 :data:`UNRESOLVED`), where ``a`` would be fitted to the rounding: there ``a = 0`` and ``b`` is
 fitted alone. Dead times that fit equally well (to :data:`TIE`) give the shortest of them.
-``a >= 1`` or too little excitation in the commands gives no estimate.
+A lag beyond ``max_time_constant`` (``a >= 1`` included) or too little excitation in the
+commands gives no estimate.
 """
 
 import bisect
@@ -48,6 +49,8 @@ class IdentificationSettings:
     :param min_excitation: smallest standard deviation of the commands in the window that
         gives an estimate [rad/s]
     :param min_samples: fewest samples in the window that give an estimate
+    :param max_time_constant: longest lag a fit may give [s]; a longer one (a window where the
+        hinge sat on a bound and stopped following the commands, say) gives no estimate
     :raises ValueError: naming the field
     """
 
@@ -56,9 +59,10 @@ class IdentificationSettings:
     delay_step: float = 0.01
     min_excitation: float = 0.005
     min_samples: int = 20
+    max_time_constant: float = 2.0
 
     def __post_init__(self):
-        for name in ('window', 'delay_step'):
+        for name in ('window', 'delay_step', 'max_time_constant'):
             finite_number(name, getattr(self, name), 0.0, strict=True)
         for name in ('max_delay', 'min_excitation'):
             finite_number(name, getattr(self, name), 0.0)
@@ -168,13 +172,14 @@ class ActuatorIdentifier:
         b = np.where(unresolved, r2 / np.where(s22 > 0.0, s22, 1.0), b)
         valid = valid | unresolved
         residual = y - a[:, None] * x1 - b[:, None] * x2
-        cost = np.where(valid & (a < 1.0), (residual ** 2).mean(1), np.inf)
+        step = float(np.median(h))
+        slowest = math.exp(-step / s.max_time_constant)  # a of the longest lag accepted
+        cost = np.where(valid & (a <= slowest), (residual ** 2).mean(1), np.inf)
         if not math.isfinite(float(cost.min())):
             return None
         # The shortest dead time among the fits equal to rounding (TIE of the rates' energy):
         # which of them is smallest would be decided by the rounding.
         best = int(np.flatnonzero(cost <= cost.min() + TIE * float(np.mean(m * m)))[0])
-        step = float(np.median(h))
         tau = 0.0 if a[best] <= 0.0 else -step / math.log(a[best])
         self.estimate = ActuatorEstimate(time_constant=float(tau),
                                          delay=float(self.delays[best]),

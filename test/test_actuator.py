@@ -164,6 +164,19 @@ def test_identifier_of_an_ideal_actuator_is_not_decided_by_the_rounding(seed):
     assert (estimate.time_constant, estimate.delay) == (0.0, 0.0)
 
 
+def test_identifier_gives_no_lag_longer_than_its_limit():
+    # A hinge that hardly follows the commands (as one held on a bound): a lag of 5 s, beyond
+    # max_time_constant (2 s), is no estimate the controller would retune to.
+    rng = np.random.default_rng(3)
+    sim = Simulator(actuator=ActuatorParams(5.0, 0.0))
+    identifier = ActuatorIdentifier()
+    for _ in range(40):
+        u = 0.05 * rng.standard_normal()
+        identifier.command(sim.time, u)
+        identifier.sample(sim.time + 0.2, sim.advance(u, 0.2))
+    assert identifier.fit() is None and identifier.estimate is None
+
+
 def test_identifier_gives_nothing_without_excitation():
     identifier = ActuatorIdentifier()
     sim = Simulator(actuator=ActuatorParams(0.3, 0.1))
