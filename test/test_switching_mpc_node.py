@@ -12,7 +12,8 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Bool
 from topic_driver import Driver
 
-INPUTS = ('tracking_error', 'tracking_reference', 'slip_estimate', 'joint_states', 'odom')
+INPUTS = ('tracking_error', 'tracking_reference', 'slip_estimate', 'joint_states', 'odom',
+          'odometry/filtered')
 OUTPUTS = ('cmd_articulation_rate', 'cmd_articulation', 'switching_mode', 'predicted_path')
 
 
@@ -294,6 +295,23 @@ def test_pure_pursuit_controller_steers_back_to_the_path(context, executor, spin
         assert spin_until(lambda: commands)
         assert commands[-1] < -0.1 and node.diagnostics.values['controller'] == \
             'pure_pursuit'
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
+@pytest.mark.parametrize('pose_source, steer', [('filtered', 1.0), ('raw', -1.0)])
+def test_pure_pursuit_steers_from_the_pose_of_pose_source(context, executor, spin_until,
+                                                          pose_source, steer):
+    # The odometry 0.5 m left of the path, the filtered pose (a rejected fix) 0.5 m right.
+    overrides = {} if pose_source == 'filtered' else {'pose_source': pose_source}
+    node = _start(context, executor, trigger='input', controller='pure_pursuit', **overrides)
+    driver, (commands, *_) = _driver(context, executor)
+    try:
+        assert node.pose_topic == {'filtered': 'odometry/filtered', 'raw': 'odom'}[pose_source]
+        driver.send_mpc_inputs(1.0, y=0.5, filtered_y=-0.5)
+        assert spin_until(lambda: commands)
+        assert steer * commands[-1] > 0.1, (pose_source, commands[-1])
     finally:
         driver.destroy(executor)
         _stop(executor, node)

@@ -131,14 +131,19 @@ class Driver:
             spacing=self.reference_spacing))
 
     def send_mpc_inputs(self, stamp, errors=(0.1, 0.0, 0.0), gamma=0.0, slip=(0.01, 0.01),
-                        x=0.0, y=0.1, poses=11):
+                        x=0.0, y=0.1, poses=11, filtered_y=None):
         """
         Publish one complete switching_mpc input set at ``stamp`` [s] on a straight path along x.
 
-        joint_states, odometry, the slip estimate (``None``: none), the reference of ``poses``
-        poses and the tracking error, in this order.
+        joint_states, odometry, the filtered pose if this driver publishes
+        ``odometry/filtered`` (the slip EKF's, for pure pursuit: at ``filtered_y``, ``y`` if
+        None), the slip estimate (``None``: none), the reference of ``poses`` poses and the
+        tracking error, in this order.
         """
-        self.send_pose(stamp, x, y, 0.0, gamma)
+        odom = self.send_pose(stamp, x, y, 0.0, gamma)
+        if 'odometry/filtered' in self.pub:
+            odom.pose.pose.position.y = float(y if filtered_y is None else filtered_y)
+            self.pub['odometry/filtered'].publish(odom)
         if slip is not None:
             self.send_slip(stamp, *slip)
         self.send_reference(stamp, x, poses)

@@ -56,7 +56,7 @@ from lhd_smpc.nodes.conversions import (joint_state_of, msg_to_path, odometry_pl
 from lhd_smpc.nodes.diagnostics import Diagnostics
 from lhd_smpc.nodes.managed import ManagedNode
 from lhd_smpc.nodes.parameters import (LIFECYCLE_PARAMETERS, NodeParameters, ParamSpec,
-                                       shared_parameters)
+                                       POSE_TOPICS, shared_parameters)
 from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos, SENSOR_QOS_OVERRIDES
 from lhd_smpc.nodes.runner import run_node
 from lhd_smpc.nodes.sync import StampOrder, StampSync
@@ -69,19 +69,12 @@ import numpy as np
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-# pose_source -> the topic the pose is read from.
-POSE_TOPICS = {'filtered': 'odometry/filtered', 'gated': 'odometry/gated', 'raw': 'odom'}
-
 PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
-    'prediction_horizon', 'control_period', 'l_f', 'l_r') + (
+    'prediction_horizon', 'control_period', 'l_f', 'l_r') + shared_parameters(
+    'pose_source', read_only=True) + (
     ParamSpec('definition', 'slip_aware',
               'error definition: slip_aware (course heading theta_f + beta_hat) or paper '
               '(body heading theta_f)', choices=DEFINITIONS),
-    ParamSpec('pose_source', 'filtered',
-              'filtered: the pose of odometry/filtered (slip_estimator: gated, so a rejected '
-              'fix moves nothing); gated: odometry/gated (the fix, or the prediction where the '
-              'gate rejected it); raw: the pose of odom', choices=tuple(POSE_TOPICS),
-              read_only=True),
     ParamSpec('preview_speed', 2.0, 'speed for the preview while the vehicle is stopped',
               'm/s', low=1e-3),
     ParamSpec('min_speed', 0.05, 'the vehicle counts as stopped while the magnitude of odom '
