@@ -26,8 +26,8 @@ runs against travel (:func:`segment_path` reverses the pose order). With the clo
 
 These are the equations of :mod:`lhd_smpc.prediction` with ``v`` a signed parameter: nothing in
 them assumes ``v > 0``, so the error coordinates (:mod:`lhd_smpc.tracking`), the slip-aware model,
-the EKF (:mod:`lhd_smpc.ekf`, the same eqs. 9-14) and the MPC stay as they are, provided the path
-is given along the heading and the curvature preview is ``dpsi/dsigma``
+the EKF (:mod:`lhd_smpc.estimation`, the same eqs. 9-14) and the MPC stay as they are, provided
+the path is given along the heading and the curvature preview is ``dpsi/dsigma``
 (:func:`heading_curvature`), not the turn per travelled metre (its sign flips in reverse).
 The geometry of pure pursuit holds in reverse too, but a static law on the trailing axle does
 not: :class:`lhd_smpc.pure_pursuit.PurePursuit` pursues from the rear axle in reverse.

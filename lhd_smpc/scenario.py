@@ -35,7 +35,8 @@ import math
 import time
 
 from lhd_smpc.direction import DEFAULT_CUSP_TOLERANCE, heading_curvature, RouteTracker
-from lhd_smpc.ekf import filtered_pose, gated_pose, SlipEKF
+from lhd_smpc.estimation.ekf import SlipEKF
+from lhd_smpc.estimation.estimate import filtered_pose, gated_pose
 from lhd_smpc.localization import Localization
 from lhd_smpc.metrics import Trace
 from lhd_smpc.path import build_path

@@ -11,7 +11,7 @@ from dataclasses import fields
 import os
 
 from lhd_smpc.actuator import ActuatorParams
-from lhd_smpc.ekf import EkfSettings
+from lhd_smpc.estimation.settings import EkfSettings
 from lhd_smpc.localization import LocalizationSettings
 from lhd_smpc.mpc import MpcSettings
 from lhd_smpc.path import ProjectionSettings

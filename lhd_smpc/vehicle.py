@@ -67,19 +67,40 @@ class VehicleParams:
         return self.l_f + self.l_r
 
 
+def _trig(*values):
+    """``math`` for Python floats (no numpy per-call cost), else ``numpy``."""
+    for value in values:
+        if not isinstance(value, (float, int)):
+            return np
+    return math
+
+
 def hinge_denominator(gamma, alpha, params):
-    """``D = l_f cos(gamma - alpha) + l_r cos(alpha)``, the denominator of eq. 14 [m]."""
-    return params.l_f * np.cos(gamma - alpha) + params.l_r * np.cos(alpha)
+    """
+    ``D = l_f cos(gamma - alpha) + l_r cos(alpha)``, the denominator of eq. 14 [m].
+
+    Python floats or broadcastable arrays.
+    """
+    trig = _trig(gamma, alpha)
+    return params.l_f * trig.cos(gamma - alpha) + params.l_r * trig.cos(alpha)
 
 
-def yaw_rate(gamma, speed, gamma_rate, alpha, beta, params):
+def yaw_rate(gamma, speed, gamma_rate, alpha, beta, params, denominator=None):
     """
     Front body yaw rate ``dtheta_f/dt`` of eq. 14 (eq. 7 at zero slip) [rad/s].
 
-    Accepts scalars or broadcastable arrays.
+    ``(v sin(gamma + beta - alpha) + l_r u cos(alpha)) / D``, ``D`` of
+    :func:`hinge_denominator`. The one implementation of eq. 14: the simulator, the steady
+    turn and the EKF's process model (:mod:`lhd_smpc.estimation.process`) use it. Python
+    floats (computed with ``math``) or broadcastable arrays.
+
+    :param denominator: ``D`` if the caller has it already, else ``None``
     """
-    numerator = speed * np.sin(gamma + beta - alpha) + params.l_r * gamma_rate * np.cos(alpha)
-    return numerator / hinge_denominator(gamma, alpha, params)
+    trig = _trig(gamma, speed, gamma_rate, alpha, beta)
+    numerator = speed * trig.sin(gamma + beta - alpha) + params.l_r * gamma_rate * trig.cos(alpha)
+    if denominator is None:
+        denominator = hinge_denominator(gamma, alpha, params)
+    return numerator / denominator
 
 
 def state_derivative(state, speed, gamma_rate, alpha, beta, params):
@@ -112,13 +133,6 @@ def saturate_rate(gamma, gamma_rate, dt, params):
     low = (params.gamma_min - gamma) / dt
     high = (params.gamma_max - gamma) / dt
     return min(max(rate, min(low, 0.0)), max(high, 0.0))
-
-
-def _derivative_scalar(theta, gamma, v, u, alpha, beta, l_f, l_r, cos_alpha):
-    course = theta + beta
-    denominator = l_f * math.cos(gamma - alpha) + l_r * cos_alpha
-    omega = (v * math.sin(gamma + beta - alpha) + l_r * u * cos_alpha) / denominator
-    return v * math.cos(course), v * math.sin(course), omega
 
 
 def rk4_step(state, speed, gamma_rate, alpha, beta, dt, params):
@@ -156,44 +170,44 @@ def _rk4(x, y, theta, gamma, v, u, alpha, beta, dt, params):
         bound = params.gamma_min
     else:
         rate = saturate_rate(gamma, rate, dt, params)
-        x, y, theta = _rk4_pose(x, y, theta, gamma, v, rate, alpha, beta, dt, params)
+        x, y, theta, _ = _rk4_pose(x, y, theta, gamma, v, rate, alpha, beta, dt, params)
         return x, y, theta, gamma + dt * rate, rate
     reach = (bound - gamma) / rate
     if reach > 0.0:
-        x, y, theta = _rk4_pose(x, y, theta, gamma, v, rate, alpha, beta, reach, params)
-    x, y, theta = _rk4_pose(x, y, theta, bound, v, 0.0, alpha, beta, dt - reach, params)
+        x, y, theta, _ = _rk4_pose(x, y, theta, gamma, v, rate, alpha, beta, reach, params)
+    x, y, theta, _ = _rk4_pose(x, y, theta, bound, v, 0.0, alpha, beta, dt - reach, params)
     return x, y, theta, bound, (bound - gamma) / dt
 
 
-def _rk4_pose(x, y, theta, gamma, v, u, alpha, beta, dt, params):
-    # The four stages of _derivative_scalar written out (the same operations in the same
-    # order, without the calls): course theta + beta, D = l_f cos(gamma - alpha) + l_r cos
-    # alpha, omega = (v sin(gamma + beta - alpha) + l_r u cos alpha) / D.
-    l_f, l_r = params.l_f, params.l_r
-    cos_alpha = math.cos(alpha)
-    half = 0.5 * dt
-    l_r_cos_alpha = l_r * cos_alpha
-    push = l_r * u * cos_alpha
+def _rk4_pose(x, y, theta, gamma, v, u, alpha, beta, dt, params, start_rate=None):
+    """
+    One classical Runge-Kutta step of the pose (eqs. 9, 10, 14) with the inputs and slip held.
+
+    The yaw rate of eq. 14 (:func:`yaw_rate`) at the start, middle and end of the step (stages
+    2 and 3 share the middle articulation, so their yaw rates are one).
+
+    :param start_rate: the yaw rate at the start if known (the end rate of the step before,
+        with the same slip and rate), else ``None``
+    :return: ``(x, y, theta, end_rate)``: the pose after ``dt`` and the yaw rate there
+    """
     cos, sin = math.cos, math.sin
+    half = 0.5 * dt
+    k1t = yaw_rate(gamma, v, u, alpha, beta, params) if start_rate is None else start_rate
     course = theta + beta
     k1x, k1y = v * cos(course), v * sin(course)
-    k1t = (v * sin(gamma + beta - alpha) + push) / (l_f * cos(gamma - alpha) + l_r_cos_alpha)
-    middle = gamma + half * u
+    k2t = yaw_rate(gamma + half * u, v, u, alpha, beta, params)
     course = theta + half * k1t + beta
     k2x, k2y = v * cos(course), v * sin(course)
-    k2t = (v * sin(middle + beta - alpha) + push) / (l_f * cos(middle - alpha) + l_r_cos_alpha)
     course = theta + half * k2t + beta
     k3x, k3y = v * cos(course), v * sin(course)
-    k3t = k2t
-    end = gamma + dt * u
-    course = theta + dt * k3t + beta
+    k4t = yaw_rate(gamma + dt * u, v, u, alpha, beta, params)
+    course = theta + dt * k2t + beta
     k4x, k4y = v * cos(course), v * sin(course)
-    k4t = (v * sin(end + beta - alpha) + push) / (l_f * cos(end - alpha) + l_r_cos_alpha)
     sixth = dt / 6.0
     x += sixth * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
     y += sixth * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
-    theta += sixth * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
-    return x, y, theta
+    theta += sixth * (k1t + 2.0 * k2t + 2.0 * k2t + k4t)
+    return x, y, theta, k4t
 
 
 def integrate(state, speed, gamma_rate, alpha, beta, duration, params, dt=0.01):
@@ -238,26 +252,25 @@ def steady_state_curvature(gamma, alpha, beta, params):
     """
     Curvature of the front axle's path in a steady turn (eq. 14 with ``u = 0``, over ``v``).
 
-    ``kappa_ss = sin(gamma + beta - alpha) / D`` [1/m]; the path is that of the course
-    ``theta_f + beta``, which turns at the yaw rate when the slip is constant.
+    ``kappa_ss = sin(gamma + beta - alpha) / D`` [1/m] (:func:`yaw_rate` at ``v = 1``, ``u =
+    0``); the path is that of the course ``theta_f + beta``, which turns at the yaw rate when
+    the slip is constant.
     """
-    if type(gamma) is float and type(alpha) is float and type(beta) is float:
-        # Python floats: the same arithmetic without numpy's per-call cost.
-        return math.sin(gamma + beta - alpha) / (params.l_f * math.cos(gamma - alpha)
-                                                 + params.l_r * math.cos(alpha))
-    return np.sin(gamma + beta - alpha) / hinge_denominator(gamma, alpha, params)
+    return yaw_rate(gamma, 1.0, 0.0, alpha, beta, params)
 
 
 def curvature_sensitivity(gamma, alpha, beta, params):
-    """``d kappa_ss / d gamma`` at fixed slip [1/(m rad)]."""
+    """``d kappa_ss / d gamma`` at fixed slip [1/(m rad)] (:func:`steady_state_curvature`)."""
+    trig = _trig(gamma, alpha, beta)
     denominator = hinge_denominator(gamma, alpha, params)
-    return (np.cos(gamma + beta - alpha) * denominator
-            + np.sin(gamma + beta - alpha) * params.l_f * np.sin(gamma - alpha)) / denominator ** 2
+    return (trig.cos(gamma + beta - alpha) * denominator
+            + trig.sin(gamma + beta - alpha) * params.l_f * trig.sin(gamma - alpha)) / (
+                denominator ** 2)
 
 
 def articulation_gain(gamma, alpha, params):
     """``g = l_r cos(alpha) / D``: the yaw rate per unit articulation rate in eq. 14 [-]."""
-    return params.l_r * np.cos(alpha) / hinge_denominator(gamma, alpha, params)
+    return params.l_r * _trig(alpha).cos(alpha) / hinge_denominator(gamma, alpha, params)
 
 
 def steady_articulation(curvature, alpha, beta, params, iterations=4):
@@ -272,20 +285,10 @@ def steady_articulation(curvature, alpha, beta, params, iterations=4):
     """
     curvature = np.asarray(curvature, dtype=float)
     gamma = params.wheelbase * curvature - (beta - alpha)
-    # steady_state_curvature and curvature_sensitivity written out with their common terms
-    # computed once per iteration (the same operations in the same order).
-    l_f = params.l_f
-    l_r_cos_alpha = params.l_r * np.cos(alpha)
     for _ in range(iterations):
-        turn = gamma + beta - alpha
-        hinge = gamma - alpha
-        sin_turn = np.sin(turn)
-        denominator = l_f * np.cos(hinge) + l_r_cos_alpha
-        residual = sin_turn / denominator - curvature
-        sensitivity = (np.cos(turn) * denominator
-                       + sin_turn * l_f * np.sin(hinge)) / denominator ** 2
-        gamma = gamma - residual / sensitivity
-    if (abs(residual) < 1e-6).all():
+        residual = steady_state_curvature(gamma, alpha, beta, params) - curvature
+        gamma = gamma - residual / curvature_sensitivity(gamma, alpha, beta, params)
+    if np.all(abs(residual) < 1e-6):
         return gamma  # converged (quadratically: the last step is far smaller still)
     closed_form, reachable = _closed_form(curvature, alpha, beta, params)
     return np.where(reachable, gamma, closed_form)
@@ -469,15 +472,12 @@ class Simulator:
         start_time, start_distance = self.time, self.distance
         applied = 0.0
         u_step = 0.0
-        # _rk4 with saturate_rate and _rk4_pose written out for the usual step (no bound
-        # reached inside it): the same operations in the same order. The rate clipped to its
-        # bound is the same in every step, and the terms of the slip alone are computed when
-        # the slip is asked for.
+        # _rk4 with saturate_rate written out for the usual step (no bound reached inside it):
+        # the same operations in the same order. The rate clipped to its bound is the same in
+        # every step.
         rate_max, gamma_min, gamma_max = params.gamma_rate_max, params.gamma_min, \
             params.gamma_max
-        l_f, l_r = params.l_f, params.l_r
-        cos, sin = math.cos, math.sin
-        half, half_travel, sixth = 0.5 * step, 0.5 * travel, step / 6.0
+        half, half_travel = 0.5 * step, 0.5 * travel
         clipped = min(max(u, -rate_max), rate_max)
         # The yaw rate at the start of a step: the last stage of the step before while the slip
         # and the applied rate stay the same, else None (compute it).
@@ -498,8 +498,6 @@ class Simulator:
                     by_time = by == 'time'
             if asked:
                 alpha, beta = float(alpha), float(beta)
-                cos_alpha = cos(alpha)
-                l_r_cos_alpha = l_r * cos_alpha
                 k1t = None
             end = gamma + step * clipped
             if (clipped > 0.0 and gamma <= gamma_max < end) or (
@@ -516,28 +514,9 @@ class Simulator:
             else:
                 u_step = min(max(clipped, min(low, 0.0)), max(high, 0.0))
                 k1t = None
-            push = l_r * u_step * cos_alpha
-            course = theta + beta
-            k1x, k1y = v * cos(course), v * sin(course)
-            if k1t is None:
-                k1t = (v * sin(gamma + beta - alpha) + push) / (
-                    l_f * cos(gamma - alpha) + l_r_cos_alpha)
-            middle = gamma + half * u_step
-            course = theta + half * k1t + beta
-            k2x, k2y = v * cos(course), v * sin(course)
-            k2t = (v * sin(middle + beta - alpha) + push) / (
-                l_f * cos(middle - alpha) + l_r_cos_alpha)
-            # Stage 3 has stage 2's gamma, so its yaw rate k3t is k2t.
-            course = theta + half * k2t + beta
-            k3x, k3y = v * cos(course), v * sin(course)
+            x, y, theta, k4t = _rk4_pose(x, y, theta, gamma, v, u_step, alpha, beta, step,
+                                         params, k1t)
             gamma = gamma + step * u_step
-            course = theta + step * k2t + beta
-            k4x, k4y = v * cos(course), v * sin(course)
-            k4t = (v * sin(gamma + beta - alpha) + push) / (
-                l_f * cos(gamma - alpha) + l_r_cos_alpha)
-            x += sixth * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
-            y += sixth * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
-            theta += sixth * (k1t + 2.0 * k2t + 2.0 * k2t + k4t)
             applied += u_step
             k1t = k4t if steady else None
         self._x, self._y, self._theta, self._gamma = x, y, theta, gamma

@@ -20,7 +20,7 @@ import sys
 
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.benchmarks.processes import start_process, stop_process
-from lhd_smpc.ekf import EkfSettings
+from lhd_smpc.estimation.settings import EkfSettings
 from lhd_smpc.nodes import (kinematic_sim, path_planner, slip_estimator, switching_mpc,
                             tracking_error)
 from lhd_smpc.nodes.common import (LATCHED_QOS, LATEST_QOS, NodeParameters, ParameterError,

@@ -5,7 +5,7 @@ import os
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistWithCovarianceStamped
-from lhd_smpc.ekf import EkfSettings
+from lhd_smpc.estimation.settings import EkfSettings
 from lhd_smpc.nodes.common import LATEST_QOS, ParameterError, sensor_qos, SHARED_PARAMETERS
 from lhd_smpc.nodes.conversions import (articulation_command, fill_pose, pose_yaw,
                                         seconds_to_stamp, slip_covariance_of, slip_of,

@@ -12,7 +12,8 @@ import math
 import time
 from typing import Sequence, Tuple
 
-from lhd_smpc.ekf import EkfSettings, SlipEKF
+from lhd_smpc.estimation.ekf import SlipEKF
+from lhd_smpc.estimation.settings import EkfSettings
 from lhd_smpc.geometry import wrap_angle
 from lhd_smpc.slip import paper_harsh_switching
 from lhd_smpc.vehicle import integrate, steady_articulation, VehicleParams

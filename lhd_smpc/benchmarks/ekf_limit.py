@@ -8,17 +8,17 @@ track the old slip predicts (eqs. 9, 10). Over the few seconds that matter that 
 
     ``y_k = y_0 + c_0 (t_k - t_0) + v delta (t_k - tau)_+ + e_k``,  ``e_k ~ N(0, sigma²)``
 
-with ``y_0`` and ``c_0 = v (beta error)`` what the filter did not know before the step (its
-lateral position and slip uncertainty), ``delta ~ N(0, slip_jump_std²)``, and the onset
-``tau`` either told or unknown: no step, or one at any instant of a fine grid with the prior
-density ``change_rate``, as :class:`lhd_smpc.ekf.SlipEKF` assumes. For each onset the model is
-linear in ``(y_0, c_0, v delta)``, so the posterior under the grid prior is exact: a Bayesian
-linear regression per onset, weighted by its marginal likelihood (:func:`slope_estimates`). Its
-posterior mean of the slip after the step is the minimum mean square error estimate under that
-prior (on average over step sizes and onsets). The settling figure of
-:mod:`lhd_smpc.benchmarks.ekf` applied to it, and to the EKF on the circle with the same steps,
-shows how far the EKF is from it. It is a reference, not a proven bound: the settling figure is
-not the mean square error, and another detector could settle some steps sooner.
+with ``y_0`` and ``c_0 = v (beta error)`` what the filter did not know before the step (its lateral
+position and slip uncertainty), ``delta ~ N(0, slip_jump_std²)``, and the onset ``tau`` either told
+or unknown: no step, or one at any instant of a fine grid with the prior density ``change_rate``,
+as :class:`lhd_smpc.estimation.ekf.SlipEKF` assumes. For each onset the model is linear in ``(y_0,
+c_0, v delta)``, so the posterior under the grid prior is exact: a Bayesian linear regression per
+onset, weighted by its marginal likelihood (:func:`slope_estimates`). Its posterior mean of the
+slip after the step is the minimum mean square error estimate under that prior (on average over
+step sizes and onsets). The settling figure of :mod:`lhd_smpc.benchmarks.ekf` applied to it, and to
+the EKF on the circle with the same steps, shows how far the EKF is from it. It is a reference, not
+a proven bound: the settling figure is not the mean square error, and another detector could settle
+some steps sooner.
 
 It is told the heading exactly, its drift before the step is constant, and the along-track
 speed, which changes by ``v (1 - cos delta)`` (second order), is left out.
@@ -30,7 +30,8 @@ import math
 from typing import Optional
 
 from lhd_smpc.benchmarks.ekf import circle_run, settle_time
-from lhd_smpc.ekf import EkfSettings, THETA
+from lhd_smpc.estimation.process import THETA
+from lhd_smpc.estimation.settings import EkfSettings
 import numpy as np
 
 # The paper's steps between its three slip sets: (before, after) [rad].

@@ -162,7 +162,9 @@ def planar_covariance(covariance):
 
 def filtered_odometry_msg(pose, stamp, frame_id, child_frame_id):
     """
-    :class:`lhd_smpc.ekf.FilteredPose` -> ``nav_msgs/Odometry`` (``odometry/filtered``).
+    :class:`~lhd_smpc.estimation.estimate.FilteredPose` -> ``nav_msgs/Odometry``.
+
+    The message of ``odometry/filtered``.
 
     Pose and its covariance in ``frame_id`` (:func:`planar_covariance`); twist in
     ``child_frame_id``: ``linear.x`` the speed, ``angular.z`` the yaw rate, their covariance

@@ -1,7 +1,7 @@
 """
 The slip_estimator node: the tyre slip angles from odometry and the articulation encoder.
 
-Runs the slip EKF of :mod:`lhd_smpc.ekf` (state ``[x_f, y_f, theta_f, gamma, alpha, beta]``,
+Runs the slip EKF of :mod:`lhd_smpc.estimation` (state ``[x_f, y_f, theta_f, gamma, alpha, beta]``,
 measurements pose and articulation, known inputs wheel speed and articulation rate) once per new
 ``odom`` stamp when ``joint_states`` of the same stamp (within ``sync_tolerance``) is there
 (``StampSync``), and publishes ``slip_estimate`` (geometry_msgs/TwistWithCovarianceStamped:
@@ -15,14 +15,14 @@ reports it; see the ``input_timing`` parameter), not the command.
 
 After each ``slip_estimate`` it publishes the filtered pose of the same EKF step as
 ``odometry/filtered`` (nav_msgs/Odometry, as robot_localization names it; the same stamp and the
-frames of the incoming ``odom``): pose ``x_f``, ``y_f``, ``theta_f`` with their covariance from
-the filter (z, roll, pitch not estimated: a large variance), twist ``linear.x`` the measured
-speed and ``angular.z`` the yaw rate of eq. 14 (:func:`lhd_smpc.ekf.filtered_pose`). A fix the
-gate rejects moves nothing there: the pose follows the model's prediction through a glitch, so
-``tracking_error`` (``pose_source: filtered``, its default) never passes it to the controller.
-Then ``odometry/gated``, the same message with the fix itself (and its covariance ``R``) where
-the gate took it and the prediction where not (:func:`lhd_smpc.ekf.gated_pose`): the source of
-``pose_source: gated``, for one fix per control period, where the filter's lag after a slip step
+frames of the incoming ``odom``): pose ``x_f``, ``y_f``, ``theta_f`` with their covariance from the
+filter (z, roll, pitch not estimated: a large variance), twist ``linear.x`` the measured speed and
+``angular.z`` the yaw rate of eq. 14 (:func:`lhd_smpc.estimation.estimate.filtered_pose`). A fix
+the gate rejects moves nothing there: the pose follows the model's prediction through a glitch, so
+``tracking_error`` (``pose_source: filtered``, its default) never passes it to the controller. Then
+``odometry/gated``, the same message with the fix itself (and its covariance ``R``) where the gate
+took it and the prediction where not (:func:`lhd_smpc.estimation.estimate.gated_pose`): the source
+of ``pose_source: gated``, for one fix per control period, where the filter's lag after a slip step
 costs more than its smoothing gains.
 
 A call of the ``~/reset`` service (std_srvs/Trigger) re-initialises the filter (the next
@@ -42,8 +42,9 @@ from dataclasses import fields
 import math
 
 from geometry_msgs.msg import TwistWithCovarianceStamped
-from lhd_smpc.ekf import (EkfSettings, filtered_pose, gated_pose, INPUT_TIMINGS, SLIP_MODELS,
-                          SlipEKF)
+from lhd_smpc.estimation.ekf import SlipEKF
+from lhd_smpc.estimation.estimate import filtered_pose, gated_pose
+from lhd_smpc.estimation.settings import EkfSettings, INPUT_TIMINGS, SLIP_MODELS
 from lhd_smpc.nodes.common import (Diagnostics, LATEST_QOS, LIFECYCLE_PARAMETERS, ManagedNode,
                                    NodeParameters, ParamSpec, run_node, sensor_qos,
                                    SENSOR_QOS_OVERRIDES, shared_parameters, StampOrder,

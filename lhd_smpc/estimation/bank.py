@@ -1,0 +1,281 @@
+"""
+The bank of change hypotheses of the slip EKF: its storage, gate, batched update and mixture.
+
+Slip steps (the paper's "harsh switching" between slip sets) are not a random walk. A small
+random walk keeps the steady estimate precise, and a bank of hypothesis filters catches the
+steps: every ``change_interval`` a copy of the main filter is started with the slip covariance
+widened by ``slip_jump_std`` ("the slip changed just now"), and each copy's innovations are
+scored against the main filter's; its posterior odds start at the prior (:func:`prior`). The
+hypotheses are the main filter on other states, predicted together in one batch
+(:func:`~lhd_smpc.estimation.process.transition_batch`) and gated and updated together
+(:meth:`HypothesisBank.fuse`), so ten of them cost a few numpy calls, not ten filters. The
+decisions (take-over, the estimate of the mixture) are the filter's:
+:class:`~lhd_smpc.estimation.ekf.SlipEKF`.
+"""
+
+import math
+
+from lhd_smpc.estimation.process import (MEASUREMENT_SIZE, STATE_SIZE, THETA, tie_rows, wrap,
+                                         wrap_array)
+import numpy as np
+
+# An alternative onset of a change taken over lives this many change_window.
+ALTERNATIVE_LIFETIME = 2.0
+
+
+def prior(rate, span):
+    """
+    Return the log prior odds of a step in ``span`` seconds at ``rate`` steps/s.
+
+    Against "no step" over the window, a step in the span alone has the odds
+    ``(1 - exp(-rate span)) / exp(-rate span) = exp(rate span) - 1`` (Poisson), about
+    ``rate span`` for a short span. A hypothesis covers the onsets since the previous one,
+    so its prior follows the time between them, whatever the measurement rate.
+    """
+    return np.log(np.expm1(rate * np.asarray(span, dtype=float)))
+
+
+def gate_terms(covariance, noise, innovation):
+    """
+    Return ``(y' S^-1 y, log det S)`` for ``S = covariance[:4, :4] + diag(noise)``.
+
+    The 4 x 4 Cholesky factor ``S = L L'`` written out on Python floats (at this size a numpy
+    call costs more than the arithmetic): ``y' S^-1 y = |L^-1 y|^2``, ``log det S = 2 sum log
+    L_ii``. Falls back to numpy if ``S`` is not numerically positive definite.
+    """
+    (s00, s01, s02, s03), (_, s11, s12, s13), (_, _, s22, s23), (_, _, _, s33) = \
+        covariance[:MEASUREMENT_SIZE, :MEASUREMENT_SIZE].tolist()
+    r0, r1, r2, r3 = noise.tolist()
+    y0, y1, y2, y3 = innovation.tolist()
+    try:
+        l00 = math.sqrt(s00 + r0)
+        l10, l20, l30 = s01 / l00, s02 / l00, s03 / l00
+        l11 = math.sqrt(s11 + r1 - l10 * l10)
+        l21, l31 = (s12 - l20 * l10) / l11, (s13 - l30 * l10) / l11
+        l22 = math.sqrt(s22 + r2 - l20 * l20 - l21 * l21)
+        l32 = (s23 - l30 * l20 - l31 * l21) / l22
+        l33 = math.sqrt(s33 + r3 - l30 * l30 - l31 * l31 - l32 * l32)
+        w0 = y0 / l00
+        w1 = (y1 - l10 * w0) / l11
+        w2 = (y2 - l20 * w0 - l21 * w1) / l22
+        w3 = (y3 - l30 * w0 - l31 * w1 - l32 * w2) / l33
+        return (w0 * w0 + w1 * w1 + w2 * w2 + w3 * w3,
+                2.0 * (math.log(l00) + math.log(l11) + math.log(l22) + math.log(l33)))
+    except (ValueError, ZeroDivisionError):
+        matrix = covariance[:MEASUREMENT_SIZE, :MEASUREMENT_SIZE] + np.diag(noise)
+        return (float(innovation @ np.linalg.solve(matrix, innovation)),
+                math.log(np.linalg.det(matrix)))
+
+
+def discrete_process_noise(density, jac, duration):
+    """Trapezoidal ``Q_d = (F Q_c F' + Q_c) dt / 2`` of a continuous density ``Q_c``."""
+    return 0.5 * duration * (jac @ density @ jac.T + density)
+
+
+def mixture(weights, states, covariances):
+    """
+    Moment-match a Gaussian mixture: return its mean and covariance.
+
+    The heading components are unwrapped around the heaviest component's before averaging.
+
+    :param weights: ``(K,)``, summing to 1
+    :param states: ``(K, 6)``
+    :param covariances: ``(K, 6, 6)``
+    """
+    return _mixture(np.asarray(weights, dtype=float), np.array(states, dtype=float),
+                    np.asarray(covariances, dtype=float))
+
+
+def _mixture(weights, states, covariances, mean_weights=None):
+    """
+    :func:`mixture` on arrays; ``states`` is changed (its headings unwrapped).
+
+    With ``mean_weights`` the mean is theirs, and the covariance the mixture's mean square
+    error about it.
+    """
+    mean_weights = weights if mean_weights is None else mean_weights
+    reference = states[int(mean_weights.argmax()), THETA]
+    states[:, THETA] = reference + wrap_array(states[:, THETA] - reference)
+    mean = mean_weights @ states
+    spread = states - mean
+    count = len(weights)
+    covariance = (weights @ covariances.reshape(count, -1)).reshape(STATE_SIZE, STATE_SIZE) + (
+        (weights[:, None] * spread).T @ spread)
+    mean[THETA] = wrap(float(mean[THETA]))
+    return mean, 0.5 * (covariance + covariance.T)
+
+
+class HypothesisBank:
+    """
+    The change hypotheses: rows ``first .. last - 1`` of arrays kept between steps.
+
+    Row ``i`` is the hypothesis "the slip stepped at ``starts[i]``" (in the ``spans[i]`` seconds
+    up to it): its filter state, covariance and log posterior odds against the main filter (prior
+    included), oldest first;
+    ``fresh[i]`` tells a new change (started from the main filter) from an alternative onset of
+    the change the main filter took over (``SlipEKF._take_over``). Row ``first - 1`` is
+    kept free for the main filter, so that the main filter and the hypotheses form one stack
+    without copying (:meth:`with_main`).
+    """
+
+    def __init__(self, capacity=16):
+        self._allocate(capacity)
+
+    def _allocate(self, capacity):
+        self.starts = np.zeros(capacity + 1)
+        self.states = np.zeros((capacity + 1, STATE_SIZE))
+        self.covariances = np.zeros((capacity + 1, STATE_SIZE, STATE_SIZE))
+        self.log_odds = np.zeros(capacity + 1)
+        self.fresh = np.zeros(capacity + 1, dtype=bool)
+        self.spans = np.zeros(capacity + 1)
+        self.first = self.last = 1
+
+    def __len__(self):
+        return self.last - self.first
+
+    def rows(self):
+        """Return the slice of the hypotheses."""
+        return slice(self.first, self.last)
+
+    def clear(self):
+        """Drop every hypothesis."""
+        self.first = self.last = 1
+
+    def drop_older(self, stamp, window):
+        """
+        Drop the new changes started more than ``window`` before ``stamp``.
+
+        Alternative onsets are dropped at twice that age: they describe the onset of the
+        change the main filter took over, which the data keep refining after the new changes
+        of that time would have expired.
+        """
+        first, last = self.first, self.last
+        if first == last or stamp - self.starts[first] <= window + 1e-9:
+            return                                  # the usual case: the oldest is young
+        rows = self.rows()
+        limit = np.where(self.fresh[rows], window, ALTERNATIVE_LIFETIME * window) + 1e-9
+        keep = stamp - self.starts[rows] <= limit
+        if keep.all():
+            return
+        leading = int(np.argmax(keep))              # the first kept row (0 if none is)
+        if leading and keep[leading:].all():
+            self.first += leading                   # only the oldest rows expired
+        else:
+            self.keep(keep)
+
+    def with_main(self, state, covariance=None):
+        """Put the main filter in the row before the hypotheses; return the rows of both."""
+        self.states[self.first - 1] = state
+        if covariance is not None:
+            self.covariances[self.first - 1] = covariance
+        return slice(self.first - 1, self.last)
+
+    def _arrays(self):
+        """Return the per-row arrays."""
+        return self.starts, self.states, self.covariances, self.log_odds, self.fresh, self.spans
+
+    def keep(self, mask):
+        """Keep the rows where ``mask`` (over the rows) is true, in their order."""
+        count = int(np.count_nonzero(mask))
+        for array in self._arrays():
+            array[self.first:self.first + count] = array[self.rows()][mask]
+        self.last = self.first + count
+        if not count:
+            self.clear()
+
+    def insert(self, start, state, covariance, log_odds, fresh, span=0.0):
+        """Add a row; the rows stay ordered by start (``span``: see :func:`prior`)."""
+        if self.last == len(self.starts):
+            count, first = len(self), self.first
+            if first > 1:
+                for array in self._arrays():
+                    array[1:1 + count] = array[first:self.last]
+            else:
+                old = self._arrays()
+                self._allocate(2 * len(self.starts))
+                for array, values in zip(self._arrays(), old):
+                    array[1:1 + count] = values[first:first + count]
+            self.first, self.last = 1, 1 + count
+        last = self.last
+        if last == self.first or start >= self.starts[last - 1]:
+            row = last                              # the usual case: the newest, appended
+        else:
+            row = self.first + int(np.searchsorted(self.starts[self.rows()], start,
+                                                   side='right'))
+            for array in self._arrays():
+                array[row + 1:last + 1] = array[row:last]
+        self.starts[row] = start
+        self.states[row] = state
+        self.covariances[row] = covariance
+        self.log_odds[row] = log_odds
+        self.fresh[row] = fresh
+        self.spans[row] = span
+        self.last += 1
+
+    def weights(self):
+        """Posterior weights of [no change, hypothesis 1, ...]."""
+        weights = np.empty(len(self) + 1)
+        weights[0] = 0.0
+        weights[1:] = self.log_odds[self.rows()]
+        weights -= weights.max()
+        np.exp(weights, out=weights)
+        weights /= weights.sum()
+        return weights
+
+    def mixture(self, weights, state, covariance, mean_weights=None):
+        """Return the :func:`mixture` of [the main filter's ``state``, ``covariance``, rows]."""
+        rows = self.with_main(state, covariance)
+        return _mixture(weights, self.states[rows].copy(), self.covariances[rows],
+                        mean_weights)
+
+    def fuse(self, duration, z, states, jacobians, density, noise, gate, tied):
+        """
+        Finish the prediction of every hypothesis and fuse ``z``: the main filter's, batched.
+
+        ``P = F (P + Q_c dt / 2) F' + Q_c dt / 2`` (the trapezoidal ``Q_d``), then with
+        ``S = H P H' + R`` the normalised innovation squared, the gate and the log-likelihood,
+        and for the accepted hypotheses ``K = P H' S^-1``, ``x += K y``, ``P -= K H P``
+        (symmetrised). The headings are not wrapped (only the innovations are): the mixture
+        unwraps them.
+
+        :param states: the predicted states ``(K, 6)``
+            (:func:`~lhd_smpc.estimation.process.transition_batch`)
+        :param jacobians: their ``F`` ``(K, 6, 6)``
+        :param density: the continuous process noise ``Q_c`` (6 x 6)
+        :param noise: the measurement noise ``R`` (4 x 4)
+        :param gate: the bound on the normalised innovation squared
+        :param tied: keep ``alpha = beta`` (the tied slip model)
+        :return: the log-likelihood of each hypothesis's innovation (without the constant,
+            the innovation capped at the gate), as the main filter's
+        """
+        rows = self.rows()
+        noise_dt = (0.5 * duration) * density
+        covariances = jacobians @ (self.covariances[rows] + noise_dt) @ \
+            jacobians.transpose(0, 2, 1)
+        covariances += noise_dt
+        innovations = z - states[:, :MEASUREMENT_SIZE]
+        innovations[:, THETA] = wrap_array(innovations[:, THETA])
+        innovation_covariances = covariances[:, :MEASUREMENT_SIZE, :MEASUREMENT_SIZE] + noise
+        inverses = np.linalg.inv(innovation_covariances)
+        projected = covariances[:, :MEASUREMENT_SIZE, :]                  # H P
+        transposed_gains = inverses @ projected                           # K' (K, 4, 6)
+        rows_of_innovations = innovations[:, None, :]
+        nis = (rows_of_innovations @ inverses @ innovations[:, :, None])[:, 0, 0]
+        log_likelihoods = -0.5 * (np.minimum(nis, gate)
+                                  + np.log(np.linalg.det(innovation_covariances)))
+        accepted = nis <= gate
+        if accepted.all():
+            states += (rows_of_innovations @ transposed_gains)[:, 0]
+            covariances -= transposed_gains.transpose(0, 2, 1) @ projected
+        elif accepted.any():
+            states = np.where(accepted[:, None],
+                              states + (rows_of_innovations @ transposed_gains)[:, 0], states)
+            covariances = np.where(accepted[:, None, None], covariances - transposed_gains.
+                                   transpose(0, 2, 1) @ projected, covariances)
+        if tied:
+            tie_rows(states, covariances, accepted)
+        self.states[rows] = states
+        target = self.covariances[rows]
+        np.add(covariances, covariances.transpose(0, 2, 1), out=target)
+        target *= 0.5
+        return log_likelihoods
