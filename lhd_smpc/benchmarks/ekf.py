@@ -12,6 +12,7 @@ import math
 import time
 from typing import Sequence, Tuple
 
+from lhd_smpc.benchmarks.imm import ImmSlipEstimator, PlainEkf
 from lhd_smpc.estimation.ekf import SlipEKF
 from lhd_smpc.estimation.settings import EkfSettings
 from lhd_smpc.geometry import wrap_angle
@@ -70,7 +71,8 @@ def slip_steps(rng, count, segment, first_set=0):
 
 def circle_run(measurement_period=0.2, duration=100.0, seed=1, schedule=None, alpha_ratio=1.0,
                noise=Noise(), jitter=0.0, settings=EkfSettings(), params=VehicleParams(),
-               radius=10.0, control_period=0.2, segment=20.0, told=False, bank='vectorised'):
+               radius=10.0, control_period=0.2, segment=20.0, told=False, bank='vectorised',
+               estimator=None):
     """
     Drive the closed circle under slip steps and run the EKF on the noisy measurements.
 
@@ -82,6 +84,8 @@ def circle_run(measurement_period=0.2, duration=100.0, seed=1, schedule=None, al
     :param told: tell the filter the step instants (:meth:`SlipEKF.notify_change` at the
         first measurement after each step): a bound on what any step detection can reach
     :param bank: the filter's bank of change hypotheses (``'vectorised'`` or ``'filters'``)
+    :param estimator: instead of the SlipEKF, ``estimator(params, settings,
+        measurement_period)`` (:class:`~lhd_smpc.benchmarks.imm.ImmSlipEstimator`)
     :return: :class:`Run`
     """
     rng = np.random.default_rng(seed)
@@ -99,7 +103,8 @@ def circle_run(measurement_period=0.2, duration=100.0, seed=1, schedule=None, al
     gamma0 = float(steady_articulation(curvature, alpha0, beta0, params))
     state = np.array((0.0, 0.0, -beta0, gamma0))
     center = np.array((0.0, radius))
-    ekf = SlipEKF(params, settings, bank=bank)
+    ekf = SlipEKF(params, settings, bank=bank) if estimator is None else \
+        estimator(params, settings, measurement_period)
     # Measurement instants: regular, or jittered, inside each control period.
     period = measurement_period
     count = int(round(duration / period))
@@ -288,17 +293,100 @@ def main():
               f'{min(m.coverage for m in found):.3f} '
               f'({min(m.coverage_steady for m in found):.3f}) | '
               f'{min(m.coverage_alpha for m in found):.3f} |')
-    print('\nTime per SlipEKF.step (this machine, one core; 40 s of the 5 Hz and 50 Hz cases, '
-          'the bank holding about 10 hypotheses at 5 Hz, 50 at 50 Hz; "filters" is the reference '
-          'bank, one filterpy filter per hypothesis):\n')
-    print('| measurement rate | change hypotheses | mean [us] | p99 [us] | max [us] |')
+    print_bank_against_imm()
+    print_step_times()
+
+
+def measurements(measurement_period, duration=40.0, seed=1):
+    """Return the ``(stamp, z, speed, gamma_rate)`` a :func:`circle_run` feeds its filter."""
+    calls = []
+
+    class Recorder(SlipEKF):
+
+        def step(self, *arguments):
+            calls.append(tuple(np.copy(a) if isinstance(a, np.ndarray) else a
+                               for a in arguments))
+            return super().step(*arguments)
+
+    circle_run(measurement_period=measurement_period, duration=duration, seed=seed,
+               estimator=lambda params, settings, _: Recorder(params, settings))
+    return calls
+
+
+def step_time(factory, calls, repeats=5):
+    """
+    Return the CPU time of one step of ``factory()`` over ``calls`` [s]: min and max over repeats.
+
+    Thread CPU time of the whole replay, per step, so that another process on the core does not
+    count; the first measurement (the initialisation) is left out.
+    """
+    times = []
+    for _ in range(repeats):
+        estimator = factory()
+        estimator.step(*calls[0])
+        begin = time.thread_time()
+        for call in calls[1:]:
+            estimator.step(*call)
+        times.append((time.thread_time() - begin) / (len(calls) - 1))
+    return min(times), max(times)
+
+
+# Step-time target at 5 Hz [s] (issue #19).
+STEP_TARGET = 1e-4
+
+
+def print_step_times(repeats=7):
+    """Print the time per step of the SlipEKF, its reference bank, filterpy's EKF and IMM."""
+    print('\nCPU time per step (this machine, one thread; the 40 s of the 5 Hz and 50 Hz cases, '
+          'replayed; the bank holding about 10 hypotheses at 5 Hz, 50 at 50 Hz; min and max over '
+          f'{repeats} replays, the estimators alternating; target at 5 Hz: SlipEKF.step <= '
+          f'{1e6 * STEP_TARGET:.0f} us; "filterpy EKF" is one plain filterpy '
+          'ExtendedKalmanFilter with the same process model, no gate, no bank; "bank=filters" '
+          'the reference bank, one filterpy filter per hypothesis):\n')
+    print('| measurement rate | estimator | min [us] | max [us] | ratio to filterpy EKF |')
     print('|---|---|---|---|---|')
+    settings = EkfSettings()
+    estimators = (
+        ('SlipEKF (default)', lambda period: SlipEKF(VehicleParams(), settings)),
+        ('SlipEKF, change detection off',
+         lambda period: SlipEKF(VehicleParams(), EkfSettings(change_rate=0.0))),
+        ('SlipEKF, bank=filters',
+         lambda period: SlipEKF(VehicleParams(), settings, bank='filters')),
+        ('filterpy IMMEstimator (steady + jump)',
+         lambda period: ImmSlipEstimator(VehicleParams(), settings, period)),
+        ('filterpy EKF', lambda period: PlainEkf(VehicleParams(), settings, period)))
     for period in (0.2, 0.02):
-        for rate, bank, label in ((0.0, 'vectorised', 'off'),
-                                  (EkfSettings().change_rate, 'vectorised', 'on (default)'),
-                                  (EkfSettings().change_rate, 'filters', 'on, bank="filters"')):
-            run = circle_run(measurement_period=period, duration=40.0,
-                             settings=EkfSettings(change_rate=rate), bank=bank)
-            seconds = 1e6 * run.seconds_per_step
-            print(f'| {1.0 / period:.0f} Hz | {label} | {np.mean(seconds):.0f} | '
-                  f'{np.percentile(seconds, 99):.0f} | {np.max(seconds):.0f} |')
+        calls = measurements(period)
+        found = {name: [] for name, _ in estimators}
+        for _ in range(repeats):
+            for name, factory in estimators:
+                found[name].append(step_time(lambda: factory(period), calls, 1)[0])
+        reference = min(found['filterpy EKF'])
+        for name, _ in estimators:
+            low, high = min(found[name]), max(found[name])
+            print(f'| {1.0 / period:.0f} Hz | {name} | {1e6 * low:.0f} | {1e6 * high:.0f} | '
+                  f'{low / reference:.2f} |')
+
+
+def print_bank_against_imm(seeds=SEEDS):
+    """Print the bank of change hypotheses against filterpy's IMMEstimator on the same data."""
+    print("\nThe bank of change hypotheses (SlipEKF) against filterpy's IMMEstimator with a "
+          'steady and a jump model (lhd_smpc.benchmarks.imm), the same paper-schedule runs '
+          f'(seeds {", ".join(map(str, seeds))}, 400 s):\n')
+    print('| case | estimator | RMS beta t >= 5 s | RMS beta steady | steps settled in 2 s | '
+          'in 3 s | mean settle [s] | worst settle [s] | 3 sigma coverage |')
+    print('|---|---|---|---|---|---|---|---|---|')
+    cases = (('lockstep 5 Hz', {'measurement_period': 0.2, **PAPER}),
+             ('real time 50 Hz (20 % jitter)',
+              {'measurement_period': 0.02, 'jitter': 0.2, **PAPER}))
+    for name, case in cases:
+        for label, estimator in (('bank (SlipEKF)', None),
+                                 ('IMMEstimator', ImmSlipEstimator)):
+            found = [metrics(circle_run(seed=seed, estimator=estimator, **case))
+                     for seed in seeds]
+            settle = np.concatenate([m.settle for m in found])
+            print(f'| {name} | {label} | {np.mean([m.rms_beta for m in found]):.4f} | '
+                  f'{np.mean([m.rms_beta_steady for m in found]):.4f} | '
+                  f'{int(np.sum(settle <= 2.0))}/{settle.size} | '
+                  f'{int(np.sum(settle <= 3.0))}/{settle.size} | {np.mean(settle):.2f} | '
+                  f'{settle.max():.1f} | {min(m.coverage for m in found):.3f} |')
