@@ -153,15 +153,17 @@ class HypothesisBank:
         if first == last or stamp - self.starts[first] <= window + 1e-9:
             return                                  # the usual case: the oldest is young
         rows = self.rows()
-        limit = np.where(self.fresh[rows], window, ALTERNATIVE_LIFETIME * window) + 1e-9
-        keep = stamp - self.starts[rows] <= limit
-        if keep.all():
+        # On Python floats (a few rows: cheaper than numpy's calls), the same comparisons.
+        fresh_limit, alternative_limit = window + 1e-9, ALTERNATIVE_LIFETIME * window + 1e-9
+        keep = [stamp - start <= (fresh_limit if fresh else alternative_limit)
+                for start, fresh in zip(self.starts[rows].tolist(), self.fresh[rows].tolist())]
+        if all(keep):
             return
-        leading = int(np.argmax(keep))              # the first kept row (0 if none is)
-        if leading and keep[leading:].all():
+        leading = keep.index(True) if True in keep else 0   # the first kept row
+        if leading and all(keep[leading:]):
             self.first += leading                   # only the oldest rows expired
         else:
-            self.keep(keep)
+            self.keep(np.array(keep))
 
     def with_main(self, state, covariance=None):
         """Put the main filter in the row before the hypotheses; return the rows of both."""
