@@ -5,6 +5,7 @@ from pathlib import Path
 
 from lhd_smpc.benchmarks.ekf import circle_run, metrics, Noise, PAPER_SCHEDULE
 from lhd_smpc.benchmarks.ekf_seeds import settle_by_size
+from lhd_smpc.benchmarks.imm import ImmSlipEstimator
 from lhd_smpc.estimation.ekf import SlipEKF
 from lhd_smpc.estimation.estimate import filtered_pose
 from lhd_smpc.estimation.process import (ALPHA, BETA, derivative_and_jacobian, residual, SLIP,
@@ -733,6 +734,17 @@ def test_vectorised_bank_equals_one_filterpy_filter_per_hypothesis(settings, per
     # The run exercised the bank: it filled, took steps over and was cleared while stopped.
     assert vectorised.changes >= 2 and max(hypotheses) >= 10 and 0 in hypotheses[1:]
     assert vectorised.rejected['gate'] >= 1
+
+
+def test_the_imm_reference_of_the_ekf_benchmark_follows_a_slip_step():
+    # filterpy's IMMEstimator (steady and jump model), which the ekf benchmark measures the
+    # bank against: on the paper's first step (0.01 -> 0.03 rad at 50 s) it settles and holds.
+    run = circle_run(measurement_period=0.2, duration=60.0, schedule=PAPER_SCHEDULE,
+                     estimator=ImmSlipEstimator)
+    found = metrics(run)
+    assert found.settle[0] < 4.0
+    assert found.rms_beta_steady < 0.005 and found.coverage > 0.95
+    assert run.main_state.shape == (6,) and np.all(np.isfinite(run.main_covariance))
 
 
 def test_unknown_bank_is_refused():
