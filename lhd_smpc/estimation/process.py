@@ -14,7 +14,7 @@ The yaw rate of eq. 14 and its partial derivatives are :func:`lhd_smpc.vehicle.y
 import functools
 import math
 
-from lhd_smpc.vehicle import hinge_denominator, yaw_rate
+from lhd_smpc.vehicle import hinge_denominator, state_derivative, yaw_rate
 import numpy as np
 
 STATE_SIZE = 6
@@ -62,8 +62,9 @@ def derivative_and_jacobian(state, speed, gamma_rate, params):
     Process model ``ds/dt = f(s, v, u)`` and its Jacobian ``A = df/ds`` (analytic).
 
     ``dx/dt = v cos(theta + beta)``, ``dy/dt = v sin(theta + beta)`` (eqs. 9, 10), ``dtheta/dt``
-    the yaw rate of eq. 14 (:func:`yaw_rate_gradient`), ``dgamma/dt = u``, ``dalpha/dt =
-    dbeta/dt = 0``.
+    the yaw rate of eq. 14, ``dgamma/dt = u`` (the simulator's
+    :func:`~lhd_smpc.vehicle.state_derivative`), ``dalpha/dt = dbeta/dt = 0``; the yaw rate's
+    derivatives from :func:`yaw_rate_gradient`.
 
     :param state: ``[x_f, y_f, theta_f, gamma, alpha, beta]``
     :return: ``(f (6,), A (6, 6))``
@@ -72,9 +73,11 @@ def derivative_and_jacobian(state, speed, gamma_rate, params):
     speed, gamma_rate = float(speed), float(gamma_rate)
     course = theta + beta
     cos_course, sin_course = math.cos(course), math.sin(course)
-    omega, omega_g, omega_a, omega_b = yaw_rate_gradient(gamma, speed, gamma_rate, alpha, beta,
-                                                         params)
-    derivative = np.array((speed * cos_course, speed * sin_course, omega, gamma_rate, 0.0, 0.0))
+    _, omega_g, omega_a, omega_b = yaw_rate_gradient(gamma, speed, gamma_rate, alpha, beta,
+                                                     params)
+    derivative = np.zeros(STATE_SIZE)
+    derivative[POSE] = state_derivative((0.0, 0.0, theta, gamma), speed, gamma_rate, alpha, beta,
+                                        params)
     jacobian = np.zeros((STATE_SIZE, STATE_SIZE))
     jacobian[X, THETA] = jacobian[X, BETA] = -speed * sin_course
     jacobian[Y, THETA] = jacobian[Y, BETA] = speed * cos_course
