@@ -15,8 +15,8 @@ decisions (take-over, the estimate of the mixture) are the filter's:
 
 import math
 
-from lhd_smpc.estimation.process import (MEASUREMENT_SIZE, STATE_SIZE, THETA, tie_rows, wrap,
-                                         wrap_array)
+from lhd_smpc.estimation.process import (MEASUREMENT_SIZE, SLIP, STATE_SIZE, THETA, tie_rows,
+                                         wrap, wrap_array)
 import numpy as np
 
 # An alternative onset of a change taken over lives this many change_window.
@@ -281,3 +281,58 @@ class HypothesisBank:
         np.add(covariances, covariances.transpose(0, 2, 1), out=target)
         target *= 0.5
         return log_likelihoods
+
+    def new_change(self, weights):
+        """Return the posterior probability of a new change: the weight of the fresh rows."""
+        return weights[1:] @ self.fresh[self.rows()]
+
+    def reprice(self, old_rate, new_rate):
+        """Replace the prior of ``old_rate`` in the fresh rows' odds by that of ``new_rate``."""
+        fresh = self.first + np.flatnonzero(self.fresh[self.rows()])
+        spans = self.spans[fresh]
+        self.log_odds[fresh] += prior(new_rate, spans) - prior(old_rate, spans)
+
+    def start(self, stamp, state, covariance, jump, rate, interval, duration):
+        """
+        Start a new-change hypothesis at ``stamp`` if ``interval`` has passed since the newest.
+
+        Its state is the main filter's, its covariance the main filter's with ``jump`` added to
+        the slip block, its log odds the prior of a step at ``rate`` in the onsets since the
+        newest hypothesis (``interval`` or one measurement interval ``duration``, whichever is
+        longer, when the bank starts afresh).
+
+        :return: whether a hypothesis was started
+        """
+        if len(self) and stamp - self.starts[self.last - 1] < interval - 1e-9:
+            return False
+        covariance = covariance.copy()
+        covariance[SLIP, SLIP] += jump
+        span = stamp - self.starts[self.last - 1] if len(self) else max(interval, duration)
+        self.insert(stamp, state, covariance, float(prior(rate, span)), True, span)
+        return True
+
+    def take(self, offset):
+        """
+        Remove the row at ``offset`` (it becomes the main filter); re-reference the odds to it.
+
+        A fresh row is a new change: the alternative onsets of the previous change are dropped
+        and the other fresh rows become the alternative onsets of this one. An alternative
+        onset leaves the others as they are.
+
+        :return: ``(start, state, covariance, log_odds, fresh)`` of the row taken, its log odds
+            before the re-referencing
+        """
+        best = self.first + offset
+        taken = (float(self.starts[best]), self.states[best].copy(),
+                 self.covariances[best].copy(), self.log_odds[best], bool(self.fresh[best]))
+        rows = self.rows()
+        self.log_odds[rows] -= taken[3]
+        keep = np.ones(len(self), dtype=bool)
+        keep[offset] = False
+        if taken[4]:
+            keep &= self.fresh[rows]
+            self.keep(keep)
+            self.fresh[self.rows()] = False
+        else:
+            self.keep(keep)
+        return taken

@@ -43,7 +43,7 @@ import math
 from typing import Optional
 
 from filterpy.kalman import ExtendedKalmanFilter
-from lhd_smpc.estimation.bank import ALTERNATIVE_LIFETIME, gate_terms, HypothesisBank, prior
+from lhd_smpc.estimation.bank import ALTERNATIVE_LIFETIME, gate_terms, HypothesisBank
 from lhd_smpc.estimation.estimate import SlipEstimate
 from lhd_smpc.estimation.process import (ALPHA, BETA, discrete_process_noise, H, IDENTITY,
                                          MEASUREMENT_SIZE, POSE, SLIP, STATE_SIZE, THETA,
@@ -176,14 +176,9 @@ class SlipEKF:
         bank = getattr(self, '_bank', None)
         if bank is not None and len(bank):
             if settings.change_rate > 0.0:
-                # The prior is in each fresh hypothesis's log odds (a bank runs only while
-                # change_rate > 0, so the previous rate was > 0 too): put the new one in.
-                fresh = bank.first + np.flatnonzero(bank.fresh[bank.rows()])
-                spans = bank.spans[fresh]
-                bank.log_odds[fresh] += (prior(settings.change_rate, spans)
-                                         - prior(previous.change_rate, spans))
-                self._change_probability = float(self._bank.weights()[1:]
-                                                 @ bank.fresh[bank.rows()])
+                # A bank runs only while change_rate > 0: the previous rate was > 0 too.
+                bank.reprice(previous.change_rate, settings.change_rate)
+                self._change_probability = float(bank.new_change(bank.weights()))
             else:
                 self._clear_bank()
                 self._change_probability = 0.0
@@ -455,27 +450,19 @@ class SlipEKF:
                     self._filter.R, self._gate, settings.slip_model == 'tied')
             log_likelihoods -= main_log_likelihood
             bank.log_odds[bank.rows()] += log_likelihoods
-        weights = self._bank.weights()
+        weights = bank.weights()
         fresh = bank.fresh[bank.rows()]
-        new_change = weights[1:] @ fresh
+        new_change = bank.new_change(weights)
         # A new change, or an alternative onset more probable than the main filter's.
         if new_change >= settings.change_probability:
             weights = self._take_over(weights, np.flatnonzero(fresh))
-            new_change = weights[1:] @ bank.fresh[bank.rows()]
+            new_change = bank.new_change(weights)
         elif len(bank) and (weights[1:] * ~fresh).max() > weights[0]:
             weights = self._take_over(weights, np.flatnonzero(~fresh))
-            new_change = weights[1:] @ bank.fresh[bank.rows()]
+            new_change = bank.new_change(weights)
         self._change_probability = float(new_change)
-        if not len(bank) or (
-                self.stamp - bank.starts[bank.last - 1] >= settings.change_interval - 1e-9):
-            covariance = self._filter.P.copy()
-            covariance[SLIP, SLIP] += self._jump
-            # The onsets since the newest hypothesis (change_interval or one measurement
-            # interval, whichever is longer, when the bank starts afresh).
-            span = self.stamp - bank.starts[bank.last - 1] if len(bank) else \
-                max(settings.change_interval, duration)
-            bank.insert(self.stamp, self._filter.x[:, 0], covariance,
-                        float(prior(settings.change_rate, span)), True, span)
+        if bank.start(self.stamp, self._filter.x[:, 0], self._filter.P, self._jump,
+                      settings.change_rate, settings.change_interval, duration):
             return None
         return weights
 
@@ -496,30 +483,18 @@ class SlipEKF:
         """
         bank = self._bank
         offset = candidates[int(np.argmax(weights[1:][candidates]))]
-        best = bank.first + offset
-        new_change = bool(bank.fresh[best])
         main = (self._onset, self._filter.x[:, 0].copy(), self._filter.P.copy())
-        self._onset = float(bank.starts[best])
-        self._filter.x = bank.states[best].reshape(-1, 1).copy()
+        self._onset, state, covariance, log_odds, new_change = bank.take(offset)
+        self._filter.x = state.reshape(-1, 1)
         self._filter.x[THETA, 0] = wrap(float(self._filter.x[THETA, 0]))
-        self._filter.P = bank.covariances[best].copy()
+        self._filter.P = covariance
         self._tie(self._filter)
-        rows = bank.rows()
-        log_odds = bank.log_odds[best]
-        bank.log_odds[rows] -= log_odds
-        keep = np.ones(len(bank), dtype=bool)
-        keep[offset] = False
         if new_change:
             self.changes += 1
-            keep &= bank.fresh[rows]
-            bank.keep(keep)
-            bank.fresh[bank.rows()] = False
-        else:
-            bank.keep(keep)
-            if self.stamp - main[0] <= ALTERNATIVE_LIFETIME * self.settings.change_window:
-                # The old main filter stays as an alternative onset while one would.
-                bank.insert(main[0], main[1], main[2], -log_odds, False)
-        return self._bank.weights()
+        elif self.stamp - main[0] <= ALTERNATIVE_LIFETIME * self.settings.change_window:
+            # The old main filter stays as an alternative onset while one would.
+            bank.insert(main[0], main[1], main[2], -log_odds, False)
+        return bank.weights()
 
     def _advance_filters(self, duration, z, held):
         """Advance each hypothesis through the filterpy engine (the reference bank)."""
