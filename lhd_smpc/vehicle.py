@@ -75,14 +75,17 @@ def _trig(*values):
     return math
 
 
+def _denominator(cos, gamma, alpha, params):
+    return params.l_f * cos(gamma - alpha) + params.l_r * cos(alpha)
+
+
 def hinge_denominator(gamma, alpha, params):
     """
     ``D = l_f cos(gamma - alpha) + l_r cos(alpha)``, the denominator of eq. 14 [m].
 
     Python floats or broadcastable arrays.
     """
-    trig = _trig(gamma, alpha)
-    return params.l_f * trig.cos(gamma - alpha) + params.l_r * trig.cos(alpha)
+    return _denominator(_trig(gamma, alpha).cos, gamma, alpha, params)
 
 
 def yaw_rate(gamma, speed, gamma_rate, alpha, beta, params, denominator=None):
@@ -96,10 +99,15 @@ def yaw_rate(gamma, speed, gamma_rate, alpha, beta, params, denominator=None):
 
     :param denominator: ``D`` if the caller has it already, else ``None``
     """
-    trig = _trig(gamma, speed, gamma_rate, alpha, beta)
-    numerator = speed * trig.sin(gamma + beta - alpha) + params.l_r * gamma_rate * trig.cos(alpha)
+    # _trig written out: this runs three times per step of the simulator.
+    if isinstance(gamma, float) and isinstance(alpha, float) and isinstance(beta, float) and \
+            isinstance(speed, (float, int)) and isinstance(gamma_rate, (float, int)):
+        sin, cos = math.sin, math.cos
+    else:
+        sin, cos = np.sin, np.cos
+    numerator = speed * sin(gamma + beta - alpha) + params.l_r * gamma_rate * cos(alpha)
     if denominator is None:
-        denominator = hinge_denominator(gamma, alpha, params)
+        denominator = _denominator(cos, gamma, alpha, params)
     return numerator / denominator
 
 
