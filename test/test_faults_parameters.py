@@ -19,7 +19,7 @@ import subprocess
 import sys
 
 from lhd_smpc.benchmarks.processes import start_process, stop_process
-from lhd_smpc.ekf import EkfSettings
+from lhd_smpc.estimation.settings import EkfSettings
 from lhd_smpc.nodes import (kinematic_sim, path_planner, slip_estimator, switching_mpc,
                             tracking_error)
 from lhd_smpc.nodes.conversions import path_to_msg, seconds_to_stamp

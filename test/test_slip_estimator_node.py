@@ -4,7 +4,7 @@ import math
 import os
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from lhd_smpc.ekf import EkfSettings
+from lhd_smpc.estimation.settings import EkfSettings
 from lhd_smpc.nodes.conversions import (articulation_command, pose_yaw, slip_covariance_of,
                                         slip_of, stamp_to_seconds)
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
