@@ -143,6 +143,11 @@ class MpcSettings:
         if count > SPEED_BUILDS:
             raise ValueError(f'speed_range, speed_tolerance: {count} speeds on the grid, more '
                              f'than the {SPEED_BUILDS} builds kept')
+        for name in ('actuator_time_constant', 'actuator_delay'):
+            finite_number(name, getattr(self, name), 0.0)
+        if not isinstance(self.actuator_identification, bool):
+            raise ValueError(f'actuator_identification: expected a bool, got '
+                             f'{self.actuator_identification!r}')
 
     def grid_speed(self, speed):
         """Return the speed on the ``speed_tolerance`` grid nearest ``speed`` (it, if 0)."""
@@ -157,11 +162,6 @@ class MpcSettings:
         low, high = self.speed_range
         return tuple(k * tolerance for k in range(math.ceil(low / tolerance - 1e-9),
                                                   math.floor(high / tolerance + 1e-9) + 1))
-        for name in ('actuator_time_constant', 'actuator_delay'):
-            finite_number(name, getattr(self, name), 0.0)
-        if not isinstance(self.actuator_identification, bool):
-            raise ValueError(f'actuator_identification: expected a bool, got '
-                             f'{self.actuator_identification!r}')
 
 
 @dataclass

@@ -365,6 +365,11 @@ def test_at_standstill_the_mpc_turns_the_front_body_and_holds_the_lateral_error(
     ('speed_range', (0.0, float('inf')), r'speed_range\[1\]'),
     ('speed_range', (-10.0, 10.0), 'speed_range, speed_tolerance: 201 speeds'),
     ('solver', 'qpoases', 'solver'),
+    ('actuator_time_constant', -0.1, 'actuator_time_constant'),
+    ('actuator_time_constant', float('nan'), 'actuator_time_constant'),
+    ('actuator_delay', -0.05, 'actuator_delay'),
+    ('actuator_delay', float('inf'), 'actuator_delay'),
+    ('actuator_identification', 1, 'actuator_identification'),
 ])
 def test_settings_refuse_bad_values_naming_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):
