@@ -18,7 +18,9 @@ delayed commands to rounding (``m_{k-1} - c_{k-1}`` without energy against ``c_k
 :data:`UNRESOLVED`), where ``a`` would be fitted to the rounding: there ``a = 0`` and ``b`` is
 fitted alone. Dead times that fit equally well (to :data:`TIE`) give the shortest of them.
 A lag beyond ``max_time_constant`` (``a >= 1`` included) or too little excitation in the
-commands gives no estimate.
+commands gives no estimate. A sample taken with the hinge on an articulation bound
+(``constrained``) says nothing of the lag: the hinge stopped because of the bound, whatever the
+valve did. The equations of the intervals it ends or starts are left out of the fit.
 """
 
 import bisect
@@ -48,7 +50,8 @@ class IdentificationSettings:
     :param delay_step: step of the dead-time grid [s]
     :param min_excitation: smallest standard deviation of the commands in the window that
         gives an estimate [rad/s]
-    :param min_samples: fewest samples in the window that give an estimate
+    :param min_samples: fewest samples in the window that give an estimate (and fewest
+        equations but two: a sample on a bound takes its equations away)
     :param max_time_constant: longest lag a fit may give [s]; a longer one (a window where the
         hinge sat on a bound and stopped following the commands, say) gives no estimate
     :raises ValueError: naming the field
@@ -104,15 +107,19 @@ class ActuatorIdentifier:
         self.delays = np.arange(0.0, s.max_delay + 0.5 * s.delay_step, s.delay_step)
         self.stamps = []
         self.rates = []
+        self.free = []  # per sample: not taken on an articulation bound
         self.estimate: Optional[ActuatorEstimate] = None
 
     def command(self, stamp, command):
         """Record the command sent at ``stamp``."""
         self.commands.push(stamp, command)
 
-    def sample(self, stamp, rate):
+    def sample(self, stamp, rate, constrained=False):
         """
         Record the mean articulation rate over the interval that ends at ``stamp``.
+
+        :param constrained: the hinge was on an articulation bound at ``stamp``; the
+            intervals next to it are left out of the fit
 
         A stamp not after the newest is ignored; non-finite values are ignored.
         """
@@ -122,9 +129,10 @@ class ActuatorIdentifier:
             return
         self.stamps.append(float(stamp))
         self.rates.append(float(rate))
+        self.free.append(not constrained)
         old = bisect.bisect_left(self.stamps, stamp - self.settings.window)
         if old > 0:
-            del self.stamps[:old], self.rates[:old]
+            del self.stamps[:old], self.rates[:old], self.free[:old]
 
     def _command_integral(self, times):
         """Return the integral of the command from the buffer's first stamp to ``times``."""
@@ -157,9 +165,17 @@ class ActuatorIdentifier:
         if means.shape[1] < 3 or float(np.std(means[0])) < s.min_excitation:
             return None
         m = rates[1:]                                             # m_k of the same intervals
-        y = m[1:] - means[:, :-1]                                 # m_k - c_{k-1}
-        x1 = m[:-1] - means[:, :-1]                               # m_{k-1} - c_{k-1}
-        x2 = means[:, 1:] - means[:, :-1]                         # c_k - c_{k-1}
+        # The equation of m_k holds where no sample from the start of interval k - 1 to the
+        # end of interval k is on a bound.
+        free = np.asarray(self.free)
+        rows = free[:-2] & free[1:-1] & free[2:]
+        if int(rows.sum()) < s.min_samples - 2:
+            return None
+        m_k, m_before = m[1:][rows], m[:-1][rows]
+        c_k, c_before = means[:, 1:][:, rows], means[:, :-1][:, rows]
+        y = m_k - c_before                                        # m_k - c_{k-1}
+        x1 = m_before - c_before                                  # m_{k-1} - c_{k-1}
+        x2 = c_k - c_before                                       # c_k - c_{k-1}
         s11, s12, s22 = (x1 * x1).sum(1), (x1 * x2).sum(1), (x2 * x2).sum(1)
         r1, r2 = (x1 * y).sum(1), (x2 * y).sum(1)
         determinant = s11 * s22 - s12 * s12
@@ -179,7 +195,7 @@ class ActuatorIdentifier:
             return None
         # The shortest dead time among the fits equal to rounding (TIE of the rates' energy):
         # which of them is smallest would be decided by the rounding.
-        best = int(np.flatnonzero(cost <= cost.min() + TIE * float(np.mean(m * m)))[0])
+        best = int(np.flatnonzero(cost <= cost.min() + TIE * float(np.mean(m_k * m_k)))[0])
         tau = 0.0 if a[best] <= 0.0 else -step / math.log(a[best])
         self.estimate = ActuatorEstimate(time_constant=float(tau),
                                          delay=float(self.delays[best]),

@@ -177,7 +177,7 @@ def run(parameters, duration=None, measurement_transform=None, poses=None):
         localization.push(stamp, measure(t, state), sim.speed, applied)
         for sample in localization.deliver(stamp):
             estimate = estimator.step(*sample)
-            controller.observe_rate(sample[0], sample[3])
+            controller.observe_rate(sample[0], sample[3], sample[1][3])
             latest = sample
         u, mode = 0.0, math.nan  # nothing measured yet: hold the articulation
         if latest is not None and estimate is not None:
@@ -223,7 +223,7 @@ def run(parameters, duration=None, measurement_transform=None, poses=None):
                                   applied)
                 for sample in localization.deliver(stamp_of(sim.time)):
                     estimate = estimator.step(*sample)
-                    controller.observe_rate(sample[0], sample[3])
+                    controller.observe_rate(sample[0], sample[3], sample[1][3])
                     latest = sample
             applied = sim.advance(u, piece)
     wall = time.perf_counter() - start

@@ -46,6 +46,9 @@ IDENTIFICATION_PERIOD = 1.0
 RETUNE_SHARE, RETUNE_LAG = 0.1, 0.02
 #: An identified dead time this far from the one in use retunes [s].
 RETUNE_DELAY = 0.015
+#: An articulation this close to a bound counts as on it for the identification [rad] (a
+#: hinge held by its bound shows no lag; the margin covers the encoder's noise).
+BOUND_MARGIN = 0.02
 
 
 @dataclass(frozen=True)
@@ -286,9 +289,17 @@ class SwitchingController:
         """Set up every mode's QPs within ``speed_range`` (:meth:`lhd_smpc.mpc.Mpc.prepare`)."""
         return sum(controller.prepare() for controller in self.controllers)
 
-    def observe_rate(self, stamp, rate):
-        """Take the measured articulation rate (``joint_states`` velocity) at ``stamp``."""
-        self.identifier.sample(stamp, rate)
+    def observe_rate(self, stamp, rate, gamma=None):
+        """
+        Take the measured articulation rate (``joint_states`` velocity) at ``stamp``.
+
+        :param gamma: the articulation then [rad]; within :data:`BOUND_MARGIN` of a bound the
+            sample tells the identification nothing of the lag (the bound stopped the hinge)
+        """
+        p = self.params
+        constrained = gamma is not None and not (
+            p.gamma_min + BOUND_MARGIN < gamma < p.gamma_max - BOUND_MARGIN)
+        self.identifier.sample(stamp, rate, constrained)
 
     def _retune(self, time_constant, delay):
         """Use the actuator values ``time_constant``, ``delay`` if they moved enough."""

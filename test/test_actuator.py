@@ -5,6 +5,7 @@ import math
 from lhd_smpc.actuator import (ActuatorParams, CommandBuffer, lag_response, LagState)
 from lhd_smpc.identification import ActuatorIdentifier
 from lhd_smpc.localization import Localization, LocalizationSettings
+from lhd_smpc.switching import BOUND_MARGIN
 from lhd_smpc.vehicle import GAMMA, Simulator, VehicleParams
 import numpy as np
 import pytest
@@ -184,3 +185,29 @@ def test_identifier_gives_nothing_without_excitation():
         identifier.command(sim.time, 0.1)
         identifier.sample(sim.time + 0.2, sim.advance(0.1, 0.2))
     assert identifier.fit() is None and identifier.estimate is None
+
+
+@pytest.mark.parametrize('told', [True, False])
+def test_identifier_leaves_out_the_samples_on_an_articulation_bound(told):
+    # The hinge is pushed onto gamma_max for a while: there it stops, whatever the valve does,
+    # which a first-order lag cannot fit. Told which samples sat on the bound, the identifier
+    # fits the lag from the others; not told, it fits the wrong lag.
+    rng = np.random.default_rng(5)
+    sim = Simulator(actuator=ActuatorParams(0.3, 0.1))
+    identifier = ActuatorIdentifier()
+    on_bound = 0
+    for k in range(60):  # 12 s: the last 8 s (the window) hold the 3.6 s pushed to the bound
+        u = 0.45 if 30 <= k < 48 else 0.05 * rng.standard_normal()
+        identifier.command(sim.time, u)
+        for _ in range(4):
+            rate = sim.advance(u, 0.05)
+            constrained = sim.state[3] >= sim.params.gamma_max - BOUND_MARGIN
+            on_bound += constrained
+            identifier.sample(sim.time, rate, constrained and told)
+    assert on_bound > 20
+    estimate = identifier.fit()
+    if told:
+        assert estimate.time_constant == pytest.approx(0.3, abs=1e-3)
+        assert estimate.delay == pytest.approx(0.1, abs=1e-9)
+    else:
+        assert estimate is None or abs(estimate.time_constant - 0.3) > 0.03

@@ -45,8 +45,11 @@ def test_deployed_mpc_tracks_the_hydraulic_actuator_on_the_wall_clock():
         assert float(np.max(np.abs(e_d))) < 0.2
         assert not monitor.violations, monitor.violations
         values = mpc.diagnostics.values
-        # Predicted over the dead time plus a measured age: from the stamps, not assumed.
-        assert float(values['compensated_s']) > 0.1
+        # Predicted over the dead time in use (identified, by default) plus a measured age:
+        # from the stamps, not assumed.
+        controller = mpc.controller
+        assert controller.mpc_settings.actuator_delay > 0.05
+        assert controller.compensated > controller.mpc_settings.actuator_delay
         assert math.isfinite(float(values['identified_time_constant_s']))
     finally:
         if loop is not None:

@@ -427,10 +427,10 @@ class SwitchingMpc(ManagedNode):
     def _identify(self, msg, stamp):
         """Give the measured articulation rate to the actuator identification."""
         try:
-            _, rate = joint_state_of(msg, self._params['joint_name'], velocity=True)
+            gamma, rate = joint_state_of(msg, self._params['joint_name'], velocity=True)
         except ValueError:
             return  # a joint_states without velocity: nothing to identify from
-        self.controller.observe_rate(stamp, rate)
+        self.controller.observe_rate(stamp, rate, gamma)
 
     def _report_identification(self):
         """Fit the actuator identification and show it in diagnostics (once a status period)."""
