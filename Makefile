@@ -21,11 +21,11 @@ $(STAMP): requirements.txt requirements-dev.txt
 JOBS ?= $(shell nproc 2>/dev/null || echo 2)
 
 demo: $(STAMP)
-	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --output output/paper_circle \
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.tools.report --output output/paper_circle \
 		--jobs $(JOBS)
-	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --config config/figure_eight.yaml \
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.tools.report --config config/figure_eight.yaml \
 		--output output/figure_eight --jobs $(JOBS)
-	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.report --config config/lhd_cycle.yaml \
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.tools.report --config config/lhd_cycle.yaml \
 		--output output/lhd_cycle --jobs $(JOBS)
 
 # The tests run in parallel (pytest-xdist), one worker per core unless PYTEST_WORKERS says how
@@ -36,7 +36,7 @@ test: $(STAMP)
 	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile test
 
 bench: $(STAMP)
-	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.benchmarks
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.tools.benchmarks
 
 soak: $(STAMP)
-	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.soak --hours 1.0
+	$(ROS_ENV) PYTHONPATH=$(CURDIR) $(PY) -m lhd_smpc.tools.soak --hours 1.0

@@ -7,7 +7,7 @@
 # (59.69, 24.84, 32.85 m; lhd_smpc.speed.cycle_profile). Slip 0.02 then 0.04 rad, 0.02 m
 # position noise. The route file path is relative: path_planner looks for it in the current
 # directory, then in the package's share directory (setup.py installs config/ there), so both
-#   python -m lhd_smpc.report --config config/lhd_cycle.yaml --output output/lhd_cycle
+#   python -m lhd_smpc.tools.report --config config/lhd_cycle.yaml --output output/lhd_cycle
 # (from the repository root) and, under a colcon install, from anywhere
 #   ros2 run lhd_smpc path_planner --ros-args --params-file \
 #     $(ros2 pkg prefix lhd_smpc)/share/lhd_smpc/config/lhd_cycle.yaml

@@ -142,7 +142,7 @@ def markdown_table(results, columns=COLUMNS):
 @dataclass(frozen=True)
 class Evaluation:
     """
-    How :func:`lhd_smpc.report.trace_of` measured the true errors.
+    How :func:`lhd_smpc.tools.report.trace_of` measured the true errors.
 
     :param route: the :class:`lhd_smpc.direction.RouteTracker` on the ground truth
     :param segment: the segment of each sample (0-based)

@@ -38,8 +38,8 @@ os.environ['ROS_DOMAIN_ID'] = str(worker_domain_id(os.environ['ROS_DOMAIN_ID'],
                                                    os.environ.get('PYTEST_XDIST_WORKER')))
 os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='lhd_smpc_ros_log_'))
 
-from lhd_smpc.benchmarks import spinning  # noqa: E402
-from lhd_smpc.benchmarks.processes import start_process, stop_process  # noqa: E402
+from lhd_smpc.tools import spinning  # noqa: E402
+from lhd_smpc.tools.processes import start_process, stop_process  # noqa: E402
 import pytest  # noqa: E402
 import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
@@ -80,7 +80,7 @@ def spawn():
     Start processes, each in a process group of its own; end every group after the test.
 
     ``spawn(args, **popen_keywords)`` returns the ``subprocess.Popen``; at teardown each group
-    gets SIGINT, then SIGKILL after a bounded wait (:func:`lhd_smpc.benchmarks.processes.
+    gets SIGINT, then SIGKILL after a bounded wait (:func:`lhd_smpc.tools.processes.
     stop_process`), whether the test passed or not.
     """
     started = []

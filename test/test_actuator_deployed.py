@@ -11,7 +11,7 @@ report the identified actuator, and track the paper circle.
 import math
 
 from lhd_smpc.nodes.bringup import config_path, Loop
-from lhd_smpc.soak import LoopMonitor
+from lhd_smpc.tools.soak import LoopMonitor
 import numpy as np
 import rclpy
 

@@ -2,9 +2,9 @@
 
 import os
 
-from lhd_smpc.benchmarks.glitch import lateral_glitch
 from lhd_smpc.metrics import summarize
 from lhd_smpc.scenario import run, scenario_parameters
+from lhd_smpc.tools.benchmarks.glitch import lateral_glitch
 import numpy as np
 import pytest
 

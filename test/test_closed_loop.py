@@ -6,11 +6,11 @@ numbers), the slip-aware controller holds the tracking bound where the paper's k
 and the paper scenario meets its targets.
 """
 
-from lhd_smpc.benchmarks import glitch
 from lhd_smpc.metrics import summarize
 from lhd_smpc.nodes.bringup import config_path
-from lhd_smpc.report import _control_instants, PAPER_ERRORS, run_once, trace_of
 from lhd_smpc.scenario import run, scenario_parameters
+from lhd_smpc.tools.benchmarks import glitch
+from lhd_smpc.tools.report import _control_instants, PAPER_ERRORS, run_once, trace_of
 import numpy as np
 import pytest
 

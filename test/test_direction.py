@@ -2,12 +2,12 @@
 
 import math
 
-from lhd_smpc.benchmarks import drive
 from lhd_smpc.direction import (FORWARD, heading_curvature, passed_segment_end, REVERSE,
                                 RouteTracker, segment_path, split_route)
 from lhd_smpc.metrics import summarize
 from lhd_smpc.path import curvature_from_poses
 from lhd_smpc.prediction import ErrorModel
+from lhd_smpc.tools.benchmarks import drive
 from lhd_smpc.vehicle import Simulator, VehicleParams
 import numpy as np
 import pytest
@@ -16,7 +16,7 @@ RADIUS = drive.ARC_RADIUS
 
 
 def reverse_arc(spacing=0.1):
-    """Return the issue's route driven in reverse (lhd_smpc.benchmarks.drive)."""
+    """Return the issue's route driven in reverse (lhd_smpc.tools.benchmarks.drive)."""
     return drive.reverse_arc_poses(spacing)
 
 

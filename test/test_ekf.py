@@ -3,15 +3,15 @@
 import math
 from pathlib import Path
 
-from lhd_smpc.benchmarks.ekf import circle_run, metrics, Noise, PAPER_SCHEDULE
-from lhd_smpc.benchmarks.ekf_seeds import settle_by_size
-from lhd_smpc.benchmarks.imm import ImmSlipEstimator
 from lhd_smpc.estimation.ekf import SlipEKF
 from lhd_smpc.estimation.estimate import filtered_pose
 from lhd_smpc.estimation.process import (ALPHA, BETA, derivative_and_jacobian, residual, SLIP,
                                          THETA, transition, transition_batch)
 from lhd_smpc.estimation.settings import EkfSettings
 from lhd_smpc.geometry import wrap_angle
+from lhd_smpc.tools.benchmarks.ekf import circle_run, metrics, Noise, PAPER_SCHEDULE
+from lhd_smpc.tools.benchmarks.ekf_seeds import settle_by_size
+from lhd_smpc.tools.benchmarks.imm import ImmSlipEstimator
 from lhd_smpc.vehicle import integrate, state_derivative, steady_articulation, VehicleParams
 import numpy as np
 import pytest

@@ -1,8 +1,8 @@
-"""Tests of the Bayes bound on step recovery (lhd_smpc.benchmarks.ekf_limit), without ROS."""
+"""Tests of the Bayes bound on step recovery (lhd_smpc.tools.benchmarks.ekf_limit), without ROS."""
 
 import math
 
-from lhd_smpc.benchmarks.ekf_limit import Prior, settle_fraction, slope_estimates
+from lhd_smpc.tools.benchmarks.ekf_limit import Prior, settle_fraction, slope_estimates
 import numpy as np
 import pytest
 

@@ -2,12 +2,11 @@
 Faults: odometry flooding the controller at 1 kHz (real time, ``trigger: timer``).
 
 A separate process publishes ``odom`` at 1 kHz and the other inputs of switching_mpc at their
-normal 50 Hz, stamped with the wall clock (:func:`lhd_smpc.benchmarks.flood.run_flood`, the code
-of ``python -m lhd_smpc.benchmarks flood``). The controller runs on its timer at ``T_s = 0.2 s``
-in this process. However many odom messages the machine manages to deliver, the flood must not
-starve the controller: every timer step publishes one finite command computed from fresh
-inputs (none stale, the QP solved), the timer keeps stepping, and the resident memory does not
-grow.
+normal 50 Hz, stamped with the wall clock (:func:`lhd_smpc.tools.benchmarks.flood.run_flood`, the
+code of ``python -m lhd_smpc.tools.benchmarks flood``). The controller runs on its timer at ``T_s =
+0.2 s`` in this process. However many odom messages the machine manages to deliver, the flood must
+not starve the controller: every timer step publishes one finite command computed from fresh inputs
+(none stale, the QP solved), the timer keeps stepping, and the resident memory does not grow.
 
 The rates, periods, latencies and CPU share depend on the machine and are printed by the
 benchmark with their targets; here they are printed only. The bounds below hold on a loaded
@@ -18,7 +17,7 @@ process the machine did not run for a while.
 
 import math
 
-from lhd_smpc.benchmarks.flood import PERIOD, run_flood
+from lhd_smpc.tools.benchmarks.flood import PERIOD, run_flood
 import numpy as np
 from rclpy.parameter import Parameter
 

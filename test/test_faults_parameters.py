@@ -18,7 +18,6 @@ from pathlib import Path as FilePath
 import subprocess
 import sys
 
-from lhd_smpc.benchmarks.processes import start_process, stop_process
 from lhd_smpc.estimation.settings import EkfSettings
 from lhd_smpc.nodes import (kinematic_sim, path_planner, slip_estimator, switching_mpc,
                             tracking_error)
@@ -26,6 +25,7 @@ from lhd_smpc.nodes.conversions import path_to_msg, seconds_to_stamp
 from lhd_smpc.nodes.parameters import NodeParameters, ParameterError
 from lhd_smpc.path import ReferencePath
 from lhd_smpc.slip import paper_harsh_switching
+from lhd_smpc.tools.processes import start_process, stop_process
 from lhd_smpc.vehicle import integrate, VehicleParams
 import pytest
 from rclpy.parameter import Parameter

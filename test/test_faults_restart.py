@@ -9,11 +9,11 @@ within the rate bound, and the true lateral error stays within the MPC's bound a
 
 import math
 
-from lhd_smpc.benchmarks import spinning
 from lhd_smpc.nodes.bringup import config_path, Loop
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
-from lhd_smpc.soak import LoopMonitor
+from lhd_smpc.tools import spinning
+from lhd_smpc.tools.soak import LoopMonitor
 import pytest
 import rclpy
 

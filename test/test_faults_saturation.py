@@ -12,7 +12,7 @@ import math
 import time
 
 from lhd_smpc.nodes.bringup import config_path, Loop
-from lhd_smpc.soak import LoopMonitor
+from lhd_smpc.tools.soak import LoopMonitor
 from lhd_smpc.vehicle import steady_state_curvature, VehicleParams
 import numpy as np
 from rcl_interfaces.msg import Log

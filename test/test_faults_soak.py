@@ -1,5 +1,5 @@
 """
-Faults: the soak (``python -m lhd_smpc.soak``), short: a minute of the lockstep loop.
+Faults: the soak (``python -m lhd_smpc.tools.soak``), short: a minute of the lockstep loop.
 
 The full hour runs as a separate command (README); here the same code runs 60 simulated
 seconds through the five real nodes and must pass: no failure, the tracking bound held, memory
@@ -8,8 +8,8 @@ machine and are printed, not asserted. The slip schedule of the soak and the ref
 without local-only discovery are checked too.
 """
 
-from lhd_smpc import soak
 from lhd_smpc.nodes.kinematic_sim import SPECS
+from lhd_smpc.tools import soak
 import pytest
 
 RESEND_PERIOD = next(spec.default for spec in SPECS if spec.name == 'resend_period')

@@ -35,7 +35,7 @@ def _vehicle(namespace, overrides):
     import rclpy
     from rclpy.parameter import Parameter
     from lhd_smpc.nodes.bringup import Loop
-    from lhd_smpc.soak import LoopMonitor
+    from lhd_smpc.tools.soak import LoopMonitor
     context = rclpy.Context()
     rclpy.init(args=['--ros-args', '--params-file', str(CONFIG), '-r', f'__ns:={namespace}',
                      '-r', f'/clock:={namespace}/clock'], context=context)

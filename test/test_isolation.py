@@ -7,7 +7,7 @@ import sys
 import time
 
 from conftest import MAX_DOMAIN_ID, worker_domain_id
-from lhd_smpc.benchmarks.processes import start_process, stop_process
+from lhd_smpc.tools.processes import start_process, stop_process
 
 
 def test_each_xdist_worker_gets_a_domain_of_its_own():

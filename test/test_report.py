@@ -2,7 +2,7 @@
 
 import json
 
-from lhd_smpc import report
+from lhd_smpc.tools import report
 
 
 def _results(tmp_path, name, jobs):

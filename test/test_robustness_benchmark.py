@@ -2,7 +2,7 @@
 
 import math
 
-from lhd_smpc.benchmarks import robustness
+from lhd_smpc.tools.benchmarks import robustness
 import pytest
 
 

@@ -2,12 +2,12 @@
 
 import math
 
-from lhd_smpc.benchmarks import drive
 from lhd_smpc.direction import FORWARD, passed_segment_end
 from lhd_smpc.metrics import summarize
 from lhd_smpc.path import ReferencePath
 from lhd_smpc.route import closed_of, path_from_poses
 from lhd_smpc.scenario import run
+from lhd_smpc.tools.benchmarks import drive
 import numpy as np
 import pytest
 

@@ -2,9 +2,9 @@
 
 import math
 
-from lhd_smpc.benchmarks import drive
 from lhd_smpc.direction import segment_path, split_route
 from lhd_smpc.route_file import curvature_limit, load_route_file, route_poses
+from lhd_smpc.tools.benchmarks import drive
 from lhd_smpc.vehicle import VehicleParams
 import numpy as np
 import pytest

@@ -1,10 +1,10 @@
 """The plant's speed without ROS: profiles by time and distance, and stop-and-go in the loop."""
 
-from lhd_smpc.benchmarks import drive
 from lhd_smpc.metrics import summarize
 from lhd_smpc.scenario import run
 from lhd_smpc.settings import speed_profile_of
 from lhd_smpc.speed import cycle_profile, SpeedProfile
+from lhd_smpc.tools.benchmarks import drive
 import numpy as np
 import pytest
 

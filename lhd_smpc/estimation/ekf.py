@@ -21,7 +21,7 @@ against it (the onset is often uncertain by a tenth of a second for a while, and
 started at the wrong one is biased); an alternative that becomes more probable than the main
 filter takes its place. New changes are dropped at the age ``change_window``, alternative
 onsets at twice that. Collapsing the bank into one Gaussian instead would throw away what the
-data say about the onset and settle about twice as slowly (``python -m lhd_smpc.benchmarks
+data say about the onset and settle about twice as slowly (``python -m lhd_smpc.tools.benchmarks
 ekf``).
 
 The estimate decides whether a new change happened: while a new change is less probable than

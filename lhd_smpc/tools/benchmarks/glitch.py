@@ -16,7 +16,7 @@ the glitch and takes the track from before back when the fixes return to it.
 A second table runs the whole paper scenario and the figure eight (400 s, no glitch) per pose
 source and odometry rate: what the choice costs or gains on the ideal plant (the report's
 rows are the paper scenario's ``gated``).
-``python -m lhd_smpc.benchmarks glitch`` prints the table (a few minutes on this machine).
+``python -m lhd_smpc.tools.benchmarks glitch`` prints the table (a few minutes on this machine).
 """
 
 import math

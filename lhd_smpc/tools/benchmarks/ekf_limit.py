@@ -15,23 +15,23 @@ as :class:`lhd_smpc.estimation.ekf.SlipEKF` assumes. For each onset the model is
 c_0, v delta)``, so the posterior under the grid prior is exact: a Bayesian linear regression per
 onset, weighted by its marginal likelihood (:func:`slope_estimates`). Its posterior mean of the
 slip after the step is the minimum mean square error estimate under that prior (on average over
-step sizes and onsets). The settling figure of :mod:`lhd_smpc.benchmarks.ekf` applied to it, and to
-the EKF on the circle with the same steps, shows how far the EKF is from it. It is a reference, not
-a proven bound: the settling figure is not the mean square error, and another detector could settle
-some steps sooner.
+step sizes and onsets). The settling figure of :mod:`lhd_smpc.tools.benchmarks.ekf` applied to it,
+and to the EKF on the circle with the same steps, shows how far the EKF is from it. It is a
+reference, not a proven bound: the settling figure is not the mean square error, and another
+detector could settle some steps sooner.
 
 It is told the heading exactly, its drift before the step is constant, and the along-track
 speed, which changes by ``v (1 - cos delta)`` (second order), is left out.
-``python -m lhd_smpc.benchmarks ekf_limit`` prints the table.
+``python -m lhd_smpc.tools.benchmarks ekf_limit`` prints the table.
 """
 
 from dataclasses import dataclass
 import math
 from typing import Optional
 
-from lhd_smpc.benchmarks.ekf import circle_run, settle_time
 from lhd_smpc.estimation.process import THETA
 from lhd_smpc.estimation.settings import EkfSettings
+from lhd_smpc.tools.benchmarks.ekf import circle_run, settle_time
 import numpy as np
 
 # The paper's steps between its three slip sets: (before, after) [rad].

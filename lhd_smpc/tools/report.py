@@ -1,7 +1,7 @@
 """
 The main job: the paper's experiment end to end over ROS, and the report of it.
 
-``python -m lhd_smpc.report [--config FILE] [--output DIR] [--duration S] [--jobs N]`` runs
+``python -m lhd_smpc.tools.report [--config FILE] [--output DIR] [--duration S] [--jobs N]`` runs
 the same scenario (``config/paper_circle.yaml`` by default) with five runs, each through the
 five real nodes in lockstep over DDS (in this process, or with ``--jobs N`` in N worker
 processes at a time, one run each, every worker on a ROS_DOMAIN_ID of its own and in a process
@@ -35,17 +35,17 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
-from lhd_smpc.bag import write_mcap
-from lhd_smpc.benchmarks.processes import start_process, stop_process
 from lhd_smpc.direction import RouteTracker
 from lhd_smpc.metrics import Evaluation, markdown_table, segment_metrics, summarize, Trace
 from lhd_smpc.nodes.bringup import config_path, isolated_loop
 from lhd_smpc.nodes.conversions import pose_yaw, stamp_to_seconds
 from lhd_smpc.nodes.recorder import TopicRecorder
 from lhd_smpc.path import build_path
-from lhd_smpc.plots import plot_errors, plot_inputs, plot_paths
 from lhd_smpc.settings import (load_parameters, path_spec, planner_route, projection_settings,
                                vehicle_params)
+from lhd_smpc.tools.bag import write_mcap
+from lhd_smpc.tools.plots import plot_errors, plot_inputs, plot_paths
+from lhd_smpc.tools.processes import start_process, stop_process
 from nav_msgs.msg import Odometry, Path as PathMsg
 import numpy as np
 from rclpy.parameter import Parameter
@@ -238,7 +238,7 @@ def _run_one(config, base, duration, label, name, table, output):
 
 def argv_of(options, config, output):
     """Return the worker's command line less its ``--runs`` (the options of this report)."""
-    argv = [sys.executable, '-m', 'lhd_smpc.report', '--worker', '--config', str(config),
+    argv = [sys.executable, '-m', 'lhd_smpc.tools.report', '--worker', '--config', str(config),
             '--output', str(output)]
     if options.duration:
         argv += ['--duration', repr(options.duration)]
@@ -336,7 +336,7 @@ def verdict(results):
 
 def main(argv=None):
     """Run the five runs on one scenario and write the report."""
-    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.report', description=__doc__)
+    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.tools.report', description=__doc__)
     parser.add_argument('--config', default=None, help='scenario parameter file '
                         '(default: config/paper_circle.yaml)')
     parser.add_argument('--output', default='output/paper_circle', help='output folder')

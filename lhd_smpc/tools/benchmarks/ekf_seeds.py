@@ -4,11 +4,11 @@ The slip EKF on the paper's schedule over many seeds: how often a step settles w
 The ``ekf`` benchmark's "paper schedule, real time 50 Hz" case (:func:`circle_run` with the
 Fig. 7 slip, 400 s, 20 % jitter) run on :data:`SEEDS` instead of four seeds, so that the share
 of steps settled within 2 s, per step size, has a sample of 60 to 90 steps behind it rather
-than 4 to 12. ``python -m lhd_smpc.benchmarks ekf_seeds`` prints the table (a few minutes on this
-machine).
+than 4 to 12. ``python -m lhd_smpc.tools.benchmarks ekf_seeds`` prints the table (a few minutes
+on this machine).
 """
 
-from lhd_smpc.benchmarks.ekf import circle_run, metrics, PAPER_SCHEDULE
+from lhd_smpc.tools.benchmarks.ekf import circle_run, metrics, PAPER_SCHEDULE
 import numpy as np
 
 SEEDS = tuple(range(1, 31))

@@ -1,11 +1,12 @@
 """
-Benchmarks that print numbers: ``python -m lhd_smpc.benchmarks [name ...]``.
+Benchmarks that print numbers: ``python -m lhd_smpc.tools.benchmarks [name ...]``.
 
 Each module here has a ``main()`` that runs one benchmark and prints a Markdown table.
 Performance is measured here, never asserted by a timed test.
 """
 
 import importlib
+import inspect
 
 NAMES = ('vehicle', 'projection', 'mpc', 'speed_change', 'drive', 'ekf', 'ekf_seeds',
          'ekf_limit', 'loop', 'latency', 'flood', 'glitch', 'robustness')
@@ -24,8 +25,12 @@ def run(names=NAMES, options=()):
     for name in names:
         module = importlib.import_module(f'{__name__}.{name}')
         print(f'## {name}\n')
-        if options:
-            module.main(list(options))
-        else:
+        if not options:
             module.main()
+        elif inspect.signature(module.main).parameters:
+            module.main(list(options))
+        elif set(options) & {'-h', '--help'}:
+            print(inspect.getdoc(module))
+        else:
+            raise SystemExit(f'benchmarks: {name} takes no options, got {" ".join(options)}')
         print()

@@ -1,7 +1,7 @@
 """
 The ROS lockstep loop of the paper scenario, this tree against another, run alternately.
 
-``python -m lhd_smpc.benchmarks.alternate --reference DIR [--runs N] [--duration S]`` runs
+``python -m lhd_smpc.tools.benchmarks.alternate --reference DIR [--runs N] [--duration S]`` runs
 ``bringup`` (the five nodes in one process, lockstep, ``config/paper_circle.yaml``) from the
 source tree ``DIR`` (a checkout of an older commit, say ``git worktree add /tmp/f320d49
 f320d49``) and from this tree in turn, ``N`` times each, every run a process group of its own
@@ -19,7 +19,7 @@ import statistics
 import subprocess
 import sys
 
-from lhd_smpc.benchmarks.loop import check_isolation
+from lhd_smpc.tools.benchmarks.loop import check_isolation
 
 DONE = re.compile(r'scenario done: t_sim = ([0-9.]+) s in ([0-9.]+) s wall')
 TIMEOUT = 900.0
@@ -51,7 +51,7 @@ def bringup_wall(tree, domain, duration):
 
 def main(argv=None):
     """Print the wall times of the alternate runs, their medians and the ratio."""
-    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.benchmarks.alternate',
+    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.tools.benchmarks.alternate',
                                      description=__doc__.split('\n\n')[1])
     parser.add_argument('--reference', required=True, help='source tree of the reference')
     parser.add_argument('--runs', type=int, default=3, help='runs per tree (default 3)')

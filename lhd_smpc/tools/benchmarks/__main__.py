@@ -1,12 +1,12 @@
 """
-Run benchmarks: ``python -m lhd_smpc.benchmarks [name ...] [--option ...]``.
+Run benchmarks: ``python -m lhd_smpc.tools.benchmarks [name ...] [--option ...]``.
 
 All of ``NAMES`` without a name; options (``robustness --quick``) go to the named benchmarks.
 """
 
 import sys
 
-from lhd_smpc.benchmarks import NAMES, run
+from lhd_smpc.tools.benchmarks import NAMES, run
 
 if __name__ == '__main__':
     arguments = sys.argv[1:]

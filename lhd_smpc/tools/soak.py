@@ -1,7 +1,7 @@
 """
 Soak: hours of simulated driving through the five real nodes in lockstep, watched for failure.
 
-``python -m lhd_smpc.soak [--hours 1.0] [--config FILE] [--progress S]`` runs the loop of
+``python -m lhd_smpc.tools.soak [--hours 1.0] [--config FILE] [--progress S]`` runs the loop of
 ``config/paper_circle.yaml`` (:class:`lhd_smpc.nodes.bringup.Loop`, one process, real DDS
 topics) with the paper's slip schedule (eight steps of 50 s) repeated up to the end, so the slip
 keeps switching for the whole run. Beside the loop a :class:`LoopMonitor` measures, against the
@@ -348,7 +348,7 @@ def _arange(step, stop, spacing):
 
 def main(argv=None):
     """Run the soak from the command line; exit code 1 on FAIL."""
-    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.soak',
+    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.tools.soak',
                                      description=__doc__.split('\n\n')[1])
     parser.add_argument('--hours', type=float, default=1.0, help='simulated hours (1.0)')
     parser.add_argument('--config', default=None,

@@ -24,7 +24,7 @@ articulation beyond its bound / with ``|e_d|`` beyond the 0.2 m error bound). Th
 the issue follow, each with what it measured, then the paper scenario (400 s, ideal plant) for
 the "no worse than today" target.
 
-``python -m lhd_smpc.benchmarks robustness [--quick] [--jobs N] [--r-weight R]``: ``--quick``
+``python -m lhd_smpc.tools.benchmarks robustness [--quick] [--jobs N] [--r-weight R]``: ``--quick``
 runs 30 s instead of 40 s and only the paper circle; the runs go to ``--jobs`` processes
 (default: the CPU count, at most 2); ``--r-weight`` detunes the MPCs (the default weights'
 margin against a larger R).
@@ -257,7 +257,7 @@ def ideal_report_row():
 
 def main(argv=None):
     """Run the benchmark and print its tables and targets."""
-    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.benchmarks robustness')
+    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.tools.benchmarks robustness')
     parser.add_argument('--quick', action='store_true', help='30 s runs, paper circle only')
     parser.add_argument('--jobs', type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument('--r-weight', type=float, default=None,

@@ -1,8 +1,8 @@
 """
 Odometry flood: switching_mpc on its timer while ``odom`` comes at 1 kHz (real time).
 
-A separate process (``python -m lhd_smpc.benchmarks.flood --publish``, in a process group of its
-own) publishes ``odom`` at ``FLOOD_RATE`` and the other inputs of switching_mpc at
+A separate process (``python -m lhd_smpc.tools.benchmarks.flood --publish``, in a process group
+of its own) publishes ``odom`` at ``FLOOD_RATE`` and the other inputs of switching_mpc at
 ``INPUT_RATE``, stamped with the wall clock. The controller runs in this process on its timer
 at ``T_s = 0.2 s`` and measures its own timer periods and per-step compute latency
 (``SwitchingMpc.timing``); a subscriber records every command. ``main()`` runs ``DURATION``
@@ -19,7 +19,7 @@ These figures depend on the machine and are not asserted anywhere; test/test_fau
 runs :func:`run_flood` for a shorter time and asserts the behaviour only (a command at every
 timer step, every command finite and computed from fresh inputs, memory flat).
 It sets nothing about DDS: run it as ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-ROS_DOMAIN_ID=<random> PYTHONPATH=. .venv/bin/python -m lhd_smpc.benchmarks flood``.
+ROS_DOMAIN_ID=<random> PYTHONPATH=. .venv/bin/python -m lhd_smpc.tools.benchmarks flood``.
 """
 
 import argparse
@@ -33,10 +33,10 @@ import sys
 import time
 from typing import List
 
-from lhd_smpc.benchmarks.loop import check_isolation
-from lhd_smpc.benchmarks.processes import start_process, stop_process
-from lhd_smpc.benchmarks.spinning import spin_until
-from lhd_smpc.soak import rss_mb
+from lhd_smpc.tools.benchmarks.loop import check_isolation
+from lhd_smpc.tools.processes import start_process, stop_process
+from lhd_smpc.tools.soak import rss_mb
+from lhd_smpc.tools.spinning import spin_until
 import numpy as np
 
 FLOOD_RATE = 1000.0      # odom [Hz]
@@ -194,7 +194,7 @@ def run_flood(context, executor, duration=DURATION, rate=FLOOD_RATE, warmup=WARM
                                if p]))
     try:
         process = start_process(
-            [sys.executable, '-m', 'lhd_smpc.benchmarks.flood', '--publish',
+            [sys.executable, '-m', 'lhd_smpc.tools.benchmarks.flood', '--publish',
              '--duration', str(warmup + duration), '--rate', str(rate)],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
@@ -300,7 +300,7 @@ def main(duration=DURATION, rate=FLOOD_RATE):
 
 
 if __name__ == '__main__':
-    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.benchmarks.flood',
+    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.tools.benchmarks.flood',
                                      description='the odometry flood benchmark (see the module '
                                      'docstring); --publish: the flood publisher alone')
     parser.add_argument('--publish', action='store_true', help='run the flood publisher')

@@ -4,7 +4,7 @@ Slip EKF on the paper's scenario: accuracy figures and the time per filter step.
 The plant is :func:`lhd_smpc.vehicle.integrate` on the paper's closed circle (radius 10 m,
 v = 2 m/s), driven by the steady articulation of the circle plus a proportional correction;
 the slip steps between the paper's three sets and the measurement noise are drawn from a seeded
-``numpy.random.Generator``. ``python -m lhd_smpc.benchmarks ekf`` prints the table.
+``numpy.random.Generator``. ``python -m lhd_smpc.tools.benchmarks ekf`` prints the table.
 """
 
 from dataclasses import dataclass, field
@@ -12,11 +12,11 @@ import math
 import time
 from typing import Sequence, Tuple
 
-from lhd_smpc.benchmarks.imm import ImmSlipEstimator, PlainEkf
 from lhd_smpc.estimation.ekf import SlipEKF
 from lhd_smpc.estimation.settings import EkfSettings
 from lhd_smpc.geometry import wrap_angle
 from lhd_smpc.slip import paper_harsh_switching
+from lhd_smpc.tools.benchmarks.imm import ImmSlipEstimator, PlainEkf
 from lhd_smpc.vehicle import integrate, steady_articulation, VehicleParams
 import numpy as np
 
@@ -85,7 +85,7 @@ def circle_run(measurement_period=0.2, duration=100.0, seed=1, schedule=None, al
         first measurement after each step): a bound on what any step detection can reach
     :param bank: the filter's bank of change hypotheses (``'vectorised'`` or ``'filters'``)
     :param estimator: instead of the SlipEKF, ``estimator(params, settings,
-        measurement_period)`` (:class:`~lhd_smpc.benchmarks.imm.ImmSlipEstimator`)
+        measurement_period)`` (:class:`~lhd_smpc.tools.benchmarks.imm.ImmSlipEstimator`)
     :return: :class:`Run`
     """
     rng = np.random.default_rng(seed)
@@ -371,7 +371,7 @@ def print_step_times(repeats=7):
 def print_bank_against_imm(seeds=SEEDS):
     """Print the bank of change hypotheses against filterpy's IMMEstimator on the same data."""
     print("\nThe bank of change hypotheses (SlipEKF) against filterpy's IMMEstimator with a "
-          'steady and a jump model (lhd_smpc.benchmarks.imm), the same paper-schedule runs '
+          'steady and a jump model (lhd_smpc.tools.benchmarks.imm), the same paper-schedule runs '
           f'(seeds {", ".join(map(str, seeds))}, 400 s):\n')
     print('| case | estimator | RMS beta t >= 5 s | RMS beta steady | steps settled in 2 s | '
           'in 3 s | mean settle [s] | worst settle [s] | 3 sigma coverage |')

@@ -1,9 +1,9 @@
 """
 Drive like an LHD (issue 17's targets) in the core loop, :func:`lhd_smpc.scenario.run`.
 
-``python -m lhd_smpc.benchmarks drive`` prints, each with its target, on the paper's vehicle and
-controller (slip-aware switching MPC, N_p 10, T_s 0.2 s), 0.02 m position noise and slip stepping
-from 0.02 to 0.04 rad:
+``python -m lhd_smpc.tools.benchmarks drive`` prints, each with its target, on the paper's
+vehicle and controller (slip-aware switching MPC, N_p 10, T_s 0.2 s), 0.02 m position noise
+and slip stepping from 0.02 to 0.04 rad:
 
 - reverse at 1.5 m/s along a 10 m straight and a 90 deg arc of radius 12 m (the poses' heading
   against the travel): RMS and max ``|e_d|`` until the end of the route;

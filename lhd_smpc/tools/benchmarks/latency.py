@@ -25,7 +25,7 @@ chain: the table "where the time goes". With:
 Each trigger runs with the EventsExecutor and with rclpy's SingleThreadedExecutor as the
 reference (``LHD_SMPC_EXECUTOR``), one after the other. Target: p99 <= 5 ms. Run it as
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=<random> PYTHONPATH=. .venv/bin/python
--m lhd_smpc.benchmarks latency``.
+-m lhd_smpc.tools.benchmarks latency``.
 """
 
 import os
@@ -35,11 +35,11 @@ import tempfile
 import time
 
 from geometry_msgs.msg import Vector3Stamped
-from lhd_smpc.benchmarks.loop import check_isolation, percentile_row
-from lhd_smpc.benchmarks.processes import start_process, stop_process
 from lhd_smpc.nodes.bringup import config_path
 from lhd_smpc.nodes.qos import sensor_qos
 from lhd_smpc.nodes.runner import EXECUTOR_VARIABLE, EXECUTORS
+from lhd_smpc.tools.benchmarks.loop import check_isolation, percentile_row
+from lhd_smpc.tools.processes import start_process, stop_process
 from nav_msgs.msg import Odometry
 import numpy as np
 import rclpy

@@ -1,9 +1,9 @@
 """
 The SlipEKF step of this tree against that of another source tree, on the same measurements.
 
-``python -m lhd_smpc.benchmarks.ekf_reference --reference DIR [--runs N]`` records the
+``python -m lhd_smpc.tools.benchmarks.ekf_reference --reference DIR [--runs N]`` records the
 measurements the ``ekf`` benchmark's 40 s circle feeds its filter at 5 Hz and 50 Hz
-(:func:`lhd_smpc.benchmarks.ekf.measurements`), then replays them through the default
+(:func:`lhd_smpc.tools.benchmarks.ekf.measurements`), then replays them through the default
 ``SlipEKF`` of the source tree ``DIR`` (a checkout of an older commit: ``lhd_smpc.ekf`` or
 ``lhd_smpc.estimation.ekf``) and of this tree in turn, ``N`` times each, each replay a process
 of its own, and prints the thread CPU time per step, the medians and their ratio. Alternating
@@ -19,7 +19,7 @@ import subprocess
 import sys
 import tempfile
 
-from lhd_smpc.benchmarks.ekf import measurements, STEP_TARGET
+from lhd_smpc.tools.benchmarks.ekf import measurements, STEP_TARGET
 
 # Run in the tree under test: replay the pickled measurements, print the CPU time per step.
 REPLAY = """
@@ -51,7 +51,7 @@ def replay(tree, path):
 
 def main(argv=None):
     """Print the CPU time per step of both trees, alternately, their medians and the ratio."""
-    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.benchmarks.ekf_reference',
+    parser = argparse.ArgumentParser(prog='python -m lhd_smpc.tools.benchmarks.ekf_reference',
                                      description=__doc__.split('\n\n')[1])
     parser.add_argument('--reference', required=True, help='source tree of the reference')
     parser.add_argument('--runs', type=int, default=5, help='replays per tree (default 5)')

@@ -6,13 +6,13 @@ than real time on the paper scenario (``config/paper_circle.yaml``, 400 s simula
 control steps of 0.2 s), and the lockstep loop through all five nodes at least 20 times.
 
 - **Core loop**: :func:`lhd_smpc.scenario.run` for the runs of the report
-  (:data:`lhd_smpc.report.RUNS`, with their parameter overrides), ``REPEATS`` rounds over them
-  in turn; the median and best real-time factor (simulated time over wall time of the
+  (:data:`lhd_smpc.tools.report.RUNS`, with their parameter overrides), ``REPEATS`` rounds over
+  them in turn; the median and best real-time factor (simulated time over wall time of the
   loop), the wall time per control step, and the factor by the CPU time of the process instead
   (less sensitive to other jobs on the machine, which the load average printed first tells
   about).
 - **ROS lockstep**: :class:`lhd_smpc.nodes.bringup.Loop` in a fresh ``rclpy.Context`` (as
-  :func:`lhd_smpc.report.run_once` does), ``ROS_DURATION`` simulated seconds per controller,
+  :func:`lhd_smpc.tools.report.run_once` does), ``ROS_DURATION`` simulated seconds per controller,
   on each executor of :data:`lhd_smpc.nodes.runner.EXECUTORS` in turn (the EventsExecutor
   and, as the reference, rclpy's SingleThreadedExecutor; the ratio of their wall times carries
   the claim); the real-time factor counts from the start of :meth:`Loop.run` (discovery
@@ -23,8 +23,8 @@ control steps of 0.2 s), and the lockstep loop through all five nodes at least 2
   its receipt of the command answering it (what the report's ``latency`` is).
 
 It sets nothing about DDS: run it as ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-ROS_DOMAIN_ID=<random> PYTHONPATH=. .venv/bin/python -m lhd_smpc.benchmarks loop``; it refuses to
-run unless ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is ``LOCALHOST`` or ``OFF``.
+ROS_DOMAIN_ID=<random> PYTHONPATH=. .venv/bin/python -m lhd_smpc.tools.benchmarks loop``; it
+refuses to run unless ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is ``LOCALHOST`` or ``OFF``.
 """
 
 import math
@@ -36,8 +36,8 @@ from lhd_smpc.nodes.bringup import config_path, isolated_loop
 from lhd_smpc.nodes.conversions import stamp_to_seconds
 from lhd_smpc.nodes.recorder import TopicRecorder
 from lhd_smpc.nodes.runner import EXECUTORS
-from lhd_smpc.report import RUNS
 from lhd_smpc.scenario import run, scenario_parameters
+from lhd_smpc.tools.report import RUNS
 from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.parameter import Parameter
@@ -64,7 +64,7 @@ def check_isolation(environ=None):
             f'loop benchmark: refusing to run with ROS_AUTOMATIC_DISCOVERY_RANGE={value!r}: '
             'set it to LOCALHOST (or OFF) and pick a random ROS_DOMAIN_ID, e.g. '
             'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$((RANDOM % 100 + 1)) '
-            'python -m lhd_smpc.benchmarks loop')
+            'python -m lhd_smpc.tools.benchmarks loop')
 
 
 def run_parameters(base, table):
@@ -96,7 +96,7 @@ def ros_loop(table, duration=ROS_DURATION, record=False, executor=None):
     """
     Run the five nodes in lockstep in a context of their own for ``duration`` simulated seconds.
 
-    :param table: parameter overrides per node (a :data:`lhd_smpc.report.RUNS` entry's)
+    :param table: parameter overrides per node (a :data:`lhd_smpc.tools.report.RUNS` entry's)
     :param record: add a subscriber to ``odom`` and ``cmd_articulation_rate`` (for the latency)
     :param executor: one of :data:`lhd_smpc.nodes.runner.EXECUTORS` (``None``: the default)
     :return: ``(simulated seconds, wall seconds, recorder or None)``
