@@ -34,7 +34,8 @@ def test_the_core_is_every_module_outside_nodes_and_tools():
     modules = core_modules()
     assert {'lhd_smpc.mpc', 'lhd_smpc.estimation.ekf', 'lhd_smpc.path.curve',
             'lhd_smpc.scenario'} <= set(modules)
-    assert not [name for name in modules if name.split('.')[1] in ROS_SIDE]
+    assert 'lhd_smpc' in modules
+    assert not [name for name in modules if set(name.split('.')[1:2]) & set(ROS_SIDE)]
 
 
 def test_the_core_imports_no_ros():
