@@ -1,4 +1,4 @@
-# kinematic_sim defaults (README "kinematic_sim"): the paper plant (l_f 0.6 m, l_r 0.8 m,
+# kinematic_sim defaults (doc/nodes/kinematic_sim.md): the paper plant (l_f 0.6 m, l_r 0.8 m,
 # v 2 m/s) in lockstep, with the Fig. 7 "harsh switching" slip (alpha = beta) and no noise.
 # The quantities the nodes share (l_f, l_r, gamma_*, speed, control_period, prediction_horizon,
 # pose_source) are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).

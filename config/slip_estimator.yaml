@@ -1,4 +1,4 @@
-# slip_estimator defaults (README "slip_estimator"): the slip EKF tuned for the paper plant
+# slip_estimator defaults (doc/nodes/slip_estimator.md): the slip EKF tuned for the paper plant
 # (l_f 0.6 m, l_r 0.8 m) and the localisation / encoder noise of paper_circle.yaml.
 # The quantities the nodes share (l_f, l_r, gamma_*, speed, control_period, prediction_horizon,
 # pose_source) are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
