@@ -13,8 +13,9 @@ Two models, one per mode ``i`` with nominal slip ``(alpha_i, beta_i)``:
   (``dgamma/dt = u``). It has no affine term and no curvature preview: the slip acts only
   through ``B_i``, which changes by less than 0.4 % over the slip range, and ``B_2`` carries
   units of 1/m where the yaw rate per articulation rate is dimensionless.
-- ``slip_aware`` (the default): the linearised exact error dynamics (DESIGN.md §3). With
-  ``D = l_f cos(gamma - alpha) + l_r cos(alpha)``, ``g = l_r cos(alpha) / D`` (eq. 14) and
+- ``slip_aware`` (the default): the linearised exact error dynamics (doc/models.md,
+  "The slip-aware prediction model"). With ``D = l_f cos(gamma - alpha) + l_r cos(alpha)``,
+  ``g = l_r cos(alpha) / D`` (eq. 14) and
   ``k = d kappa_ss / d gamma``, both at the steady articulation ``gamma*`` of the mode's nominal
   slip: ``de_d/dt = v e_h (+ v beta_hat)``, ``de_h/dt = -v kappa_l^2 e_d + v e_c + g u``,
   ``de_c/dt = k u``, ``dgamma/dt = u``. The drift ``v beta_hat`` appears when ``e_h`` is the body

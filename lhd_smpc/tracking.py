@@ -8,7 +8,7 @@ path point ``s*``, its tangent angle ``theta_p``, curvature ``kappa_p`` and left
 
 - ``e_d = (p_f - p(s*)) . n`` [m], left of the path positive (REP-103);
 - ``e_h = wrap(theta_f - theta_p)`` [rad] in the ``paper`` definition, or the course error
-  ``wrap(theta_f + beta_hat - theta_p)`` in the ``slip_aware`` one (DESIGN.md §3): with front slip
+  ``wrap(theta_f + beta_hat - theta_p)`` in the ``slip_aware`` one (doc/models.md): with front slip
   the front axle moves along ``theta_f + beta``, not along its body heading, so the course is what
   ``e_d`` integrates (``de_d/dt = v sin e_h``);
 - ``e_c = kappa_ss(gamma, alpha_hat, beta_hat) - kappa_p`` [1/m] in both, with
