@@ -3,7 +3,7 @@
 path_planner:
   ros__parameters:
     autostart: true              # configure and activate at start (false: a lifecycle manager does)
-    path.type: circle            # circle | line | figure_eight | s_curve | waypoints | csv
+    path.type: circle            # circle | line | figure_eight | s_curve | waypoints | csv | route
     path.center: [11.0, -3.0]    # circle, figure_eight [m]
     path.radius: 10.0            # circle [m]
     path.direction: ccw          # circle: ccw | cw

@@ -11,8 +11,9 @@ Two models, one per mode ``i`` with nominal slip ``(alpha_i, beta_i)``:
   ``B_i = [0, l_f (1 + beta_i - 2 alpha_i) / (l_f + l_r)^2,
   (l_r + l_f (1 + alpha_i^2 - alpha_i beta_i)) / (l_f + l_r)^2]``, with ``gamma`` appended
   (``dgamma/dt = u``). It has no affine term and no curvature preview: the slip acts only
-  through ``B_i``, which changes by less than 0.4 % over the slip range, and ``B_2`` carries
-  units of 1/m where the yaw rate per articulation rate is dimensionless.
+  through ``B_i``: with ``alpha = beta``, ``B_3`` does not change and ``B_2`` changes by 9 %
+  over the slip range (0 to 0.09 rad), the correctly linearised ``B`` by at most 0.41 %.
+  ``B_2`` carries units of 1/m where the yaw rate per articulation rate is dimensionless.
 - ``slip_aware`` (the default): the linearised exact error dynamics (doc/models.md,
   "The slip-aware prediction model"). With ``D = l_f cos(gamma - alpha) + l_r cos(alpha)``,
   ``g = l_r cos(alpha) / D`` (eq. 14) and
