@@ -116,6 +116,39 @@ def test_a_repeated_state_gets_the_same_stamped_command_again(context, executor,
         _stop(executor, node)
 
 
+def test_a_tracking_error_of_an_answered_stamp_is_answered_again_only_as_a_lockstep_repeat(
+        context, executor, spin_until):
+    # Real time (sync_tolerance 0.05): no one re-publishes a state, so a tracking_error of the
+    # stamp answered, or of one skipped, comes from a second source (another chain in the DDS
+    # domain): dropped and counted, neither re-sent nor answered as a period mismatch. In
+    # lockstep (0) only the same errors are the state again.
+    for tolerance, resent in ((0.05, 0), (0.0, 1)):
+        node = _start(context, executor, trigger='input', sync_tolerance=tolerance,
+                      control_period=0.2)
+        driver, (commands, stamped, modes, paths) = _driver(context, executor)
+        try:
+            driver.send_mpc_inputs(1.0)
+            assert spin_until(lambda: len(stamped) == 1)
+            driver.send_error(1.0, (0.1, 0.0, 0.0))     # the same errors again
+            assert spin_until(lambda: node.resent + node.diagnostics.rejected[
+                'repeated_stamp'] == 1)
+            driver.send_error(1.0, (0.3, 0.0, 0.0))     # other errors of the answered stamp
+            assert spin_until(lambda: node.diagnostics.rejected['repeated_stamp'] == 2 - resent)
+            driver.send_mpc_inputs(1.1)                  # skipped: between control instants
+            assert spin_until(lambda: node.skipped == 1)
+            driver.send_error(1.1, (0.2, 0.0, 0.0))
+            assert spin_until(lambda: node.diagnostics.rejected['repeated_stamp'] == 3 - resent)
+            driver.send_mpc_inputs(1.2)
+            assert spin_until(lambda: len(stamped) == 2 + resent)
+            expected = [1.0] * (1 + resent) + [1.2]
+            assert [m.header.stamp for m in stamped] == [seconds_to_stamp(t) for t in expected]
+            assert node.resent == resent and node.period_mismatches == 0
+            assert node.commands == 2
+        finally:
+            driver.destroy(executor)
+            _stop(executor, node)
+
+
 def test_a_skipped_state_the_simulator_waits_on_is_answered_and_the_periods_named(
         context, executor, spin_until):
     # The simulator's control period (0.1 s) shorter than the MPC's (0.2 s): the state the MPC

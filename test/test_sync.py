@@ -1,6 +1,7 @@
 """StampSync without a node: history, passed stamps, refused sets, tolerance."""
 
 from lhd_smpc.nodes.sync import StampSync
+import numpy as np
 
 
 def _sync(**kwargs):
@@ -61,3 +62,23 @@ def test_with_a_tolerance_the_newest_values_are_paired_as_without_a_history():
         sync.update('odom', 0.12, 'o2')
         sync.update('joints', 0.12, 'j2')
         assert fired == [(0.0, 'o0', 'j0'), (0.12, 'o2', 'j2')], history
+
+
+def test_a_repeat_is_the_lockstep_state_again_and_anything_else_of_its_stamp_is_dropped():
+    repeats, conflicts = [], []
+    for tolerance in (0.0, 0.05):
+        fired = []
+        sync = StampSync('odom', ['joints'], lambda stamp, values: fired.append(values['odom']),
+                         tolerance=tolerance, repeat=repeats.append, conflict=conflicts.append)
+        sync.update('joints', 1.0, 'j')
+        sync.update('odom', 1.0, ('o', np.array([1.0, 2.0])))
+        # The same state again: in lockstep the simulator re-publishing it (answered again);
+        # in real time no one re-publishes a state, so it is a second source.
+        sync.update('odom', 1.0, ('o', np.array([1.0, 2.0])))
+        # Another value of the answered stamp: a second source, in either mode.
+        sync.update('odom', 1.0, ('o', np.array([1.0, 2.5])))
+        assert len(fired) == 1 and sync.latest['odom'][1][1][1] == 2.0  # the answered state
+        sync.update('joints', 1.1, 'j')
+        sync.update('odom', 1.1, ('o', np.array([1.0, 3.0])))
+        assert len(fired) == 2
+    assert repeats == [1.0] and conflicts == [1.0, 1.0, 1.0]

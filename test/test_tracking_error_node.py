@@ -2,7 +2,8 @@
 
 import math
 
-from lhd_smpc.nodes.conversions import fill_pose, msg_to_path, path_to_msg, seconds_to_stamp
+from lhd_smpc.nodes.conversions import (fill_pose, msg_to_path, path_to_msg, seconds_to_stamp,
+                                        stamp_to_seconds)
 from lhd_smpc.nodes.path_planner import PathPlanner
 from lhd_smpc.nodes.qos import LATCHED_QOS, sensor_qos
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
@@ -376,3 +377,34 @@ def test_reverse_segment_previews_in_travel_order_and_stops_at_the_cusp(started,
     assert node.goal_reached is False
     driver.send_pose(4.0, 3.9, 0.0, 0.0, 0.0, speed=-1.5)
     assert spin_until(lambda: node.goal_reached, 5.0)
+
+
+def test_in_real_time_a_second_slip_estimator_in_the_domain_gets_no_second_answer(
+        context, executor, spin_until):
+    # The deployed chain (sync_tolerance 0.05) beside another slip_estimator of the same
+    # odometry (another chain's, in the same DDS domain): odometry/filtered comes twice per
+    # stamp, sometimes with the same values. Each stamp is answered once, nothing re-sent.
+    node = TrackingError(context=context)
+    estimators = [SlipEstimator(context=context),
+                  SlipEstimator(context=context, cli_args=[
+                      '--ros-args', '-r', '__node:=other_slip_estimator', '-p',
+                      'sync_tolerance:=0.0'])]
+    for each in [node] + estimators:
+        executor.add_node(each)
+    driver = Driver(context, executor, ('reference_path', 'odom', 'joint_states'),
+                    ('tracking_error', 'odometry/filtered'), 'tracking_error_driver')
+    errors, poses = driver.received['tracking_error'], driver.received['odometry/filtered']
+    try:
+        driver.pub['reference_path'].publish(circle_path_msg())
+        assert spin_until(lambda: driver.connected() and node.path is not None, 5.0)
+        stamps = [1.0 + 0.02 * k for k in range(10)]
+        for count, stamp in enumerate(stamps, start=1):
+            driver.send_pose(stamp, 11.0 + 2.0 * (stamp - 1.0), -13.0, 0.0, 0.0)
+            assert spin_until(lambda: len(poses) >= 2 * count and len(errors) >= count), stamp
+        assert spin_until(lambda: node.diagnostics.rejected['repeated_stamp'] == len(stamps))
+        assert [stamp_to_seconds(error.header.stamp) for error in errors] == \
+            pytest.approx(stamps, abs=1e-9)
+        assert node.resent == 0 and node.published == len(stamps)
+        assert 'second publisher' in node.diagnostics.reasons['repeated_stamp']
+    finally:
+        destroy(executor, driver.node, node, *estimators)

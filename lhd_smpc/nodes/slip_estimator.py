@@ -35,7 +35,9 @@ Stopped streams: no ``odom`` or no ``joint_states`` for ``input_timeout`` second
 is an ERROR (no estimate is published meanwhile: the measurement set is incomplete); the status
 recovers by itself with the next estimate. An odometry stamp that comes again after it was
 answered (the lockstep simulator re-publishing a state nobody answered) gets the same estimate
-and poses again (``resent``).
+and poses again (``resent``). Any other odometry of the stamp answered (another pose, or any
+with a ``sync_tolerance``: in real time no one re-publishes a state) is a second source on
+``odom``: dropped and counted (``repeated_stamp``), so a stamp is answered once.
 """
 
 from dataclasses import fields
@@ -52,7 +54,7 @@ from lhd_smpc.nodes.parameters import (LIFECYCLE_PARAMETERS, NodeParameters, Par
                                        shared_parameters)
 from lhd_smpc.nodes.qos import LATEST_QOS, sensor_qos, SENSOR_QOS_OVERRIDES
 from lhd_smpc.nodes.runner import run_node
-from lhd_smpc.nodes.sync import StampOrder, StampSync
+from lhd_smpc.nodes.sync import conflict_reason, StampOrder, StampSync
 from lhd_smpc.vehicle import VehicleParams
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -168,7 +170,7 @@ class SlipEstimator(ManagedNode):
         # queue_size of each, so that a burst whose two streams interleave loses nothing.
         self._sync = StampSync('odom', ['joint_states'], self._fire,
                                tolerance=values['sync_tolerance'], history=values['queue_size'],
-                               repeat=self._on_repeat)
+                               repeat=self._on_repeat, conflict=self._on_conflict)
         self._last_output = None  # the last slip_estimate published
         self._last_poses = None   # with its odometry/filtered and odometry/gated
         self.resent = 0  # estimates sent again for a repeated odometry stamp
@@ -312,6 +314,10 @@ class SlipEstimator(ManagedNode):
             self._gated_pub.publish(self._last_poses[1])
             self.resent += 1
             self.diagnostics.values['resent'] = self.resent
+
+    def _on_conflict(self, stamp):
+        """Drop an odometry of an answered stamp that is not its lockstep repeat."""
+        self.diagnostics.reject('repeated_stamp', conflict_reason('odom', stamp))
 
     def _stale_inputs(self):
         now = self._now()

@@ -40,6 +40,10 @@ A ``tracking_error`` of the stamp this node answered re-sends the same command (
 of a stamp it skipped as between two control instants means the simulator waits on it (its
 ``control_period`` is shorter than this node's): it is answered with the controller, counted
 (``period_mismatches``) and reported as a WARN naming both periods until the next regular step.
+A repeat is the same state in lockstep (``sync_tolerance`` 0): any other ``tracking_error`` of
+the stamp last taken (other errors, or any with a tolerance: in real time no one re-publishes a
+state) is a second source on the topic (another chain in the DDS domain, say), dropped and
+counted (``repeated_stamp``), neither re-sent nor answered.
 
 Saturation: a step whose command sits on the rate bound or whose next articulation sits on its
 bound is counted (``saturated_steps``), flagged (``saturated`` true, ``saturation``: ``rate``,
@@ -75,7 +79,7 @@ from lhd_smpc.nodes.parameters import (LIFECYCLE_PARAMETERS, NodeParameters, Par
                                        POSE_TOPICS, shared_parameters)
 from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos, SENSOR_QOS_OVERRIDES
 from lhd_smpc.nodes.runner import run_node
-from lhd_smpc.nodes.sync import StampOrder, StampSync
+from lhd_smpc.nodes.sync import conflict_reason, StampOrder, StampSync
 from lhd_smpc.prediction import ERROR_DEFINITIONS, MODELS, predicted_poses
 from lhd_smpc.settings import controllers
 from nav_msgs.msg import Odometry, Path
@@ -250,7 +254,8 @@ class SwitchingMpc(ManagedNode):
         self.goal_reached = False  # tracking_error: the vehicle is past the end of the path
         self.pose_topic = POSE_TOPICS[values['pose_source']]  # pure pursuit's pose
         self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
-                               float(values['sync_tolerance']), repeat=self._on_repeat)
+                               float(values['sync_tolerance']), repeat=self._on_repeat,
+                               conflict=self._on_conflict)
         self._command_pub = self.create_lifecycle_publisher(JointState, 'cmd_articulation',
                                                             LATEST_QOS)
         self._rate_pub = (self.create_lifecycle_publisher(Float64, 'cmd_articulation_rate',
@@ -337,6 +342,9 @@ class SwitchingMpc(ManagedNode):
 
     # ---------------------------------------------------------------------------------- inputs
     def _store(self, kind, stamp, value):
+        if self._params['trigger'] == 'input' and self._sync.conflicts(kind, stamp, value):
+            self._on_conflict(stamp)  # before it replaces the state answered
+            return
         last = self._order.last.get(kind)
         verdict = self._order.check(kind, stamp, self._params['input_timeout'])
         if verdict == StampOrder.REJECT:
@@ -504,6 +512,10 @@ class SwitchingMpc(ManagedNode):
         values = {kind: value for kind, (_, value) in self.latest.items()}
         self._control(values, values['tracking_error'][1], stamp, time.perf_counter(),
                       measured_at=stamp)
+
+    def _on_conflict(self, stamp):
+        """Drop a tracking_error of an answered stamp that is not its lockstep repeat."""
+        self.diagnostics.reject('repeated_stamp', conflict_reason('tracking_error', stamp))
 
     def _on_timer(self):
         start = time.perf_counter()

@@ -9,6 +9,8 @@ deterministic).
 import math
 import time
 
+import numpy as np
+
 
 class StampSync:
     """
@@ -29,18 +31,26 @@ class StampSync:
     A primary stamp passed by a later one that fired is dropped (counted in ``passed``). With a
     tolerance the newest values are paired, as with ``history = 1``.
 
-    ``repeat(stamp)``, if given, runs when the primary comes again with the stamp last fired:
-    the lockstep simulator re-publishes a state nobody answered, and a node that answered it
-    already sends its answer again (the one downstream may have restarted and missed it).
+    ``repeat(stamp)``, if given, runs when the primary comes again with the stamp last fired
+    and the value it fired with, in lockstep (``tolerance = 0``): the simulator re-publishes a
+    state nobody answered, and a node that answered it already sends its answer again (the one
+    downstream may have restarted and missed it). Any other primary of the stamp last fired is
+    not that state again: in lockstep one with another value, and with a tolerance (real time,
+    where no one re-publishes a state) every one, is a second source on the topic (another node
+    of the same stamps in the DDS domain, say). It is dropped (nothing stored, fired or
+    repeated) and ``conflict(stamp)``, if given, runs: one stamp, one answer.
     """
 
-    def __init__(self, primary, others, fire, tolerance=0.0, history=1, repeat=None):
+    def __init__(self, primary, others, fire, tolerance=0.0, history=1, repeat=None,
+                 conflict=None):
         self.primary = primary
         self.required = set(others)
         self.tolerance = tolerance
         self.history = int(history)
         self._fire = fire
         self._repeat = repeat
+        self._conflict = conflict
+        self._fired_value = None  # the primary's value last fired
         self.latest = {}
         self._recent = {}  # key -> {stamp: value}, insertion ordered, at most history
         self.last_fired = -math.inf
@@ -48,6 +58,10 @@ class StampSync:
 
     def update(self, key, stamp, value):
         """Store ``value`` of input ``key`` at ``stamp`` [s]; fire if the set is complete."""
+        if self.conflicts(key, stamp, value):
+            if self._conflict is not None:
+                self._conflict(stamp)
+            return
         if key == self.primary and stamp == self.last_fired and self._repeat is not None:
             self._repeat(stamp)
         self.latest[key] = (stamp, value)
@@ -58,6 +72,11 @@ class StampSync:
             if len(recent) > self.history:
                 del recent[next(iter(recent))]
         self.try_fire()
+
+    def conflicts(self, key, stamp, value):
+        """Return whether ``value`` is a primary of the stamp last fired but not its repeat."""
+        return key == self.primary and stamp == self.last_fired and (
+            self.tolerance > 0.0 or not same_value(value, self._fired_value))
 
     def try_fire(self):
         """Fire if the primary is new and the required inputs agree with it; return whether."""
@@ -71,9 +90,11 @@ class StampSync:
         for key in self.required:
             if key not in self.latest or abs(self.latest[key][0] - stamp) > self.tolerance:
                 return False
-        if self._fire(stamp, {key: value for key, (_, value) in self.latest.items()}) is False:
+        values = {key: value for key, (_, value) in self.latest.items()}
+        if self._fire(stamp, values) is False:
             return False
         self.last_fired = stamp
+        self._fired_value = values[self.primary]
         return True
 
     def _try_fire_history(self):
@@ -90,6 +111,7 @@ class StampSync:
                 return fired
             self.passed += sum(1 for other in pending if self.last_fired < other < stamp)
             self.last_fired = stamp
+            self._fired_value = values[self.primary]
             fired = True
         return fired
 
@@ -98,6 +120,23 @@ class StampSync:
         self.latest.clear()
         self._recent.clear()
         self.last_fired = -math.inf
+        self._fired_value = None
+
+
+def conflict_reason(topic, stamp):
+    """Return the rejection reason of a ``topic`` message that conflicts at ``stamp`` [s]."""
+    return (f'{topic}: stamp {stamp:.9f} s came again after it was answered, and not as the '
+            'lockstep simulator re-publishing that state (sync_tolerance 0, the same values): '
+            'dropped, answered once (a second publisher on the topic?)')
+
+
+def same_value(first, second):
+    """Return whether two stored input values are equal (tuples, numpy arrays, messages)."""
+    if isinstance(first, (tuple, list)) and isinstance(second, (tuple, list)):
+        return len(first) == len(second) and all(map(same_value, first, second))
+    if isinstance(first, np.ndarray) or isinstance(second, np.ndarray):
+        return np.array_equal(first, second)
+    return bool(first == second)
 
 
 class StampOrder:

@@ -21,7 +21,10 @@ It fires once per new odometry stamp (``StampSync``) when ``joint_states`` of th
 publishes nothing until it has a path and a pose, and never mixes frames: a path in another frame
 than the odometry is an error in its diagnostics. Non-finite, malformed or out-of-order input is
 dropped and counted. An odometry stamp that comes again after it was answered (the lockstep
-simulator re-publishing a state nobody answered) gets the same outputs again (``resent``).
+simulator re-publishing a state nobody answered) gets the same outputs again (``resent``). Any
+other odometry of the stamp answered (another pose, or any with a ``sync_tolerance``: in real
+time no one re-publishes a state) is a second source on the topic (another slip_estimator in
+the DDS domain, say): dropped and counted (``repeated_stamp``), so a stamp is answered once.
 
 Closed or open (:func:`lhd_smpc.route.closed_of`): ``closed: auto`` takes a path whose last pose
 repeats its first, or lies within ``closed_tolerance`` of it continuing the travel direction, as
@@ -59,7 +62,7 @@ from lhd_smpc.nodes.parameters import (LIFECYCLE_PARAMETERS, NodeParameters, Par
                                        POSE_TOPICS, shared_parameters)
 from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos, SENSOR_QOS_OVERRIDES
 from lhd_smpc.nodes.runner import run_node
-from lhd_smpc.nodes.sync import StampOrder, StampSync
+from lhd_smpc.nodes.sync import conflict_reason, StampOrder, StampSync
 from lhd_smpc.path import ReferencePath
 from lhd_smpc.route import CLOSED_CHOICES, closed_of, DEFAULT_CLOSED_TOLERANCE
 from lhd_smpc.settings import projection_settings, vehicle_params
@@ -138,7 +141,8 @@ class TrackingError(ManagedNode):
         self._last_stamp = self._order.last  # newest accepted stamp per input
         self._received = {}  # node clock time [s] of the last accepted message, per input
         self._sync = StampSync('odom', self._sync_inputs(values), self._fire,
-                               values['sync_tolerance'], repeat=self._on_repeat)
+                               values['sync_tolerance'], repeat=self._on_repeat,
+                               conflict=self._on_conflict)
         self._last_output = None  # (stamp [s], tracking_error, tracking_reference) published
         self.resent = 0  # outputs sent again for a repeated odometry stamp
         self._error_pub = self.create_lifecycle_publisher(Vector3Stamped, 'tracking_error',
@@ -426,6 +430,10 @@ class TrackingError(ManagedNode):
             self._reference_pub.publish(self._last_output[2])
             self.resent += 1
             self.diagnostics.values['resent'] = self.resent
+
+    def _on_conflict(self, stamp):
+        """Drop an odometry of an answered stamp that is not its lockstep repeat."""
+        self.diagnostics.reject('repeated_stamp', conflict_reason(self.pose_topic, stamp))
 
     def _update_status(self):
         """Set the diagnostic level and message from the node's state (worst first)."""
