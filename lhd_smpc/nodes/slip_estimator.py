@@ -295,12 +295,13 @@ class SlipEstimator(ManagedNode):
         self._estimate_pub.publish(output)
         self._last_output = output
         self.published += 1
-        # The filtered and the gated pose of the same step, after the slip estimate of its stamp.
+        # The filtered and the gated pose of the same step, after the slip estimate of its stamp;
+        # the gated pose is computed after the filtered one went out (tracking_error waits on it).
+        filtered = filtered_odometry_msg(pose, stamp_msg, odom_frame, frame)
+        self._pose_pub.publish(filtered)
         gated = gated_pose(estimate, (x, y, theta, gamma), speed, rate, self.ekf.params,
                            self.ekf.settings)
-        self._last_poses = (filtered_odometry_msg(pose, stamp_msg, odom_frame, frame),
-                            filtered_odometry_msg(gated, stamp_msg, odom_frame, frame))
-        self._pose_pub.publish(self._last_poses[0])
+        self._last_poses = (filtered, filtered_odometry_msg(gated, stamp_msg, odom_frame, frame))
         self._gated_pub.publish(self._last_poses[1])
         self.last_pose = pose
         self._set_status(estimate)

@@ -407,9 +407,10 @@ class TrackingError(ManagedNode):
                                    f'{self.diagnostics.values["direction"]}')
         if route.goal_reached and not self.goal_reached:
             self._set_goal_reached(True)
+        # The errors first: the MPC answers them; the preview message takes longer to build.
+        self._error_pub.publish(output)
         reference = path_to_msg(xy, heading, self.path_frame, stamp_msg,
                                 spacing=self._params['control_period'])
-        self._error_pub.publish(output)
         self._reference_pub.publish(reference)
         self._last_output = (stamp, output, reference)
         self.published += 1
