@@ -23,9 +23,11 @@ chain: the table "where the time goes". With:
   earlier version of this benchmark measured the timer twice that way).
 
 Each trigger runs with the EventsExecutor and with rclpy's SingleThreadedExecutor as the
-reference (``LHD_SMPC_EXECUTOR``), one after the other. Target: p99 <= 5 ms. Run it as
-``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=<random> PYTHONPATH=. .venv/bin/python
--m lhd_smpc.benchmarks latency``.
+reference (``LHD_SMPC_EXECUTOR``), one after the other. A run takes a domain only when the
+probe hears no other node on it for ``DISCOVERY`` seconds (else the next one): another chain or
+test on the domain publishes the same topics, a second source of every stamp. Target: p99 <=
+5 ms. Run it as ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=<random>
+PYTHONPATH=. .venv/bin/python -m lhd_smpc.benchmarks latency``.
 """
 
 import os
@@ -52,6 +54,8 @@ TRIGGERS = ('timer', 'input')
 WARMUP = 5.0     # [s] of commands left out (discovery, the first path)
 MEASURE = 20.0   # [s] of commands measured
 TARGET_P99 = 5e-3
+DISCOVERY = 2.0  # [s] the probe listens for other nodes on a domain before it takes it
+DOMAIN_TRIES = 10
 
 
 # The stages of the chain, in order: each is timed when its node published the message of an
@@ -81,6 +85,8 @@ class Probe(Node):
         self.latencies = []      # cmd_articulation callback in this probe - its stamp [s]
         self.pipeline = []       # tracking_error callback in this probe - its stamp [s]
         self.commands = []       # the stamps [ns] of the commands measured
+        self.repeats = {topic: 0 for topic, _ in STAGES}  # messages of a stamp already taken
+        self.sources = {}        # topic -> its publishers at the end of the run
         for topic, msg_type, qos in (('odom', Odometry, sensor_qos()),
                                      ('odometry/filtered', Odometry, sensor_qos()),
                                      ('tracking_error', Vector3Stamped, 10),
@@ -94,6 +100,7 @@ class Probe(Node):
             now = time.time()
             stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             if stamp in self.published[topic]:
+                self.repeats[topic] += 1
                 return  # sent again for the same stamp (a repeat): the first one counts
             self.published[topic][stamp] = (info['source_timestamp'] - stamp) * 1e-9
             if topic == 'tracking_error':
@@ -131,13 +138,29 @@ def deployed_run(trigger, executor, domain):
     files = ['--params-file', str(config_path('paper_circle.yaml')),
              '--params-file', str(config_path('realtime.yaml')), '--params-file', overlay.name]
     processes = []
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    probe = spinner = None
+    context = probe = spinner = None
     try:
-        probe = Probe(context=context)
-        spinner = SingleThreadedExecutor(context=context)
-        spinner.add_node(probe)
+        for attempt in range(DOMAIN_TRIES):
+            context = rclpy.Context()
+            rclpy.init(context=context, domain_id=domain)
+            probe = Probe(context=context)
+            spinner = SingleThreadedExecutor(context=context)
+            spinner.add_node(probe)
+            others = foreign_nodes(probe, spinner, DISCOVERY)
+            if not others:
+                break
+            # Another chain or test on this domain would publish the same topics: its messages
+            # would reach these nodes (a second source of every stamp) and the probe.
+            print(f'latency: domain {domain} is in use ({", ".join(others[:5])}); trying '
+                  f'{domain % 100 + 1}', file=sys.stderr)
+            spinner.shutdown()
+            probe.destroy_node()
+            rclpy.try_shutdown(context=context)
+            context = probe = spinner = None
+            domain = domain % 100 + 1
+        else:
+            raise RuntimeError(f'latency: no free ROS domain in {DOMAIN_TRIES} tries')
+        environ['ROS_DOMAIN_ID'] = str(domain)
         for name in NODES:
             processes.append(start_process(
                 [sys.executable, '-m', f'lhd_smpc.nodes.{name}', '--ros-args', *files,
@@ -152,6 +175,7 @@ def deployed_run(trigger, executor, domain):
                     raise RuntimeError('latency: a node process ended early: ' + ', '.join(
                         name for name, process in zip(NODES, processes)
                         if process.poll() is not None))
+        probe.sources = {topic: probe.count_publishers(topic) for topic, _ in STAGES}
         return probe
     finally:
         for process in processes:
@@ -160,8 +184,19 @@ def deployed_run(trigger, executor, domain):
             spinner.shutdown()
         if probe is not None:
             probe.destroy_node()
-        rclpy.try_shutdown(context=context)
+        if context is not None:
+            rclpy.try_shutdown(context=context)
         overlay.close()
+
+
+def foreign_nodes(probe, spinner, seconds):
+    """Return the other nodes than ``probe`` heard on its domain within ``seconds``."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        spinner.spin_once(timeout_sec=0.05)
+    return sorted(f'{namespace.rstrip("/")}/{name}'
+                  for name, namespace in probe.get_node_names_and_namespaces()
+                  if name != probe.get_name())
 
 
 def main():
@@ -192,6 +227,13 @@ def main():
             print(f'| {trigger} | {executor} | {received.size} | {percentile_row(received)} | '
                   f'{met} | {percentile_row(probe.latencies, " / ")} | '
                   f'{percentile_row(probe.pipeline, " / ")} |', flush=True)
+            repeats = [f'{topic} {count}' for topic, count in probe.repeats.items() if count]
+            if repeats:
+                print(f'(messages of a stamp already taken, left out: {", ".join(repeats)})')
+            shared = [f'{topic} {count}' for topic, count in probe.sources.items() if count != 1]
+            if shared:
+                print(f'(publishers other than one per topic, by the end: {", ".join(shared)}: '
+                      'another node joined the domain; this row is not the chain alone)')
     print('\nWhere the time goes: when each node published the message of a commanded '
           'odometry stamp (its DDS source timestamp), after that stamp, p50 / p99 / max [ms]. '
           'The difference between two rows is the time of one node and one hop; with the timer '
