@@ -57,3 +57,8 @@ def test_a_core_module_stays_small(name):
     path = path / '__init__.py' if path.is_dir() else path.with_suffix('.py')
     lines = len(path.read_text().splitlines())
     assert lines <= MAX_LINES, f'{name}: {lines} lines (split it by job)'
+
+
+def test_a_tool_that_starts_processes_finds_the_repository_root():
+    from lhd_smpc.tools.benchmarks import flood
+    assert flood.PACKAGE_ROOT == ROOT

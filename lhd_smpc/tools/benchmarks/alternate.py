@@ -60,7 +60,7 @@ def main(argv=None):
     options = parser.parse_args(argv)
     check_isolation()
     trees = {'reference': Path(options.reference).resolve(),
-             'this tree': Path(__file__).resolve().parents[2]}
+             'this tree': Path(__file__).resolve().parents[3]}
     base = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
     load = ', '.join(f'{value:.2f}' for value in os.getloadavg())
     print(f'bringup, paper_circle.yaml, {options.duration:.0f} s simulated, lockstep; '

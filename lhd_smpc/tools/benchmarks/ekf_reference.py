@@ -57,7 +57,7 @@ def main(argv=None):
     parser.add_argument('--runs', type=int, default=5, help='replays per tree (default 5)')
     options = parser.parse_args(argv)
     trees = {'reference': Path(options.reference).resolve(),
-             'this tree': Path(__file__).resolve().parents[2]}
+             'this tree': Path(__file__).resolve().parents[3]}
     load = ', '.join(f'{value:.2f}' for value in os.getloadavg())
     print(f'SlipEKF.step (defaults) on the 40 s circle of the ekf benchmark, thread CPU time '
           f'per step (best of 3 replays in a process), {options.runs} processes per tree, '

@@ -45,7 +45,7 @@ DURATION = 30.0          # measured [s]
 WARMUP = 3.0             # flooded before the measurement starts [s]
 PERIOD = 0.2             # T_s [s]
 STALL = 0.02             # the publisher not run for this long: the machine is busy [s]
-PACKAGE_ROOT = Path(__file__).resolve().parents[2]
+PACKAGE_ROOT = Path(__file__).resolve().parents[3]
 
 # The targets main() prints next to the figures.
 ARRIVAL_SHARE = 0.8      # of FLOOD_RATE
