@@ -50,7 +50,9 @@ def test_stopping_a_process_ends_its_whole_group():
         child = int(process.stdout.readline())
         assert os.getpgid(child) == process.pid != os.getpgid(0)
     finally:
-        code = stop_process(process)
+        # A grace with headroom: on a loaded machine the leader may take seconds to die of the
+        # SIGINT, and after GRACE it would get the SIGKILL (-9) instead.
+        code = stop_process(process, grace=60.0)
         process.stdout.close()
     assert code == -signal.SIGINT  # the KeyboardInterrupt out of the sleep
     deadline = time.monotonic() + 10.0
