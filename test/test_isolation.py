@@ -8,6 +8,7 @@ import time
 
 from conftest import MAX_DOMAIN_ID, worker_domain_id
 from lhd_smpc.tools.processes import start_process, stop_process
+import pytest
 
 
 def test_each_xdist_worker_gets_a_domain_of_its_own():
@@ -50,9 +51,7 @@ def test_stopping_a_process_ends_its_whole_group():
         child = int(process.stdout.readline())
         assert os.getpgid(child) == process.pid != os.getpgid(0)
     finally:
-        # A grace with headroom: on a loaded machine the leader may take seconds to die of the
-        # SIGINT, and after GRACE it would get the SIGKILL (-9) instead.
-        code = stop_process(process, grace=60.0)
+        code = stop_process(process)
         process.stdout.close()
     assert code == -signal.SIGINT  # the KeyboardInterrupt out of the sleep
     deadline = time.monotonic() + 10.0
@@ -71,3 +70,20 @@ def test_a_process_that_ignores_sigint_is_killed_after_the_grace_period():
         code = stop_process(process, grace=0.5)
         process.stdout.close()
     assert code == -signal.SIGKILL
+
+
+def test_stopping_a_process_reaped_long_ago_leaves_the_group_that_now_has_its_id_alone():
+    # pids wrap around (threads take them too): by the time a leader reaped long ago is
+    # stopped, its pid, once its group's id, can be a new session's. Stand-in: the Popen of an
+    # exited, reaped process, pointed at another live session leader.
+    old = start_process([sys.executable, '-c', 'pass'])
+    old.wait()
+    other = start_process([sys.executable, '-c', 'import time; time.sleep(60)'])
+    try:
+        old.pid = other.pid
+        stop_process(old)
+        # An absence: a SIGKILL would end it at once, so half a second tells.
+        with pytest.raises(subprocess.TimeoutExpired):
+            other.wait(timeout=0.5)
+    finally:
+        stop_process(other)

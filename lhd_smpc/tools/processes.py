@@ -34,6 +34,12 @@ def stop_process(process, grace=GRACE):
     SIGINT to the group, then SIGKILL to the group when the leader is still running after
     ``grace`` seconds; whatever is left of the group after the leader has exited gets SIGKILL
     too (on Linux a group's id is not reused while the group has members).
+
+    A leader reaped before this call (``communicate()`` or ``poll()`` saw it exit) may have left
+    no member, and then its pid, which was the group's id, can belong to a new, unrelated
+    process group by now (pids wrap around: threads take them too). Its group is signalled only
+    while no process has that pid, that is, while the id still names what is left of the
+    original group.
     """
     if process.poll() is None:
         _signal_group(process, signal.SIGINT)
@@ -41,5 +47,7 @@ def stop_process(process, grace=GRACE):
             process.wait(timeout=grace)
         except subprocess.TimeoutExpired:
             pass
-    _signal_group(process, signal.SIGKILL)
+        _signal_group(process, signal.SIGKILL)  # ours: the leader was alive a moment ago
+    elif not os.path.exists(f'/proc/{process.pid}'):
+        _signal_group(process, signal.SIGKILL)
     return process.wait()
