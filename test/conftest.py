@@ -11,6 +11,7 @@ processes a test starts inherit the worker's domain.
 import os
 import random
 import re
+import signal
 import tempfile
 
 # The largest domain whose DDS ports stay below Linux's ephemeral port range (the ROS 2 docs'
@@ -37,6 +38,12 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)
 os.environ['ROS_DOMAIN_ID'] = str(worker_domain_id(os.environ['ROS_DOMAIN_ID'],
                                                    os.environ.get('PYTEST_XDIST_WORKER')))
 os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='lhd_smpc_ros_log_'))
+
+# A suite started in the background (`make test &` in a script) inherits SIGINT ignored, and so
+# would every process a test starts: a node would then not shut down on the SIGINT that ends
+# its group. Python's handler here is reset to the default in the children at exec.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 from lhd_smpc.tools import spinning  # noqa: E402
 from lhd_smpc.tools.processes import start_process, stop_process  # noqa: E402
