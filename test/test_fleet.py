@@ -235,18 +235,27 @@ def observe(window):
                              lambda m: errors.append((stamp_to_seconds(m.header.stamp),
                                                       m.vector.x)), 100)
 
+    topics = ('ground_truth/odom', 'cmd_articulation', 'slip_estimate', 'tracking_error')
+    matched = []  # wall time when every subscription had found its publisher [s]
+    begin = []    # the newest state a wall-clock second after that
+
     def done():
-        return stamps and max(stamps) - min(stamps) >= window and max(stamps) >= 2 * window
+        return begin and max(stamps) - begin[0] >= window and max(stamps) >= 2 * window
     deadline = time.monotonic() + 120.0
     try:
         while time.monotonic() < deadline and not done():
-            rclpy.spin_once(node, timeout_sec=0.1)
+            rclpy.spin_once(node, timeout_sec=0.05)
+            if not matched and all(node.count_publishers(t) for t in topics):
+                matched.append(time.monotonic())
+            if matched and not begin and stamps and time.monotonic() >= matched[0] + 1.0:
+                begin.append(max(stamps))
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    # From one second after the first state seen (every subscription matched by then) to the
-    # last state (not answered yet when the observer stops).
-    start, last = (min(stamps) + 1.0, max(stamps)) if stamps else (math.inf, -math.inf)
+    # From a second of wall time after every subscription found its publisher (the lockstep
+    # loop runs many times faster than real time: a second of its own time is no time to match
+    # in) to the last state (not answered yet when the observer stops).
+    start, last = (begin[0], max(stamps)) if begin else (math.inf, -math.inf)
     answered = [u for t, u in commands.items() if start <= t < last]
     late = [abs(e_d) for t, e_d in errors if t > window]
     print(json.dumps({'last_stamp': last,
