@@ -129,10 +129,13 @@ def stop(processes, grace=15.0):
     End the process group of each process: SIGINT, SIGKILL after ``grace`` s; return the codes.
 
     A process that has exited already keeps its exit code; the rest of its group, if any, gets
-    SIGKILL (on Linux a group's id is not reused while the group has members).
+    SIGKILL (on Linux a group's id is not reused while the group has members). A leader reaped
+    before this call may have left no member, and its pid (the group's id) may be another
+    group's by now: its group is signalled only while no process has that pid.
     """
-    for process in processes.values():
-        if process.poll() is None:
+    running = {exe: process.poll() is None for exe, process in processes.items()}
+    for exe, process in processes.items():
+        if running[exe]:
             _signal_group(process, signal.SIGINT)
     codes = {}
     deadline = time.monotonic() + grace
@@ -143,7 +146,8 @@ def stop(processes, grace=15.0):
             _signal_group(process, signal.SIGKILL)
             process.wait()
             codes[exe] = f'killed after {grace:.0f} s'
-        _signal_group(process, signal.SIGKILL)
+        if running[exe] or not os.path.exists(f'/proc/{process.pid}'):
+            _signal_group(process, signal.SIGKILL)
     return codes
 
 

@@ -17,10 +17,11 @@ import os
 from pathlib import Path
 import random
 import shutil
-import signal
 import subprocess
 import sys
 import time
+
+from lhd_smpc.tools.processes import start_process, stop_process
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'config' / 'paper_circle.yaml'
@@ -132,23 +133,15 @@ class Hosts:
         peer = self.addresses['vehicle' if role == 'base' else 'base']
         env = dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET', ROS_STATIC_PEERS=peer,
                    FASTDDS_BUILTIN_TRANSPORTS='UDPv4')
-        process = subprocess.Popen(['ip', 'netns', 'exec', self.names[role], *argv], env=env,
-                                   start_new_session=True, stdout=subprocess.PIPE,
-                                   stderr=subprocess.STDOUT, text=True)
+        process = start_process(['ip', 'netns', 'exec', self.names[role], *argv], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         self.processes.append(process)
         return process
 
     def clean(self):
         """End every process group, then delete the namespaces (the veth pair goes too)."""
         for process in self.processes:
-            if process.poll() is None:
-                os.killpg(process.pid, signal.SIGINT)
-        for process in self.processes:
-            try:
-                process.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                os.killpg(process.pid, signal.SIGKILL)
-                process.wait()
+            stop_process(process)
         for name in self.made:
             _ip('netns', 'del', name, check=False)
         self.made = []

@@ -8,7 +8,6 @@ Managed nodes: every node is a lifecycle node, driven through the standard servi
 import gc
 import os
 from pathlib import Path
-import signal
 import subprocess
 import sys
 import time
@@ -18,6 +17,7 @@ from lhd_smpc.nodes.path_planner import PathPlanner
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 from lhd_smpc.nodes.tracking_error import TrackingError
+from lhd_smpc.tools.processes import start_process, stop_process
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 import pytest
@@ -91,10 +91,10 @@ def test_switching_mpc_run_plainly_is_active_and_a_deactivate_makes_it_inactive_
         [str(ROOT)] + [p for p in os.environ.get('PYTHONPATH', '').split(os.pathsep) if p]))
     # As `ros2 run lhd_smpc switching_mpc`: no parameter but the trigger (no input, no timer:
     # nothing is commanded until a state comes, so the deactivation's 0.0 is the only one).
-    process = subprocess.Popen(
+    process = start_process(
         [sys.executable, '-m', 'lhd_smpc.nodes.switching_mpc', '--ros-args', '-p',
-         'trigger:=input'], env=env, start_new_session=True, stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE, text=True)
+         'trigger:=input'], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        text=True)
     try:
         assert manager.get('switching_mpc') == 'active'
         assert spin_until(lambda: manager.node.count_publishers('cmd_articulation') == 1, 10.0)
@@ -106,12 +106,7 @@ def test_switching_mpc_run_plainly_is_active_and_a_deactivate_makes_it_inactive_
         assert manager.change('switching_mpc', Transition.TRANSITION_ACTIVATE)
         assert manager.get('switching_mpc') == 'active'
     finally:
-        os.killpg(process.pid, signal.SIGINT)
-        try:
-            process.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
+        stop_process(process)
     assert process.returncode == 0, process.stderr.read()
 
 

@@ -12,6 +12,22 @@ def _style(index):
     return {'linestyle': STYLES[index % len(STYLES)], 'linewidth': 1.2}
 
 
+def _label_rows(axes, ylabels, title):
+    """Label and grid the stacked rows ``axes``, the time axis at the bottom, the title on top."""
+    for row, ylabel in zip(axes, ylabels):
+        row.set_ylabel(ylabel, fontsize=8)
+        row.grid(True, alpha=0.3)
+    axes[0].legend(loc='upper right', fontsize=7)
+    axes[-1].set_xlabel('time [s]')
+    axes[0].set_title(title)
+
+
+def _save(figure, filename):
+    figure.tight_layout()
+    figure.savefig(filename, dpi=110)
+    plt.close(figure)
+
+
 def plot_paths(path_xy, traces, filename, title):
     """Fig. 5: the reference path and every run's front axle in the plane."""
     figure, axes = plt.subplots(figsize=(7, 7))
@@ -25,9 +41,7 @@ def plot_paths(path_xy, traces, filename, title):
     axes.grid(True, alpha=0.3)
     axes.legend(loc='best', fontsize=8)
     axes.set_title(title)
-    figure.tight_layout()
-    figure.savefig(filename, dpi=110)
-    plt.close(figure)
+    _save(figure, filename)
 
 
 def plot_errors(traces, filename, title):
@@ -35,17 +49,11 @@ def plot_errors(traces, filename, title):
     figure, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     names = (('e_d', 'displacement error e_d [m]'), ('e_h', 'heading error e_h [rad]'),
              ('e_c', 'curvature error e_c [1/m]'))
-    for row, (key, ylabel) in zip(axes, names):
+    for row, (key, _) in zip(axes, names):
         for index, (label, trace) in enumerate(traces.items()):
             row.plot(trace.t, getattr(trace, key), label=label, **_style(index))
-        row.set_ylabel(ylabel, fontsize=8)
-        row.grid(True, alpha=0.3)
-    axes[0].legend(loc='upper right', fontsize=7)
-    axes[-1].set_xlabel('time [s]')
-    axes[0].set_title(title)
-    figure.tight_layout()
-    figure.savefig(filename, dpi=110)
-    plt.close(figure)
+    _label_rows(axes, [ylabel for _, ylabel in names], title)
+    _save(figure, filename)
 
 
 def plot_inputs(traces, filename, title):
@@ -60,14 +68,7 @@ def plot_inputs(traces, filename, title):
     first = next(iter(traces.values()))
     axes[3].plot(first.t, first.beta, color='black', linewidth=2.0, alpha=0.5,
                  label='true beta')
-    ylabels = ('articulation gamma [rad]', 'rate u [rad/s]', 'switching mode', 'slip beta [rad]')
-    for row, ylabel in zip(axes, ylabels):
-        row.set_ylabel(ylabel, fontsize=8)
-        row.grid(True, alpha=0.3)
-    axes[0].legend(loc='upper right', fontsize=7)
+    _label_rows(axes, ('articulation gamma [rad]', 'rate u [rad/s]', 'switching mode',
+                       'slip beta [rad]'), title)
     axes[3].legend(loc='upper right', fontsize=6)
-    axes[-1].set_xlabel('time [s]')
-    axes[0].set_title(title)
-    figure.tight_layout()
-    figure.savefig(filename, dpi=110)
-    plt.close(figure)
+    _save(figure, filename)

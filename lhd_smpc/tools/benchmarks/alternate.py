@@ -14,12 +14,12 @@ import argparse
 import os
 from pathlib import Path
 import re
-import signal
 import statistics
 import subprocess
 import sys
 
 from lhd_smpc.tools.benchmarks.loop import check_isolation
+from lhd_smpc.tools.processes import start_process, stop_process
 
 DONE = re.compile(r'scenario done: t_sim = ([0-9.]+) s in ([0-9.]+) s wall')
 TIMEOUT = 900.0
@@ -35,14 +35,12 @@ def bringup_wall(tree, domain, duration):
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     command = [sys.executable, '-m', 'lhd_smpc.nodes.bringup', '--duration', repr(duration),
                '--ros-args', '--params-file', str(Path(tree) / 'config' / 'paper_circle.yaml')]
-    process = subprocess.Popen(command, cwd=tree, env=environ, start_new_session=True,
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    process = start_process(command, cwd=tree, env=environ, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
     try:
         output, _ = process.communicate(timeout=TIMEOUT)
     finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
+        stop_process(process)
     match = DONE.search(output or '')
     if process.returncode != 0 or match is None:
         raise RuntimeError(f'bringup in {tree} failed ({process.returncode}): {output[-500:]}')
