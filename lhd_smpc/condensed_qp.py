@@ -22,9 +22,11 @@ Both solvers get the same QP, the soft error bounds as the explicit slacks above
 
 Everything that depends only on the build (speed, settings, vehicle, the mode's slip) is
 computed once here. ``q``, ``l``, ``u`` and the free response are linear in the step's data
-``theta`` (``x_0``, the curvature jumps, the drift, the set-points, ``u_prev``), so one
-precomputed matrix gives them all in one product, written into an array allocated with the
-build (:meth:`CondensedQp.evaluate`): a step allocates nothing for its QP.
+``theta`` (``x_0``, the curvature preview, the drift, the steady articulations, ``u_prev``), so
+one precomputed matrix gives them all in one product, written into an array allocated with the
+build (:meth:`CondensedQp.evaluate`): a step allocates nothing for its QP. The differences of
+the preview (the curvature jumps) and of the steady articulations (the input set-points) are
+columns of that matrix too, so a step writes the preview and ``gamma*`` as they are.
 """
 
 from lhd_smpc import prediction, vehicle
@@ -95,33 +97,39 @@ class CondensedQp:
         self.q, self.lower, self.upper, self.states = (self.values[part]
                                                        for part in self.slices)
         self.gamma_free = self.states[n_x + prediction.GAMMA::n_x]
-        self._varied = False  # the last step wrote curvature jumps and set-points
+        self._varied = False  # the last step wrote a preview and steady articulations
 
     def _step_map(self, f, q_bar, diff, mapping, outputs, gammas, n_z, m):
         """
         Build the matrix that maps the step's data ``theta`` to ``[q, l, u, x_0..x_Np]``.
 
-        ``theta = [x_0, jumps (N_p - 1), v beta_hat, beta_hat, s_0..s_{Np-2}, u_prev, 1]``
-        (``x_0`` of 4 states, 5 with a lag) with the curvature jumps ``kappa_k+1 - kappa_k`` of
-        the preview; the drift, the jumps and the set-points have zero columns where the model
-        has no such term
+        ``theta = [x_0, kappa_0..kappa_{Np-1}, v beta_hat, beta_hat, gamma*_0..gamma*_{Np-1},
+        u_prev, 1]`` (``x_0`` of 4 states, 5 with a lag) with the curvature preview and its
+        steady articulations; their columns are those of the curvature jumps
+        ``kappa_k+1 - kappa_k`` and of the set-points ``s_k = (gamma*_k+1 - gamma*_k) / T_s``
+        (eq. 22) times the difference matrix. The drift, the preview and the steady
+        articulations have zero columns where the model has no such term
         (:meth:`lhd_smpc.prediction.ErrorModel.step_terms` gives the same terms one by one).
         """
         s, model, params = self.settings, self.model, self.params
         cond = model.condensed
         n_p, n_c = s.prediction_horizon, s.control_horizon
         n_x, n_y = self.n_x, prediction.OUTPUT_SIZE
-        jumps = slice(n_x, n_x + n_p - 1)
-        drift, ref = n_x + n_p - 1, n_x + n_p
-        setpoints = slice(n_x + n_p + 1, n_x + 2 * n_p)
-        u_prev, one = n_x + 2 * n_p, n_x + 2 * n_p + 1
+        preview = slice(n_x, n_x + n_p)
+        drift, ref = n_x + n_p, n_x + n_p + 1
+        steady = slice(n_x + n_p + 2, n_x + 2 * n_p + 2)
+        u_prev, one = n_x + 2 * n_p + 2, n_x + 2 * n_p + 3
         n_theta = one + 1
+        # The differences x_k+1 - x_k, k = 0..N_p - 2, of N_p values.
+        difference = np.eye(n_p - 1, n_p, k=1) - np.eye(n_p - 1, n_p)
         # The stacked affine terms c_0..c_{Np-1} of theta (prediction.ErrorModel.step_terms).
         affine = np.zeros((n_p * n_x, n_theta))
         slip_aware = s.model == 'slip_aware'
         if slip_aware:
             steps = np.arange(n_p - 1)
-            affine[n_x * steps + prediction.E_C, jumps.start + steps] = -1.0
+            jumps = np.zeros((n_p * n_x, n_p - 1))
+            jumps[n_x * steps + prediction.E_C, steps] = -1.0
+            affine[:, preview] = jumps @ difference
             if s.error_definition == 'paper':
                 affine[:, drift] = np.tile(model.e_d[:, prediction.E_D], n_p)
         free = np.zeros((n_p * n_x, n_theta))
@@ -135,7 +143,8 @@ class CondensedQp:
             linear[:, ref] = h_free @ np.tile(np.eye(n_y)[prediction.E_H], n_p)
         linear[:, u_prev] = -2.0 * s.r_weight * diff.T[:, 0]
         if slip_aware:
-            linear[:, setpoints] = -2.0 * s.n_weight * mapping.T[:, :n_p - 1]
+            setpoints = -2.0 * s.n_weight * mapping.T[:, :n_p - 1]
+            linear[:, steady] = setpoints @ difference / s.control_period
         gamma_free = gammas @ free
         rows = self.rows
         step = np.zeros((n_z + 2 * m + (n_p + 1) * n_x, n_theta))
@@ -163,8 +172,8 @@ class CondensedQp:
         self.theta_size = n_theta
         self.slices = (slice(0, n_z), slice(n_z, n_z + m), slice(n_z + m, n_z + 2 * m),
                        slice(n_z + 2 * m, None))
-        self._jumps, self._drift, self._ref = jumps, drift, ref
-        self._setpoints, self._u_prev = setpoints, u_prev
+        self._preview, self._drift, self._ref = preview, drift, ref
+        self._steady, self._u_prev = steady, u_prev
         self.slip_aware = slip_aware
         # The drift and r columns are zero but for the body heading error (error_definition
         # 'paper'): a step then need not write them.
@@ -204,16 +213,18 @@ class CondensedQp:
             # Not every value equal to the first (on Python floats: faster for a few values).
             varies = values.count(values[0]) < len(values)
             if varies:
-                np.subtract(curvature_preview[1:], curvature_preview[:-1],
-                            out=theta[self._jumps])
-                gamma_star = vehicle.steady_articulation_closed_form(
-                    curvature_preview, alpha_hat, beta_hat, self.params)
-                rates = theta[self._setpoints]
-                np.subtract(gamma_star[1:], gamma_star[:-1], out=rates)
-                rates /= self.settings.control_period
+                theta[self._preview] = curvature_preview
+                # gamma* on Python floats: for the dozen curvatures of a preview several times
+                # faster than numpy, the same values.
+                gamma_star = vehicle.steady_articulations(values, alpha_hat, beta_hat,
+                                                          self.params)
+                if gamma_star is None:  # a curvature out of reach: the sharpest turn there
+                    gamma_star = vehicle.steady_articulation_closed_form(
+                        curvature_preview, alpha_hat, beta_hat, self.params)
+                theta[self._steady] = gamma_star
             elif self._varied:
-                theta[self._jumps] = 0.0
-                theta[self._setpoints] = 0.0
+                theta[self._preview] = 0.0
+                theta[self._steady] = 0.0
             self._varied = varies
             if self._drift_used:
                 theta[self._drift] = speed * beta_hat

@@ -312,9 +312,47 @@ def steady_articulation_closed_form(curvature, alpha, beta, params):
     the branch through ``gamma = alpha - beta`` at ``kappa = 0``. Where no articulation reaches
     the curvature (``|C| > hypot(A, B)``) it returns the articulation of the sharpest steady turn
     of that sign, the nearest curvature it can reach. Accepts arrays; not clipped to the
-    articulation bounds.
+    articulation bounds. :func:`steady_articulations` is the same on a list of Python floats.
     """
     return _closed_form(curvature, alpha, beta, params)[0]
+
+
+def steady_articulations(curvatures, alpha, beta, params):
+    """
+    :func:`steady_articulation_closed_form` of a list of curvatures, on Python floats.
+
+    For the dozen curvatures of an MPC preview several times faster than numpy, with the same
+    operations (so the same values).
+
+    :param curvatures: a list of Python floats [1/m]
+    :param alpha: rear slip, a Python float [rad]
+    :param beta: front slip, a Python float [rad]
+    :return: the list of ``gamma*`` [rad], or ``None`` when a curvature is out of reach (then
+        :func:`steady_articulation_closed_form` gives the sharpest turn there)
+    """
+    sin_beta, cos_beta = math.sin(beta), math.cos(beta)
+    l_r_cos_alpha = params.l_r * math.cos(alpha)
+    offset = beta - alpha
+    articulations = []
+    for kappa in curvatures:
+        angle, ratio = _turn(kappa, sin_beta, cos_beta, l_r_cos_alpha, params, math)
+        if not abs(ratio) <= 1.0:
+            return None
+        articulations.append(angle + math.asin(ratio) - offset)
+    return articulations
+
+
+def _turn(kappa, sin_beta, cos_beta, l_r_cos_alpha, params, trig):
+    """
+    Return ``(atan2(B, A), C / hypot(A, B))`` of :func:`steady_articulation_closed_form`.
+
+    ``kappa`` is a Python float with ``trig = math``, or an array with ``trig = numpy``;
+    ``phi = atan2(B, A) + asin(C / hypot(A, B))`` where ``|C / hypot(A, B)| <= 1``.
+    """
+    reach = kappa * params.l_f
+    a = 1.0 - reach * sin_beta
+    b = reach * cos_beta
+    return trig.atan2(b, a), kappa * l_r_cos_alpha / trig.hypot(a, b)
 
 
 def _closed_form(curvature, alpha, beta, params):
@@ -326,18 +364,19 @@ def _closed_form(curvature, alpha, beta, params):
     cos(phi)``, zero at ``cos(phi) = -l_f cos(beta) / (l_r cos(alpha))``.
     """
     kappa = np.asarray(curvature, dtype=float)
-    reach = kappa * params.l_f
     trig = math if type(alpha) is float and type(beta) is float else np
-    a = 1.0 - reach * trig.sin(beta)
-    b = reach * trig.cos(beta)
-    ratio = kappa * (params.l_r * trig.cos(alpha)) / np.hypot(a, b)
+    angle, ratio = _turn(kappa, trig.sin(beta), trig.cos(beta), params.l_r * trig.cos(alpha),
+                         params, np)
     reachable = np.abs(ratio) <= 1.0
-    if reachable.all():
-        return np.arctan2(b, a) + np.arcsin(ratio) - (beta - alpha), reachable
-    turn = np.arctan2(b, a) + np.arcsin(np.clip(ratio, -1.0, 1.0))
+    everywhere = reachable.all()
+    if not everywhere:
+        ratio = np.clip(ratio, -1.0, 1.0)
+    gamma = angle + np.arcsin(ratio) - (beta - alpha)
+    if everywhere:
+        return gamma, reachable
     sharpest = np.sign(kappa) * np.arccos(np.clip(
         -params.l_f * np.cos(beta) / (params.l_r * np.cos(alpha)), -1.0, 1.0))
-    return np.where(reachable, turn, sharpest) - (beta - alpha), reachable
+    return np.where(reachable, gamma, sharpest - (beta - alpha)), reachable
 
 
 def _zero_slip(t, x, y, distance):

@@ -6,7 +6,8 @@ from lhd_smpc.slip import slip_profile
 from lhd_smpc.vehicle import (articulation_gain, curvature_sensitivity, GAMMA, integrate,
                               rear_pose, rk4_step, saturate_rate, Simulator, state_derivative,
                               steady_articulation, steady_articulation_closed_form,
-                              steady_state_curvature, THETA, VehicleParams, X, Y, yaw_rate)
+                              steady_articulations, steady_state_curvature, THETA,
+                              VehicleParams, X, Y, yaw_rate)
 import numpy as np
 import pytest
 
@@ -325,3 +326,15 @@ def test_an_unreachable_curvature_gives_the_sharpest_steady_turn(alpha, beta):
         gamma = steady_articulation_closed_form(reachable, alpha, beta, params)
         assert float(steady_state_curvature(gamma, alpha, beta, params)) == \
             pytest.approx(reachable, abs=1e-12)
+
+
+@pytest.mark.parametrize('alpha, beta', [(0.0, 0.0), (0.01, 0.02), (0.065, -0.03)])
+def test_steady_articulations_of_a_list_are_the_closed_form_or_none_out_of_reach(alpha, beta):
+    params = VehicleParams()
+    curvatures = np.linspace(-1.5, 1.5, 31)
+    listed = steady_articulations(curvatures.tolist(), alpha, beta, params)
+    assert isinstance(listed, list)
+    np.testing.assert_allclose(listed, steady_articulation_closed_form(curvatures, alpha, beta,
+                                                                       params), rtol=0.0,
+                               atol=1e-15)
+    assert steady_articulations([0.1, 5.0], alpha, beta, params) is None
