@@ -251,8 +251,10 @@ class Mpc:
     :param params: :class:`lhd_smpc.vehicle.VehicleParams` (bounds, lengths, nominal speed)
     :param alpha: the mode's nominal rear slip [rad]
     :param beta: the mode's nominal front slip [rad]
-    :param fast: OSQP: call its extension object directly in the hot path (same solver, less
-        Python overhead); ``False`` uses only the public ``osqp.OSQP`` methods
+    :param fast: call the solver's own extension directly in the hot path (same solver, less
+        Python overhead): OSQP's extension object, DAQP's C functions
+        (:class:`lhd_smpc.qp_solvers.DaqpSolver`); ``False`` uses only the public
+        ``osqp.OSQP`` and ``daqp.Model`` methods
     :raises ValueError: ``solver='daqp'`` while the daqp package is not installed
     """
 
@@ -293,7 +295,7 @@ class Mpc:
 
     def _setup_daqp(self):
         """Set DAQP up anew on the current build (its settings from :attr:`settings`)."""
-        self._daqp = DaqpSolver(self._condensed, self.settings)
+        self._daqp = DaqpSolver(self._condensed, self.settings, self._fast)
 
     # -- the QP of one step --------------------------------------------------------------------
 

@@ -4,11 +4,15 @@ The two QP solvers of the MPC, set up once per build and solved on the step's ve
 OSQP (ADMM, sparse) warm-starts from the shifted previous solution and, after a switch of
 builds, from the dual of the last solve; in the hot path it is called through its extension
 object (the same solver without the wrapper's per-call overhead). DAQP (PyPI ``daqp``, a dense
-dual active-set solver) starts from the active set of its last solve. Both take the QP of
+dual active-set solver) starts from the active set of its last solve; in the hot path it is
+called through the C functions of its extension (:class:`DaqpSolver`). Both take the QP of
 :class:`lhd_smpc.condensed_qp.CondensedQp` in OSQP's form ``min z' P z / 2 + q' z`` subject to
 ``l <= A z <= u``, and return ``(status, status value, iterations, z, accepted)``.
 """
 
+import ctypes
+
+import numpy as np
 import osqp
 from scipy import sparse
 
@@ -21,6 +25,43 @@ DAQP_STATUS = {1: 'solved', 2: 'solved (soft constraints violated)', -1: 'primal
                -2: 'cycling', -3: 'unbounded', -4: 'maximum iterations reached',
                -5: 'non convex', -6: 'overdetermined initial active set'}
 _RAW_METHODS = ('update_data_vec', 'warm_start', 'solve', 'info', 'solution')
+# daqp_update_ldp's mask: the linear cost (DAQP_UPDATE_v) and the bounds (DAQP_UPDATE_d).
+_DAQP_UPDATE_COST_AND_BOUNDS = 4 | 8
+# daqp.Model's C fields after the object header: the workspace pointer, then its DAQPProblem
+# (int n, m, ms; double *H, *f, *A, *bupper, *blower; ...), as its Cython source declares.
+_MODEL_WORK, _MODEL_PROBLEM = 16, 24
+_PROBLEM_F, _PROBLEM_BUPPER, _PROBLEM_BLOWER = 24, 40, 48
+_PROBLEM_END = 80
+
+
+class _DaqpResult(ctypes.Structure):
+    """DAQP's ``DAQPResult`` (api.h), with room to spare should a version append fields."""
+
+    _fields_ = [('x', ctypes.c_void_p), ('lam', ctypes.c_void_p), ('fval', ctypes.c_double),
+                ('soft_slack', ctypes.c_double), ('exitflag', ctypes.c_int),
+                ('iter', ctypes.c_int), ('nodes', ctypes.c_int),
+                ('solve_time', ctypes.c_double), ('setup_time', ctypes.c_double),
+                ('spare', ctypes.c_char * 256)]
+
+
+_daqp_functions = []
+
+
+def _daqp_c_functions(daqp):
+    """Return ``(daqp_update_ldp, daqp_solve)`` of the daqp extension, or ``None``."""
+    if not _daqp_functions:
+        try:
+            library = ctypes.CDLL(daqp.__file__)
+            update, solve = library.daqp_update_ldp, library.daqp_solve
+        except (AttributeError, OSError, TypeError):
+            _daqp_functions.append(None)
+        else:
+            update.argtypes = (ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p)
+            update.restype = ctypes.c_int
+            solve.argtypes = (ctypes.c_void_p, ctypes.c_void_p)
+            solve.restype = None
+            _daqp_functions.append((update, solve))
+    return _daqp_functions[0]
 
 
 def setup_osqp(qp, settings, fast=True):
@@ -91,12 +132,23 @@ class DaqpSolver:
     """
     DAQP set up on the QP of a build.
 
+    The build's buffers ``q``, ``l``, ``u`` (:class:`lhd_smpc.condensed_qp.CondensedQp`) are
+    the ones DAQP reads: after the first solve through ``daqp.Model`` has pointed its problem
+    at them, a step that passes them calls DAQP's C functions ``daqp_update_ldp`` and
+    ``daqp_solve`` on the model's workspace (``fast``), which is what ``Model.update`` and
+    ``Model.solve`` call, without their conversions, copies and info dict (about half of the
+    time). The C path is taken only when the model's fields are where its Cython source puts
+    them (the problem's sizes and the three buffer addresses match) and a second solve of the
+    first solved QP through it gives the wrapper's exit flag and solution; otherwise, and with
+    ``fast=False``, every step goes through ``daqp.Model``.
+
     :param qp: :class:`lhd_smpc.condensed_qp.CondensedQp`
     :param settings: :class:`lhd_smpc.mpc.MpcSettings` (tolerance, iteration limit)
+    :param fast: call DAQP's C functions in the hot path when they check out
     :raises ValueError: the daqp package is not installed, or DAQP refuses the QP
     """
 
-    def __init__(self, qp, settings):
+    def __init__(self, qp, settings, fast=True):
         try:
             import daqp
         except ImportError:
@@ -112,10 +164,70 @@ class DaqpSolver:
         self.model = model
         self._update = model.update
         self._solve = model.solve
+        self._buffers = (qp.q, qp.lower, qp.upper)
+        self._functions = _daqp_c_functions(daqp) if fast else None
+        # (update, solve, work, problem, result pointer, result, x) once checked
+        self._c = None
 
     def solve(self, q, lower, upper):
         """Return ``(status, exit flag, iterations, z, accepted)``; ``z`` is new each solve."""
-        self._update(None, q, None, upper, lower)  # H, f, A, bupper, blower
-        z, _, flag, info = self._solve()
+        c = self._c
+        buffers = self._buffers
+        if c is not None and q is buffers[0] and lower is buffers[1] and upper is buffers[2]:
+            update, solve, work, problem, pointer, result, x = c
+            update(_DAQP_UPDATE_COST_AND_BOUNDS, work, problem)
+            solve(pointer, work)
+            flag, iterations, z = result.exitflag, result.iter, x.copy()
+        else:
+            self._update(None, q, None, upper, lower)  # H, f, A, bupper, blower
+            z, _, flag, info = self._solve()
+            iterations = info['iterations']
+            if q is buffers[0] and lower is buffers[1] and upper is buffers[2]:
+                if self._functions is not None and flag == 1:
+                    self._c = self._check_c_path(z, flag)
+            else:  # the model reads other arrays now
+                self._c = None
         status = DAQP_STATUS.get(flag) or f'exit flag {flag}'
-        return status, flag, info['iterations'], z, flag == 1
+        return status, flag, iterations, z, flag == 1
+
+    def _check_c_path(self, z, flag):
+        """
+        Return the C path (:attr:`_c`), or ``None`` (then never again).
+
+        Called right after a solve through ``daqp.Model`` on the build's buffers: the model's
+        problem must hold their sizes and addresses, and solving the same QP again through the
+        C functions (from the optimal active set just found, which it keeps) must give the same
+        exit flag and solution.
+        """
+        model = self.model
+        base = id(model)
+        if type(model).__basicsize__ < _MODEL_PROBLEM + _PROBLEM_END:
+            self._functions = None
+            return None
+        q, lower, upper = self._buffers
+        problem = base + _MODEL_PROBLEM
+        sizes = [ctypes.c_int.from_address(problem + 4 * k).value for k in range(3)]
+        addresses = [ctypes.c_void_p.from_address(problem + offset).value
+                     for offset in (_PROBLEM_F, _PROBLEM_BUPPER, _PROBLEM_BLOWER)]
+        if sizes != [q.size, lower.size, q.size] or addresses != [
+                q.ctypes.data, upper.ctypes.data, lower.ctypes.data]:
+            self._functions = None
+            return None
+        work = ctypes.c_void_p.from_address(base + _MODEL_WORK).value
+        # The workspace's first field is the problem it was set up on.
+        if not work or ctypes.c_void_p.from_address(work).value != problem:
+            self._functions = None
+            return None
+        x = np.empty(q.size)
+        lam = np.empty(lower.size)
+        result = _DaqpResult(x.ctypes.data, lam.ctypes.data)
+        update, solve = self._functions
+        work, problem, pointer = ctypes.c_void_p(work), ctypes.c_void_p(problem), \
+            ctypes.byref(result)
+        update(_DAQP_UPDATE_COST_AND_BOUNDS, work, problem)
+        solve(pointer, work)
+        if result.exitflag != flag or not np.array_equal(x, z):
+            self._functions = None
+            return None
+        self._lam = lam  # DAQP writes the dual into it
+        return update, solve, work, problem, pointer, result, x

@@ -389,6 +389,51 @@ def test_the_fast_path_and_the_public_osqp_api_give_the_same_plans():
         u_fast, u_public = a.u, b.u
 
 
+def _daqp_steps(mpc, count=12, seed=5):
+    """Solve ``count`` steps with varying previews; return the solutions."""
+    rng = np.random.default_rng(seed)
+    u_prev, solutions = 0.0, []
+    for _ in range(count):
+        args = (rng.normal(size=3) * np.array([0.3, 0.2, 0.1]), rng.uniform(-0.78, 0.78), 2.0,
+                rng.uniform(-0.2, 0.2, size=10), 0.01, rng.uniform(-0.09, 0.09))
+        solutions.append(mpc.solve(*args, u_prev))
+        u_prev = solutions[-1].u
+    return solutions
+
+
+def _assert_same_solutions(first, second):
+    for a, b in zip(first, second):
+        assert (a.u, a.status, a.status_val, a.iterations) == \
+            (b.u, b.status, b.status_val, b.iterations)
+        for name in ('plan', 'predicted', 'predicted_gamma', 'slack'):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+def test_the_daqp_c_path_and_the_public_daqp_api_give_the_same_solutions():
+    fast, public = (Mpc(MpcSettings(solver='daqp'), PARAMS),
+                    Mpc(MpcSettings(solver='daqp'), PARAMS, fast=False))
+    _assert_same_solutions(_daqp_steps(fast), _daqp_steps(public))
+    assert fast._daqp._c is not None and public._daqp._c is None
+    # Other arrays than the build's go through daqp.Model, which then reads them: the next
+    # step on the build's buffers goes through it too (pointing it back), then the C path.
+    q, lower, upper, _ = fast._condensed.evaluate(np.zeros(3), 0.0, None, 2.0, PREVIEW, 0.0,
+                                                  0.0, 0.0)
+    copies = (q.copy(), lower.copy(), upper.copy())
+    z = fast._daqp.solve(*copies)[3]
+    assert fast._daqp._c is None
+    np.testing.assert_array_equal(fast._daqp.solve(q, lower, upper)[3], z)
+    assert fast._daqp._c is not None
+
+
+def test_daqp_fields_not_where_its_source_puts_them_leave_the_public_api(monkeypatch):
+    from lhd_smpc import qp_solvers
+    monkeypatch.setattr(qp_solvers, '_PROBLEM_F', qp_solvers._PROBLEM_BUPPER)
+    moved = Mpc(MpcSettings(solver='daqp'), PARAMS)
+    public = Mpc(MpcSettings(solver='daqp'), PARAMS, fast=False)
+    _assert_same_solutions(_daqp_steps(moved), _daqp_steps(public))
+    assert moved._daqp._c is None and moved._daqp._functions is None
+
+
 @pytest.mark.parametrize('solver', SOLVERS)
 def test_a_slip_estimate_past_the_largest_simulated_slip_is_still_solved(solver):
     """The EKF's estimate of the largest slip the simulator makes (0.5 rad) passes it."""
