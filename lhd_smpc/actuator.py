@@ -111,16 +111,21 @@ class CommandBuffer:
 
         :raises ValueError: a non-finite stamp or command
         """
-        stamp = finite_number('stamp', stamp)
-        command = finite_number('command', command)
-        cut = bisect.bisect_left(self.stamps, stamp - _SAME_INSTANT)
-        del self.stamps[cut:], self.commands[cut:]
-        self.stamps.append(float(stamp))
-        self.commands.append(float(command))
-        old = bisect.bisect_left(self.stamps, stamp - self.keep) - 1
-        if old > 0:
-            self.initial = self.commands[old - 1]
-            del self.stamps[:old], self.commands[:old]
+        # Checked on Python floats first (the controller's every step), named if they fail.
+        if not (type(stamp) is float and type(command) is float and math.isfinite(stamp)
+                and math.isfinite(command)):
+            stamp = finite_number('stamp', stamp)
+            command = finite_number('command', command)
+        stamps, commands = self.stamps, self.commands
+        if stamps and stamp - _SAME_INSTANT <= stamps[-1]:  # not after the newest
+            cut = bisect.bisect_left(stamps, stamp - _SAME_INSTANT)
+            del stamps[cut:], commands[cut:]
+        stamps.append(stamp)
+        commands.append(command)
+        if len(stamps) > 1 and stamps[1] < stamp - self.keep:  # two or more older than keep
+            old = bisect.bisect_left(stamps, stamp - self.keep) - 1
+            self.initial = commands[old - 1]
+            del stamps[:old], commands[:old]
 
     def value_at(self, t):
         """Return the command in effect at ``t`` (sent at or before it)."""

@@ -449,7 +449,7 @@ class Mpc:
         plan = np.array(plan)
         self._plan = plan
         # The predicted states x_0..x_Np, one row each: the errors and gamma are views of it.
-        predicted = condensed.plan_states @ plan
+        predicted = condensed.plan_states.dot(plan)  # dot: less overhead than @ here
         predicted += states
         predicted = predicted.reshape(-1, condensed.n_x)
         predicted_gamma = predicted[:, prediction.GAMMA]

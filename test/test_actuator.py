@@ -79,6 +79,22 @@ def test_command_buffer_segments_cover_the_interval_through_the_dead_time():
     assert buffer.value_at(-1.0) == 0.0 and buffer.value_at(0.3) == 2.0
 
 
+def test_command_buffer_keeps_one_command_before_its_window_and_replaces_a_late_tail():
+    buffer = CommandBuffer(keep=1.0)
+    for k in range(10):
+        buffer.push(0.2 * k, float(k))
+    assert buffer.commands == [3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0] and buffer.initial == 2.0
+    assert buffer.stamps[0] < 1.8 - 1.0 <= buffer.stamps[1]
+    buffer.push(np.float64(1.0), 7)  # not after the newest: the tail from 1.0 is replaced
+    assert buffer.stamps == pytest.approx([0.6, 0.8, 1.0]) and buffer.commands == [3.0, 4.0, 7.0]
+    assert all(type(value) is float for value in buffer.stamps + buffer.commands)
+    for stamp, command, name in ((math.nan, 0.0, 'stamp'), (2.0, math.inf, 'command'),
+                                 (2.0, True, 'command')):
+        with pytest.raises(ValueError, match=name):
+            buffer.push(stamp, command)
+    assert buffer.commands == [3.0, 4.0, 7.0]
+
+
 def test_lag_state_follows_the_commands_as_the_plant_does():
     params = ActuatorParams(time_constant=0.3, delay=0.1)
     sim = Simulator(actuator=params)
