@@ -168,6 +168,7 @@ class DaqpSolver:
         self._functions = _daqp_c_functions(daqp) if fast else None
         # (update, solve, work, problem, result pointer, result, x) once checked
         self._c = None
+        self._lam = None  # the C path's dual, which DAQP writes
 
     def solve(self, q, lower, upper):
         """Return ``(status, exit flag, iterations, z, accepted)``; ``z`` is new each solve."""
@@ -229,5 +230,5 @@ class DaqpSolver:
         if result.exitflag != flag or not np.array_equal(x, z):
             self._functions = None
             return None
-        self._lam = lam  # DAQP writes the dual into it
+        self._lam = lam
         return update, solve, work, problem, pointer, result, x
