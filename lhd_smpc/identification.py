@@ -21,6 +21,11 @@ A lag beyond ``max_time_constant`` (``a >= 1`` included) or too little excitatio
 commands gives no estimate. A sample taken with the hinge on an articulation bound
 (``constrained``) says nothing of the lag: the hinge stopped because of the bound, whatever the
 valve did. The equations of the intervals it ends or starts are left out of the fit.
+
+:class:`OnlineIdentification` is the identification as a controller runs it, one code for the
+switching MPC and pure pursuit: it takes the commands sent and the measured rates, fits every
+:data:`IDENTIFICATION_PERIOD` and hands over the identified actuator when it moved from the one
+in use by more than :data:`RETUNE_SHARE` (or :data:`RETUNE_LAG`) or :data:`RETUNE_DELAY`.
 """
 
 import bisect
@@ -28,7 +33,7 @@ from dataclasses import dataclass
 import math
 from typing import Optional
 
-from lhd_smpc.actuator import CommandBuffer
+from lhd_smpc.actuator import ActuatorParams, CommandBuffer
 from lhd_smpc.validation import finite_number
 import numpy as np
 
@@ -38,6 +43,15 @@ import numpy as np
 UNRESOLVED = 1e-6
 #: Residual energy, relative to the rates', within which two dead times fit equally well.
 TIE = 1e-12
+#: Time between two fits of the online identification [s].
+IDENTIFICATION_PERIOD = 1.0
+#: An identified lag this share (or RETUNE_LAG seconds) away from the one in use retunes.
+RETUNE_SHARE, RETUNE_LAG = 0.1, 0.02
+#: An identified dead time this far from the one in use retunes [s].
+RETUNE_DELAY = 0.015
+#: An articulation this close to a bound counts as on it for the identification [rad] (a
+#: hinge held by its bound shows no lag; the margin covers the encoder's noise).
+BOUND_MARGIN = 0.02
 
 
 @dataclass(frozen=True)
@@ -176,21 +190,11 @@ class ActuatorIdentifier:
         y = m_k - c_before                                        # m_k - c_{k-1}
         x1 = m_before - c_before                                  # m_{k-1} - c_{k-1}
         x2 = c_k - c_before                                       # c_k - c_{k-1}
-        s11, s12, s22 = (x1 * x1).sum(1), (x1 * x2).sum(1), (x2 * x2).sum(1)
-        r1, r2 = (x1 * y).sum(1), (x2 * y).sum(1)
-        determinant = s11 * s22 - s12 * s12
-        valid = determinant > 1e-12 * np.maximum(s11 * s22, 1e-300)
-        safe = np.where(valid, determinant, 1.0)
-        a = (s22 * r1 - s12 * r2) / safe
-        b = (s11 * r2 - s12 * r1) / safe
-        unresolved = (s11 <= UNRESOLVED * s22) & (s22 > 0.0)
-        a = np.where(unresolved, 0.0, a)
-        b = np.where(unresolved, r2 / np.where(s22 > 0.0, s22, 1.0), b)
-        valid = valid | unresolved
-        residual = y - a[:, None] * x1 - b[:, None] * x2
         step = float(np.median(h))
         slowest = math.exp(-step / s.max_time_constant)  # a of the longest lag accepted
-        cost = np.where(valid & (a <= slowest), (residual ** 2).mean(1), np.inf)
+        a = lag_coefficient(x1, x2, y, slowest)
+        residual = y - a[:, None] * x1 - step_coefficient(a)[:, None] * x2
+        cost = np.where(np.isfinite(a), (residual ** 2).mean(1), np.inf)
         if not math.isfinite(float(cost.min())):
             return None
         # The shortest dead time among the fits equal to rounding (TIE of the rates' energy):
@@ -202,3 +206,102 @@ class ActuatorIdentifier:
                                          residual=float(math.sqrt(cost[best])),
                                          samples=int(y.shape[1]), stamp=float(stamps[-1]))
         return self.estimate
+
+
+def step_coefficient(a):
+    """
+    Return ``b = 1 - (1 - a) / (-ln a)`` of the lag coefficient ``a`` (``b(0) = 1``).
+
+    The mean of the lag's output over an interval of ``h`` with ``c`` held is ``c + (r_0 - c)
+    g``, ``g = (tau / h) (1 - a) = (1 - a) / (-ln a)``; two consecutive means then give the
+    equation of the module's docstring with ``b = 1 - g``: one unknown per dead time, so that a
+    dead time shorter than the samples cannot hide in a free ``b`` (at 5 Hz joint_states a
+    0.1 s dead time fits exactly as ``a = 0``, ``b = 1/2`` with no dead time at all).
+    """
+    a = np.asarray(a, dtype=float)
+    inside = (a > 0.0) & (a < 1.0)
+    safe = np.where(inside, a, 0.5)
+    return np.where(inside, 1.0 + (1.0 - safe) / np.log(safe), np.where(a <= 0.0, 1.0, 0.0))
+
+
+def lag_coefficient(x1, x2, y, slowest, iterations=64):
+    """
+    Return per row the ``a`` in ``[0, slowest]`` of least ``sum (y - a x1 - b(a) x2)^2``.
+
+    Golden-section search on the sums of the products (``b``: :func:`step_coefficient`), every
+    row (dead time) at once.
+    """
+    s11, s12, s22 = (x1 * x1).sum(1), (x1 * x2).sum(1), (x2 * x2).sum(1)
+    r1, r2 = (x1 * y).sum(1), (x2 * y).sum(1)
+
+    def cost(a):
+        b = step_coefficient(a)
+        return a * a * s11 + 2.0 * a * b * s12 + b * b * s22 - 2.0 * a * r1 - 2.0 * b * r2
+
+    ratio = 0.5 * (math.sqrt(5.0) - 1.0)
+    low, high = np.zeros_like(s11), np.full_like(s11, float(slowest))
+    for _ in range(iterations):
+        inner_low, inner_high = high - ratio * (high - low), low + ratio * (high - low)
+        left = cost(inner_low) < cost(inner_high)  # the least cost lies in [low, inner_high]
+        high = np.where(left, inner_high, high)
+        low = np.where(left, low, inner_low)
+    best = 0.5 * (low + high)
+    # a = 0 (no lag the samples resolve) where it fits at least as well; a on the upper end:
+    # a lag longer than the limit, no fit (nan).
+    best = np.where(cost(np.zeros_like(best)) <= cost(best), 0.0, best)
+    return np.where(best >= float(slowest) * (1.0 - 1e-9), np.nan, best)
+
+
+class OnlineIdentification:
+    """
+    The actuator identification of a controller: its streams, the fits, the retune decision.
+
+    :param params: :class:`lhd_smpc.vehicle.VehicleParams` (the articulation bounds)
+    :param settings: :class:`IdentificationSettings` of the identifier
+    """
+
+    def __init__(self, params, settings=None):
+        self.params = params
+        self.identifier = ActuatorIdentifier(settings)
+        self._next_fit = -math.inf
+
+    def command(self, stamp, command):
+        """Record the command sent at ``stamp``."""
+        self.identifier.command(stamp, command)
+
+    def observe_rate(self, stamp, rate, gamma=None):
+        """
+        Take the measured articulation rate (``joint_states`` velocity) at ``stamp``.
+
+        :param gamma: the articulation then [rad]; within :data:`BOUND_MARGIN` of a bound the
+            sample tells the identification nothing of the lag (the bound stopped the hinge)
+        """
+        p = self.params
+        constrained = gamma is not None and not (
+            p.gamma_min + BOUND_MARGIN < gamma < p.gamma_max - BOUND_MARGIN)
+        self.identifier.sample(stamp, rate, constrained)
+
+    def retune(self, now, current):
+        """
+        Fit if a fit is due at ``now``; return the identified actuator if it should be used.
+
+        :param current: the :class:`~lhd_smpc.actuator.ActuatorParams` in use
+        :return: :class:`~lhd_smpc.actuator.ActuatorParams`, or ``None`` (no fit due, no
+            estimate, or one within the retune thresholds of ``current``)
+        """
+        if now < self._next_fit:
+            return None
+        self._next_fit = now + IDENTIFICATION_PERIOD
+        estimate = self.identifier.fit()
+        if estimate is None:
+            return None
+        lag_moved = abs(estimate.time_constant - current.time_constant) > max(
+            RETUNE_LAG, RETUNE_SHARE * current.time_constant)
+        if not lag_moved and abs(estimate.delay - current.delay) <= RETUNE_DELAY:
+            return None
+        return ActuatorParams(estimate.time_constant, estimate.delay)
+
+    def reset(self):
+        """Forget the streams and the estimate."""
+        self.identifier = ActuatorIdentifier(self.identifier.settings)
+        self._next_fit = -math.inf

@@ -26,6 +26,12 @@ instant the new command takes effect, through the commands already sent
 (:class:`lhd_smpc.actuator.DelayCompensation`, eqs. 9, 10, 14 with the estimated slip), and the
 rate law acts on the articulation the lag is heading for, ``gamma + tau r``: its derivative is
 the command itself, so the lag drops out of the loop.
+
+Told nothing, pure pursuit identifies the actuator online as the switching MPC does (the same
+:class:`lhd_smpc.identification.OnlineIdentification`, ``actuator_identification``, on by
+default): it keeps its commands and the measured rates (:meth:`PurePursuit.observe_rate`), fits
+every ``IDENTIFICATION_PERIOD`` and uses the identified lag and dead time for the prediction
+and the lead ``tau r`` above.
 """
 
 from dataclasses import dataclass
@@ -34,6 +40,7 @@ import math
 from lhd_smpc import vehicle
 from lhd_smpc.actuator import ActuatorParams, DelayCompensation, lag_response
 from lhd_smpc.geometry import wrap_angle
+from lhd_smpc.identification import OnlineIdentification
 from lhd_smpc.validation import finite_number, MAX_SLIP_ESTIMATE, plausible
 import numpy as np
 
@@ -48,6 +55,8 @@ class PurePursuitSettings:
     :param control_period: control period the command is held for [s]
     :param actuator_time_constant: lag ``tau`` of the articulation actuator [s]
     :param actuator_delay: dead time ``d`` of the articulation actuator [s]
+    :param actuator_identification: replace the two above by the values identified online
+        (:class:`lhd_smpc.identification.OnlineIdentification`) once identified
     :raises ValueError: naming the field
     """
 
@@ -56,12 +65,16 @@ class PurePursuitSettings:
     control_period: float = 0.2
     actuator_time_constant: float = 0.0
     actuator_delay: float = 0.0
+    actuator_identification: bool = True
 
     def __post_init__(self):
         for name in ('lookahead', 'pursuit_gain', 'control_period'):
             finite_number(name, getattr(self, name), 0.0, strict=True)
         for name in ('actuator_time_constant', 'actuator_delay'):
             finite_number(name, getattr(self, name), 0.0)
+        if not isinstance(self.actuator_identification, bool):
+            raise ValueError(f'actuator_identification: expected a bool, got '
+                             f'{self.actuator_identification!r}')
 
 
 @dataclass
@@ -131,7 +144,17 @@ class PurePursuit:
 
         self.compensation = DelayCompensation(ActuatorParams(
             self.settings.actuator_time_constant, self.settings.actuator_delay))
+        self.identification = OnlineIdentification(self.params)
         self.steps = 0
+
+    @property
+    def identifier(self):
+        """Return the :class:`lhd_smpc.identification.ActuatorIdentifier` of the commands."""
+        return self.identification.identifier
+
+    def observe_rate(self, stamp, rate, gamma=None):
+        """Take the measured articulation rate at ``stamp`` (``OnlineIdentification``)."""
+        self.identification.observe_rate(stamp, rate, gamma)
 
     def step(self, pose, gamma, reference_xy, alpha_hat=0.0, beta_hat=0.0, speed=None,
              now=None, measured_at=None):
@@ -157,6 +180,10 @@ class PurePursuit:
             now = self.steps * s.control_period
         stamp = now if measured_at is None else measured_at
         speed = p.speed if speed is None else float(speed)
+        if s.actuator_identification:
+            identified = self.identification.retune(now, self.compensation.params)
+            if identified is not None:
+                self.compensation.set_params(identified)
         lead = 0.0  # tau r: how far the lag will still move the articulation
         if self.compensation.needed or stamp < now:
             x, y, theta, gamma, lead = self._predict((x, y, theta, float(gamma)), speed,
@@ -164,6 +191,7 @@ class PurePursuit:
         result = self._pursue(x, y, theta, gamma, lead, reference_xy, alpha_hat, beta_hat,
                               speed)
         self.compensation.record(now, result.u)
+        self.identification.command(now, result.u)
         self.steps += 1
         return result
 

@@ -151,6 +151,7 @@ def run(parameters, duration=None, measurement_transform=None, poses=None):
     truth = [Tracker(path, plant, 'paper', projection) for path in route.paths]
     controller, pursuit = controllers(mpc_values)
     use_pursuit = mpc_values['controller'] == 'pure_pursuit'
+    active = pursuit if use_pursuit else controller  # takes the rates, for its identification
     horizon = int(tracking_values['prediction_horizon'])
     pose_source = tracking_values.get('pose_source', DEFAULT_POSE_SOURCE)
     if measurement_transform is None:
@@ -178,7 +179,7 @@ def run(parameters, duration=None, measurement_transform=None, poses=None):
         localization.push(stamp, measure(t, state), sim.speed, applied)
         for sample in localization.deliver(stamp):
             estimate = estimator.step(*sample)
-            controller.observe_rate(sample[0], sample[3], sample[1][3])
+            active.observe_rate(sample[0], sample[3], sample[1][3])
             latest = sample
         u, mode = 0.0, math.nan  # nothing measured yet: hold the articulation
         if latest is not None and estimate is not None:
@@ -224,7 +225,7 @@ def run(parameters, duration=None, measurement_transform=None, poses=None):
                                   applied)
                 for sample in localization.deliver(stamp_of(sim.time)):
                     estimate = estimator.step(*sample)
-                    controller.observe_rate(sample[0], sample[3], sample[1][3])
+                    active.observe_rate(sample[0], sample[3], sample[1][3])
                     latest = sample
             applied = sim.advance(u, piece)
     wall = time.perf_counter() - start

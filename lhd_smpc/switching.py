@@ -22,10 +22,10 @@ that time. The ideal actuator with a measurement of age 0 solves on the measured
 
 The controller keeps its own commands and the measured articulation rate
 (:meth:`SwitchingController.observe_rate`) for the identification of the actuator
-(:mod:`lhd_smpc.identification`, its ``identifier``: the node fits it for its diagnostics); with
-``actuator_identification`` it fits every ``IDENTIFICATION_PERIOD`` and uses the identified lag
-and dead time (every mode rebuilt, warm-started from its plan, when they move by more than
-``RETUNE_SHARE`` or ``RETUNE_DELAY``).
+(:class:`lhd_smpc.identification.OnlineIdentification`, its ``identification``, whose
+``identifier`` the node fits for its diagnostics); with ``actuator_identification`` it fits
+every ``IDENTIFICATION_PERIOD`` and uses the identified lag and dead time (every mode rebuilt,
+warm-started from its plan, when they move by more than ``RETUNE_SHARE`` or ``RETUNE_DELAY``).
 """
 
 from dataclasses import dataclass, field, replace
@@ -35,20 +35,10 @@ from typing import Optional, Tuple
 
 from lhd_smpc import prediction, vehicle
 from lhd_smpc.actuator import ActuatorParams, DelayCompensation
-from lhd_smpc.identification import ActuatorIdentifier
+from lhd_smpc.identification import OnlineIdentification
 from lhd_smpc.mpc import Mpc, MpcSettings, step_inputs
 from lhd_smpc.validation import finite_number
 import numpy as np
-
-#: Time between two fits of the actuator identification [s].
-IDENTIFICATION_PERIOD = 1.0
-#: An identified lag this share (or RETUNE_LAG seconds) away from the one in use retunes.
-RETUNE_SHARE, RETUNE_LAG = 0.1, 0.02
-#: An identified dead time this far from the one in use retunes [s].
-RETUNE_DELAY = 0.015
-#: An articulation this close to a bound counts as on it for the identification [rad] (a
-#: hinge held by its bound shows no lag; the margin covers the encoder's noise).
-BOUND_MARGIN = 0.02
 
 
 @dataclass(frozen=True)
@@ -220,8 +210,12 @@ class SwitchingController:
             self.mpc_settings.actuator_time_constant, self.mpc_settings.actuator_delay))
         #: The time [s] the last solve predicted over: the measurement's age plus the delay.
         self.compensated = 0.0
-        self.identifier = ActuatorIdentifier()
-        self._next_fit = -math.inf
+        self.identification = OnlineIdentification(self.params)
+
+    @property
+    def identifier(self):
+        """Return the :class:`lhd_smpc.identification.ActuatorIdentifier` of the commands."""
+        return self.identification.identifier
 
     @property
     def mode(self):
@@ -257,11 +251,10 @@ class SwitchingController:
         controller = self.controllers[index]
         if switched and previous is not None:
             controller.warm_start_from(self.controllers[previous].plan)
-        if self.mpc_settings.actuator_identification and now >= self._next_fit:
-            self._next_fit = now + IDENTIFICATION_PERIOD
-            estimate = self.identifier.fit()
-            if estimate is not None:
-                self._retune(estimate.time_constant, estimate.delay)
+        if self.mpc_settings.actuator_identification:
+            identified = self.identification.retune(now, self.compensation.params)
+            if identified is not None:
+                self._retune(identified)
                 controller = self.controllers[index]
         x0 = None
         stamp = now if measured_at is None else measured_at
@@ -276,7 +269,7 @@ class SwitchingController:
                                         u_prev, x0)
         solve_time = time.perf_counter() - start
         self.compensation.record(now, u)
-        self.identifier.command(now, u)
+        self.identification.command(now, u)
         self.u_prev = u
         self.steps += 1
         return ControlResult(
@@ -290,32 +283,20 @@ class SwitchingController:
         return sum(controller.prepare() for controller in self.controllers)
 
     def observe_rate(self, stamp, rate, gamma=None):
-        """
-        Take the measured articulation rate (``joint_states`` velocity) at ``stamp``.
+        """Take the measured articulation rate at ``stamp`` (``OnlineIdentification``)."""
+        self.identification.observe_rate(stamp, rate, gamma)
 
-        :param gamma: the articulation then [rad]; within :data:`BOUND_MARGIN` of a bound the
-            sample tells the identification nothing of the lag (the bound stopped the hinge)
-        """
-        p = self.params
-        constrained = gamma is not None and not (
-            p.gamma_min + BOUND_MARGIN < gamma < p.gamma_max - BOUND_MARGIN)
-        self.identifier.sample(stamp, rate, constrained)
-
-    def _retune(self, time_constant, delay):
-        """Use the actuator values ``time_constant``, ``delay`` if they moved enough."""
-        s = self.mpc_settings
-        lag_moved = abs(time_constant - s.actuator_time_constant) > max(
-            RETUNE_LAG, RETUNE_SHARE * s.actuator_time_constant)
-        if not lag_moved and abs(delay - s.actuator_delay) <= RETUNE_DELAY:
-            return
-        self.mpc_settings = replace(s, actuator_time_constant=time_constant,
-                                    actuator_delay=delay)
+    def _retune(self, actuator):
+        """Use the identified ``actuator`` (:class:`~lhd_smpc.actuator.ActuatorParams`)."""
+        self.mpc_settings = replace(self.mpc_settings,
+                                    actuator_time_constant=actuator.time_constant,
+                                    actuator_delay=actuator.delay)
         old = self.controllers
         self.controllers = [Mpc(self.mpc_settings, self.params, mpc.alpha, mpc.beta)
                             for mpc in old]
         for new, previous in zip(self.controllers, old):
             new.warm_start_from(previous.plan)
-        self.compensation.set_params(ActuatorParams(time_constant, delay))
+        self.compensation.set_params(actuator)
 
     def _predict(self, model, errors, gamma, speed, preview, beta_hat, stamp, now):
         """
@@ -354,7 +335,7 @@ class SwitchingController:
         self.compensation.set_params(self.compensation.params)
         self.compensation.lag.rate = other.compensation.lag.rate
         self.compensation.lag.time = other.compensation.lag.time
-        self.identifier = other.identifier
+        self.identification = other.identification
         if other.selector.mode is not None:
             mode = min(other.selector.mode, len(self.controllers) - 1)
             self.selector.mode = mode
@@ -367,7 +348,6 @@ class SwitchingController:
         self.u_prev = 0.0
         self.steps = 0
         self.compensation.reset()
-        self.identifier = ActuatorIdentifier()
-        self._next_fit = -math.inf
+        self.identification.reset()
         for controller in self.controllers:
             controller.reset()

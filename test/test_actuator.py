@@ -3,9 +3,9 @@
 import math
 
 from lhd_smpc.actuator import (ActuatorParams, CommandBuffer, lag_response, LagState)
-from lhd_smpc.identification import ActuatorIdentifier
+from lhd_smpc.identification import (ActuatorIdentifier, BOUND_MARGIN,
+                                     IDENTIFICATION_PERIOD, OnlineIdentification)
 from lhd_smpc.localization import Localization, LocalizationSettings
-from lhd_smpc.switching import BOUND_MARGIN
 from lhd_smpc.vehicle import GAMMA, Simulator, VehicleParams
 import numpy as np
 import pytest
@@ -134,7 +134,8 @@ def test_localization_refuses_a_certain_dropout():
 
 
 @pytest.mark.parametrize('tau, delay, pieces', [(0.3, 0.1, 10), (0.0, 0.0, 10), (0.5, 0.2, 4),
-                                                (0.1, 0.0, 1)])
+                                                (0.1, 0.0, 1), (0.0, 0.1, 1), (0.0, 0.2, 1),
+                                                (0.5, 0.2, 1)])
 def test_identifier_recovers_lag_and_dead_time_from_commands_and_rates(tau, delay, pieces):
     rng = np.random.default_rng(1)
     sim = Simulator(actuator=ActuatorParams(tau, delay))
@@ -211,3 +212,23 @@ def test_identifier_leaves_out_the_samples_on_an_articulation_bound(told):
         assert estimate.delay == pytest.approx(0.1, abs=1e-9)
     else:
         assert estimate is None or abs(estimate.time_constant - 0.3) > 0.03
+
+
+def test_online_identification_hands_over_an_actuator_only_when_it_moved():
+    rng = np.random.default_rng(2)
+    sim = Simulator(actuator=ActuatorParams(0.3, 0.1))
+    online = OnlineIdentification(sim.params)
+    assert online.retune(0.0, ActuatorParams()) is None  # nothing to fit yet
+    for _ in range(60):
+        u = 0.05 * rng.standard_normal()
+        online.command(sim.time, u)
+        for _ in range(4):
+            rate = sim.advance(u, 0.05)
+            online.observe_rate(sim.time, rate, sim.state[3])
+    identified = online.retune(sim.time, ActuatorParams())
+    assert identified.time_constant == pytest.approx(0.3, abs=1e-6)
+    assert identified.delay == pytest.approx(0.1, abs=1e-9)
+    # A fit within the retune thresholds of the actuator in use hands nothing over, and no
+    # fit is due again before IDENTIFICATION_PERIOD.
+    assert online.retune(sim.time + IDENTIFICATION_PERIOD, ActuatorParams(0.31, 0.105)) is None
+    assert online.retune(sim.time + IDENTIFICATION_PERIOD + 0.5, ActuatorParams()) is None

@@ -66,10 +66,22 @@ def test_mpc_told_a_time_constant_half_off_stays_stable(tau):
 
 
 def test_pure_pursuit_with_the_same_compensation_tracks_the_hydraulic_actuator():
-    told = loop(plant=(0.3, 0.1), told=(0.3, 0.1), controller='pure_pursuit')
-    blind = loop(plant=(0.3, 0.1), controller='pure_pursuit')
+    told = loop(plant=(0.3, 0.1), told=(0.3, 0.1), controller='pure_pursuit',
+                actuator_identification=False)
+    blind = loop(plant=(0.3, 0.1), controller='pure_pursuit', actuator_identification=False)
     assert told['rms_e_d_m'] < 0.05, told['rms_e_d_m']
     assert blind['rms_e_d_m'] > 10.0 * told['rms_e_d_m'], blind['rms_e_d_m']
+
+
+def test_pure_pursuit_told_nothing_identifies_the_hydraulic_actuator_and_stays_stable():
+    # tau 0.3 s + 0.1 s dead time, every switching_mpc default but the controller: pure
+    # pursuit identifies the lag and the dead time as the MPC does (with the ideal model it
+    # diverges: the test above), from 20 Hz joint_states (the robustness benchmark's; at 5 Hz
+    # the first fit comes after 20 samples, 4 s, into a rate-saturated limit cycle).
+    default = loop(plant=(0.3, 0.1), controller='pure_pursuit', pieces=4)
+    assert default['gamma_violations'] == 0 and default['non_finite_commands'] == 0
+    assert default['rms_e_d_m'] < 0.05, default['rms_e_d_m']
+    assert default['max_e_d_m'] < 0.15, default['max_e_d_m']
 
 
 def test_ideal_actuator_with_zero_settings_is_the_paper_loop_bit_for_bit():
@@ -81,6 +93,17 @@ def test_ideal_actuator_with_zero_settings_is_the_paper_loop_bit_for_bit():
     zero = run(parameters, duration=10.0).trace
     for name in ('x', 'y', 'u', 'beta_hat'):
         assert np.array_equal(getattr(plain, name), getattr(zero, name)), name
+
+
+@pytest.mark.parametrize('delay', [0.1, 0.2])
+def test_mpc_identifies_a_pure_dead_time_from_5_hz_joint_states(delay):
+    # One joint_states per control period: a dead time shorter than a sample interval (or
+    # equal to it) shows only in how much of the last command a mean rate holds. With the
+    # step coefficient free it fitted as no dead time at all, and 0.2 s left the loop in a
+    # limit cycle (RMS e_d 0.27 m).
+    identified = loop(plant=(0.0, delay), pieces=1)
+    assert identified['rms_e_d_m'] < 0.03, identified['rms_e_d_m']
+    assert identified['gamma_violations'] == 0
 
 
 def test_mpc_identifying_the_actuator_online_tracks_without_being_told():

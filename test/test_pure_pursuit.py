@@ -3,6 +3,7 @@
 import math
 
 from lhd_smpc import vehicle
+from lhd_smpc.actuator import ActuatorParams
 from lhd_smpc.pure_pursuit import lookahead_point, PurePursuit, PurePursuitSettings
 import numpy as np
 import pytest
@@ -109,3 +110,27 @@ def test_in_reverse_the_target_is_pursued_from_the_rear_axle():
     result = free.step((0.0, 0.9, 0.0), 0.0, preview, speed=-1.0)
     gamma = result.gamma_target
     assert math.sin(gamma) / (0.8 * math.cos(gamma) + 0.6) == pytest.approx(result.curvature)
+
+
+def test_pure_pursuit_told_nothing_uses_the_actuator_it_identifies():
+    # Pure pursuit takes the measured rates and fits the lag and dead time of its own
+    # commands (the switching MPC's identification), then predicts through them.
+    rng = np.random.default_rng(4)
+    sim = vehicle.Simulator(actuator=ActuatorParams(0.3, 0.1))
+    pursuit = PurePursuit(PurePursuitSettings(), PARAMS)
+    fixed = PurePursuit(PurePursuitSettings(actuator_identification=False), PARAMS)
+    line = np.column_stack((np.arange(0.0, 4.1, 0.4), np.zeros(11)))
+    for k in range(60):
+        now = 0.2 * k
+        pursuit.step((0.0, 0.05 * rng.standard_normal(), 0.0), 0.0, line, now=now)
+        fixed.step((0.0, 0.0, 0.0), 0.0, line, now=now)
+        u = pursuit.compensation.buffer.value_at(now)
+        for _ in range(4):
+            rate = sim.advance(u, 0.05)
+            pursuit.observe_rate(sim.time, rate, sim.state[3])
+            fixed.observe_rate(sim.time, rate, sim.state[3])
+    used = pursuit.compensation.params
+    assert used.time_constant == pytest.approx(0.3, abs=1e-3)
+    assert used.delay == pytest.approx(0.1, abs=1e-9)
+    assert fixed.compensation.params == ActuatorParams()
+    assert pursuit.identifier.estimate is not None
