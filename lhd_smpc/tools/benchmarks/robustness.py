@@ -16,13 +16,18 @@ Each case runs with the controller told the true actuator, told nothing (no actu
 the node defaults, which identify the actuator online, ``actuator_identification``), told a
 lag 50 % too long and 50 % too short (the true dead time), and told nothing with the
 identification off (``nothing, fixed``: the paper's ideal actuator, the margin of the default
-weights alone; the MPCs only), for the paper MPC (eqs.
+weights alone), for the paper MPC (eqs.
 20-22 on the paper's error definition), the slip-aware MPC (the default) and pure pursuit. A
 row prints per controller the RMS and the largest ``|e_d|`` after ``SETTLE`` seconds [m], the
 RMS change of the command per period [rad/s] and the bound violations (samples with the
 articulation beyond its bound / with ``|e_d|`` beyond the 0.2 m error bound). The targets of
 the issue follow, each with what it measured, then the paper scenario (400 s, ideal plant) for
 the "no worse than today" target.
+
+The pose is the scenario's (``pose_source: gated`` in both files, as :func:`lhd_smpc.scenario.run`
+reads it): the fix where the slip EKF's gate took it, its prediction where not. The glitch
+starts at 20 s, on a slip step: through the glitch the prediction runs on the slip from before
+the step.
 
 ``python -m lhd_smpc.tools.benchmarks robustness [--quick] [--jobs N] [--r-weight R]``: ``--quick``
 runs 30 s instead of 40 s and only the paper circle; the runs go to ``--jobs`` processes
@@ -151,8 +156,6 @@ def jobs(paths, duration, tune=None):
         for case in plant_cases():
             for knowledge in knowledge_of(case[1], case[2]):
                 for controller, _ in CONTROLLERS:
-                    if knowledge == 'nothing, fixed' and controller == 'pure pursuit':
-                        continue  # pure pursuit identifies nothing: the same as 'nothing'
                     result.append((path, path_file, duration, case, knowledge, controller,
                                    dict(tune or {})))
     return result
@@ -243,7 +246,7 @@ def targets(results, paths, controller='slip-aware MPC'):
                 added.append(glitch['max_e_d_m'] - clean['max_e_d_m'])
         worst = max(added) if added else math.nan
         rows.append((f'{base}: a 0.5 m, 1 s glitch adds <= {GLITCH_ADDED} m to max |e_d| '
-                     '(the filtered pose of issue 16 point 4 is not in this loop)',
+                     '(gated pose; the glitch hides a slip step)',
                      f'{worst:+.3f} m', worst <= GLITCH_ADDED))
     return rows
 
