@@ -150,3 +150,22 @@ def test_a_localisation_glitch_hardly_moves_the_vehicle_with_the_filtered_pose(p
     assert max(added['filtered']) <= glitch.TARGET, added
     assert max(added['gated']) <= glitch.TARGET, added
     assert min(added['raw']) > 0.2, added
+
+
+def test_over_ros_pure_pursuit_told_nothing_identifies_the_hydraulic_actuator():
+    # tau 0.3 s + 0.1 s dead time, 20 Hz joint_states, switching_mpc told nothing: the node
+    # gives pure pursuit the joint_states velocity, it identifies the actuator and predicts
+    # through it (with the ideal model it diverges, test_actuator_loop.py), as the core does.
+    duration = 30.0
+    overrides = {'kinematic_sim': {'actuator_time_constant': 0.3, 'actuator_delay': 0.1,
+                                   'measurements_per_command': 4},
+                 'switching_mpc': {'controller': 'pure_pursuit'}}
+    ros = _ros_trace(_merge(overrides, NO_RESEND), duration)
+    core = run(_parameters(overrides), duration=duration).trace
+    metrics = summarize(ros, settle_time=8.0)
+    assert metrics['gamma_violations'] == 0 and metrics['non_finite_commands'] == 0
+    assert metrics['rms_e_d_m'] < 0.05, metrics['rms_e_d_m']
+    assert metrics['max_e_d_m'] < 0.15, metrics['max_e_d_m']
+    for name in ('x', 'y', 'u', 'e_d'):
+        np.testing.assert_allclose(getattr(ros, name), getattr(core, name), rtol=0,
+                                   atol=1e-6, err_msg=name)

@@ -21,12 +21,13 @@ predicted errors laid along the reference preview, in its frame, its poses stamp
 ``control_period`` apart) and ``/diagnostics``.
 
 ``trigger: input`` (lockstep) fires once per new ``tracking_error`` stamp when the
-``tracking_reference``, ``joint_states`` and ``odom`` of that stamp (within ``sync_tolerance``)
-are there (pure pursuit: and the pose), and the ``slip_estimate`` too when
+``tracking_reference`` of that very stamp and the ``joint_states`` and ``odom`` of that stamp
+(within ``sync_tolerance``) are there (pure pursuit: and the pose), and the ``slip_estimate`` too when
 ``wait_for_slip``; a stamp less than ``control_period`` after the last one answered is a
 measurement between two control instants (the simulator's ``measurements_per_command``) and is
 skipped, so the loop gets one command per period whatever the odometry rate. ``trigger:
-timer`` (real time) runs every ``control_period`` on the node clock with the newest inputs; any
+timer`` (real time) runs every ``control_period`` on the node clock with the newest inputs (the
+``tracking_error`` and ``tracking_reference`` of the newest stamp both came for); any
 input older than its timeout gives the command 0.0 and an ERROR diagnostic until fresh data
 returns. While ``goal_reached`` (std_msgs/Bool from tracking_error, transient local) is true,
 the vehicle is past the end of its open path: every step commands 0.0 and the diagnostics say "goal
@@ -56,20 +57,25 @@ prediction model; before each step the state is predicted from the ``tracking_er
 the instant the new command acts (``now + actuator_delay``) through the commands already sent
 (``compensated_s`` in diagnostics), now being the node clock with ``trigger: timer``, and the
 input's stamp in lockstep (the simulator waits for the answer: the age is 0). Pure pursuit does
-the same.
+the same. The controller in use identifies the lag and the dead time online from its commands
+and the ``joint_states`` velocity (``actuator_identification``: it then uses them; the estimate
+is in the diagnostics either way, :mod:`lhd_smpc.nodes.controller_support`).
 
 Timing: the measured timer periods (node clock) and the compute latency of every step (from the
 trigger to the published command, wall clock) are kept for the last ``TIMING_WINDOW`` steps
-(:attr:`SwitchingMpc.timing`) and shown in the diagnostics (``period_ms_*``, ``latency_ms_*``).
+(:attr:`SwitchingMpc.timing`, a :class:`~lhd_smpc.nodes.controller_support.StepTiming`) and
+shown in the diagnostics (``period_ms_*``, ``latency_ms_*``).
 """
 
-from collections import Counter, deque
+from collections import Counter
 import math
 import time
 
 from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.direction import heading_curvature
 from lhd_smpc.mpc import SOLVERS
+from lhd_smpc.nodes.controller_support import (identification_values, observe_rate,
+                                               StepTiming)
 from lhd_smpc.nodes.conversions import (articulation_command, joint_state_of, msg_to_path,
                                         odometry_planar, path_to_msg, pose_spacing,
                                         seconds_to_stamp, slip_of, stamp_to_seconds)
@@ -79,7 +85,7 @@ from lhd_smpc.nodes.parameters import (LIFECYCLE_PARAMETERS, NodeParameters, Par
                                        POSE_TOPICS, shared_parameters)
 from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos, SENSOR_QOS_OVERRIDES
 from lhd_smpc.nodes.runner import run_node
-from lhd_smpc.nodes.sync import conflict_reason, StampOrder, StampSync
+from lhd_smpc.nodes.sync import conflict_reason, StampOrder, StampPairs, StampSync
 from lhd_smpc.prediction import ERROR_DEFINITIONS, MODELS, predicted_poses
 from lhd_smpc.settings import controllers
 from nav_msgs.msg import Odometry, Path
@@ -91,8 +97,8 @@ from std_msgs.msg import Bool, Float64, UInt8
 CONTROLLERS = ('mpc', 'pure_pursuit')
 TRIGGERS = ('timer', 'input')
 REQUIRED = ('tracking_error', 'tracking_reference', 'joint_states', 'odom')
-# Steps whose period and latency are kept for the statistics.
-TIMING_WINDOW = 600
+# The outputs tracking_error publishes for one stamp: a step takes both of one stamp.
+PAIRED = ('tracking_error', 'tracking_reference')
 # Input trigger: a stamp this much short of control_period after the last answered one still
 # counts as the next control instant (stamps are integer nanoseconds) [s].
 STAMP_TOLERANCE = 1e-6
@@ -177,49 +183,6 @@ PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
 )
 
 
-class StepTiming:
-    """
-    The measured control periods and compute latencies of the last ``window`` steps.
-
-    :param window: number of steps kept (memory stays bounded)
-    """
-
-    def __init__(self, window=TIMING_WINDOW):
-        self.periods = deque(maxlen=window)      # [s], between successive timer steps
-        self.latencies = deque(maxlen=window)    # [s], trigger to published command
-        self.last_start = None
-
-    def start(self, now):
-        """Record the start of a timer step at node-clock time ``now`` [s]."""
-        if self.last_start is not None and now > self.last_start:
-            self.periods.append(now - self.last_start)
-        self.last_start = now
-
-    def reset(self):
-        """Forget the last start (the timer was re-created or stopped)."""
-        self.last_start = None
-
-    def clear(self):
-        """Forget every period and latency (a new measurement starts)."""
-        self.periods.clear()
-        self.latencies.clear()
-        self.last_start = None
-
-    def summary(self):
-        """Return ``{key: text}`` for the diagnostics: period min/max, latency p50/p99/max."""
-        values = {}
-        if self.periods:
-            periods = np.asarray(self.periods) * 1e3
-            values.update({'period_ms_min': f'{periods.min():.2f}',
-                           'period_ms_max': f'{periods.max():.2f}'})
-        if self.latencies:
-            latencies = np.asarray(self.latencies) * 1e3
-            p50, p99 = np.percentile(latencies, (50.0, 99.0))
-            values.update({'latency_ms_p50': f'{p50:.2f}', 'latency_ms_p99': f'{p99:.2f}',
-                           'latency_ms_max': f'{latencies.max():.2f}'})
-        return values
-
-
 class SwitchingMpc(ManagedNode):
     """Publish ``cmd_articulation_rate``, ``switching_mode`` and ``predicted_path``."""
 
@@ -253,9 +216,11 @@ class SwitchingMpc(ManagedNode):
         self._skipped = None       # input trigger: stamp of the last state skipped
         self.goal_reached = False  # tracking_error: the vehicle is past the end of the path
         self.pose_topic = POSE_TOPICS[values['pose_source']]  # pure pursuit's pose
+        # tracking_error and tracking_reference of one state: paired by their stamp, always.
         self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
                                float(values['sync_tolerance']), repeat=self._on_repeat,
-                               conflict=self._on_conflict)
+                               conflict=self._on_conflict, exact=('tracking_reference',))
+        self._pairs = StampPairs(PAIRED)
         self._command_pub = self.create_lifecycle_publisher(JointState, 'cmd_articulation',
                                                             LATEST_QOS)
         self._rate_pub = (self.create_lifecycle_publisher(Float64, 'cmd_articulation_rate',
@@ -325,6 +290,7 @@ class SwitchingMpc(ManagedNode):
         controller, pursuit = controllers(values)
         controller.prepare()
         controller.carry_over(self.controller)
+        pursuit.identification = self.pursuit.identification  # the streams so far
         self.controller, self.pursuit = controller, pursuit
         self._sync.required = set(self._sync_inputs(values))
         self._sync.tolerance = float(values['sync_tolerance'])
@@ -356,10 +322,13 @@ class SwitchingMpc(ManagedNode):
                                    'for longer than input_timeout; starting over')
             self.latest.clear()
             self._sync.reset()
+            self._pairs.reset()
             self._answered, self._skipped = -math.inf, None
         self._received[kind] = self._now()
         self.received[kind] += 1
         self.latest[kind] = (stamp, value)
+        if kind in PAIRED:
+            self._pairs.update(kind, stamp, value)
         if self._params['trigger'] == 'input':
             self._sync.update(kind, stamp, value)
 
@@ -429,28 +398,12 @@ class SwitchingMpc(ManagedNode):
         stamp = stamp_to_seconds(msg.header.stamp)
         # The rate first: storing the angle may complete a step's inputs and run the step, which
         # must see the rate of its own stamp (as the core loop does) whatever the arrival order.
-        self._identify(msg, stamp)
+        observe_rate(self._active(), msg, stamp, self._params['joint_name'])
         self._store('joint_states', stamp, float(gamma))
 
-    def _identify(self, msg, stamp):
-        """Give the measured articulation rate to the actuator identification."""
-        try:
-            gamma, rate = joint_state_of(msg, self._params['joint_name'], velocity=True)
-        except ValueError:
-            return  # a joint_states without velocity: nothing to identify from
-        self.controller.observe_rate(stamp, rate, gamma)
-
-    def _report_identification(self):
-        """Fit the actuator identification and show it in diagnostics (once a status period)."""
-        identifier = self.controller.identifier
-        if not self.controller.mpc_settings.actuator_identification:
-            identifier.fit()  # the controller fits it itself when it uses it
-        estimate = identifier.estimate
-        if estimate is not None:
-            self.diagnostics.values.update({
-                'identified_time_constant_s': f'{estimate.time_constant:.3f}',
-                'identified_delay_s': f'{estimate.delay:.3f}',
-                'identification_residual_rad_s': f'{estimate.residual:.2g}'})
+    def _active(self):
+        """Return the controller in use (it keeps the actuator identification of its commands)."""
+        return self.pursuit if self._params['controller'] == 'pure_pursuit' else self.controller
 
     def _on_odom(self, msg):
         try:
@@ -528,7 +481,11 @@ class SwitchingMpc(ManagedNode):
             self._update_status()
             return
         values = {kind: value for kind, (_, value) in self.latest.items()}
-        self._control(values, seconds_to_stamp(now), now, start)
+        # The errors and the reference of one stamp, the newest both came for (the newest of
+        # each where no stamp has both: a reference source of other stamps).
+        measured_at, paired = self._pairs.newest() or (None, {})
+        values.update(paired)
+        self._control(values, seconds_to_stamp(now), now, start, measured_at=measured_at)
 
     def _stale_inputs(self):
         now = self._now()
@@ -650,7 +607,8 @@ class SwitchingMpc(ManagedNode):
     # ----------------------------------------------------------------------------------- status
     def _on_status_timer(self):
         self.diagnostics.values.update(self.timing.summary())
-        self._report_identification()
+        self.diagnostics.values.update(identification_values(
+            self._active(), self._params['actuator_identification']))
         if self._params['trigger'] == 'input':
             self.diagnostics.values['skipped_stamps'] = self.skipped
         self._update_status()
