@@ -2,9 +2,10 @@
 
 import math
 
-from lhd_smpc.nodes.conversions import msg_to_path, seconds_to_stamp
+from lhd_smpc.nodes.conversions import msg_to_path, seconds_to_stamp, stamp_to_seconds
 from lhd_smpc.nodes.parameters import ParameterError
 from lhd_smpc.nodes.qos import LATCHED_QOS
+from lhd_smpc.nodes import switching_mpc
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 import numpy as np
 import pytest
@@ -374,3 +375,80 @@ def test_goal_reached_commands_zero_until_it_is_false_again(context, executor, s
     finally:
         driver.destroy(executor)
         _stop(executor, node)
+
+
+def _direct(context, executor, monkeypatch, **overrides):
+    """
+    Return a node fed straight by a driver (its callbacks, in the order sent), and a list.
+
+    The list gets the first x of the reference preview each MPC step lays its prediction along
+    (the reference the step used).
+    """
+    node = SwitchingMpc(context=context, parameter_overrides=[
+        Parameter(name, value=value) for name, value in overrides.items()])
+    driver = Driver(context, executor, (), (), 'switching_mpc_direct')
+    driver.deliver({'tracking_error': node._on_error, 'tracking_reference': node._on_reference,
+                    'slip_estimate': node._on_slip, 'joint_states': node._on_joint_states,
+                    'odom': node._on_odom})
+    used = []
+    laid = switching_mpc.predicted_poses
+
+    def spy(xy, *args):
+        used.append(float(xy[0][0]))
+        return laid(xy, *args)
+    monkeypatch.setattr(switching_mpc, 'predicted_poses', spy)
+    return node, driver, used
+
+
+def _state_without_reference(driver, stamp, errors):
+    driver.send_pose(stamp, 0.0, errors[0], 0.0)
+    driver.send_slip(stamp, 0.01, 0.01)
+    driver.send_error(stamp, errors)
+
+
+def _answered(node):
+    return round(stamp_to_seconds(node._last_command_msg.header.stamp), 9)
+
+
+def test_a_timer_step_takes_the_tracking_reference_of_the_errors_stamp(context, executor,
+                                                                     monkeypatch):
+    # tracking_error publishes the errors, then the reference of the same stamp: a timer step
+    # between the two takes the newest stamp that both came for, not the new errors with the
+    # previous reference.
+    node, driver, used = _direct(context, executor, monkeypatch, trigger='timer',
+                                 dwell_time=0.0)
+    try:
+        _state_without_reference(driver, 1.0, (0.1, 0.0, 0.0))
+        driver.send_reference(1.0, x=0.0)
+        node._on_timer()
+        assert (used[-1], _answered(node)) == (0.0, 1.0) and node.last_command < -0.01
+        _state_without_reference(driver, 1.2, (-0.1, 0.0, 0.0))  # its reference: not yet
+        node._on_timer()
+        assert (used[-1], _answered(node)) == (0.0, 1.0) and node.last_command < -0.01
+        driver.send_reference(1.2, x=5.0)
+        node._on_timer()
+        assert (used[-1], _answered(node)) == (5.0, 1.2) and node.last_command > 0.01
+    finally:
+        driver.destroy(executor)
+        node.destroy_node()
+
+
+def test_an_input_step_waits_for_the_tracking_reference_of_its_stamp(context, executor,
+                                                                    monkeypatch):
+    # In real time (sync_tolerance 0.05 s) the reference of the previous stamp, 20 ms older,
+    # is within the tolerance of the new errors: they are answered with their own reference.
+    node, driver, used = _direct(context, executor, monkeypatch, trigger='input',
+                                 dwell_time=0.0, sync_tolerance=0.05, control_period=0.02)
+    driver.reference_spacing = 0.02
+    try:
+        _state_without_reference(driver, 1.0, (0.1, 0.0, 0.0))
+        driver.send_reference(1.0, x=0.0)
+        assert node.commands == 1 and used == [0.0]
+        _state_without_reference(driver, 1.02, (-0.1, 0.0, 0.0))
+        assert node.commands == 1, 'answered with the reference of 1.00 s'
+        driver.send_reference(1.02, x=5.0)
+        assert node.commands == 2 and used[-1] == 5.0 and _answered(node) == 1.02
+        assert node.last_command > 0.01
+    finally:
+        driver.destroy(executor)
+        node.destroy_node()

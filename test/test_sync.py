@@ -1,6 +1,6 @@
 """StampSync without a node: history, passed stamps, refused sets, tolerance."""
 
-from lhd_smpc.nodes.sync import StampSync
+from lhd_smpc.nodes.sync import StampPairs, StampSync
 import numpy as np
 
 
@@ -82,3 +82,35 @@ def test_a_repeat_is_the_lockstep_state_again_and_anything_else_of_its_stamp_is_
         sync.update('odom', 1.1, ('o', np.array([1.0, 3.0])))
         assert len(fired) == 2
     assert repeats == [1.0] and conflicts == [1.0, 1.0, 1.0]
+
+
+def test_an_exact_partner_pairs_by_the_very_stamp_whatever_the_tolerance():
+    # tracking_error of 1.02 s comes before its tracking_reference: within the 0.05 s tolerance
+    # the reference of 1.00 s would pair with it; as an exact partner it waits for its own.
+    fired = []
+    sync = StampSync('error', ['reference', 'odom'], lambda stamp, values: fired.append(
+        (stamp, values['reference'])), tolerance=0.05, exact=('reference',))
+    sync.update('odom', 1.0, 'o')
+    sync.update('reference', 1.0, 'r1.00')
+    sync.update('error', 1.0, 'e1.00')
+    sync.update('odom', 1.02, 'o')
+    sync.update('error', 1.02, 'e1.02')
+    assert fired == [(1.0, 'r1.00')]
+    sync.update('reference', 1.02, 'r1.02')
+    assert fired == [(1.0, 'r1.00'), (1.02, 'r1.02')]
+
+
+def test_stamp_pairs_give_the_newest_stamp_every_input_came_for():
+    pairs = StampPairs(('error', 'reference'), history=3)
+    assert pairs.newest() is None
+    pairs.update('error', 1.0, 'e1')
+    pairs.update('reference', 1.0, 'r1')
+    pairs.update('error', 1.2, 'e2')  # its reference is still on the way
+    assert pairs.newest() == (1.0, {'error': 'e1', 'reference': 'r1'})
+    pairs.update('reference', 1.2, 'r2')
+    assert pairs.newest() == (1.2, {'error': 'e2', 'reference': 'r2'})
+    for stamp in (1.4, 1.6, 1.8):
+        pairs.update('error', stamp, 'e')
+    assert pairs.newest() is None  # 1.2 left the error's history of three
+    pairs.reset()
+    assert pairs.newest() is None

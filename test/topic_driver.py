@@ -45,6 +45,13 @@ TOPICS = {
 _SCALARS = (Bool, Float64, UInt8)
 
 
+class _Direct:
+    """A stand-in publisher that calls a subscriber's callback with each message."""
+
+    def __init__(self, callback):
+        self.publish = callback
+
+
 class Driver:
     """
     A test node: publishes the inputs of the nodes under test and records their outputs.
@@ -71,6 +78,16 @@ class Driver:
             self.received[topic] = []
             self.node.create_subscription(kind, topic, self._recorder(kind, topic), qos)
         executor.add_node(self.node)
+
+    def deliver(self, callbacks):
+        """
+        Hand the messages of some topics straight to a node's callbacks instead of publishing.
+
+        :param callbacks: ``{topic: callback}``; the ``send_*`` methods then call them in their
+            order (no DDS in between: a test of the order in which the messages arrive)
+        """
+        for topic, callback in callbacks.items():
+            self.pub[topic] = _Direct(callback)
 
     def _recorder(self, kind, topic):
         messages = self.received[topic]

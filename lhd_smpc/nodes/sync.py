@@ -3,7 +3,8 @@ Stamp synchronisation of a node's inputs.
 
 :class:`StampOrder` keeps each stream's stamps in order and notices a source that restarted;
 :class:`StampSync` fires once per stamp when the inputs agree (the lockstep loop is
-deterministic).
+deterministic); :class:`StampPairs` pairs the outputs one node publishes for one stamp on two
+topics (a timer step takes the newest stamp that both came for).
 """
 
 import math
@@ -42,9 +43,10 @@ class StampSync:
     """
 
     def __init__(self, primary, others, fire, tolerance=0.0, history=1, repeat=None,
-                 conflict=None):
+                 conflict=None, exact=()):
         self.primary = primary
         self.required = set(others)
+        self.exact = set(exact)
         self.tolerance = tolerance
         self.history = int(history)
         self._fire = fire
@@ -88,7 +90,8 @@ class StampSync:
         if stamp <= self.last_fired:
             return False
         for key in self.required:
-            if key not in self.latest or abs(self.latest[key][0] - stamp) > self.tolerance:
+            tolerance = 0.0 if key in self.exact else self.tolerance
+            if key not in self.latest or abs(self.latest[key][0] - stamp) > tolerance:
                 return False
         values = {key: value for key, (_, value) in self.latest.items()}
         if self._fire(stamp, values) is False:
@@ -121,6 +124,45 @@ class StampSync:
         self._recent.clear()
         self.last_fired = -math.inf
         self._fired_value = None
+
+
+class StampPairs:
+    """
+    The last ``history`` values of inputs that one node publishes per stamp, paired by stamp.
+
+    ``tracking_error`` and ``tracking_reference`` of one state come on two topics, one after
+    the other: a step on a timer between the two would pair the new errors with the previous
+    reference. :meth:`newest` gives the newest stamp that every input came for.
+
+    :param keys: the inputs
+    :param history: stamps kept per input
+    """
+
+    def __init__(self, keys, history=4):
+        self.keys = tuple(keys)
+        self.history = int(history)
+        self._values = {key: {} for key in self.keys}
+
+    def update(self, key, stamp, value):
+        """Store ``value`` of input ``key`` (one of :attr:`keys`) at ``stamp`` [s]."""
+        recent = self._values[key]
+        recent.pop(stamp, None)
+        recent[stamp] = value
+        if len(recent) > self.history:
+            del recent[next(iter(recent))]
+
+    def newest(self):
+        """Return ``(stamp, {key: value})`` of the newest stamp of every input, or ``None``."""
+        common = set.intersection(*(set(values) for values in self._values.values()))
+        if not common:
+            return None
+        stamp = max(common)
+        return stamp, {key: values[stamp] for key, values in self._values.items()}
+
+    def reset(self):
+        """Forget everything (a restart of the source)."""
+        for values in self._values.values():
+            values.clear()
 
 
 def conflict_reason(topic, stamp):
