@@ -2,10 +2,10 @@
 
 import math
 
+from lhd_smpc.nodes import switching_mpc
 from lhd_smpc.nodes.conversions import msg_to_path, seconds_to_stamp, stamp_to_seconds
 from lhd_smpc.nodes.parameters import ParameterError
 from lhd_smpc.nodes.qos import LATCHED_QOS
-from lhd_smpc.nodes import switching_mpc
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 import numpy as np
 import pytest
@@ -411,7 +411,7 @@ def _answered(node):
 
 
 def test_a_timer_step_takes_the_tracking_reference_of_the_errors_stamp(context, executor,
-                                                                     monkeypatch):
+                                                                       monkeypatch):
     # tracking_error publishes the errors, then the reference of the same stamp: a timer step
     # between the two takes the newest stamp that both came for, not the new errors with the
     # previous reference.
@@ -434,7 +434,7 @@ def test_a_timer_step_takes_the_tracking_reference_of_the_errors_stamp(context, 
 
 
 def test_an_input_step_waits_for_the_tracking_reference_of_its_stamp(context, executor,
-                                                                    monkeypatch):
+                                                                      monkeypatch):
     # In real time (sync_tolerance 0.05 s) the reference of the previous stamp, 20 ms older,
     # is within the tolerance of the new errors: they are answered with their own reference.
     node, driver, used = _direct(context, executor, monkeypatch, trigger='input',

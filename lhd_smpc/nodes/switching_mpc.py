@@ -22,8 +22,8 @@ predicted errors laid along the reference preview, in its frame, its poses stamp
 
 ``trigger: input`` (lockstep) fires once per new ``tracking_error`` stamp when the
 ``tracking_reference`` of that very stamp and the ``joint_states`` and ``odom`` of that stamp
-(within ``sync_tolerance``) are there (pure pursuit: and the pose), and the ``slip_estimate`` too when
-``wait_for_slip``; a stamp less than ``control_period`` after the last one answered is a
+(within ``sync_tolerance``) are there (pure pursuit: and the pose), and the ``slip_estimate``
+too when ``wait_for_slip``; a stamp less than ``control_period`` after the last one answered is a
 measurement between two control instants (the simulator's ``measurements_per_command``) and is
 skipped, so the loop gets one command per period whatever the odometry rate. ``trigger:
 timer`` (real time) runs every ``control_period`` on the node clock with the newest inputs (the
