@@ -434,7 +434,7 @@ def test_a_timer_step_takes_the_tracking_reference_of_the_errors_stamp(context, 
 
 
 def test_an_input_step_waits_for_the_tracking_reference_of_its_stamp(context, executor,
-                                                                      monkeypatch):
+                                                                     monkeypatch):
     # In real time (sync_tolerance 0.05 s) the reference of the previous stamp, 20 ms older,
     # is within the tolerance of the new errors: they are answered with their own reference.
     node, driver, used = _direct(context, executor, monkeypatch, trigger='input',
