@@ -161,8 +161,9 @@ PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
               'least kinematic_sim measurements_per_command, so that the actuator '
               'identification gets every rate of a burst', low=1, high=1000, read_only=True),
     ParamSpec('actuator_identification', True, 'use the lag and dead time identified online '
-              'from the commands and the joint_states velocity (always reported in '
-              'diagnostics: identified_time_constant_s, identified_delay_s) instead of '
+              'from the commands and the joint_states velocity, the MPC and pure pursuit alike '
+              '(always reported in diagnostics: identified_time_constant_s, '
+              'identified_delay_s) instead of '
               'actuator_time_constant and actuator_delay, once identified'),
     ParamSpec('lookahead', 2.0, 'pure pursuit: lookahead distance', 'm', low=1e-3),
     ParamSpec('pursuit_gain', 2.0, 'pure pursuit: u = gain (gamma* - gamma)', '1/s',
