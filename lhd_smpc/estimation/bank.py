@@ -6,9 +6,10 @@ random walk keeps the steady estimate precise, and a bank of hypothesis filters 
 steps: every ``change_interval`` a copy of the main filter is started with the slip covariance
 widened by ``slip_jump_std`` ("the slip changed just now"), and each copy's innovations are
 scored against the main filter's; its posterior odds start at the prior (:func:`prior`). The
-hypotheses are the main filter on other states, predicted together in one batch
-(:func:`~lhd_smpc.estimation.process.transition_batch`) and gated and updated together
-(:meth:`HypothesisBank.fuse`), so ten of them cost a few numpy calls, not ten filters. The
+hypotheses are the main filter on other states, predicted together with it in one batch
+(:func:`~lhd_smpc.estimation.process.transition_batch`) and gated and updated together with it
+(:meth:`HypothesisBank.fuse`), so the main filter and ten of them cost a few numpy calls, not
+eleven filters. The
 decisions (take-over, the estimate of the mixture) are the filter's:
 :class:`~lhd_smpc.estimation.ekf.SlipEKF`.
 """
@@ -30,9 +31,14 @@ def prior(rate, span):
     Against "no step" over the window, a step in the span alone has the odds
     ``(1 - exp(-rate span)) / exp(-rate span) = exp(rate span) - 1`` (Poisson), about
     ``rate span`` for a short span. A hypothesis covers the onsets since the previous one,
-    so its prior follows the time between them, whatever the measurement rate.
+    so its prior follows the time between them, whatever the measurement rate. A Python float
+    ``span`` is computed with ``math`` (no numpy per-call cost), else with numpy.
     """
-    return np.log(np.expm1(rate * np.asarray(span, dtype=float)))
+    if isinstance(span, float):
+        log, expm1 = math.log, math.expm1
+    else:
+        log, expm1, span = np.log, np.expm1, np.asarray(span, dtype=float)
+    return log(expm1(rate * span))
 
 
 def gate_terms(covariance, noise, innovation):
@@ -67,11 +73,6 @@ def gate_terms(covariance, noise, innovation):
                 math.log(np.linalg.det(matrix)))
 
 
-def discrete_process_noise(density, jac, duration):
-    """Trapezoidal ``Q_d = (F Q_c F' + Q_c) dt / 2`` of a continuous density ``Q_c``."""
-    return 0.5 * duration * (jac @ density @ jac.T + density)
-
-
 def mixture(weights, states, covariances):
     """
     Moment-match a Gaussian mixture: return its mean and covariance.
@@ -94,8 +95,11 @@ def _mixture(weights, states, covariances, mean_weights=None):
     error about it.
     """
     mean_weights = weights if mean_weights is None else mean_weights
-    reference = states[int(mean_weights.argmax()), THETA]
-    states[:, THETA] = reference + wrap_array(states[:, THETA] - reference)
+    headings = states[:, THETA].tolist()
+    if max(headings) - min(headings) >= math.pi:
+        # Else every heading is within pi of the reference already.
+        reference = states[int(mean_weights.argmax()), THETA]
+        states[:, THETA] = reference + wrap_array(states[:, THETA] - reference)
     mean = mean_weights @ states
     spread = states - mean
     count = len(weights)
@@ -152,6 +156,13 @@ class HypothesisBank:
         first, last = self.first, self.last
         if first == last or stamp - self.starts[first] <= window + 1e-9:
             return                                  # the usual case: the oldest is young
+        if first + 1 == last or stamp - self.starts[first + 1] <= window + 1e-9:
+            # The next oldest is young, and with it every later row: only the oldest expired
+            # if it is a new change (or an alternative onset as old as twice the window).
+            if self.fresh[first] or stamp - self.starts[first] > ALTERNATIVE_LIFETIME * window \
+                    + 1e-9:
+                self.first += 1
+            return
         rows = self.rows()
         # On Python floats (a few rows: cheaper than numpy's calls), the same comparisons.
         fresh_limit, alternative_limit = window + 1e-9, ALTERNATIVE_LIFETIME * window + 1e-9
@@ -186,7 +197,11 @@ class HypothesisBank:
             self.clear()
 
     def insert(self, start, state, covariance, log_odds, fresh, span=0.0):
-        """Add a row; the rows stay ordered by start (``span``: see :func:`prior`)."""
+        """
+        Add a row; the rows stay ordered by start (``span``: see :func:`prior`).
+
+        :return: the index of the row
+        """
         if self.last == len(self.starts):
             count, first = len(self), self.first
             if first > 1:
@@ -213,16 +228,16 @@ class HypothesisBank:
         self.fresh[row] = fresh
         self.spans[row] = span
         self.last += 1
+        return row
 
     def weights(self):
         """Posterior weights of [no change, hypothesis 1, ...]."""
-        weights = np.empty(len(self) + 1)
-        weights[0] = 0.0
-        weights[1:] = self.log_odds[self.rows()]
-        weights -= weights.max()
-        np.exp(weights, out=weights)
-        weights /= weights.sum()
-        return weights
+        # On Python floats (a few rows: cheaper than numpy's calls).
+        log_odds = self.log_odds[self.rows()].tolist()
+        top = max(log_odds, default=0.0)
+        top = max(top, 0.0)
+        weights = [math.exp(-top)] + [math.exp(value - top) for value in log_odds]
+        return np.array(weights) / math.fsum(weights)
 
     def mixture(self, weights, state, covariance, mean_weights=None):
         """Return the :func:`mixture` of [the main filter's ``state``, ``covariance``, rows]."""
@@ -230,57 +245,69 @@ class HypothesisBank:
         return _mixture(weights, self.states[rows].copy(), self.covariances[rows],
                         mean_weights)
 
-    def fuse(self, duration, z, states, jacobians, density, noise, gate, tied):
+    def fuse(self, rows, duration, z, states, jacobians, density, noise, gate, tied):
         """
-        Finish the prediction of every hypothesis and fuse ``z``: the main filter's, batched.
+        Finish the prediction of the main filter and every hypothesis and fuse ``z``, batched.
 
-        ``P = F (P + Q_c dt / 2) F' + Q_c dt / 2`` (the trapezoidal ``Q_d``), then with
-        ``S = H P H' + R`` the normalised innovation squared, the gate and the log-likelihood,
-        and for the accepted hypotheses ``K = P H' S^-1``, ``x += K y``, ``P -= K H P``
-        (symmetrised). The headings are not wrapped (only the innovations are): the mixture
-        unwraps them.
+        ``rows`` are those of :meth:`with_main` (the main filter first, its state and covariance
+        put there). ``P = F (P + Q_c dt / 2) F' + Q_c dt / 2`` (the trapezoidal ``Q_d`` of
+        :func:`~lhd_smpc.estimation.process.discrete_process_noise`), then with ``S = H P H' +
+        R`` the normalised innovation squared, the gate and the log-likelihood, and for the
+        accepted rows ``K = P H' S^-1``, ``x += K y`` and the Joseph form ``P = (I - K H) P (I -
+        K H)' + K R K'`` (symmetrised), as the main filter's own update
+        (``ekf._Filter.fuse``), with the products by ``H = [I 0]`` taken as what they are:
+        ``A = (I - K H) P = P - K (H P)``, then ``A (I - K H)' + K R K' = A - (A H' - K R)
+        K'``. The headings are
+        not wrapped (only the innovations are): the mixture unwraps them.
 
+        :param rows: the slice of the rows, the main filter's first
         :param states: the predicted states ``(K, 6)``
             (:func:`~lhd_smpc.estimation.process.transition_batch`)
         :param jacobians: their ``F`` ``(K, 6, 6)``
         :param density: the continuous process noise ``Q_c`` (6 x 6)
-        :param noise: the measurement noise ``R`` (4 x 4)
+        :param noise: the measurement noise ``R`` (4 x 4, diagonal)
         :param gate: the bound on the normalised innovation squared
         :param tied: keep ``alpha = beta`` (the tied slip model)
-        :return: the log-likelihood of each hypothesis's innovation (without the constant,
-            the innovation capped at the gate), as the main filter's
+        :return: ``(log_likelihoods, nis, accepted)`` of the rows: the log-likelihood of the
+            innovation (without the constant, the innovation capped at the gate), its
+            normalised square, and whether it passed the gate
         """
-        rows = self.rows()
         noise_dt = (0.5 * duration) * density
         covariances = jacobians @ (self.covariances[rows] + noise_dt) @ \
             jacobians.transpose(0, 2, 1)
         covariances += noise_dt
         innovations = z - states[:, :MEASUREMENT_SIZE]
-        innovations[:, THETA] = wrap_array(innovations[:, THETA])
+        headings = innovations[:, THETA].tolist()
+        if max(headings) > math.pi or min(headings) <= -math.pi:
+            innovations[:, THETA] = wrap_array(innovations[:, THETA])
         innovation_covariances = covariances[:, :MEASUREMENT_SIZE, :MEASUREMENT_SIZE] + noise
         inverses = np.linalg.inv(innovation_covariances)
         projected = covariances[:, :MEASUREMENT_SIZE, :]                  # H P
         transposed_gains = inverses @ projected                           # K' (K, 4, 6)
-        rows_of_innovations = innovations[:, None, :]
-        nis = (rows_of_innovations @ inverses @ innovations[:, :, None])[:, 0, 0]
+        weighted = innovations[:, None, :] @ inverses                     # y' S^-1
+        nis = np.vecdot(weighted[:, 0], innovations)
         log_likelihoods = -0.5 * (np.minimum(nis, gate)
                                   + np.log(np.linalg.det(innovation_covariances)))
         accepted = nis <= gate
-        if accepted.all():
-            states += (rows_of_innovations @ transposed_gains)[:, 0]
-            covariances -= transposed_gains.transpose(0, 2, 1) @ projected
-        elif accepted.any():
-            states = np.where(accepted[:, None],
-                              states + (rows_of_innovations @ transposed_gains)[:, 0], states)
-            covariances = np.where(accepted[:, None, None], covariances - transposed_gains.
-                                   transpose(0, 2, 1) @ projected, covariances)
+        passed = int(np.count_nonzero(accepted))
+        if passed:
+            gains = transposed_gains.transpose(0, 2, 1)
+            updated = covariances - gains @ projected                     # A = (I - K H) P
+            updated -= (updated[:, :, :MEASUREMENT_SIZE] - gains * np.diagonal(noise)) @ \
+                transposed_gains                                          # A - (A H' - K R) K'
+            moved = states + (weighted @ projected)[:, 0]                 # x + K y
+            if passed == len(accepted):
+                states, covariances = moved, updated
+            else:
+                states = np.where(accepted[:, None], moved, states)
+                covariances = np.where(accepted[:, None, None], updated, covariances)
         if tied:
             tie_rows(states, covariances, accepted)
         self.states[rows] = states
         target = self.covariances[rows]
         np.add(covariances, covariances.transpose(0, 2, 1), out=target)
         target *= 0.5
-        return log_likelihoods
+        return log_likelihoods, nis, accepted
 
     def new_change(self, weights):
         """Return the posterior probability of a new change: the weight of the fresh rows."""
@@ -305,10 +332,10 @@ class HypothesisBank:
         """
         if len(self) and stamp - self.starts[self.last - 1] < interval - 1e-9:
             return False
-        covariance = covariance.copy()
-        covariance[SLIP, SLIP] += jump
-        span = stamp - self.starts[self.last - 1] if len(self) else max(interval, duration)
-        self.insert(stamp, state, covariance, float(prior(rate, span)), True, span)
+        span = stamp - float(self.starts[self.last - 1]) if len(self) else max(interval,
+                                                                               duration)
+        row = self.insert(stamp, state, covariance, prior(rate, float(span)), True, span)
+        self.covariances[row, SLIP, SLIP] += jump
         return True
 
     def take(self, offset):

@@ -6,6 +6,9 @@ as the estimator. The main filter is filterpy's ``ExtendedKalmanFilter`` with th
 prediction of :mod:`lhd_smpc.estimation.process` supplied (filterpy's own predict is linear):
 filterpy's predict ``P = F P F' + Q`` and Joseph-form update, without its copies of prior,
 posterior and measurement, which nothing here reads (``_Filter.propagate``, ``_Filter.fuse``).
+While change hypotheses run, the main filter's prediction and update are the same formulas
+evaluated in one batch with theirs (:meth:`~lhd_smpc.estimation.bank.HypothesisBank.fuse`):
+one pass of numpy calls for all, instead of a pass of its own.
 
 Observability: the course ``theta_f + beta`` that the position track shows, against the measured
 heading, gives ``beta`` (eqs. 9, 10); the yaw rate against the measured articulation gives
@@ -68,18 +71,14 @@ class _Filter(ExtendedKalmanFilter):
 
     def predict_x(self, u=0):
         """
-        Propagate ``x`` over ``u = (duration, speed, gamma_rate, max_substep, density, given)``.
+        Propagate ``x`` over ``u = (duration, speed, gamma_rate, max_substep, density)``.
 
         Sets ``F`` and the discrete ``Q`` (which depends on ``F``), both of which filterpy's
-        ``predict`` then uses for ``P = F P F' + Q``. ``given``: ``None``, or the ``(state,
-        F)`` of :func:`transition` computed already (a row of :func:`transition_batch`).
+        ``predict`` then uses for ``P = F P F' + Q``.
         """
-        duration, speed, gamma_rate, max_substep, density, given = u
-        if given is None:
-            state, self.F = transition(self.x[:, 0], duration, speed, gamma_rate, self.params,
-                                       max_substep)
-        else:
-            state, self.F = given[0].copy(), given[1]
+        duration, speed, gamma_rate, max_substep, density = u
+        state, self.F = transition(self.x[:, 0], duration, speed, gamma_rate, self.params,
+                                   max_substep)
         self.Q = discrete_process_noise(density, self.F, duration)
         state[THETA] = wrap(float(state[THETA]))
         self.x = state.reshape(STATE_SIZE, 1)
@@ -129,11 +128,12 @@ class SlipEKF:
     steps are caught by the bank of change hypotheses described in the module docstring.
 
     The main filter is a filterpy ``ExtendedKalmanFilter``. The change hypotheses are the same
-    filter on other states: ``bank='vectorised'`` (default) predicts and updates all of them in
-    one pass of numpy array operations (:func:`transition_batch`, batched gate and Kalman
-    update); ``bank='filters'`` runs each through a filterpy filter in turn, the reference the
-    vectorised bank is tested against (the same results to rounding, about three times slower
-    per step).
+    filter on other states: ``bank='vectorised'`` (default) predicts and updates the main filter
+    and all of them in one pass of numpy array operations (:func:`transition_batch`, batched
+    gate and Joseph-form Kalman update: :meth:`HypothesisBank.fuse`; the main filter alone, as
+    filterpy's filter, while no hypothesis runs); ``bank='filters'`` runs each through a
+    filterpy filter in turn, the reference the vectorised bank is tested against (the same
+    results to rounding, several times slower per step).
 
     :param params: vehicle geometry (``l_f``, ``l_r`` are used)
     :param settings: tuning
@@ -319,10 +319,15 @@ class SlipEKF:
             return self._estimate(True, frozen)
         self.stamp = stamp
         propagated = self._propagate_bank(duration, held, frozen)
-        accepted, nis, log_likelihood = self._advance(self._filter, duration, z, held, frozen,
-                                                      propagated)
-        weights = self._update_hypotheses(duration, z, held, frozen, log_likelihood,
-                                          propagated)
+        if propagated is not None:
+            accepted, nis, evidence = self._fuse_bank(duration, z, propagated)
+        else:
+            accepted, nis, log_likelihood = self._advance(self._filter, duration, z, held,
+                                                          frozen)
+            evidence = None
+            if len(self._bank):
+                evidence = self._advance_filters(duration, z, held) - log_likelihood
+        weights = self._update_hypotheses(duration, frozen, evidence)
         if self._held is not None and self._advance_held(duration, z, held, frozen, accepted):
             return self._estimate(True, frozen, nis=self._held_nis)
         if accepted:
@@ -337,20 +342,17 @@ class SlipEKF:
         return self._reject('gate', f'normalised innovation squared {nis:.3g} exceeds '
                             f'{self._gate:.3g}', frozen, nis, weights)
 
-    def _advance(self, filt, duration, z, held, frozen, propagated=None):
+    def _advance(self, filt, duration, z, held, frozen):
         """
         Predict one filter over ``duration`` and fuse ``z`` unless it fails the gate.
 
-        :param propagated: ``(states, F)`` of :func:`transition_batch` whose first row is this
-            filter's prediction, or ``None`` to compute it
         :return: ``(accepted, nis, log_likelihood)``: the normalised innovation squared and
             the Gaussian log-likelihood of the innovation (without the constant), with the
             innovation capped at the gate so that one outlier weighs a bounded amount
         """
         speed, gamma_rate = held
-        given = None if propagated is None else (propagated[0][0], propagated[1][0])
         filt.propagate((duration, speed, gamma_rate, self.settings.max_substep,
-                        self._density[frozen], given))
+                        self._density[frozen]))
         innovation = z - filt.x[:MEASUREMENT_SIZE, 0]           # residual(), inlined
         innovation[THETA] = wrap(float(innovation[THETA]))
         nis, log_determinant = gate_terms(filt.P, self._noise, innovation)
@@ -408,9 +410,9 @@ class SlipEKF:
         """
         Drop the expired hypotheses; predict the main filter and the rest in one batch.
 
-        :return: ``(states, F)`` of :func:`transition_batch` for ``[main, hypothesis 1, ...]``,
-            or ``None`` when no vectorised bank is running (the main filter then predicts
-            alone)
+        :return: ``(rows, states, F)``: the bank rows of ``[main, hypothesis 1, ...]``
+            (:meth:`HypothesisBank.with_main`) and their :func:`transition_batch`, or ``None``
+            when no vectorised bank is running (the main filter then predicts alone)
         """
         settings = self.settings
         bank = self._bank
@@ -420,19 +422,43 @@ class SlipEKF:
         bank.drop_older(self.stamp, settings.change_window)
         if not len(bank) or self.bank != 'vectorised':
             return None
-        rows = bank.with_main(self._filter.x[:, 0])
+        rows = bank.with_main(self._filter.x[:, 0], self._filter.P)
         speed, gamma_rate = held
-        return transition_batch(bank.states[rows], duration, speed, gamma_rate, self.params,
-                                settings.max_substep)
+        return (rows,) + transition_batch(bank.states[rows], duration, speed, gamma_rate,
+                                          self.params, settings.max_substep)
 
-    def _update_hypotheses(self, duration, z, held, frozen, main_log_likelihood, propagated):
+    def _fuse_bank(self, duration, z, propagated):
         """
-        Advance the change hypotheses, weigh them, take a change over when probable.
+        Fuse ``z`` into the main filter and the hypotheses together (:meth:`HypothesisBank.fuse`).
+
+        The main filter's update is its own (``_Filter.fuse``: gate, Joseph form, the tied
+        model, the heading wrapped after), batched with the hypotheses'.
+
+        :param propagated: what :meth:`_propagate_bank` returned
+        :return: ``(accepted, nis, evidence)``: the main filter's gate decision and normalised
+            innovation squared, and the log-likelihood ratios of the hypotheses against it
+        """
+        rows, states, jacobians = propagated
+        bank = self._bank
+        log_likelihoods, nis, accepted = bank.fuse(
+            rows, duration, z, states, jacobians, self._density[False], self._filter.R,
+            self._gate, self.settings.slip_model == 'tied')
+        state = bank.states[rows.start].copy()
+        state[THETA] = wrap(float(state[THETA]))
+        self._filter.x = state.reshape(STATE_SIZE, 1)
+        self._filter.P = bank.covariances[rows.start].copy()
+        return bool(accepted[0]), float(nis[0]), log_likelihoods[1:] - log_likelihoods[0]
+
+    def _update_hypotheses(self, duration, frozen, evidence):
+        """
+        Weigh the change hypotheses on their ``evidence``; take a change over when probable.
 
         Hypotheses still fresh after an alternative onset was taken over were started from the
         main filter before it; their log odds are re-referenced all the same. While frozen
         (speed below ``min_speed``) the bank is cleared, the alternative onsets with it.
 
+        :param evidence: the log-likelihood ratios of the hypotheses' innovations against the
+            main filter's, ``None`` without hypotheses
         :return: the weights of [main filter, hypotheses] (``HypothesisBank.weights``) if the bank
             ends the step as they were computed for, else ``None``
         """
@@ -441,15 +467,8 @@ class SlipEKF:
         if frozen or settings.change_rate <= 0.0:
             self._change_probability = 0.0
             return None
-        if len(bank):
-            if propagated is None:
-                log_likelihoods = self._advance_filters(duration, z, held)
-            else:
-                log_likelihoods = bank.fuse(
-                    duration, z, propagated[0][1:], propagated[1][1:], self._density[False],
-                    self._filter.R, self._gate, settings.slip_model == 'tied')
-            log_likelihoods -= main_log_likelihood
-            bank.log_odds[bank.rows()] += log_likelihoods
+        if evidence is not None:
+            bank.log_odds[bank.rows()] += evidence
         weights = bank.weights()
         fresh = bank.fresh[bank.rows()]
         new_change = bank.new_change(weights)

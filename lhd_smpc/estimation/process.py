@@ -32,7 +32,7 @@ IDENTITY.setflags(write=False)
 _TWO_PI = 2.0 * math.pi
 
 
-def yaw_rate_gradient(gamma, speed, gamma_rate, alpha, beta, params):
+def yaw_rate_gradient(gamma, speed, gamma_rate, alpha, beta, params, scale=1.0):
     """
     Return eq. 14's yaw rate ``omega`` and its partial derivatives by ``gamma, alpha, beta``.
 
@@ -43,16 +43,18 @@ def yaw_rate_gradient(gamma, speed, gamma_rate, alpha, beta, params):
     sin(alpha)``, ``dN/dgamma = dN/dbeta = -dN/dalpha - l_r u sin(alpha) = v cos(gamma + beta -
     alpha)``. Python floats or broadcastable arrays.
 
-    :return: ``(omega, d omega/d gamma, d omega/d alpha, d omega/d beta)``
+    :param scale: a factor on all four (the Runge-Kutta step of :func:`transition_batch`)
+    :return: ``scale`` times ``(omega, d omega/d gamma, d omega/d alpha, d omega/d beta)``
     """
     denominator = hinge_denominator(gamma, alpha, params)
     omega = yaw_rate(gamma, speed, gamma_rate, alpha, beta, params, denominator)
     trig = math if type(omega) is float else np
-    inverse = 1.0 / denominator
+    inverse = scale / denominator
     v_cos_turn = speed * trig.cos(gamma + beta - alpha)
     l_f_sin_hinge = params.l_f * trig.sin(gamma - alpha)
     l_r_sin_alpha = params.l_r * trig.sin(alpha)
-    return (omega, (v_cos_turn + omega * l_f_sin_hinge) * inverse,
+    return (omega if scale == 1.0 else scale * omega,
+            (v_cos_turn + omega * l_f_sin_hinge) * inverse,
             (-v_cos_turn - gamma_rate * l_r_sin_alpha - omega * (l_f_sin_hinge - l_r_sin_alpha))
             * inverse, v_cos_turn * inverse)
 
@@ -174,8 +176,8 @@ def transition_batch(states, duration, speed, gamma_rate, params, max_substep=0.
     # rates (N, 4, M).
     articulation = states[:, GAMMA:GAMMA + 1] + (h * u) * travel
     rates = np.empty((count, 4, travel.size))
-    for index, rate in enumerate(yaw_rate_gradient(articulation, v, u, alpha, beta, params)):
-        np.multiply(rate, h, out=rates[:, index])
+    for index, rate in enumerate(yaw_rate_gradient(articulation, v, u, alpha, beta, params, h)):
+        rates[:, index] = rate
     # Stage headings and sensitivities relative to the start (N, 4, 4 S) and at the end.
     staged = rates @ stage_map
     course = staged[:, 0, :-1] + (states[:, THETA:THETA + 1] + beta)
