@@ -53,10 +53,12 @@ def yaw_rate_gradient(gamma, speed, gamma_rate, alpha, beta, params, scale=1.0):
     v_cos_turn = speed * trig.cos(gamma + beta - alpha)
     l_f_sin_hinge = params.l_f * trig.sin(gamma - alpha)
     l_r_sin_alpha = params.l_r * trig.sin(alpha)
-    return (omega if scale == 1.0 else scale * omega,
-            (v_cos_turn + omega * l_f_sin_hinge) * inverse,
-            (-v_cos_turn - gamma_rate * l_r_sin_alpha - omega * (l_f_sin_hinge - l_r_sin_alpha))
-            * inverse, v_cos_turn * inverse)
+    omega_gamma = (v_cos_turn + omega * l_f_sin_hinge) * inverse
+    # d omega / d alpha = -(v cos(gamma + beta - alpha) + omega l_f sin(gamma - alpha)) / D
+    #                     - l_r sin(alpha) (u - omega) / D, its first term -d omega / d gamma
+    omega_alpha = l_r_sin_alpha * (omega - gamma_rate) * inverse - omega_gamma
+    return (omega if scale == 1.0 else scale * omega, omega_gamma, omega_alpha,
+            v_cos_turn * inverse)
 
 
 def derivative_and_jacobian(state, speed, gamma_rate, params):
