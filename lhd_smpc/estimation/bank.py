@@ -253,12 +253,12 @@ class HypothesisBank:
         put there). ``P = F (P + Q_c dt / 2) F' + Q_c dt / 2`` (the trapezoidal ``Q_d`` of
         :func:`~lhd_smpc.estimation.process.discrete_process_noise`), then with ``S = H P H' +
         R`` the normalised innovation squared, the gate and the log-likelihood, and for the
-        accepted rows ``K = P H' S^-1``, ``x += K y`` and the Joseph form ``P = (I - K H) P (I -
-        K H)' + K R K'`` (symmetrised), as the main filter's own update
-        (``ekf._Filter.fuse``), with the products by ``H = [I 0]`` taken as what they are:
-        ``A = (I - K H) P = P - K (H P)``, then ``A (I - K H)' + K R K' = A - (A H' - K R)
-        K'``. The headings are
-        not wrapped (only the innovations are): the mixture unwraps them.
+        accepted rows ``K = P H' S^-1``, ``x += K y`` and ``P = (I - K H) P`` (symmetrised); for
+        the main filter's row in the Joseph form ``P = (I - K H) P (I - K H)' + K R K'``, as its
+        own update (``ekf._Filter.fuse``), with the products by ``H = [I 0]`` taken as what they
+        are: ``A = (I - K H) P = P - K (H P)``, then ``A (I - K H)' + K R K' = A - (A H' - K R)
+        K'``. The headings are not wrapped (only the innovations are): the mixture unwraps
+        them.
 
         :param rows: the slice of the rows, the main filter's first
         :param states: the predicted states ``(K, 6)``
@@ -293,8 +293,9 @@ class HypothesisBank:
         if passed:
             gains = transposed_gains.transpose(0, 2, 1)
             updated = covariances - gains @ projected                     # A = (I - K H) P
-            updated -= (updated[:, :, :MEASUREMENT_SIZE] - gains * np.diagonal(noise)) @ \
-                transposed_gains                                          # A - (A H' - K R) K'
+            main = updated[0]                                             # Joseph form
+            main -= (main[:, :MEASUREMENT_SIZE] - gains[0] * np.diagonal(noise)) @ \
+                transposed_gains[0]                                       # A - (A H' - K R) K'
             moved = states + (weighted @ projected)[:, 0]                 # x + K y
             if passed == len(accepted):
                 states, covariances = moved, updated

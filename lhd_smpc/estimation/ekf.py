@@ -476,7 +476,7 @@ class SlipEKF:
         if new_change >= settings.change_probability:
             weights = self._take_over(weights, np.flatnonzero(fresh))
             new_change = bank.new_change(weights)
-        elif len(bank) and (weights[1:] * ~fresh).max() > weights[0]:
+        elif len(bank) and not fresh.all() and (weights[1:] * ~fresh).max() > weights[0]:
             weights = self._take_over(weights, np.flatnonzero(~fresh))
             new_change = bank.new_change(weights)
         self._change_probability = float(new_change)
@@ -581,15 +581,18 @@ class SlipEKF:
             # docstring); the covariance of the whole mixture about it.
             if weights is None:
                 weights = self._bank.weights()
-            fresh = weights[1:] * self._bank.fresh[self._bank.rows()]
-            new_change = float(fresh.sum())
-            decided = np.zeros(len(weights))
+            # On Python floats (a few rows: cheaper than numpy's calls).
+            main, *rows = weights.tolist()
+            fresh = self._bank.fresh[self._bank.rows()].tolist()
+            new_change = math.fsum(weight for weight, new in zip(rows, fresh) if new)
             if new_change >= 0.5:
-                decided[1:] = fresh / new_change
+                decided = [0.0] + [weight / new_change if new else 0.0
+                                   for weight, new in zip(rows, fresh)]
             else:
-                decided[0] = weights[0]
-                decided[1:] = weights[1:] - fresh
-                decided /= 1.0 - new_change
+                rest = 1.0 - new_change
+                decided = [main / rest] + [0.0 if new else weight / rest
+                                           for weight, new in zip(rows, fresh)]
+            decided = np.array(decided)
             state, covariance = self._bank.mixture(weights, self._filter.x[:, 0],
                                                    self._filter.P, decided)
         else:
