@@ -329,15 +329,16 @@ class HypothesisBank:
         newest hypothesis (``interval`` or one measurement interval ``duration``, whichever is
         longer, when the bank starts afresh).
 
-        :return: whether a hypothesis was started
+        :return: the log odds of the hypothesis started (the newest row), ``None`` if none was
         """
         if len(self) and stamp - self.starts[self.last - 1] < interval - 1e-9:
-            return False
+            return None
         span = stamp - float(self.starts[self.last - 1]) if len(self) else max(interval,
                                                                                duration)
-        row = self.insert(stamp, state, covariance, prior(rate, float(span)), True, span)
+        log_odds = prior(rate, float(span))
+        row = self.insert(stamp, state, covariance, log_odds, True, span)
         self.covariances[row, SLIP, SLIP] += jump
-        return True
+        return log_odds
 
     def take(self, offset):
         """

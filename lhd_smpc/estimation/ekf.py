@@ -459,8 +459,8 @@ class SlipEKF:
 
         :param evidence: the log-likelihood ratios of the hypotheses' innovations against the
             main filter's, ``None`` without hypotheses
-        :return: the weights of [main filter, hypotheses] (``HypothesisBank.weights``) if the bank
-            ends the step as they were computed for, else ``None``
+        :return: the weights of [main filter, hypotheses] (``HypothesisBank.weights``, the newest
+            hypothesis added if one was started), or ``None`` without a bank
         """
         settings = self.settings
         bank = self._bank
@@ -480,10 +480,13 @@ class SlipEKF:
             weights = self._take_over(weights, np.flatnonzero(~fresh))
             new_change = bank.new_change(weights)
         self._change_probability = float(new_change)
-        if bank.start(self.stamp, self._filter.x[:, 0], self._filter.P, self._jump,
-                      settings.change_rate, settings.change_interval, duration):
-            return None
-        return weights
+        log_odds = bank.start(self.stamp, self._filter.x[:, 0], self._filter.P, self._jump,
+                              settings.change_rate, settings.change_interval, duration)
+        if log_odds is None:
+            return weights
+        # The weights with the newest row: its odds are against the main filter's weight.
+        added = float(weights[0]) * math.exp(log_odds)
+        return np.append(weights, added) / (1.0 + added)
 
     def _take_over(self, weights, candidates):
         """
