@@ -4,7 +4,7 @@ import math
 from pathlib import Path
 
 from lhd_smpc.estimation.ekf import SlipEKF
-from lhd_smpc.estimation.estimate import filtered_pose
+from lhd_smpc.estimation.estimate import filtered_pose, gated_pose
 from lhd_smpc.estimation.process import (ALPHA, BETA, derivative_and_jacobian, residual, SLIP,
                                          THETA, transition, transition_batch)
 from lhd_smpc.estimation.settings import EkfSettings
@@ -193,6 +193,7 @@ def test_gate_rejects_an_outlier_without_moving_the_slip():
     outlier = integrate(state, 2.0, 0.0, 0.03, 0.03, 0.2, PARAMS)[0] + (0.0, 1.0, 0.0, 0.0)
     estimate = ekf.step(10.2, outlier, 2.0, 0.0)
     assert not estimate.accepted and estimate.reason.startswith('gate')
+    assert estimate.jump is None, 'a lone outlier is no jump of the localisation'
     assert estimate.nis > ekf.settings.gate_threshold
     assert ekf.rejected['gate'] == 1
     assert abs(estimate.beta - beta) < 1e-3
@@ -217,10 +218,14 @@ def test_persistent_gate_failures_reinitialise_the_pose():
     assert abs(results[-1].beta - 0.03) < 0.01
 
 
-def glitch_run(ekf, glitch_start, glitch_length, size=0.5, duration=8.0, period=0.02, seed=3):
+def glitch_run(ekf, glitch_start, glitch_length, size=0.5, duration=8.0, period=0.02, seed=3,
+               drift=0.0, slip_after=0.03, fixes=None):
     """
     Drive straight at 2 m/s under beta = alpha = 0.03 at 50 Hz; the fixes jump ``size`` in y.
 
+    :param drift: rate [m/s] at which the jump grows while it lasts
+    :param slip_after: the slip (both angles) from ``glitch_start`` on
+    :param fixes: a list to append each fix ``z`` to
     :return: ``[(t, true state, estimate, glitched)]``
     """
     rng = np.random.default_rng(seed)
@@ -230,11 +235,14 @@ def glitch_run(ekf, glitch_start, glitch_length, size=0.5, duration=8.0, period=
     for k in range(int(round(duration / period)) + 1):
         t = k * period
         if k:
-            state, _ = integrate(state, 2.0, 0.0, 0.03, 0.03, period, PARAMS)
+            slip = 0.03 if t - period < glitch_start - 1e-9 else slip_after
+            state, _ = integrate(state, 2.0, 0.0, slip, slip, period, PARAMS)
         z = state + rng.normal(0.0, 1.0, 4) * scale
         glitched = glitch_start - 1e-9 <= t < glitch_start + glitch_length - 1e-9
         if glitched:
-            z[1] += size
+            z[1] += size + drift * (t - glitch_start)
+        if fixes is not None:
+            fixes.append(z)
         rows.append((t, state.copy(), ekf.step(t, z, 2.0, 0.0), glitched))
     return rows
 
@@ -251,6 +259,40 @@ def test_a_glitch_within_gate_timeout_is_gated_out_and_the_true_pose_taken_at_on
     # The filtered pose follows the prediction through the glitch.
     worst = max(abs(estimate.state[1] - state[1]) for t, state, estimate, _ in rows if t >= 2.0)
     assert worst < 0.03, f'filtered y off the truth by {worst:.3f} m'
+
+
+def test_through_a_glitch_the_gated_pose_is_the_fix_less_the_jump_and_shows_a_slip_step():
+    # The slip steps 0.03 -> 0.07 rad as a 0.5 m glitch begins: only the fixes show the step.
+    ekf = SlipEKF(PARAMS, EkfSettings())
+    fixes = []
+    rows = glitch_run(ekf, 4.0, 1.0, period=0.05, slip_after=0.07, fixes=fixes)
+    glitch = [(state, estimate, z) for (_, state, estimate, bad), z in zip(rows, fixes) if bad]
+    assert glitch[0][1].jump is None and len(glitch) == 20
+    gated, jumps = [], 0
+    for state, estimate, z in glitch:
+        assert not estimate.accepted
+        if estimate.jump is not None:
+            jumps += 1
+            assert 'a glitch' in estimate.reason
+            np.testing.assert_allclose(estimate.jump, (0.0, 0.5), atol=0.1)
+        pose = gated_pose(estimate, z, 2.0, 0.0, PARAMS, ekf.settings)
+        gated.append(abs(pose.y - state[1]))
+    assert jumps >= 15, f'{jumps} of 20 fixes taken for the glitch'
+    assert ekf.rejected['gate'] == 20 and ekf.reinitialised == 0
+    # The filter predicts through the glitch on the slip from before: it drifts off.
+    state, estimate, _ = glitch[-1]
+    assert abs(estimate.state[1] - state[1]) > 0.06
+    assert np.mean(gated) < 0.045, f'gated pose off the truth by {np.mean(gated):.3f} m on average'
+    assert next(row for row in rows if row[0] >= 5.0 - 1e-9)[2].accepted
+
+
+def test_a_jump_that_keeps_moving_is_no_glitch_and_the_gated_pose_predicts_through_it():
+    # The fixes jump 0.5 m and then run away at 0.5 m/s: soon none fits the jump.
+    ekf = SlipEKF(PARAMS, EkfSettings())
+    rows = glitch_run(ekf, 4.0, 1.0, period=0.05, drift=0.5)
+    glitched = [estimate for _, _, estimate, bad in rows if bad]
+    assert glitched[1].jump is not None
+    assert all(estimate.jump is None and not estimate.accepted for estimate in glitched[-10:])
 
 
 def test_after_a_glitch_past_gate_timeout_the_track_from_before_is_taken_back():

@@ -31,7 +31,10 @@ measurements old has a wild slip mean), and its covariance is the mean square er
 under the whole mixture, so the 3 sigma bound still covers every hypothesis.
 
 A fix the gate rejects moves neither the state nor the pose (:mod:`lhd_smpc.estimation.
-estimate`): through a localisation glitch both follow the model's prediction. Only when every
+estimate`): through a localisation glitch both follow the model's prediction. A glitch's fixes
+share one jump, which the first of them measures against the prediction, so the estimate names
+it (``SlipEstimate.jump``) and ``odometry/gated`` carries the fix less it, which still moves as
+the vehicle does (a slip step under the glitch shows there, not in the prediction). Only when every
 fix has been gated out for ``gate_timeout`` is the pose re-initialised from the fixes (a
 relocalisation); the track from before is then predicted on for a while, and the first fix
 that fits it again, while the new track rejects it, brings it back, so a glitch that outlasts
@@ -57,6 +60,7 @@ REJECTION_KINDS = ('non_finite', 'out_of_order', 'gate')
 BANKS = ('vectorised', 'filters')
 # The track from before a gate-timeout re-initialisation is kept this many gate_timeout.
 HELD_LIFETIME = 2.0
+POSITION = slice(0, 2)
 
 
 class _Filter(ExtendedKalmanFilter):
@@ -223,6 +227,10 @@ class SlipEKF:
         # (re-initialisation stamp, x, P) of the track before a gate-timeout re-initialisation.
         self._held = None
         self._held_nis = math.nan
+        # Position offset [m] of the fixes since the first one gated out, or None; the
+        # position of the last fix taken and of the estimate there.
+        self._jump_offset = None
+        self._last_taken = None
         self._previous_inputs = None
         self._clear_bank()
         self._change_probability = 0.0
@@ -317,10 +325,11 @@ class SlipEKF:
         if duration > self.settings.max_interval:
             self._reinitialise_pose(stamp, z)
             return self._estimate(True, frozen)
+        after_accepted = self._last_accepted == self.stamp
         self.stamp = stamp
         propagated = self._propagate_bank(duration, held, frozen)
-        accepted, nis, log_likelihood = self._advance(self._filter, duration, z, held, frozen,
-                                                      propagated)
+        self._predict(self._filter, duration, held, frozen, propagated)
+        accepted, nis, log_likelihood, jump = self._fuse_fix(z, frozen, after_accepted)
         weights = self._update_hypotheses(duration, z, held, frozen, log_likelihood,
                                           propagated)
         if self._held is not None and self._advance_held(duration, z, held, frozen, accepted):
@@ -334,6 +343,12 @@ class SlipEKF:
             self._held = before
             return self._reject('gate', f'innovation {nis:.3g} > {self._gate:.3g} for longer '
                                 'than gate_timeout: pose re-initialised', frozen, nis)
+        if jump is not None:
+            dx, dy = jump.tolist()
+            return self._reject('gate', f'normalised innovation squared {nis:.3g} exceeds '
+                                f'{self._gate:.3g}: a glitch, the fix fits less a jump of '
+                                f'{math.hypot(dx, dy):.3g} m', frozen, nis, weights,
+                                jump=(dx, dy))
         return self._reject('gate', f'normalised innovation squared {nis:.3g} exceeds '
                             f'{self._gate:.3g}', frozen, nis, weights)
 
@@ -347,10 +362,70 @@ class SlipEKF:
             the Gaussian log-likelihood of the innovation (without the constant), with the
             innovation capped at the gate so that one outlier weighs a bounded amount
         """
+        self._predict(filt, duration, held, frozen, propagated)
+        return self._fuse(filt, z, frozen)
+
+    def _localisation_jump(self, z):
+        """
+        Return the jump of the localisation at a fix the gate rejected right after one it took.
+
+        A jump is a fix that moved further since the last one taken than the filter moved from
+        its estimate there, by more than the gate allows against the noise of two fixes
+        (``2 R`` of the position): a slip step or a drift moves the fixes a few centimetres a
+        period away from the prediction, a glitch its whole offset at once. The jump is then
+        the fix less the prediction (the offset the next fixes share); else ``None`` (an
+        outlier, or a drift the filter has not followed).
+        """
+        fix, estimate = self._last_taken
+        predicted = self._filter.x[POSITION, 0]
+        if self._is_jump((z[POSITION] - fix) - (predicted - estimate)):
+            return z[POSITION] - predicted
+        return None
+
+    def _fuse_fix(self, z, frozen, after_accepted):
+        """
+        Fuse the fix ``z`` into the predicted main filter; tell a glitch's fix by its jump.
+
+        A localisation glitch shifts every fix it spans by one offset, which the first fix the
+        gate rejects measures against the prediction (:meth:`_localisation_jump`). While it
+        lasts, a fix the gate rejects that fits the prediction less that offset is a fix of the
+        glitch: the filter fuses none of them (the offset is known only to the noise of one
+        fix, and fused at 50 Hz it would pull the track), but ``odometry/gated`` gives the fix
+        less the jump (:func:`~lhd_smpc.estimation.estimate.gated_pose`), which moves as the
+        vehicle does, where the prediction alone would miss a slip step under the glitch.
+
+        :return: ``(accepted, nis, log_likelihood, jump)``: what :meth:`_fuse` returned for
+            ``z``, and the jump ``z`` fits less (``None`` if it was fused, or fits none)
+        """
+        filt = self._filter
+        accepted, nis, log_likelihood = self._fuse(filt, z, frozen)
+        if accepted:
+            self._jump_offset = None
+            self._last_taken = (z[POSITION].copy(), filt.x[POSITION, 0].copy())
+            return True, nis, log_likelihood, None
+        if self._jump_offset is None:
+            if after_accepted:
+                self._jump_offset = self._localisation_jump(z)
+            return False, nis, log_likelihood, None
+        innovation = z - filt.x[:MEASUREMENT_SIZE, 0]
+        innovation[POSITION] -= self._jump_offset
+        innovation[THETA] = wrap(float(innovation[THETA]))
+        fits = gate_terms(filt.P, self._noise, innovation)[0] <= self._gate
+        return False, nis, log_likelihood, (self._jump_offset if fits else None)
+
+    def _is_jump(self, moved):
+        """Whether a position change ``moved`` is beyond the gate against two fixes' noise."""
+        return float(np.sum(np.square(moved) / (2.0 * self._noise[POSITION]))) > self._gate
+
+    def _predict(self, filt, duration, held, frozen, propagated=None):
+        """Predict one filter over ``duration`` (``propagated``: as :meth:`_advance`)."""
         speed, gamma_rate = held
         given = None if propagated is None else (propagated[0][0], propagated[1][0])
         filt.propagate((duration, speed, gamma_rate, self.settings.max_substep,
                         self._density[frozen], given))
+
+    def _fuse(self, filt, z, frozen):
+        """Fuse ``z`` into one predicted filter unless it fails the gate (as :meth:`_advance`)."""
         innovation = z - filt.x[:MEASUREMENT_SIZE, 0]           # residual(), inlined
         innovation[THETA] = wrap(float(innovation[THETA]))
         nis, log_determinant = gate_terms(filt.P, self._noise, innovation)
@@ -393,6 +468,8 @@ class SlipEKF:
             return False
         self._filter.x, self._filter.P = engine.x.copy(), engine.P.copy()
         self._held = None
+        self._jump_offset = None
+        self._last_taken = (z[POSITION].copy(), engine.x[POSITION, 0].copy())
         self._clear_bank()
         self._change_probability = 0.0
         self._last_accepted = self.stamp
@@ -549,13 +626,15 @@ class SlipEKF:
     def _set(self, stamp, state, covariance):
         self._filter.x = state.reshape(STATE_SIZE, 1)
         self._filter.P = covariance
+        self._last_taken = (state[POSITION].copy(), state[POSITION].copy())
         self.stamp = stamp
         self._last_accepted = stamp
         self._held = None
+        self._jump_offset = None
         self._clear_bank()
         self._change_probability = 0.0
 
-    def _estimate(self, accepted, frozen, reason='', nis=math.nan, weights=None):
+    def _estimate(self, accepted, frozen, reason='', nis=math.nan, weights=None, jump=None):
         """Return the estimate; ``weights``: the bank's current weights, if known."""
         if len(self._bank):
             # The mean of the more probable of "a new change" and "no new change" (module
@@ -581,11 +660,11 @@ class SlipEKF:
             accepted=accepted, frozen=frozen, reason=reason, nis=nis,
             rejected=dict(self.rejected), reinitialised=self.reinitialised,
             reacquired=self.reacquired,
-            change_probability=self._change_probability, changes=self.changes)
+            change_probability=self._change_probability, changes=self.changes, jump=jump)
 
-    def _reject(self, kind, reason, frozen=False, nis=math.nan, weights=None):
+    def _reject(self, kind, reason, frozen=False, nis=math.nan, weights=None, jump=None):
         """Count a rejection; return the estimate as it stands (``None`` before the first)."""
         self.rejected[kind] += 1
         if not self.initialised:
             return None
-        return self._estimate(False, frozen, f'{kind}: {reason}', nis, weights)
+        return self._estimate(False, frozen, f'{kind}: {reason}', nis, weights, jump)

@@ -8,7 +8,7 @@ publish (a fix the gate rejects moves neither).
 
 from dataclasses import dataclass, field
 import math
-from typing import Dict
+from typing import Dict, Optional, Tuple
 
 from lhd_smpc.estimation.process import ALPHA, BETA, GAMMA, PLANAR, THETA, X, Y
 from lhd_smpc.geometry import wrap_angle
@@ -38,6 +38,10 @@ class SlipEstimate:
     :param change_probability: posterior probability that the slip stepped again (a new change
         hypothesis, started within the last ``change_window``) [-]
     :param changes: slip steps taken over so far
+    :param jump: ``(dx, dy)`` [m] when the gate rejected the fix but it fits the prediction
+        less this jump of the localisation, measured at the first fix the gate rejected (a
+        glitch shifts the fixes it spans by one offset; their motion is still the vehicle's),
+        else ``None``
     """
 
     stamp: float
@@ -55,6 +59,7 @@ class SlipEstimate:
     reacquired: int = 0
     change_probability: float = 0.0
     changes: int = 0
+    jump: Optional[Tuple[float, float]] = None
 
     @property
     def std(self):
@@ -116,17 +121,23 @@ def gated_pose(estimate, z, speed, gamma_rate, params, settings):
     Return the measured pose where the filter fused ``z``, else the filtered one.
 
     The fix itself, with its covariance ``R`` (``settings.measurement_covariance``), when the
-    gate took it; the model's prediction (:func:`filtered_pose`) when it rejected it. A glitch
-    moves nothing, as in the filtered pose, but a good fix passes unsmoothed and without the
-    filter's lag: with one fix per control period there is little noise to smooth and the lag
-    after a slip step costs more (doc/nodes/tracking_error.md).
+    gate took it; the fix less the jump when it is a glitch's (``estimate.jump``), so that a
+    slip step under the glitch still shows; the model's prediction (:func:`filtered_pose`) when
+    the gate rejected it otherwise. A glitch moves nothing, as in the filtered pose, but a good
+    fix passes unsmoothed and without the filter's lag: with one fix per control period there
+    is little noise to smooth and the lag after a slip step costs more
+    (doc/nodes/tracking_error.md).
 
     :param z: the measurement ``[x_f, y_f, theta_f, gamma]`` given with the estimate
     """
     pose = filtered_pose(estimate, speed, gamma_rate, params)
-    if not estimate.accepted:
+    if estimate.accepted:
+        dx = dy = 0.0
+    elif estimate.jump is not None:
+        dx, dy = estimate.jump
+    else:
         return pose
     covariance = settings.measurement_covariance[np.ix_(PLANAR, PLANAR)]
-    return FilteredPose(stamp=pose.stamp, x=float(z[X]), y=float(z[Y]),
+    return FilteredPose(stamp=pose.stamp, x=float(z[X]) - dx, y=float(z[Y]) - dy,
                         yaw=wrap_angle(float(z[THETA])), covariance=covariance,
                         speed=pose.speed, yaw_rate=pose.yaw_rate, accepted=True)
