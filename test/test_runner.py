@@ -2,9 +2,11 @@
 
 import os
 from pathlib import Path
+import signal
 import subprocess
 import sys
 
+from geometry_msgs.msg import TwistWithCovarianceStamped
 from lhd_smpc.nodes.runner import run_node
 import pytest
 import rclpy
@@ -74,3 +76,36 @@ def test_a_sigint_inside_rclpy_exits_cleanly_even_before_rclpy_has_shut_down(spa
     for process in processes:
         output, _ = process.communicate(timeout=60)
         assert process.returncode == 0 and 'clean exit' in output, output
+
+
+def test_a_node_process_ended_by_sigint_while_it_answers_its_inputs_prints_no_traceback(
+        context, executor, spin_until, spawn):
+    # Three slip estimators answering odometry at 500 Hz, each busy in its callback for a good
+    # part of the time: a SIGINT landing in one used to leave it publishing on a context that
+    # rclpy's signal thread had shut down (a FATAL "publisher's context is invalid" traceback).
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(root))
+
+    def node(name, *parameters, **kwargs):
+        arguments = [item for parameter in parameters for item in ('-p', parameter)]
+        return spawn([sys.executable, '-m', f'lhd_smpc.nodes.{name}', '--ros-args', *arguments],
+                     cwd=root, env=env, **kwargs)
+    node('kinematic_sim', 'mode:=realtime', 'publish_rate:=500.0', stdout=subprocess.DEVNULL,
+         stderr=subprocess.DEVNULL)
+    estimators = [node('slip_estimator', stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                       text=True) for _ in range(3)]
+    estimates = []
+    probe = rclpy.create_node('sigint_probe', context=context)
+    probe.create_subscription(TwistWithCovarianceStamped, 'slip_estimate', estimates.append, 50)
+    executor.add_node(probe)
+    try:
+        assert spin_until(lambda: len(estimates) >= 600, 60.0), len(estimates)
+        for process in estimators:
+            os.killpg(process.pid, signal.SIGINT)
+        for process in estimators:
+            output, _ = process.communicate(timeout=60)
+            assert process.returncode == 0, output
+            assert 'Traceback' not in output and 'FATAL' not in output, output
+    finally:
+        executor.remove_node(probe)
+        probe.destroy_node()

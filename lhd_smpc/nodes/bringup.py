@@ -13,6 +13,7 @@ after ``duration`` seconds of simulated time or ``laps`` laps of the path, which
 
 import argparse
 from contextlib import contextmanager
+import gc
 import math
 from pathlib import Path
 import sys
@@ -22,7 +23,8 @@ from ament_index_python.packages import get_package_share_directory, PackageNotF
 from lhd_smpc.nodes.kinematic_sim import KinematicSim
 from lhd_smpc.nodes.parameters import NodeParameters, ParameterError, ParamSpec
 from lhd_smpc.nodes.path_planner import PathPlanner
-from lhd_smpc.nodes.runner import DEFAULT_EXECUTOR, EXECUTORS, make_executor
+from lhd_smpc.nodes.runner import (DEFAULT_EXECUTOR, EXECUTORS, make_executor,
+                                   NO_SIGNAL_HANDLERS, StopSignals)
 from lhd_smpc.nodes.slip_estimator import SlipEstimator
 from lhd_smpc.nodes.switching_mpc import SwitchingMpc
 from lhd_smpc.nodes.tracking_error import TrackingError
@@ -68,8 +70,11 @@ def config_path(name):
 class Bringup(Node):
     """Hold the end condition of a scenario (node ``bringup``) beside the five loop nodes."""
 
-    def __init__(self, **kwargs):
-        super().__init__('bringup', **kwargs)
+    def __init__(self, parameter_overrides=(), **kwargs):
+        # On the wall clock whatever the scenario's use_sim_time: nothing here reads the clock,
+        # and a /clock subscription would be one more callback per simulated step.
+        super().__init__('bringup', parameter_overrides=[
+            Parameter('use_sim_time', value=False), *parameter_overrides], **kwargs)
         self.parameters = NodeParameters(self, SPECS)
 
 
@@ -122,12 +127,14 @@ class Loop:
         path = self.nodes['path_planner'].path
         return self.nodes['kinematic_sim'].sim.distance / path.length if path else 0.0
 
-    def run(self, duration=None, laps=None, progress=None, wall_timeout=math.inf):
+    def run(self, duration=None, laps=None, progress=None, wall_timeout=math.inf, stop=None):
         """
         Spin until ``duration`` [s] of simulated time or ``laps`` laps (0: no limit) have passed.
 
         Both default to the ``bringup`` node's parameters. ``progress(loop)`` is called every
-        ``progress_period`` simulated seconds. Return the wall time spent [s].
+        ``progress_period`` simulated seconds. A :class:`~lhd_smpc.nodes.runner.StopSignals`
+        ``stop`` ends the run after the callback in progress once a signal came. Return the wall
+        time spent [s].
         """
         values = self.bringup.parameters.values
         duration = values['duration'] if duration is None else duration
@@ -135,7 +142,7 @@ class Loop:
         period = values['progress_period']
         next_report = period
         start = time.perf_counter()
-        while self.context.ok():
+        while self.context.ok() and not (stop is not None and stop.requested):
             if duration and self.sim_time >= duration - 1e-9:
                 break
             if laps and self.laps >= laps:
@@ -216,15 +223,23 @@ def main(args=None):
     parser.add_argument('--duration', type=float, help='simulated seconds (overrides the YAML)')
     parser.add_argument('--laps', type=float, help='laps of the path (overrides the YAML)')
     options = parser.parse_args(remove_ros_args(['bringup'] + args)[1:])
-    rclpy.init(args=ros_arguments(args, options.realtime))
+    rclpy.init(args=ros_arguments(args, options.realtime),
+               signal_handler_options=NO_SIGNAL_HANDLERS)
     loop = None
     try:
-        loop = Loop(rclpy.get_default_context())
-        logger = loop.bringup.get_logger()
-        logger.info('loop up: ' + ', '.join(loop.nodes) + f' ({loop.executor_kind} executor)')
-        wall = loop.run(options.duration, options.laps,
-                        progress=lambda lp: logger.info(
-                            f't_sim = {lp.sim_time:.0f} s, laps = {lp.laps:.2f}'))
+        with StopSignals() as stop:
+            loop = Loop(rclpy.get_default_context())
+            logger = loop.bringup.get_logger()
+            logger.info('loop up: ' + ', '.join(loop.nodes) + f' ({loop.executor_kind} '
+                        'executor)')
+            # What is alive now lives as long as the process: the cyclic garbage collector
+            # no longer scans it (a full collection of the loaded modules took 40-150 ms).
+            gc.freeze()
+            wall = loop.run(options.duration, options.laps, stop=stop,
+                            progress=lambda lp: logger.info(
+                                f't_sim = {lp.sim_time:.0f} s, laps = {lp.laps:.2f}'))
+        if stop.requested:
+            return
         logger.info(f'scenario done: t_sim = {loop.sim_time:.1f} s in {wall:.1f} s wall '
                     f'({loop.sim_time / max(wall, 1e-9):.1f}x real time)')
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -6,8 +6,11 @@ Start and stop a node the Jazzy way: the executor, ``main()``'s spin loop, the p
 :class:`lhd_smpc.nodes.parameters.ParameterError` at start as one line and exit code 2.
 """
 
+import gc
 import os
+import signal
 import sys
+import threading
 import time
 
 from ament_index_python.packages import get_package_share_directory, PackageNotFoundError
@@ -16,6 +19,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.signals import SignalHandlerOptions
 
 InvalidHandle = _rclpy.InvalidHandle
 # 'events': rclpy.experimental.EventsExecutor (C++, the faster); 'single_threaded': rclpy's
@@ -73,10 +77,47 @@ def make_executor(kind, context=None):
     raise ValueError(f'executor: expected one of {", ".join(EXECUTORS)}, got {kind!r}')
 
 
+class StopSignals:
+    """
+    SIGINT and SIGTERM ask a spin loop to stop between two callbacks (``with StopSignals()``).
+
+    rclpy's own handler shuts every context down from its signal thread at once: a callback
+    running then (a timer publishing, a subscription answering) fails in its next publish with
+    "publisher's context is invalid", and the EventsExecutor prints it as a FATAL traceback.
+    Here the signal only sets :attr:`requested`; the loop ends after the callback in progress,
+    then the node is destroyed and rclpy shut down in order. Use with
+    ``rclpy.init(..., signal_handler_options=SignalHandlerOptions.NO)``; outside the main thread
+    (where Python cannot handle signals) it installs nothing.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.requested = False
+        self._previous = {}
+
+    def _handle(self, _signum, _frame):
+        self.requested = True
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for signum in self.SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *_):
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous = {}
+
+
+# rclpy.init without rclpy's signal handlers (StopSignals handles them).
+NO_SIGNAL_HANDLERS = SignalHandlerOptions.NO
 # How long run_node waits for rclpy's shutdown after a RuntimeError out of spin [s].
 SHUTDOWN_GRACE = 1.0
-# run_node: longest wait of one spin_once [s] (a shutdown wakes it at once).
-SPIN_PERIOD = 0.5
+# run_node: longest wait of one spin_once [s] (a shutdown wakes it at once; a signal is seen
+# when it returns).
+SPIN_PERIOD = 0.1
 
 
 PACKAGE_NAME = 'lhd_smpc'
@@ -111,27 +152,32 @@ def run_node(node_class, args=None, executor=None, **kwargs):
     :data:`DEFAULT_EXECUTOR`. An unknown name exits with 2 before ``rclpy.init``.
 
     A :class:`ParameterError` at start is printed as one line and the process exits with 2.
-    A Ctrl-C that lands inside rclpy's C++ take surfaces as pybind11's ``RuntimeError`` (unable
-    to convert a call argument) instead of ``KeyboardInterrupt``. rclpy's signal handler shuts
-    the context down from its own thread a moment after the interrupt: when that happens within
-    :data:`SHUTDOWN_GRACE`, the exit is clean too. Any other ``RuntimeError`` is raised.
+    SIGINT and SIGTERM end the spin loop after the callback in progress (:class:`StopSignals`),
+    quietly: no callback is cut off in the middle of its publications. A ``RuntimeError`` out of
+    spin after rclpy was shut down within :data:`SHUTDOWN_GRACE` (a shutdown from elsewhere
+    under a take: pybind11's "unable to convert a call argument") is a clean exit too; any
+    other is raised.
     """
     kind = executor or os.environ.get(EXECUTOR_VARIABLE) or DEFAULT_EXECUTOR
     if kind not in EXECUTORS:
         print(f'[{node_class.__name__}] refusing to start: {EXECUTOR_VARIABLE}: expected one '
               f'of {", ".join(EXECUTORS)}, got {kind!r}', file=sys.stderr)
         sys.exit(2)
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=NO_SIGNAL_HANDLERS)
     node = spinner = None
     try:
-        node = node_class(**kwargs)
-        spinner = make_executor(kind, node.context)
-        spinner.add_node(node)
-        # spin_once, not spin: an exception out of a callback leaves the EventsExecutor's spin
-        # logging it and spinning on (a process at 100 % of a core that ignores SIGTERM),
-        # while its spin_once raises it here, as the SingleThreadedExecutor does.
-        while node.context.ok():
-            spinner.spin_once(timeout_sec=SPIN_PERIOD)
+        with StopSignals() as stop:
+            node = node_class(**kwargs)
+            spinner = make_executor(kind, node.context)
+            spinner.add_node(node)
+            # What is alive now lives as long as the process: the cyclic garbage collector no
+            # longer scans it (a full collection of the loaded modules pauses 40-150 ms).
+            gc.freeze()
+            # spin_once, not spin: an exception out of a callback leaves the EventsExecutor's
+            # spin logging it and spinning on (a process at 100 % of a core that ignores
+            # SIGTERM), while its spin_once raises it here, as the SingleThreadedExecutor does.
+            while node.context.ok() and not stop.requested:
+                spinner.spin_once(timeout_sec=SPIN_PERIOD)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
