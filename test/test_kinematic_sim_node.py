@@ -13,7 +13,9 @@ from lhd_smpc.vehicle import (GAMMA, integrate, Simulator, THETA, VehicleParams,
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
+import rclpy
 from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
 from topic_driver import Driver
 import yaml
 
@@ -182,6 +184,33 @@ def test_realtime_watchdog_engages_and_releases(make, spin_until):
     stamps = probe.stamps()
     assert np.all(np.diff(stamps) > 0.0)
     assert sim.sim.distance == pytest.approx(2.0 * sim.sim.time)
+
+
+def test_joint_states_of_a_measurement_go_out_before_its_odometry(make, spin_until, context,
+                                                                   executor):
+    # A consumer that fires on odometry (slip_estimator, tracking_error) then finds the
+    # articulation of the same stamp, in real time too, not the one of the tick before.
+    make([Parameter('mode', value='realtime'), Parameter('publish_rate', value=100.0)])
+    published = {'odom': {}, 'joint_states': {}}
+    listener = rclpy.create_node('order_listener', context=context)
+
+    def record(topic):
+        def take(msg, info):
+            published[topic][stamp_to_seconds(msg.header.stamp)] = info['source_timestamp']
+        return take
+    listener.create_subscription(Odometry, 'odom', record('odom'), sensor_qos(depth=50))
+    listener.create_subscription(JointState, 'joint_states', record('joint_states'),
+                                 sensor_qos(depth=50))
+    executor.add_node(listener)
+    try:
+        assert spin_until(lambda: len(set(published['odom']) & set(published['joint_states']))
+                          >= 30, timeout=10.0)
+        both = set(published['odom']) & set(published['joint_states'])
+        assert all(published['joint_states'][stamp] <= published['odom'][stamp]
+                   for stamp in both)
+    finally:
+        executor.remove_node(listener)
+        listener.destroy_node()
 
 
 def test_noise_goes_to_the_published_state_only(make, spin_until):

@@ -7,8 +7,10 @@ publishes ``odom``
 (nav_msgs/Odometry of the front axle), ``joint_states`` (``articulation_joint``: gamma, gamma_dot),
 ``true_slip`` (geometry_msgs/Vector3Stamped, x = beta, y = alpha), the noise-free
 ``ground_truth/odom`` and ``ground_truth/joint_states`` (for evaluation only: a real vehicle has
-neither), and, with ``publish_clock``, ``/clock``. The model and the slip profiles live in
-:mod:`lhd_smpc.vehicle` and :mod:`lhd_smpc.slip`; this node only converts.
+neither; each built and sent only while someone subscribes to it), and, with ``publish_clock``,
+``/clock``. Each measurement's ``joint_states`` goes out before its ``odom``, so a node that
+fires on the odometry finds the articulation of the same stamp there already. The model and the
+slip profiles live in :mod:`lhd_smpc.vehicle` and :mod:`lhd_smpc.slip`; this node only converts.
 
 Two modes (``mode``):
 
@@ -431,43 +433,62 @@ class KinematicSim(ManagedNode):
             self._set_status()
 
     def _messages_now(self):
+        """
+        Return what one publication sends: the ``/clock``, the measurements and the truth.
+
+        The measurements are messages; the truth (``true_slip``, ``ground_truth/*``: evaluation
+        only) is kept as its values, a message is built when it is published to a subscriber.
+        """
         values = self.parameters.values
-        stamp = seconds_to_stamp(self.stamp)
         # The measurement now, then those the localisation delivers now (late, or none).
         self.localization.push(self.sim.time, self.noise.apply(self.sim.state), self.sim.speed,
                                self.sim.yaw_rate(), self.applied_rate)
         measurements = [self._measurement_messages(values, self.t0 + t_sim, *sample)
                         for t_sim, *sample in self.localization.deliver(self.sim.time)]
-
-        slip = Vector3Stamped()
-        slip.header.stamp = stamp
-        slip.header.frame_id = values['base_frame']
-        slip.vector.x = self.sim.beta
-        slip.vector.y = self.sim.alpha
-
-        # Evaluation only: the true pose, the true velocity in base_link (slip included) and
-        # the true articulation and its rate now.
-        state = self.sim.state
-        truth = Odometry()
-        truth.header.stamp = stamp
-        truth.header.frame_id = values['odom_frame']
-        truth.child_frame_id = values['base_frame']
-        fill_pose(truth.pose.pose, state[X], state[Y], state[THETA])
-        truth.twist.twist.linear.x = self.sim.speed * math.cos(self.sim.beta)
-        truth.twist.twist.linear.y = self.sim.speed * math.sin(self.sim.beta)
-        truth.twist.twist.angular.z = self.sim.yaw_rate()
-        truth_joints = JointState()
-        truth_joints.header.stamp = stamp
-        truth_joints.header.frame_id = values['base_frame']
-        truth_joints.name = [values['joint_name']]
-        truth_joints.position = [float(state[GAMMA])]
-        truth_joints.velocity = [float(self.applied_rate)]
-
+        stamp = seconds_to_stamp(self.stamp)
+        sim = self.sim
+        truth = (stamp, tuple(float(value) for value in sim.state), sim.speed, sim.beta,
+                 sim.alpha, sim.yaw_rate(), float(self.applied_rate))
         clock = None
         if self._clock_pub is not None:
             clock = ClockMsg()
             clock.clock = stamp
-        return clock, measurements, slip, truth, truth_joints
+        return clock, measurements, truth
+
+    def _slip_message(self, truth):
+        stamp, _, _, beta, alpha, _, _ = truth
+        slip = Vector3Stamped()
+        slip.header.stamp = stamp
+        slip.header.frame_id = self.parameters['base_frame']
+        slip.vector.x = float(beta)
+        slip.vector.y = float(alpha)
+        return slip
+
+    def _truth_odometry(self, truth):
+        """Return the true pose, velocity in base_link (slip included) and yaw rate."""
+        stamp, state, speed, beta, _, yaw_rate, _ = truth
+        values = self.parameters.values
+        odom = Odometry()
+        odom.header.stamp = stamp
+        odom.header.frame_id = values['odom_frame']
+        odom.child_frame_id = values['base_frame']
+        fill_pose(odom.pose.pose, state[X], state[Y], state[THETA])
+        odom.twist.twist.linear.x = speed * math.cos(beta)
+        odom.twist.twist.linear.y = speed * math.sin(beta)
+        odom.twist.twist.angular.z = yaw_rate
+        return odom
+
+    def _truth_joint_state(self, truth):
+        """Return the true articulation and its rate over the last interval."""
+        stamp, state, _, _, _, _, applied_rate = truth
+        values = self.parameters.values
+        joints = JointState()
+        joints.header.stamp = stamp
+        joints.header.frame_id = values['base_frame']
+        joints.name = [values['joint_name']]
+        joints.position = [state[GAMMA]]
+        joints.velocity = [applied_rate]
+        return joints
 
     def _measurement_messages(self, values, stamp, measured, speed, yaw_rate, applied_rate):
         """Return the ``odom`` and ``joint_states`` of one measurement, with its stamp."""
@@ -494,16 +515,22 @@ class KinematicSim(ManagedNode):
         return odom, joints
 
     def _publish(self, messages):
-        clock, measurements, slip, truth, truth_joints = messages
+        clock, measurements, truth = messages
         if clock is not None:
             self._clock_pub.publish(clock)
         # Evaluation topics first: a consumer answering odom at once finds the truth recorded.
-        self._slip_pub.publish(slip)
-        self._truth_odom_pub.publish(truth)
-        self._truth_joint_pub.publish(truth_joints)
+        # Built only for a topic someone subscribes to (none in a deployed or benchmark loop).
+        for publisher, message_of in ((self._slip_pub, self._slip_message),
+                                      (self._truth_odom_pub, self._truth_odometry),
+                                      (self._truth_joint_pub, self._truth_joint_state)):
+            if publisher.get_subscription_count():
+                publisher.publish(message_of(truth))
+        # joint_states before odom: a consumer that fires on odometry (slip_estimator,
+        # tracking_error) finds the articulation of the same stamp there already, in real time
+        # too, instead of the previous one.
         for odom, joints in measurements:
-            self._odom_pub.publish(odom)
             self._joint_pub.publish(joints)
+            self._odom_pub.publish(odom)
         self._last_publish_wall = self._wall_now()
 
 
