@@ -39,6 +39,9 @@ from sensor_msgs.msg import JointState
 UNKNOWN_VARIANCE = 1e6
 # Rows of x, y and yaw in the 6 x 6 pose covariance [x, y, z, roll, pitch, yaw] of ROS.
 _PLANAR_ROWS = (0, 1, 5)
+# Their entries in its 36 row-major values, and a covariance that estimates nothing.
+_PLANAR_ENTRIES = np.array([6 * row + column for row in _PLANAR_ROWS for column in _PLANAR_ROWS])
+_UNKNOWN_COVARIANCE = np.diag(np.full(6, UNKNOWN_VARIANCE)).reshape(-1)
 
 
 def stamp_to_seconds(stamp):
@@ -84,13 +87,25 @@ def path_to_msg(xy, yaw, frame_id, stamp, spacing=None):
     msg.header.stamp = stamp
     start = stamp.sec * 1_000_000_000 + stamp.nanosec
     step = 0 if spacing is None else int(round(spacing * 1e9))
+    positions = np.asarray(xy, dtype=float).reshape(-1, 2).tolist()
+    headings = np.asarray(yaw, dtype=float).reshape(-1).tolist()
     poses = []
-    for index, ((x, y), heading) in enumerate(zip(np.asarray(xy, dtype=float),
-                                                  np.asarray(yaw, dtype=float))):
+    # Field by field into the members a new message already holds (a nested constructor
+    # argument would build each member twice): a preview goes out every control period.
+    for index, ((x, y), heading) in enumerate(zip(positions, headings)):
         pose = PoseStamped()
-        pose.header.frame_id = frame_id
-        pose.header.stamp = stamp if not step else nanoseconds_to_stamp(start + index * step)
-        fill_pose(pose.pose, x, y, heading)
+        header = pose.header
+        header.frame_id = frame_id
+        nanoseconds = start + index * step
+        header.stamp.sec = nanoseconds // 1_000_000_000
+        header.stamp.nanosec = nanoseconds % 1_000_000_000
+        position = pose.pose.position
+        position.x = x
+        position.y = y
+        _, _, qz, qw = yaw_to_quaternion(heading)
+        orientation = pose.pose.orientation
+        orientation.z = qz
+        orientation.w = qw
         poses.append(pose)
     msg.poses = poses
     return msg
@@ -155,9 +170,9 @@ def planar_covariance(covariance):
     The ROS layout is ``[x, y, z, roll, pitch, yaw]``; z, roll and pitch, which a planar
     estimate does not have, get :data:`UNKNOWN_VARIANCE` on the diagonal and no correlation.
     """
-    full = np.diag(np.full(6, UNKNOWN_VARIANCE))
-    full[np.ix_(_PLANAR_ROWS, _PLANAR_ROWS)] = np.asarray(covariance, dtype=float)
-    return full.reshape(-1)
+    full = _UNKNOWN_COVARIANCE.copy()
+    full[_PLANAR_ENTRIES] = np.asarray(covariance, dtype=float).reshape(9)
+    return full
 
 
 def filtered_odometry_msg(pose, stamp, frame_id, child_frame_id):
@@ -178,7 +193,7 @@ def filtered_odometry_msg(pose, stamp, frame_id, child_frame_id):
     msg.pose.covariance = planar_covariance(pose.covariance)
     msg.twist.twist.linear.x = float(pose.speed)
     msg.twist.twist.angular.z = float(pose.yaw_rate)
-    msg.twist.covariance = np.diag(np.full(6, UNKNOWN_VARIANCE)).reshape(-1)
+    msg.twist.covariance = _UNKNOWN_COVARIANCE.copy()
     return msg
 
 

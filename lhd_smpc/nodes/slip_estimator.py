@@ -23,7 +23,8 @@ the gate rejects moves nothing there: the pose follows the model's prediction th
 ``odometry/gated``, the same message with the fix itself (and its covariance ``R``) where the gate
 took it and the prediction where not (:func:`lhd_smpc.estimation.estimate.gated_pose`): the source
 of ``pose_source: gated``, for one fix per control period, where the filter's lag after a slip step
-costs more than its smoothing gains.
+costs more than its smoothing gains. Each of the two is built and sent only while someone subscribes
+to it (a repeat sends both).
 
 A call of the ``~/reset`` service (std_srvs/Trigger) re-initialises the filter (the next
 measurement sets the pose; the slip restarts from ``initial_alpha``/``initial_beta``). Tuning is
@@ -173,7 +174,8 @@ class SlipEstimator(ManagedNode):
                                tolerance=values['sync_tolerance'], history=values['queue_size'],
                                repeat=self._on_repeat, conflict=self._on_conflict)
         self._last_output = None  # the last slip_estimate published
-        self._last_poses = None   # with its odometry/filtered and odometry/gated
+        self._last_poses = None   # with its odometry/filtered and odometry/gated (or None)
+        self._last_step = None    # [filtered, gated pose, stamp, frames]: their content
         self.resent = 0  # estimates sent again for a repeated odometry stamp
         self.last_estimate = None
         self.published = 0
@@ -297,23 +299,36 @@ class SlipEstimator(ManagedNode):
         self._last_output = output
         self.published += 1
         # The filtered and the gated pose of the same step, after the slip estimate of its stamp;
-        # the gated pose is computed after the filtered one went out (tracking_error waits on it).
-        filtered = filtered_odometry_msg(pose, stamp_msg, odom_frame, frame)
-        self._pose_pub.publish(filtered)
-        gated = gated_pose(estimate, (x, y, theta, gamma), speed, rate, self.ekf.params,
-                           self.ekf.settings)
-        self._last_poses = (filtered, filtered_odometry_msg(gated, stamp_msg, odom_frame, frame))
-        self._gated_pub.publish(self._last_poses[1])
+        # the gated pose is computed after the filtered one went out (tracking_error waits on it
+        # in real time). A topic nobody subscribes to (odometry/filtered under pose_source gated,
+        # say) gets its message built only when a repeat finds a subscriber.
         self.last_pose = pose
+        self._last_step = [pose, None, stamp_msg, odom_frame, frame]
+        self._last_poses = [None, None]
+        self._publish_pose(0, only_subscribed=True)
+        self._last_step[1] = gated_pose(estimate, (x, y, theta, gamma), speed, rate,
+                                        self.ekf.params, self.ekf.settings)
+        self._publish_pose(1, only_subscribed=True)
         self._set_status(estimate)
+
+    def _publish_pose(self, index, only_subscribed):
+        """Publish the ``odometry/filtered`` (0) or ``odometry/gated`` (1) of the last step."""
+        publisher = (self._pose_pub, self._gated_pub)[index]
+        if only_subscribed and not publisher.get_subscription_count():
+            return
+        if self._last_poses[index] is None:
+            stamp_msg, odom_frame, frame = self._last_step[2:]
+            self._last_poses[index] = filtered_odometry_msg(self._last_step[index], stamp_msg,
+                                                            odom_frame, frame)
+        publisher.publish(self._last_poses[index])
 
     def _on_repeat(self, stamp):
         """Send the estimate and poses of a repeated odometry stamp again (a reader missed it)."""
         if self._last_output is not None and \
                 stamp_to_seconds(self._last_output.header.stamp) == stamp:
             self._estimate_pub.publish(self._last_output)
-            self._pose_pub.publish(self._last_poses[0])
-            self._gated_pub.publish(self._last_poses[1])
+            self._publish_pose(0, only_subscribed=False)
+            self._publish_pose(1, only_subscribed=False)
             self.resent += 1
             self.diagnostics.values['resent'] = self.resent
 
