@@ -187,7 +187,7 @@ def test_realtime_watchdog_engages_and_releases(make, spin_until):
 
 
 def test_joint_states_of_a_measurement_go_out_before_its_odometry(make, spin_until, context,
-                                                                   executor):
+                                                                  executor):
     # A consumer that fires on odometry (slip_estimator, tracking_error) then finds the
     # articulation of the same stamp, in real time too, not the one of the tick before.
     make([Parameter('mode', value='realtime'), Parameter('publish_rate', value=100.0)])

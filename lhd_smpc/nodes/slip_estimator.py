@@ -23,8 +23,8 @@ the gate rejects moves nothing there: the pose follows the model's prediction th
 ``odometry/gated``, the same message with the fix itself (and its covariance ``R``) where the gate
 took it and the prediction where not (:func:`lhd_smpc.estimation.estimate.gated_pose`): the source
 of ``pose_source: gated``, for one fix per control period, where the filter's lag after a slip step
-costs more than its smoothing gains. Each of the two is built and sent only while someone subscribes
-to it (a repeat sends both).
+costs more than its smoothing gains. Each of the two is built and sent only while someone
+subscribes to it (a repeat sends both).
 
 A call of the ``~/reset`` service (std_srvs/Trigger) re-initialises the filter (the next
 measurement sets the pose; the slip restarts from ``initial_alpha``/``initial_beta``). Tuning is
