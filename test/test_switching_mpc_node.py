@@ -351,6 +351,25 @@ def test_pure_pursuit_steers_from_the_pose_of_pose_source(context, executor, spi
         _stop(executor, node)
 
 
+def test_the_pose_of_pose_source_is_subscribed_to_only_while_pure_pursuit_runs(
+        context, executor, spin_until):
+    # The MPC gets the pose as the errors: it takes no odometry/filtered of its own, so the
+    # slip_estimator need not build it for the MPC; pure pursuit, switched to live, does.
+    node = _start(context, executor)
+    watcher = Driver(context, executor, (), (), 'pose_source_watcher')
+    try:
+        def subscribers():
+            return watcher.node.count_subscribers('/odometry/filtered')
+        assert spin_until(lambda: node.active) and subscribers() == 0
+        assert node.set_parameters([Parameter('controller', value='pure_pursuit')])[0].successful
+        assert spin_until(lambda: subscribers() == 1)
+        assert node.set_parameters([Parameter('controller', value='mpc')])[0].successful
+        assert spin_until(lambda: subscribers() == 0)
+    finally:
+        watcher.destroy(executor)
+        _stop(executor, node)
+
+
 def test_goal_reached_commands_zero_until_it_is_false_again(context, executor, spin_until):
     node = _start(context, executor, trigger='input', dwell_time=0.0, sync_tolerance=0.0)
     driver, (commands, stamped, modes, paths) = _driver(context, executor)
@@ -377,16 +396,17 @@ def test_goal_reached_commands_zero_until_it_is_false_again(context, executor, s
         _stop(executor, node)
 
 
-def _direct(context, executor, monkeypatch, **overrides):
+def _direct(context, executor, spin_until, monkeypatch, **overrides):
     """
     Return a node fed straight by a driver (its callbacks, in the order sent), and a list.
 
     The list gets the first x of the reference preview each MPC step lays its prediction along
-    (the reference the step used).
+    (the reference the step used), for the driver, which subscribes to ``predicted_path``.
     """
     node = SwitchingMpc(context=context, parameter_overrides=[
         Parameter(name, value=value) for name, value in overrides.items()])
-    driver = Driver(context, executor, (), (), 'switching_mpc_direct')
+    driver = Driver(context, executor, (), ('predicted_path',), 'switching_mpc_direct')
+    assert spin_until(lambda: node._path_pub.get_subscription_count() > 0)
     driver.deliver({'tracking_error': node._on_error, 'tracking_reference': node._on_reference,
                     'slip_estimate': node._on_slip, 'joint_states': node._on_joint_states,
                     'odom': node._on_odom})
@@ -411,11 +431,11 @@ def _answered(node):
 
 
 def test_a_timer_step_takes_the_tracking_reference_of_the_errors_stamp(context, executor,
-                                                                       monkeypatch):
+                                                                       spin_until, monkeypatch):
     # tracking_error publishes the errors, then the reference of the same stamp: a timer step
     # between the two takes the newest stamp that both came for, not the new errors with the
     # previous reference.
-    node, driver, used = _direct(context, executor, monkeypatch, trigger='timer',
+    node, driver, used = _direct(context, executor, spin_until, monkeypatch, trigger='timer',
                                  dwell_time=0.0)
     try:
         _state_without_reference(driver, 1.0, (0.1, 0.0, 0.0))
@@ -434,10 +454,10 @@ def test_a_timer_step_takes_the_tracking_reference_of_the_errors_stamp(context, 
 
 
 def test_an_input_step_waits_for_the_tracking_reference_of_its_stamp(context, executor,
-                                                                     monkeypatch):
+                                                                     spin_until, monkeypatch):
     # In real time (sync_tolerance 0.05 s) the reference of the previous stamp, 20 ms older,
     # is within the tolerance of the new errors: they are answered with their own reference.
-    node, driver, used = _direct(context, executor, monkeypatch, trigger='input',
+    node, driver, used = _direct(context, executor, spin_until, monkeypatch, trigger='input',
                                  dwell_time=0.0, sync_tolerance=0.05, control_period=0.02)
     driver.reference_spacing = 0.02
     try:

@@ -299,10 +299,10 @@ class KinematicSim(ManagedNode):
     # -- parameters -----------------------------------------------------------------------
     def _create_timers(self, values):
         if self._timer is not None:
-            self.destroy_managed_timer(self._timer)
+            self.destroy_managed(self._timer)
             self._timer = None
         if self._resend_timer is not None:
-            self.destroy_managed_timer(self._resend_timer)
+            self.destroy_managed(self._resend_timer)
             self._resend_timer = None
         if not self.active:
             return

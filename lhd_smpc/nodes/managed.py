@@ -60,11 +60,14 @@ class ManagedNode(LifecycleNode):
         self._managed.append(timer)
         return timer
 
-    def destroy_managed_timer(self, timer):
-        """Destroy a timer made by :meth:`managed_timer` before the deactivation."""
-        if timer in self._managed:
-            self._managed.remove(timer)
-        self.destroy_timer(timer)
+    def destroy_managed(self, entity):
+        """Destroy a subscription or timer of the active state before the deactivation."""
+        if entity in self._managed:
+            self._managed.remove(entity)
+        if hasattr(entity, 'cancel'):
+            self.destroy_timer(entity)
+        else:
+            self.destroy_subscription(entity)
 
     def _activate(self):
         """Create the subscriptions and timers of the active state."""
@@ -97,9 +100,5 @@ class ManagedNode(LifecycleNode):
             return
         self._deactivate()
         self.active = False
-        for entity in self._managed:
-            if hasattr(entity, 'cancel'):
-                self.destroy_timer(entity)
-            else:
-                self.destroy_subscription(entity)
-        self._managed = []
+        for entity in list(self._managed):
+            self.destroy_managed(entity)

@@ -217,6 +217,7 @@ class SwitchingMpc(ManagedNode):
         self._skipped = None       # input trigger: stamp of the last state skipped
         self.goal_reached = False  # tracking_error: the vehicle is past the end of the path
         self.pose_topic = POSE_TOPICS[values['pose_source']]  # pure pursuit's pose
+        self._pose_subscription = None  # to pose_topic, while pure pursuit runs
         # tracking_error and tracking_reference of one state: paired by their stamp, always.
         self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
                                float(values['sync_tolerance']), repeat=self._on_repeat,
@@ -240,13 +241,13 @@ class SwitchingMpc(ManagedNode):
         self.managed_subscription(Path, 'tracking_reference', self._on_reference, LATEST_QOS)
         self.managed_subscription(TwistWithCovarianceStamped, 'slip_estimate', self._on_slip,
                                   LATEST_QOS)
-        inputs = [(JointState, 'joint_states', self._on_joint_states,
-                   self._params['queue_size']), (Odometry, 'odom', self._on_odom, None)]
-        if self.pose_topic != 'odom':
-            inputs.append((Odometry, self.pose_topic, self._on_pose, None))
-        for msg_type, topic, callback, depth in inputs:
+        for msg_type, topic, callback, depth in (
+                (JointState, 'joint_states', self._on_joint_states, self._params['queue_size']),
+                (Odometry, 'odom', self._on_odom, None)):
             self.managed_subscription(msg_type, topic, callback, sensor_qos(depth=depth),
                                       qos_overriding_options=SENSOR_QOS_OVERRIDES())
+        self._pose_subscription = None
+        self._subscribe_pose(self._params.values)
         self.managed_subscription(Bool, 'goal_reached', self._on_goal_reached, LATCHED_QOS)
         self._configure_timer(self._params.values)
         self._update_status()
@@ -257,6 +258,17 @@ class SwitchingMpc(ManagedNode):
         self._timer = None  # destroyed with the managed timers
         self.timing.reset()
         self.diagnostics.set_status('OK', 'inactive: commanded 0.0 once, publishing nothing')
+
+    def _subscribe_pose(self, values):
+        """Subscribe to the pose of ``pose_source`` while pure pursuit reads it, else not."""
+        wanted = bool(self._pose_input(values))
+        if wanted and self._pose_subscription is None:
+            self._pose_subscription = self.managed_subscription(
+                Odometry, self.pose_topic, self._on_pose, sensor_qos(),
+                qos_overriding_options=SENSOR_QOS_OVERRIDES())
+        elif not wanted and self._pose_subscription is not None:
+            self.destroy_managed(self._pose_subscription)
+            self._pose_subscription = None
 
     # ------------------------------------------------------------------------------ parameters
     @staticmethod
@@ -297,12 +309,14 @@ class SwitchingMpc(ManagedNode):
         self._sync.tolerance = float(values['sync_tolerance'])
         if changed & {'trigger', 'control_period'}:
             self._configure_timer(values)
+        if 'controller' in changed and self.active:
+            self._subscribe_pose(values)
         self.get_logger().info(f'parameters changed: {", ".join(sorted(changed))}; QPs rebuilt')
 
     def _configure_timer(self, values):
         self.timing.reset()
         if self._timer is not None:
-            self.destroy_managed_timer(self._timer)
+            self.destroy_managed(self._timer)
             self._timer = None
         if values['trigger'] == 'timer' and self.active:
             self._timer = self.managed_timer(float(values['control_period']), self._on_timer)
@@ -536,14 +550,12 @@ class SwitchingMpc(ManagedNode):
                                               now=now, measured_at=measured_at)
                 self._publish_command(result.u, answered)
                 self.timing.latencies.append(time.perf_counter() - start)
-                self._mode_pub.publish(UInt8(data=int(result.mode)))
-                poses, headings = predicted_poses(xy, yaw, result.predicted, beta,
-                                                  self._params['error_definition'])
-                if np.all(np.isfinite(poses)) and np.all(np.isfinite(headings)):
-                    self._path_pub.publish(path_to_msg(
-                        poses, headings, frame, stamp_msg, spacing=self._params['control_period']))
-                else:
-                    self.diagnostics.reject('output', 'non-finite predicted path, not published')
+                # The mode and the predicted path are built only for someone (volatile topics).
+                if self._mode_pub.get_subscription_count():
+                    self._mode_pub.publish(UInt8(data=int(result.mode)))
+                if self._path_pub.get_subscription_count():
+                    self._publish_predicted_path(xy, yaw, result.predicted, beta, frame,
+                                                 stamp_msg)
                 self.last_result = result
                 self.diagnostics.values.update({
                     'controller': 'mpc', 'model': self._params['model'], 'mode': result.mode,
@@ -589,6 +601,16 @@ class SwitchingMpc(ManagedNode):
             self.get_logger().warn(f'saturated at the {self.saturation} bound: the path asks '
                                    'for more than the vehicle can turn', throttle_duration_sec=5.0)
 
+    def _publish_predicted_path(self, xy, yaw, predicted, beta, frame, stamp_msg):
+        """Publish the MPC's predicted poses as ``predicted_path`` (none if not finite)."""
+        poses, headings = predicted_poses(xy, yaw, predicted, beta,
+                                          self._params['error_definition'])
+        if np.all(np.isfinite(poses)) and np.all(np.isfinite(headings)):
+            self._path_pub.publish(path_to_msg(poses, headings, frame, stamp_msg,
+                                               spacing=self._params['control_period']))
+        else:
+            self.diagnostics.reject('output', 'non-finite predicted path, not published')
+
     def _publish_command(self, u, stamp):
         """Publish ``u`` stamped ``stamp`` (the state it answers); 0.0 instead of non-finite."""
         u = float(u)
@@ -598,7 +620,7 @@ class SwitchingMpc(ManagedNode):
             u = 0.0
         self._last_command_msg = articulation_command(u, stamp, self._params['joint_name'])
         self._command_pub.publish(self._last_command_msg)
-        if self._rate_pub is not None:
+        if self._rate_pub is not None and self._rate_pub.get_subscription_count():
             self._rate_pub.publish(Float64(data=u))
         self.last_command = u
         self.commands += 1
