@@ -21,6 +21,8 @@ slip_estimator:
     change_window: 2.0                # [s] a new-step hypothesis is dropped at this age (an
                                       # alternative onset at twice this age)
     change_probability: 0.9           # [-] a step this probable is taken over
+    change_trigger: 0.0               # [sqrt(s)] 0.0: the bank runs always; above: only when a
+                                      # CUSUM test on the innovations exceeds it (replayed)
     # initialisation and robustness
     initial_alpha: 0.0                # [rad]
     initial_beta: 0.0                 # [rad]

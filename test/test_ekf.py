@@ -8,6 +8,7 @@ from lhd_smpc.estimation.estimate import filtered_pose, gated_pose
 from lhd_smpc.estimation.process import (ALPHA, BETA, derivative_and_jacobian, residual, SLIP,
                                          THETA, transition, transition_batch)
 from lhd_smpc.estimation.settings import EkfSettings
+from lhd_smpc.estimation.trigger import ChangeTrigger, DRIFT
 from lhd_smpc.geometry import wrap_angle
 from lhd_smpc.tools.benchmarks.ekf import circle_run, metrics, Noise, PAPER_SCHEDULE
 from lhd_smpc.tools.benchmarks.ekf_seeds import settle_by_size
@@ -65,6 +66,7 @@ def straight_run(ekf, beta, duration, period=0.2, speed=2.0, alpha=None, seed=0,
     ({'gate_probability': 0.0}, 'gate_probability'),
     ({'gate_probability': 1.5}, 'gate_probability'),
     ({'change_probability': 0.0}, 'change_probability'),
+    ({'change_trigger': -1.0}, 'change_trigger'),
     ({'change_rate': 30.0}, 'change_rate'),  # 30 per second * change_interval 0.04 s > 1
     ({'max_substep': 0.0}, 'max_substep'),
     ({'initial_beta': 2.0}, 'initial_beta'),
@@ -776,6 +778,118 @@ def test_vectorised_bank_equals_one_filterpy_filter_per_hypothesis(settings, per
     # The run exercised the bank: it filled, took steps over and was cleared while stopped.
     assert vectorised.changes >= 2 and max(hypotheses) >= 10 and 0 in hypotheses[1:]
     assert vectorised.rejected['gate'] >= 1
+
+
+BANK_ROWS = ('starts', 'states', 'covariances', 'log_odds', 'fresh', 'spans')
+
+
+def assert_same_bank(lazy, always):
+    """Assert that two filters' banks hold the same hypotheses (onsets, states, odds)."""
+    lazy_bank, always_bank = lazy._bank, always._bank
+    assert len(lazy_bank) == len(always_bank)
+    for name in BANK_ROWS:
+        np.testing.assert_allclose(getattr(lazy_bank, name)[lazy_bank.rows()],
+                                   getattr(always_bank, name)[always_bank.rows()], rtol=0.0,
+                                   atol=1e-9, err_msg=name)
+
+
+@pytest.mark.parametrize('period, jitter', [(0.2, 0.0), (0.02, 0.2)])
+def test_the_triggered_bank_starts_as_the_bank_that_always_runs_and_ends_in_its_state(
+        period, jitter):
+    # The paper's first slip step (0.01 -> 0.03 rad at 50 s): the lazy bank runs the main
+    # filter alone most of the time, and when its detector fires it rebuilds the bank from the
+    # buffered window: the hypotheses of the bank that never stopped, to rounding.
+    calls = circle_run_calls(period, jitter)
+    always = SlipEKF(PARAMS, EkfSettings())
+    lazy = SlipEKF(PARAMS, EkfSettings(change_trigger=2.0))
+    triggers, dormant = 0, 0
+    for call in calls:
+        before = lazy.hypotheses
+        expected, found = always.step(*call), lazy.step(*call)
+        if lazy.hypotheses and not before:
+            triggers += 1
+            assert_same_bank(lazy, always)
+            assert (found.beta, found.alpha, found.changes) == pytest.approx(
+                (expected.beta, expected.alpha, expected.changes), abs=1e-9)
+            np.testing.assert_allclose(found.state_covariance, expected.state_covariance,
+                                       rtol=0.0, atol=1e-12)
+        dormant += not lazy.hypotheses
+        if not lazy.hypotheses:
+            # Alone, the main filter is the one the bank runs with, and so its mean.
+            np.testing.assert_allclose(lazy.x, always.x, rtol=0.0, atol=1e-9)
+            assert found.beta == pytest.approx(always.x[BETA], abs=1e-9)
+    assert triggers >= 1 and dormant > 0.5 * len(calls)
+    # The step was taken over at the same step: the main filters agree after it settled.
+    assert lazy.changes == always.changes >= 1
+    np.testing.assert_allclose(lazy.x, always.x, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(lazy.P, always.P, rtol=0.0, atol=1e-12)
+
+
+def circle_run_calls(period, jitter, duration=60.0, seed=1):
+    """Return the ``(stamp, z, speed, gamma_rate)`` of the paper schedule's first 60 s."""
+    calls = []
+
+    class Recorder(SlipEKF):
+
+        def step(self, *arguments):
+            calls.append(arguments)
+            return super().step(*arguments)
+
+    circle_run(measurement_period=period, duration=duration, seed=seed, jitter=jitter,
+               schedule=PAPER_SCHEDULE, settings=EkfSettings(change_rate=0.0),
+               estimator=lambda params, settings, _: Recorder(params, settings))
+    return calls
+
+
+def test_the_change_trigger_fires_on_a_biased_innovation_and_not_on_a_small_one():
+    trigger = ChangeTrigger(2.0)
+    covariance = np.diag([0.0004, 0.0004, 0.0001, 0.0001])
+    # Driving along x (course 0): an innovation of +1 sigma in y is +1 sigma across the course.
+    across = np.array((0.0, 0.02, 0.0, 0.0))
+    fired = [trigger.detect(across, covariance, 0.0, 0.2) for _ in range(40)]
+    # The sum grows by sqrt(dt) - DRIFT dt a step: it fires once that passes the bound.
+    assert fired.index(True) + 1 == math.ceil(2.0 / (math.sqrt(0.2) - DRIFT * 0.2))
+    # Heading innovations of either sign count as well; white-noise sized ones below the drift
+    # do not add up.
+    for innovation, expected in (((0.0, 0.0, -0.02, 0.0), True), ((0.0, 0.0, 0.0, 0.0), False),
+                                 ((0.0, 0.002, 0.001, 0.0), False)):
+        trigger.restart()
+        found = [trigger.detect(np.array(innovation), covariance, 0.0, 0.02)
+                 for _ in range(500)]
+        assert any(found) == expected
+    # Along the course, the innovation is no slip: it never fires.
+    trigger.restart()
+    along = np.array((0.04, 0.0, 0.0, 0.0))
+    assert not any(trigger.detect(along, covariance, 0.0, 0.2) for _ in range(100))
+
+
+def test_the_change_trigger_buffers_the_last_change_window():
+    trigger = ChangeTrigger(2.0)
+    for k in range(30):
+        trigger.record(0.2 * k, 0.2, np.zeros(4), (2.0, 0.0), np.zeros(6), np.eye(6), None, 2.0)
+    stamps = [entry[0] for entry in trigger.window()]
+    assert stamps[0] == pytest.approx(5.8 - 2.0) and stamps[-1] == pytest.approx(5.8)
+    assert len(stamps) == 11
+    trigger.clear()
+    assert trigger.window() == [] and trigger.sums == [0.0] * 4
+
+
+def test_the_triggered_bank_stops_when_quiet_and_follows_a_change_of_settings():
+    ekf = SlipEKF(PARAMS, EkfSettings(change_trigger=2.0))
+    counts = [ekf.hypotheses for _, _ in run_straight(ekf, lambda t: 0.01 if t < 10.0 else 0.05,
+                                                      20.0)]
+    # Idle before the step, running after it, idle again once the step is taken over.
+    assert max(counts[:400]) == 0 and max(counts[500:700]) > 0 and counts[-1] == 0
+    assert ekf.changes >= 1
+    assert abs(ekf.x[BETA] - 0.05) < 0.01
+    # change_trigger 0: the bank that runs at every step again; back on, it stops at once.
+    ekf.update_settings(EkfSettings())
+    ekf.reset()
+    for _, estimate in run_straight(ekf, lambda t: 0.05, 1.0, seed=1):
+        assert estimate.accepted
+    assert ekf.hypotheses > 0
+    ekf.update_settings(EkfSettings(change_trigger=2.0))
+    assert ekf.hypotheses == 0 and ekf.estimate().beta == ekf.x[BETA]
 
 
 def test_the_imm_reference_of_the_ekf_benchmark_follows_a_slip_step():

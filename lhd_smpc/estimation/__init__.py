@@ -8,5 +8,7 @@ Slip estimation: the slip EKF of Nayl et al. (MED 2012, §II.B, §III), one job 
   filterpy's ``ExtendedKalmanFilter``;
 - :mod:`~lhd_smpc.estimation.bank`: the bank of change hypotheses that catches slip steps (its
   storage, gate, batched update and mixture);
+- :mod:`~lhd_smpc.estimation.trigger`: the lazy bank (``change_trigger``): a change detector on
+  the innovations that starts the bank, and the buffer it is rebuilt from;
 - :mod:`~lhd_smpc.estimation.estimate`: what the filter answers, and the filtered pose.
 """

@@ -11,7 +11,9 @@ hypotheses are the main filter on other states, predicted together with it in on
 (:meth:`HypothesisBank.fuse`), so the main filter and ten of them cost a few numpy calls, not
 eleven filters. The
 decisions (take-over, the estimate of the mixture) are the filter's:
-:class:`~lhd_smpc.estimation.ekf.SlipEKF`.
+:class:`~lhd_smpc.estimation.ekf.SlipEKF`; when the bank runs only on a suspected change, its
+start rule (:func:`start_span`) lets it be rebuilt as it would have run
+(:mod:`~lhd_smpc.estimation.trigger`).
 """
 
 import math
@@ -39,6 +41,21 @@ def prior(rate, span):
     else:
         log, expm1, span = np.log, np.expm1, np.asarray(span, dtype=float)
     return log(expm1(rate * span))
+
+
+def start_span(stamp, newest, interval, duration):
+    """
+    Return the span of the hypothesis a bank starts at ``stamp``, ``None`` if it starts none.
+
+    One starts when ``interval`` has passed since the ``newest`` start; it covers the onsets
+    since that one (:func:`prior`), or ``interval`` or one measurement interval ``duration``,
+    whichever is longer, when the bank starts afresh (``newest`` ``None``).
+    """
+    if newest is None:
+        return float(max(interval, duration))
+    if stamp - newest < interval - 1e-9:
+        return None
+    return float(stamp - newest)
 
 
 def gate_terms(covariance, noise, innovation):
@@ -320,22 +337,26 @@ class HypothesisBank:
         spans = self.spans[fresh]
         self.log_odds[fresh] += prior(new_rate, spans) - prior(old_rate, spans)
 
-    def start(self, stamp, state, covariance, jump, rate, interval, duration):
+    def newest(self, fallback=None):
+        """Return the start of the newest hypothesis, ``fallback`` without one."""
+        return float(self.starts[self.last - 1]) if len(self) else fallback
+
+    def start(self, stamp, state, covariance, jump, rate, interval, duration, newest=None):
         """
         Start a new-change hypothesis at ``stamp`` if ``interval`` has passed since the newest.
 
         Its state is the main filter's, its covariance the main filter's with ``jump`` added to
         the slip block, its log odds the prior of a step at ``rate`` in the onsets since the
-        newest hypothesis (``interval`` or one measurement interval ``duration``, whichever is
-        longer, when the bank starts afresh).
+        newest hypothesis (:func:`start_span`).
 
+        :param newest: the start of the newest hypothesis when the bank holds none (a bank
+            rebuilt from a buffer: :mod:`~lhd_smpc.estimation.trigger`); ``None``: afresh
         :return: the log odds of the hypothesis started (the newest row), ``None`` if none was
         """
-        if len(self) and stamp - self.starts[self.last - 1] < interval - 1e-9:
+        span = start_span(stamp, self.newest(newest), interval, duration)
+        if span is None:
             return None
-        span = stamp - float(self.starts[self.last - 1]) if len(self) else max(interval,
-                                                                               duration)
-        log_odds = prior(rate, float(span))
+        log_odds = prior(rate, span)
         row = self.insert(stamp, state, covariance, log_odds, True, span)
         self.covariances[row, SLIP, SLIP] += jump
         return log_odds

@@ -25,7 +25,9 @@ started at the wrong one is biased); an alternative that becomes more probable t
 filter takes its place. New changes are dropped at the age ``change_window``, alternative
 onsets at twice that. Collapsing the bank into one Gaussian instead would throw away what the
 data say about the onset and settle about twice as slowly (``python -m lhd_smpc.tools.benchmarks
-ekf``).
+ekf``). With ``change_trigger > 0`` the bank runs only while a change detector on the main
+filter's innovations says the slip may have changed, rebuilt then from the last ``change_window``
+of measurements as it would have run (:mod:`~lhd_smpc.estimation.trigger`).
 
 The estimate decides whether a new change happened: while a new change is less probable than
 not, its mean is the mixture of the main filter and its alternatives, otherwise that of the new
@@ -55,6 +57,7 @@ from lhd_smpc.estimation.process import (ALPHA, BETA, discrete_process_noise, H,
                                          MEASUREMENT_SIZE, POSE, SLIP, STATE_SIZE, THETA,
                                          tie_rows, transition, transition_batch, wrap)
 from lhd_smpc.estimation.settings import EkfSettings
+from lhd_smpc.estimation.trigger import TriggeredBank
 from lhd_smpc.geometry import wrap_angle
 from lhd_smpc.vehicle import VehicleParams
 import numpy as np
@@ -88,11 +91,7 @@ class _Filter(ExtendedKalmanFilter):
         self.x = state.reshape(STATE_SIZE, 1)
 
     def propagate(self, u):
-        """
-        Predict as filterpy's ``predict`` does (``predict_x``, then ``P = F P F' + Q``).
-
-        Without filterpy's copies of the prior, which nothing here reads.
-        """
+        """Predict as filterpy's ``predict`` (``predict_x``, ``P = F P F' + Q``), no copies."""
         self.predict_x(u)
         self.P = np.dot(self.F, self.P).dot(self.F.T) + self.Q
 
@@ -119,7 +118,7 @@ class _Filter(ExtendedKalmanFilter):
         self.P = np.dot(factor, self.P).dot(factor.T) + np.dot(self.K, self.R).dot(self.K.T)
 
 
-class SlipEKF:
+class SlipEKF(TriggeredBank):
     """
     Extended Kalman filter for the slip angles of an articulated vehicle.
 
@@ -135,7 +134,8 @@ class SlipEKF:
     filter on other states: ``bank='vectorised'`` (default) predicts and updates the main filter
     and all of them in one pass of numpy array operations (:func:`transition_batch`, batched
     gate and Joseph-form Kalman update: :meth:`HypothesisBank.fuse`; the main filter alone, as
-    filterpy's filter, while no hypothesis runs); ``bank='filters'`` runs each through a
+    filterpy's filter, while no hypothesis runs; with ``change_trigger``, only while a change is
+    suspected: :mod:`~lhd_smpc.estimation.trigger`); ``bank='filters'`` runs each through a
     filterpy filter in turn, the reference the vectorised bank is tested against (the same
     results to rounding, several times slower per step).
 
@@ -156,6 +156,7 @@ class SlipEKF:
         self._filter = _Filter(params)
         self._engine = _Filter(params)
         self._bank = HypothesisBank()
+        self._trigger = None
         self.update_settings(settings)
         self.reset()
 
@@ -177,6 +178,7 @@ class SlipEKF:
         self._filter.R = self._engine.R = settings.measurement_covariance
         self._noise = np.diag(settings.measurement_covariance).copy()
         self._jump = settings.jump_covariance()
+        self._configure_trigger(settings)
         bank = getattr(self, '_bank', None)
         if bank is not None and len(bank):
             if settings.change_rate > 0.0:
@@ -337,7 +339,11 @@ class SlipEKF:
             if len(self._bank):
                 evidence = self._advance_filters(duration, z, held) - log_likelihood
         jump = self._glitch_jump(z, accepted, after_accepted)
-        weights = self._update_hypotheses(duration, frozen, evidence)
+        if self._trigger is None or self.settings.change_rate <= 0.0:
+            weights = self._update_hypotheses(duration, frozen, evidence)
+        else:
+            accepted, nis, weights = self._triggered_hypotheses(duration, z, held, frozen,
+                                                                accepted, nis, evidence)
         if self._held is not None and self._advance_held(duration, z, held, frozen, accepted):
             return self._estimate(True, frozen, nis=self._held_nis)
         if accepted:
@@ -476,6 +482,7 @@ class SlipEKF:
 
     def _clear_bank(self):
         self._bank.clear()
+        self._clear_trigger()
 
     def _propagate_bank(self, duration, held, frozen):
         """
@@ -520,7 +527,7 @@ class SlipEKF:
         self._filter.P = bank.covariances[rows.start].copy()
         return bool(accepted[0]), float(nis[0]), log_likelihoods[1:] - log_likelihoods[0]
 
-    def _update_hypotheses(self, duration, frozen, evidence):
+    def _update_hypotheses(self, duration, frozen, evidence, newest=None):
         """
         Weigh the change hypotheses on their ``evidence``; take a change over when probable.
 
@@ -530,6 +537,8 @@ class SlipEKF:
 
         :param evidence: the log-likelihood ratios of the hypotheses' innovations against the
             main filter's, ``None`` without hypotheses
+        :param newest: the start of the newest hypothesis if the bank holds none (a bank
+            rebuilt: :mod:`~lhd_smpc.estimation.trigger`), kept as ``_newest_before``
         :return: the weights of [main filter, hypotheses] (``HypothesisBank.weights``, the newest
             hypothesis added if one was started), or ``None`` without a bank
         """
@@ -551,8 +560,9 @@ class SlipEKF:
             weights = self._take_over(weights, np.flatnonzero(~fresh))
             new_change = bank.new_change(weights)
         self._change_probability = float(new_change)
+        self._newest_before = bank.newest(newest)
         log_odds = bank.start(self.stamp, self._filter.x[:, 0], self._filter.P, self._jump,
-                              settings.change_rate, settings.change_interval, duration)
+                              settings.change_rate, settings.change_interval, duration, newest)
         if log_odds is None:
             return weights
         # The weights with the newest row: its odds are against the main filter's weight.

@@ -41,6 +41,11 @@ class EkfSettings:
         of a change taken over is kept twice as long [s]
     :param change_probability: posterior probability of a change at which the main filter
         takes it over [-]
+    :param change_trigger: ``0`` runs the bank of change hypotheses at every step; above it,
+        the bank runs only from when a CUSUM test on the main filter's normalised innovations
+        exceeds this bound, rebuilt from the last ``change_window`` of measurements as if it had
+        run all along, until no change is likely (:mod:`lhd_smpc.estimation.trigger`)
+        [sqrt(s)]
     :param initial_alpha: rear slip at (re-)initialisation [rad]
     :param initial_beta: front slip at (re-)initialisation [rad]
     :param initial_slip_std: standard deviation of the initial slip [rad]
@@ -77,6 +82,7 @@ class EkfSettings:
     change_interval: float = 0.04
     change_window: float = 2.0
     change_probability: float = 0.9
+    change_trigger: float = 0.0
     initial_alpha: float = 0.0
     initial_beta: float = 0.0
     initial_slip_std: float = 0.05
@@ -101,7 +107,7 @@ class EkfSettings:
                 raise ValueError(f'{name}: must be > 0, got {getattr(self, name)!r}')
         for name in ('position_process_noise', 'heading_process_noise',
                      'articulation_process_noise', 'slip_process_noise', 'change_rate',
-                     'min_speed'):
+                     'change_trigger', 'min_speed'):
             if getattr(self, name) < 0.0:
                 raise ValueError(f'{name}: must be >= 0, got {getattr(self, name)!r}')
         for name in ('initial_alpha', 'initial_beta'):

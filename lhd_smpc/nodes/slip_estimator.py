@@ -97,6 +97,10 @@ FILTER_PARAMETERS = (
     ParamSpec('change_probability', _DEFAULT.change_probability,
               'posterior probability of a step at which the filter takes it over', '',
               low=1e-6, high=1.0),
+    ParamSpec('change_trigger', _DEFAULT.change_trigger,
+              '0: the bank of change hypotheses runs at every step; above: only from when a '
+              'CUSUM test on the innovations exceeds this bound, rebuilt from the last '
+              'change_window as if it had run all along', 'sqrt(s)', low=0.0),
     ParamSpec('initial_alpha', _DEFAULT.initial_alpha,
               'rear slip alpha at (re-)initialisation', 'rad', low=-1.5, high=1.5),
     ParamSpec('initial_beta', _DEFAULT.initial_beta,

@@ -348,6 +348,8 @@ def print_step_times(repeats=7):
     settings = EkfSettings()
     estimators = (
         ('SlipEKF (default)', lambda period: SlipEKF(VehicleParams(), settings)),
+        ('SlipEKF, lazy bank (change_trigger 2)',
+         lambda period: SlipEKF(VehicleParams(), EkfSettings(change_trigger=2.0))),
         ('SlipEKF, change detection off',
          lambda period: SlipEKF(VehicleParams(), EkfSettings(change_rate=0.0))),
         ('SlipEKF, bank=filters',

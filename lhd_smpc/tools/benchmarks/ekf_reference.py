@@ -9,7 +9,9 @@ measurements the ``ekf`` benchmark's 40 s circle feeds its filter at 5 Hz and 50
 of its own, and prints the thread CPU time per step, the medians and their ratio. With
 ``--filterpy`` the reference tree's plain filterpy EKF (``imm.PlainEkf``, the ``ekf``
 benchmark's timing reference) is replayed in turn as well, and each tree's step is given as a
-multiple of it. Alternating puts a slow phase of a shared machine on all of them alike.
+multiple of it. With ``--change-trigger X`` this tree's ``SlipEKF`` runs with
+``EkfSettings(change_trigger=X)`` (the lazy bank of change hypotheses), the reference tree's with
+its defaults. Alternating puts a slow phase of a shared machine on all of them alike.
 """
 
 import argparse
@@ -35,6 +37,10 @@ else:
     except ImportError:
         from lhd_smpc.ekf import SlipEKF
     factory = SlipEKF
+    if sys.argv[2].startswith('slip:'):
+        from lhd_smpc.estimation.settings import EkfSettings
+        settings = EkfSettings(change_trigger=float(sys.argv[2][5:]))
+        factory = lambda: SlipEKF(settings=settings)
 calls = pickle.load(open(sys.argv[1], 'rb'))
 best = float('inf')
 for _ in range(3):
@@ -52,7 +58,8 @@ def replay(tree, path, estimator='slip', period=0.2):
     """
     Return the CPU time per step of ``tree``'s estimator on the measurements at ``path`` [s].
 
-    :param estimator: ``'slip'`` (its default ``SlipEKF``) or ``'filterpy'`` (``PlainEkf``)
+    :param estimator: ``'slip'`` (its default ``SlipEKF``), ``'slip:X'`` (``SlipEKF`` with
+        ``change_trigger`` X) or ``'filterpy'`` (``PlainEkf``)
     """
     environ = dict(os.environ, PYTHONPATH=str(tree), ROS_AUTOMATIC_DISCOVERY_RANGE='OFF')
     result = subprocess.run([sys.executable, '-c', REPLAY, str(path), estimator, str(period)],
@@ -69,15 +76,20 @@ def main(argv=None):
     parser.add_argument('--runs', type=int, default=5, help='replays per tree (default 5)')
     parser.add_argument('--filterpy', action='store_true',
                         help="replay the reference tree's plain filterpy EKF in turn too")
+    parser.add_argument('--change-trigger', type=float, default=0.0,
+                        help="this tree's SlipEKF with this change_trigger (default 0: defaults)")
     options = parser.parse_args(argv)
     trees = {'reference': Path(options.reference).resolve(),
              'this tree': Path(__file__).resolve().parents[3]}
     # (name, tree, estimator) replayed in turn.
-    runs = [(name, tree, 'slip') for name, tree in trees.items()]
+    lazy = f'slip:{options.change_trigger!r}' if options.change_trigger else 'slip'
+    runs = [('reference', trees['reference'], 'slip'), ('this tree', trees['this tree'], lazy)]
     if options.filterpy:
         runs.append(('filterpy EKF', trees['reference'], 'filterpy'))
     load = ', '.join(f'{value:.2f}' for value in os.getloadavg())
-    print(f'SlipEKF.step (defaults) on the 40 s circle of the ekf benchmark, thread CPU time '
+    tuning = f'change_trigger {options.change_trigger:g} in this tree' if \
+        options.change_trigger else 'defaults'
+    print(f'SlipEKF.step ({tuning}) on the 40 s circle of the ekf benchmark, thread CPU time '
           f'per step (best of 3 replays in a process), {options.runs} processes per tree, '
           f'alternately; load average {load} at the start; target at 5 Hz: '
           f'{1e6 * STEP_TARGET:.0f} us.\n')
