@@ -6,7 +6,7 @@ the slip changes. With ``EkfSettings.change_trigger > 0`` the main filter runs a
 innovations are white, and a detector on them (:meth:`ChangeTrigger.detect`) starts the bank
 when they are not. The bank started then is the one that would have run all along: the
 :class:`ChangeTrigger` buffers the last ``change_window`` of measurements, inputs and the main
-filter's posteriors, and :meth:`~lhd_smpc.estimation.ekf.SlipEKF` replays them through the bank
+filter's posteriors, and the filter replays them through the bank (:meth:`TriggeredBank._replay`)
 from the oldest (:meth:`ChangeTrigger.window`), starting each hypothesis at the onset and from
 the state the always-running bank would have (the same start rule,
 :func:`~lhd_smpc.estimation.bank.start_span`), so that its hypotheses, its weights and any
@@ -18,7 +18,7 @@ stops again once no new change is likely and no alternative onset weighs anythin
 What differs from the bank that always runs: while the bank is stopped the estimate is the main
 filter's. Its mean is the one the bank would give as long as a new change is less probable than
 not (the estimate's rule, :mod:`~lhd_smpc.estimation.ekf`); its covariance lacks the spread of
-the new-change hypotheses that the mixture's carries (in steady state the bank's 3 sigma bound
+the new-change hypotheses that the mixture carries (in steady state the bank's 3 sigma bound
 on ``beta`` is 1.4-1.6x the main filter's, median), so the 3 sigma bound covers less; and
 a change the detector catches after the bank would have taken it over is taken over at the
 trigger, the estimates in between the main filter's (``python -m lhd_smpc.tools.benchmarks
