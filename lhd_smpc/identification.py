@@ -224,12 +224,14 @@ def step_coefficient(a):
     return np.where(inside, 1.0 + (1.0 - safe) / np.log(safe), np.where(a <= 0.0, 1.0, 0.0))
 
 
-def lag_coefficient(x1, x2, y, slowest, iterations=64):
+def lag_coefficient(x1, x2, y, slowest, iterations=48):
     """
     Return per row the ``a`` in ``[0, slowest]`` of least ``sum (y - a x1 - b(a) x2)^2``.
 
     Golden-section search on the sums of the products (``b``: :func:`step_coefficient`), every
-    row (dead time) at once.
+    row (dead time) at once, one evaluation of the cost per iteration (the other inner point is
+    the last one's); ``iterations`` leave an interval of ``0.618^48 slowest``, far inside the
+    ``1e-9`` relative margin of the upper end below.
     """
     s11, s12, s22 = (x1 * x1).sum(1), (x1 * x2).sum(1), (x2 * x2).sum(1)
     r1, r2 = (x1 * y).sum(1), (x2 * y).sum(1)
@@ -240,11 +242,19 @@ def lag_coefficient(x1, x2, y, slowest, iterations=64):
 
     ratio = 0.5 * (math.sqrt(5.0) - 1.0)
     low, high = np.zeros_like(s11), np.full_like(s11, float(slowest))
+    inner_low, inner_high = high - ratio * (high - low), low + ratio * (high - low)
+    cost_low, cost_high = cost(inner_low), cost(inner_high)
     for _ in range(iterations):
-        inner_low, inner_high = high - ratio * (high - low), low + ratio * (high - low)
-        left = cost(inner_low) < cost(inner_high)  # the least cost lies in [low, inner_high]
+        left = cost_low < cost_high  # the least cost lies in [low, inner_high]
         high = np.where(left, inner_high, high)
         low = np.where(left, low, inner_low)
+        # The inner point kept, and the new one on the other side of it.
+        kept = np.where(left, inner_low, inner_high)
+        kept_cost = np.where(left, cost_low, cost_high)
+        new = np.where(left, high - ratio * (high - low), low + ratio * (high - low))
+        new_cost = cost(new)
+        inner_low, cost_low = np.where(left, new, kept), np.where(left, new_cost, kept_cost)
+        inner_high, cost_high = np.where(left, kept, new), np.where(left, kept_cost, new_cost)
     best = 0.5 * (low + high)
     # a = 0 (no lag the samples resolve) where it fits at least as well; a on the upper end:
     # a lag longer than the limit, no fit (nan).
