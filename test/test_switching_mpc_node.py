@@ -472,3 +472,25 @@ def test_an_input_step_waits_for_the_tracking_reference_of_its_stamp(context, ex
     finally:
         driver.destroy(executor)
         node.destroy_node()
+
+
+def test_the_input_trigger_answers_a_state_that_falls_a_rounding_short_of_the_control_instant(
+        context, executor, spin_until, monkeypatch):
+    # 50 Hz states, T_s 0.2 s: the state of the next control instant may be stamped 0.19999 s
+    # after the last answered one. It is answered (within half the states' spacing), not the
+    # one after it, which would drift every command by a state and leave gaps.
+    node, driver, _ = _direct(context, executor, spin_until, monkeypatch, trigger='input',
+                              dwell_time=0.0, sync_tolerance=0.05)
+    try:
+        answered = set()
+        for k in range(21):
+            stamp = round(1.0 + 0.02 * k - (1e-5 if k == 10 else 0.0), 9)
+            _state_without_reference(driver, stamp, (0.0, 0.0, 0.0))
+            driver.send_reference(stamp)
+            if node._last_command_msg is not None:
+                answered.add(_answered(node))
+        assert sorted(answered) == [1.0, 1.19999, 1.4]
+        assert node.skipped == 18
+    finally:
+        driver.destroy(executor)
+        node.destroy_node()

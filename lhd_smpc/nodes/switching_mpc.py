@@ -99,8 +99,7 @@ TRIGGERS = ('timer', 'input')
 REQUIRED = ('tracking_error', 'tracking_reference', 'joint_states', 'odom')
 # The outputs tracking_error publishes for one stamp: a step takes both of one stamp.
 PAIRED = ('tracking_error', 'tracking_reference')
-# Input trigger: a stamp this much short of control_period after the last answered one still
-# counts as the next control instant (stamps are integer nanoseconds) [s].
+# Stamps and spacings equal within this [s]: integer nanoseconds (the least margin of _on_sync).
 STAMP_TOLERANCE = 1e-6
 # Distance to a bound that counts as on it [rad/s, rad].
 SATURATION_TOLERANCE = 1e-4
@@ -215,6 +214,7 @@ class SwitchingMpc(ManagedNode):
         self._mismatch = None      # a tracking_reference not at the prediction instants
         self._answered = -math.inf  # input trigger: stamp of the last state answered
         self._skipped = None       # input trigger: stamp of the last state skipped
+        self._last_sync, self._spacing = None, 0.0  # input trigger: last state, its spacing
         self.goal_reached = False  # tracking_error: the vehicle is past the end of the path
         self.pose_topic = POSE_TOPICS[values['pose_source']]  # pure pursuit's pose
         self._pose_subscription = None  # to pose_topic, while pure pursuit runs
@@ -338,7 +338,7 @@ class SwitchingMpc(ManagedNode):
             self.latest.clear()
             self._sync.reset()
             self._pairs.reset()
-            self._answered, self._skipped = -math.inf, None
+            self._answered, self._skipped, self._last_sync = -math.inf, None, None
         self._received[kind] = self._now()
         self.received[kind] += 1
         self.latest[kind] = (stamp, value)
@@ -441,7 +441,13 @@ class SwitchingMpc(ManagedNode):
 
     # ---------------------------------------------------------------------------------- control
     def _on_sync(self, stamp, values):
-        if stamp < self._answered + self._params['control_period'] - STAMP_TOLERANCE:
+        # The next control instant less half the states' spacing (50 Hz: 0.19999 s is 0.2 s).
+        period = self._params['control_period']
+        if self._last_sync is not None and stamp > self._last_sync:
+            self._spacing = stamp - self._last_sync
+        self._last_sync = stamp
+        tolerance = max(STAMP_TOLERANCE, 0.5 * min(self._spacing, period))
+        if stamp < self._answered + period - tolerance:
             self.skipped += 1
             self._skipped = stamp
             return  # a measurement between two control instants: consumed, not answered
@@ -550,7 +556,6 @@ class SwitchingMpc(ManagedNode):
                                               now=now, measured_at=measured_at)
                 self._publish_command(result.u, answered)
                 self.timing.latencies.append(time.perf_counter() - start)
-                # The mode and the predicted path are built only for someone (volatile topics).
                 if self._mode_pub.get_subscription_count():
                     self._mode_pub.publish(UInt8(data=int(result.mode)))
                 if self._path_pub.get_subscription_count():
@@ -602,7 +607,7 @@ class SwitchingMpc(ManagedNode):
                                    'for more than the vehicle can turn', throttle_duration_sec=5.0)
 
     def _publish_predicted_path(self, xy, yaw, predicted, beta, frame, stamp_msg):
-        """Publish the MPC's predicted poses as ``predicted_path`` (none if not finite)."""
+        """Publish the MPC's predicted poses (built only for a subscriber, as the mode is)."""
         poses, headings = predicted_poses(xy, yaw, predicted, beta,
                                           self._params['error_definition'])
         if np.all(np.isfinite(poses)) and np.all(np.isfinite(headings)):
