@@ -30,6 +30,7 @@ in use by more than :data:`RETUNE_SHARE` (or :data:`RETUNE_LAG`) or :data:`RETUN
 
 import bisect
 from dataclasses import dataclass
+import functools
 import math
 from typing import Optional
 
@@ -224,31 +225,47 @@ def step_coefficient(a):
     return np.where(inside, 1.0 + (1.0 - safe) / np.log(safe), np.where(a <= 0.0, 1.0, 0.0))
 
 
-def lag_coefficient(x1, x2, y, slowest, iterations=48):
+#: Points of the grid on which :func:`lag_coefficient` brackets the least cost, and the
+#: golden-section iterations that narrow the bracket (two grid steps) to ``0.618^24`` of it.
+LAG_GRID, LAG_ITERATIONS = 256, 24
+
+
+@functools.lru_cache(maxsize=8)
+def _lag_grid(slowest):
+    """Return the grid ``a`` of ``[0, slowest]`` and its ``b(a)`` (:func:`step_coefficient`)."""
+    a = np.linspace(0.0, slowest, LAG_GRID)
+    return a, step_coefficient(a)
+
+
+def lag_coefficient(x1, x2, y, slowest):
     """
     Return per row the ``a`` in ``[0, slowest]`` of least ``sum (y - a x1 - b(a) x2)^2``.
 
-    Golden-section search on the sums of the products (``b``: :func:`step_coefficient`), every
-    row (dead time) at once, one evaluation of the cost per iteration (the other inner point is
-    the last one's); ``iterations`` leave an interval of ``0.618^48 slowest``, far inside the
-    ``1e-9`` relative margin of the upper end below.
+    Every row (dead time) at once, on the sums of the products (``b``: :func:`step_coefficient`):
+    the least cost on a grid of :data:`LAG_GRID` points of ``a`` brackets it, a golden-section
+    search narrows the bracket (one evaluation of the cost an iteration: the other inner point
+    is the last one's). The least cost at ``a = 0`` is no lag the samples resolve (0), at the
+    upper end a lag longer than the limit (no fit: nan).
     """
     s11, s12, s22 = (x1 * x1).sum(1), (x1 * x2).sum(1), (x2 * x2).sum(1)
     r1, r2 = (x1 * y).sum(1), (x2 * y).sum(1)
 
-    def cost(a):
-        b = step_coefficient(a)
+    def cost(a, b=None):
+        b = step_coefficient(a) if b is None else b
         return a * a * s11 + 2.0 * a * b * s12 + b * b * s22 - 2.0 * a * r1 - 2.0 * b * r2
 
+    grid, steps = _lag_grid(float(slowest))
+    costs = (np.outer(s11, grid * grid) + np.outer(2.0 * s12, grid * steps)
+             + np.outer(s22, steps * steps) - np.outer(2.0 * r1, grid) - np.outer(2.0 * r2, steps))
+    least = np.argmin(costs, axis=1)
     ratio = 0.5 * (math.sqrt(5.0) - 1.0)
-    low, high = np.zeros_like(s11), np.full_like(s11, float(slowest))
+    low, high = grid[np.maximum(least - 1, 0)], grid[np.minimum(least + 1, LAG_GRID - 1)]
     inner_low, inner_high = high - ratio * (high - low), low + ratio * (high - low)
     cost_low, cost_high = cost(inner_low), cost(inner_high)
-    for _ in range(iterations):
+    for _ in range(LAG_ITERATIONS):
         left = cost_low < cost_high  # the least cost lies in [low, inner_high]
         high = np.where(left, inner_high, high)
         low = np.where(left, low, inner_low)
-        # The inner point kept, and the new one on the other side of it.
         kept = np.where(left, inner_low, inner_high)
         kept_cost = np.where(left, cost_low, cost_high)
         new = np.where(left, high - ratio * (high - low), low + ratio * (high - low))
@@ -256,10 +273,9 @@ def lag_coefficient(x1, x2, y, slowest, iterations=48):
         inner_low, cost_low = np.where(left, new, kept), np.where(left, new_cost, kept_cost)
         inner_high, cost_high = np.where(left, kept, new), np.where(left, kept_cost, new_cost)
     best = 0.5 * (low + high)
-    # a = 0 (no lag the samples resolve) where it fits at least as well; a on the upper end:
-    # a lag longer than the limit, no fit (nan).
-    best = np.where(cost(np.zeros_like(best)) <= cost(best), 0.0, best)
-    return np.where(best >= float(slowest) * (1.0 - 1e-9), np.nan, best)
+    best = np.where(costs[:, 0] <= cost(best), 0.0, best)
+    # The upper end never left the bracket: the least cost lies at the limit or beyond.
+    return np.where((least == LAG_GRID - 1) & (high >= grid[-1]), np.nan, best)
 
 
 class OnlineIdentification:
