@@ -481,13 +481,17 @@ class KinematicSim(ManagedNode):
     def _truth_joint_state(self, truth):
         """Return the true articulation and its rate over the last interval."""
         stamp, state, _, _, _, _, applied_rate = truth
+        return self._joint_state(stamp, state[GAMMA], applied_rate)
+
+    def _joint_state(self, stamp, gamma, rate):
+        """Return ``joint_states``: the articulation and the rate the hinge turned at."""
         values = self.parameters.values
         joints = JointState()
         joints.header.stamp = stamp
         joints.header.frame_id = values['base_frame']
         joints.name = [values['joint_name']]
-        joints.position = [state[GAMMA]]
-        joints.velocity = [applied_rate]
+        joints.position = [float(gamma)]
+        joints.velocity = [float(rate)]
         return joints
 
     def _measurement_messages(self, values, stamp, measured, speed, yaw_rate, applied_rate):
@@ -505,14 +509,8 @@ class KinematicSim(ManagedNode):
         odom.twist.twist.linear.x = speed
         odom.twist.twist.angular.z = yaw_rate
 
-        joints = JointState()
-        joints.header.stamp = odom.header.stamp
-        joints.header.frame_id = values['base_frame']
-        joints.name = [values['joint_name']]
-        joints.position = [float(measured[GAMMA])]
         # The rate the hinge actually turned at over the interval, not the command.
-        joints.velocity = [float(applied_rate)]
-        return odom, joints
+        return odom, self._joint_state(odom.header.stamp, measured[GAMMA], applied_rate)
 
     def _publish(self, messages):
         clock, measurements, truth = messages
