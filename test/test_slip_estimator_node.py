@@ -357,3 +357,21 @@ def test_parameters_mirror_the_filter_settings_and_the_config_file(context):
         assert node.ekf.settings == default
     finally:
         node.destroy_node()
+
+
+def test_the_poses_of_a_stamp_go_out_before_its_slip_estimate(make, spin_until, monkeypatch):
+    # tracking_error fires on the pose and in real time takes the newest estimate without
+    # waiting for it: the pose first, not held up by the readers the estimate wakes.
+    estimator, probe = _lockstep(make, spin_until)
+    assert spin_until(lambda: estimator._pose_pub.get_subscription_count()
+                      and estimator._gated_pub.get_subscription_count(), 5.0)
+    order = []
+    for name, publisher in (('odometry/filtered', estimator._pose_pub),
+                            ('odometry/gated', estimator._gated_pub),
+                            ('slip_estimate', estimator._estimate_pub)):
+        monkeypatch.setattr(publisher, 'publish', lambda msg, name=name, publish=publisher.publish:
+                            order.append(name) or publish(msg))
+    probe.send_pose(1.0, 0.0, 0.0, 0.0)
+    assert spin_until(lambda: estimator.published == 1
+                      and len(probe.received['slip_estimate']) == 1, 5.0)
+    assert order == ['odometry/filtered', 'odometry/gated', 'slip_estimate']

@@ -13,18 +13,19 @@ twist ``linear.x`` (the wheel speed), the articulation rate the ``joint_states``
 ``joint_name`` (the rate applied over the interval that ends at the stamp, as kinematic_sim
 reports it; see the ``input_timing`` parameter), not the command.
 
-After each ``slip_estimate`` it publishes the filtered pose of the same EKF step as
-``odometry/filtered`` (nav_msgs/Odometry, as robot_localization names it; the same stamp and the
-frames of the incoming ``odom``): pose ``x_f``, ``y_f``, ``theta_f`` with their covariance from the
-filter (z, roll, pitch not estimated: a large variance), twist ``linear.x`` the measured speed and
-``angular.z`` the yaw rate of eq. 14 (:func:`lhd_smpc.estimation.estimate.filtered_pose`). A fix
-the gate rejects moves nothing there: the pose follows the model's prediction through a glitch, so
-``tracking_error`` (``pose_source: filtered``, its default) never passes it to the controller. Then
-``odometry/gated``, the same message with the fix itself (and its covariance ``R``) where the gate
-took it and the prediction where not (:func:`lhd_smpc.estimation.estimate.gated_pose`): the source
-of ``pose_source: gated``, for one fix per control period, where the filter's lag after a slip step
-costs more than its smoothing gains. Each of the two is built and sent only while someone
-subscribes to it (a repeat sends both).
+With each ``slip_estimate``, and before it (``tracking_error`` fires on the pose), it publishes the
+filtered pose of the same EKF step as ``odometry/filtered`` (nav_msgs/Odometry, as
+robot_localization names it; the same stamp and the frames of the incoming ``odom``): pose ``x_f``,
+``y_f``, ``theta_f`` with their covariance from the filter (z, roll, pitch not estimated: a large
+variance), twist ``linear.x`` the measured speed and ``angular.z`` the yaw rate of eq. 14
+(:func:`lhd_smpc.estimation.estimate.filtered_pose`). A fix the gate rejects moves nothing there:
+the pose follows the model's prediction through a glitch, so ``tracking_error`` (``pose_source:
+filtered``, its default) never passes it to the controller. Then ``odometry/gated``, the same
+message with the fix itself (and its covariance ``R``) where the gate took it and the prediction
+where not (:func:`lhd_smpc.estimation.estimate.gated_pose`): the source of ``pose_source: gated``,
+for one fix per control period, where the filter's lag after a slip step costs more than its
+smoothing gains. Each of the two is built and sent only while someone subscribes to it (a repeat
+sends both).
 
 A call of the ``~/reset`` service (std_srvs/Trigger) re-initialises the filter (the next
 measurement sets the pose; the slip restarts from ``initial_alpha``/``initial_beta``). Tuning is
@@ -297,15 +298,13 @@ class SlipEstimator(ManagedNode):
             kind, _, reason = estimate.reason.partition(': ')
             self.diagnostics.reject(kind, reason)
         self.last_estimate = estimate
-        output = slip_estimate_msg(estimate.beta, estimate.alpha, estimate.covariance, stamp_msg,
-                                   frame)
-        self._estimate_pub.publish(output)
-        self._last_output = output
-        self.published += 1
-        # The filtered and the gated pose of the same step, after the slip estimate of its stamp;
-        # the gated pose is computed after the filtered one went out (tracking_error waits on it
-        # in real time). A topic nobody subscribes to (odometry/filtered under pose_source gated,
-        # say) gets its message built only when a repeat finds a subscriber.
+        # The filtered pose first, then the gated one (computed after the filtered one went out),
+        # then the slip estimate: tracking_error steps on the pose (pose_source) and in real time
+        # takes the newest slip estimate without waiting for it, and a publication wakes its
+        # readers, which on a busy machine take the CPU before this node publishes the next. In
+        # lockstep both readers wait for the estimate of the stamp: the order changes nothing. A
+        # pose topic nobody subscribes to (odometry/filtered under pose_source gated, say) gets
+        # its message built only when a repeat finds a subscriber.
         self.last_pose = pose
         self._last_step = [pose, None, stamp_msg, odom_frame, frame]
         self._last_poses = [None, None]
@@ -313,6 +312,11 @@ class SlipEstimator(ManagedNode):
         self._last_step[1] = gated_pose(estimate, (x, y, theta, gamma), speed, rate,
                                         self.ekf.params, self.ekf.settings)
         self._publish_pose(1, only_subscribed=True)
+        output = slip_estimate_msg(estimate.beta, estimate.alpha, estimate.covariance, stamp_msg,
+                                   frame)
+        self._estimate_pub.publish(output)
+        self._last_output = output
+        self.published += 1
         self._set_status(estimate)
 
     def _publish_pose(self, index, only_subscribed):
@@ -330,9 +334,9 @@ class SlipEstimator(ManagedNode):
         """Send the estimate and poses of a repeated odometry stamp again (a reader missed it)."""
         if self._last_output is not None and \
                 stamp_to_seconds(self._last_output.header.stamp) == stamp:
-            self._estimate_pub.publish(self._last_output)
             self._publish_pose(0, only_subscribed=False)
             self._publish_pose(1, only_subscribed=False)
+            self._estimate_pub.publish(self._last_output)
             self.resent += 1
             self.diagnostics.values['resent'] = self.resent
 

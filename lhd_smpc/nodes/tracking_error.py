@@ -5,7 +5,9 @@ Translates the planar pose into the displacement, heading and curvature errors o
 (§II.C, via :class:`lhd_smpc.tracking.Tracker`) and samples the reference at the MPC's
 prediction instants (:meth:`lhd_smpc.path.ReferencePath.preview`). Pose ``i`` of
 ``tracking_reference`` is stamped ``t + i control_period`` (``t``: the odometry stamp), so the
-MPC can check that the preview is spaced by its own ``control_period``.
+MPC can check that the preview is spaced by its own ``control_period``. The two messages of a
+stamp are built first, then sent back to back (``tracking_error`` first): the MPC steps on the
+pair, and a reader woken by the first can take the CPU before the second is out.
 
 The pose comes from ``odometry/filtered`` (``pose_source: filtered``, the default: the slip
 EKF's gated and smoothed pose, which a rejected localisation fix does not move), from
@@ -17,7 +19,8 @@ still gives one set.
 
 It fires once per new odometry stamp (``StampSync``) when ``joint_states`` of the same stamp
 (within ``sync_tolerance``) is there, and also the ``slip_estimate`` of that stamp when
-``wait_for_slip`` is true; otherwise the newest slip estimate is used (zero before any). It
+``wait_for_slip`` is true; otherwise the newest slip estimate is used (zero before any; in real
+time that of the previous odometry, as slip_estimator sends the pose of a stamp first). It
 publishes nothing until it has a path and a pose, and never mixes frames: a path in another frame
 than the odometry is an error in its diagnostics. Non-finite, malformed or out-of-order input is
 dropped and counted. An odometry stamp that comes again after it was answered (the lockstep
@@ -407,10 +410,12 @@ class TrackingError(ManagedNode):
                                    f'{self.diagnostics.values["direction"]}')
         if route.goal_reached and not self.goal_reached:
             self._set_goal_reached(True)
-        # The errors first: the MPC answers them; the preview message takes longer to build.
-        self._error_pub.publish(output)
+        # Both built before either goes out: the MPC steps on the pair of a stamp, and a
+        # publication wakes its readers, which on a busy machine take the CPU before this node
+        # publishes the next. The errors first: the MPC's callback of them is the shorter.
         reference = path_to_msg(xy, heading, self.path_frame, stamp_msg,
                                 spacing=self._params['control_period'])
+        self._error_pub.publish(output)
         self._reference_pub.publish(reference)
         self._last_output = (stamp, output, reference)
         self.published += 1
