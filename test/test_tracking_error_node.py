@@ -408,3 +408,30 @@ def test_in_real_time_a_second_slip_estimator_in_the_domain_gets_no_second_answe
         assert 'second publisher' in node.diagnostics.reasons['repeated_stamp']
     finally:
         destroy(executor, driver.node, node, *estimators)
+
+
+def test_both_outputs_of_a_stamp_are_built_before_either_is_published(
+        context, executor, spin_until, monkeypatch):
+    # switching_mpc steps on the pair of a stamp; a publication wakes its readers, which on a
+    # busy machine take the CPU before the next one is out: nothing is built between the two.
+    import lhd_smpc.nodes.tracking_error as module
+    planner = PathPlanner(context=context)
+    node = TrackingError(context=context)
+    executor.add_node(planner)
+    executor.add_node(node)
+    driver, (errors, references) = _driver(context, executor)
+    events = []
+    build = module.path_to_msg
+    monkeypatch.setattr(module, 'path_to_msg',
+                        lambda *args, **kwargs: events.append('build') or build(*args, **kwargs))
+    for name, publisher in (('tracking_error', node._error_pub),
+                            ('tracking_reference', node._reference_pub)):
+        monkeypatch.setattr(publisher, 'publish', lambda msg, name=name, publish=publisher.publish:
+                            events.append(name) or publish(msg))
+    try:
+        assert spin_until(lambda: driver.connected() and node.path is not None, 5.0)
+        driver.send_pose(1.0, 11.0, -13.0, 0.0, 0.0, slip=(0.0, 0.0))
+        assert spin_until(lambda: errors and references, 5.0)
+        assert events == ['build', 'tracking_error', 'tracking_reference']
+    finally:
+        destroy(executor, driver.node, node, planner)
