@@ -11,7 +11,14 @@ this process takes ``cmd_articulation`` (stamped with the odometry stamp of the
 timestamp in the probe's process minus its stamp (the instant it reached another process, not
 when the probe got round to it; that is printed too). The DDS source timestamp of each message
 (when its node published it) minus the odometry stamp it carries times every stage of the
-chain: the table "where the time goes". With:
+chain: the table "where the time goes". Each node runs traced
+(:mod:`lhd_smpc.tools.benchmarks.tracing`: its callbacks and ``publish`` calls timed in its own
+process, its code unchanged), which splits the time of a node into the hop (its input's
+``publish`` to its callback: serialisation, DDS, the executor's wake-up) and its compute (the
+callback to its output's ``publish``); a bare rclpy ping-pong between two processes before the
+runs is the floor of one hop. The processes end in the reverse order of their start, the
+simulator first: stopped last, it would report its controller's silence as a watchdog ERROR.
+With:
 
 - ``trigger: timer`` (realtime.yaml as deployed): the MPC runs every T_s on the newest inputs,
   so the age of the odometry it takes is part of the latency (up to one odometry period,
@@ -41,6 +48,7 @@ from lhd_smpc.nodes.bringup import config_path
 from lhd_smpc.nodes.qos import sensor_qos
 from lhd_smpc.nodes.runner import EXECUTOR_VARIABLE, EXECUTORS
 from lhd_smpc.tools.benchmarks.loop import check_isolation, percentile_row
+from lhd_smpc.tools.benchmarks.tracing import load, node_stages, Ping, ping_pong
 from lhd_smpc.tools.processes import start_process, stop_process
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -65,6 +73,15 @@ STAGES = (('odom', 'kinematic_sim publishes odom'),
           ('tracking_error', 'tracking_error publishes tracking_error'),
           ('cmd_articulation', 'switching_mpc publishes cmd_articulation'))
 
+# Each node of the chain: the inputs that may complete its set and the output it publishes for
+# the stamp (the time from the input's publication to the output's, traced in its process).
+NODE_STAGES = (('slip_estimator', ('odom', 'joint_states'), 'odometry/filtered'),
+               ('tracking_error', ('odometry/filtered', 'joint_states'), 'tracking_error'),
+               ('tracking_error', ('odometry/filtered', 'joint_states'), 'tracking_reference'),
+               ('switching_mpc', ('tracking_error', 'tracking_reference', 'joint_states', 'odom'),
+                'cmd_articulation'))
+PING_SECONDS = 10.0  # [s] of the bare two-process ping-pong, the floor of one stage
+
 
 class Probe(Node):
     """
@@ -87,6 +104,7 @@ class Probe(Node):
         self.commands = []       # the stamps [ns] of the commands measured
         self.repeats = {topic: 0 for topic, _ in STAGES}  # messages of a stamp already taken
         self.sources = {}        # topic -> its publishers at the end of the run
+        self.traces = {}         # node -> (taken, published) of its traced process
         for topic, msg_type, qos in (('odom', Odometry, sensor_qos()),
                                      ('odometry/filtered', Odometry, sensor_qos()),
                                      ('tracking_error', Vector3Stamped, 10),
@@ -110,6 +128,27 @@ class Probe(Node):
                 self.received.append((info['received_timestamp'] - stamp) * 1e-9)
                 self.latencies.append(now - stamp * 1e-9)
         return take
+
+    def node_stages(self):
+        """Return ``{(node, output): {'hop', 'compute': [s]}}`` of the commanded stamps."""
+        sources = {}
+        for _, published in self.traces.values():
+            for topic, stamp, at in published:
+                sources.setdefault((topic, stamp), at)
+        result = {}
+        for name, inputs, output in NODE_STAGES:
+            taken, published = self.traces.get(name, ([], []))
+            result[name, output] = node_stages(inputs, output, taken, published,
+                                               self.commands, sources)
+        # kinematic_sim: from the stamp (its tick's clock) to the call of publish.
+        _, published = self.traces.get('kinematic_sim', ([], []))
+        odom = {}
+        for topic, stamp, at in published:
+            if topic == 'odom' and stamp is not None:
+                odom.setdefault(stamp, (at - stamp) * 1e-9)
+        result['kinematic_sim', 'odom'] = {
+            'hop': [], 'compute': [odom[s] for s in self.commands if s in odom]}
+        return result
 
     def stages(self):
         """Return ``{topic: delays [s]}`` of the commanded stamps, stage by stage."""
@@ -138,6 +177,7 @@ def deployed_run(trigger, executor, domain):
     files = ['--params-file', str(config_path('paper_circle.yaml')),
              '--params-file', str(config_path('realtime.yaml')), '--params-file', overlay.name]
     processes = []
+    traces = tempfile.TemporaryDirectory(prefix='latency_trace_')
     context = probe = spinner = None
     try:
         for attempt in range(DOMAIN_TRIES):
@@ -163,8 +203,9 @@ def deployed_run(trigger, executor, domain):
         environ['ROS_DOMAIN_ID'] = str(domain)
         for name in NODES:
             processes.append(start_process(
-                [sys.executable, '-m', f'lhd_smpc.nodes.{name}', '--ros-args', *files,
-                 '--log-level', 'warn'],
+                [sys.executable, '-m', 'lhd_smpc.tools.benchmarks.tracing',
+                 os.path.join(traces.name, f'{name}.json'), f'lhd_smpc.nodes.{name}',
+                 '--ros-args', *files, '--log-level', 'warn'],
                 env=environ, stdout=subprocess.DEVNULL))
         for measuring, seconds in ((False, WARMUP), (True, MEASURE)):
             probe.measuring = measuring
@@ -178,8 +219,14 @@ def deployed_run(trigger, executor, domain):
         probe.sources = {topic: probe.count_publishers(topic) for topic, _ in STAGES}
         return probe
     finally:
-        for process in processes:
+        # The simulator (started last) first: the vehicle stops before its controller, whose
+        # silence it would report as a watchdog ERROR while the other nodes shut down.
+        for process in reversed(processes):
             stop_process(process)
+        if probe is not None:
+            probe.traces = {name: load(os.path.join(traces.name, f'{name}.json'))
+                            for name in NODES}
+        traces.cleanup()
         if spinner is not None:
             spinner.shutdown()
         if probe is not None:
@@ -187,6 +234,47 @@ def deployed_run(trigger, executor, domain):
         if context is not None:
             rclpy.try_shutdown(context=context)
         overlay.close()
+
+
+def bare_hop(executor, domain):
+    """
+    Time a bare rclpy ping-pong between this process and a pong process; return the ping.
+
+    The pong runs with ``executor`` (as a node process), in a process group of its own, on
+    ``domain`` (or the next free one).
+    """
+    environ = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    environ[EXECUTOR_VARIABLE] = executor
+    process = context = ping = spinner = None
+    try:
+        for _ in range(DOMAIN_TRIES):
+            context = rclpy.Context()
+            rclpy.init(context=context, domain_id=domain)
+            ping = Ping(context=context)
+            spinner = SingleThreadedExecutor(context=context)
+            spinner.add_node(ping)
+            if not foreign_nodes(ping, spinner, DISCOVERY):
+                break
+            spinner.shutdown()
+            ping.destroy_node()
+            rclpy.try_shutdown(context=context)
+            context = ping = spinner = None
+            domain = domain % 100 + 1
+        else:
+            raise RuntimeError(f'latency: no free ROS domain in {DOMAIN_TRIES} tries')
+        environ['ROS_DOMAIN_ID'] = str(domain)
+        process = start_process([sys.executable, '-m', 'lhd_smpc.tools.benchmarks.tracing',
+                                 'pong'], env=environ, stdout=subprocess.DEVNULL)
+        return ping_pong(spinner, ping, PING_SECONDS)
+    finally:
+        if process is not None:
+            stop_process(process)
+        if spinner is not None:
+            spinner.shutdown()
+        if ping is not None:
+            ping.destroy_node()
+        if context is not None:
+            rclpy.try_shutdown(context=context)
 
 
 def foreign_nodes(probe, spinner, seconds):
@@ -214,6 +302,7 @@ def main():
           '| to the probe callback: p50 / p99 / max [ms] '
           '| odometry stamp to tracking_error callback: p50 / p99 / max [ms] |')
     print('|---|---|---|---|---|---|---|---|---|')
+    ping = bare_hop('events', (base + len(TRIGGERS) * len(EXECUTORS) + 1) % 100 + 1)
     index = 0
     probes = {}
     for trigger in TRIGGERS:
@@ -245,3 +334,29 @@ def main():
     for topic, label in STAGES:
         print(f'| {label} | ' + ' | '.join(percentile_row(stages[key][topic], ' / ')
                                            for key in probes) + ' |')
+
+    print('\nWhere a node spends it, traced in each node process '
+          '(`lhd_smpc.tools.benchmarks.tracing`), p50 / p99 [ms] of the commanded stamps: hop = '
+          "the input's publish call to the node's callback of it (serialisation, DDS, the "
+          "executor's wake-up), compute = the callback to the publish call of the output "
+          '(the input is the one that completed the set). kinematic_sim: its stamp to the '
+          'publish call of odom. With the timer trigger, switching_mpc computes from its timer, '
+          'not from an input.\n')
+    print('| node: output | part | ' + ' | '.join(f'{t}, {e}' for t, e in probes) + ' |')
+    print('|---|---|' + '---|' * len(probes))
+    parts = {key: probe.node_stages() for key, probe in probes.items()}
+    for name, output in [('kinematic_sim', 'odom')] + [(n, o) for n, _, o in NODE_STAGES]:
+        for part in ('hop', 'compute'):
+            if name == 'kinematic_sim' and part != 'compute':
+                continue
+            cells = []
+            for key in probes:
+                values = 1e3 * np.asarray(parts[key][name, output][part])
+                cells.append('n/a' if values.size == 0 else
+                             f'{np.percentile(values, 50):.2f} / {np.percentile(values, 99):.2f}')
+            print(f'| {name}: {output} | {part} | ' + ' | '.join(cells) + ' |')
+    print(f'\nThe floor of one stage, a bare rclpy ping-pong between two processes (the pong on '
+          f'the EventsExecutor, Vector3Stamped, reliable, depth 1), {PING_SECONDS:.0f} s at 50 '
+          f'Hz before the runs, {ping.hops.size} pings: ping stamped to pong published '
+          f'{percentile_row(ping.hops, " / ")} ms (p50 / p99 / max); round trip '
+          f'{percentile_row(ping.trips, " / ")} ms.')
