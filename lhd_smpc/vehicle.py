@@ -75,8 +75,12 @@ def _trig(*values):
     return math
 
 
-def _denominator(cos, gamma, alpha, params):
-    return params.l_f * cos(gamma - alpha) + params.l_r * cos(alpha)
+def _numerator(sin_turn, cos_alpha, speed, gamma_rate, params):
+    return speed * sin_turn + params.l_r * gamma_rate * cos_alpha
+
+
+def _denominator(cos_hinge, cos_alpha, params):
+    return params.l_f * cos_hinge + params.l_r * cos_alpha
 
 
 def hinge_denominator(gamma, alpha, params):
@@ -85,7 +89,21 @@ def hinge_denominator(gamma, alpha, params):
 
     Python floats or broadcastable arrays.
     """
-    return _denominator(_trig(gamma, alpha).cos, gamma, alpha, params)
+    cos = _trig(gamma, alpha).cos
+    return _denominator(cos(gamma - alpha), cos(alpha), params)
+
+
+def yaw_rate_parts(sin_turn, cos_hinge, cos_alpha, speed, gamma_rate, params):
+    """
+    Return eq. 14's numerator ``N`` and denominator ``D`` from the sines and cosines in them.
+
+    ``N = v sin(gamma + beta - alpha) + l_r u cos(alpha)`` and ``D`` (:func:`hinge_denominator`)
+    given ``sin(gamma + beta - alpha)``, ``cos(gamma - alpha)`` and ``cos(alpha)``: the yaw rate
+    ``N / D`` of :func:`yaw_rate` for a caller that has the trigonometric terms already (the
+    EKF's batched process model, :func:`lhd_smpc.estimation.process.yaw_rate_gradient`).
+    """
+    return (_numerator(sin_turn, cos_alpha, speed, gamma_rate, params),
+            _denominator(cos_hinge, cos_alpha, params))
 
 
 def yaw_rate(gamma, speed, gamma_rate, alpha, beta, params, denominator=None):
@@ -105,9 +123,10 @@ def yaw_rate(gamma, speed, gamma_rate, alpha, beta, params, denominator=None):
         sin, cos = math.sin, math.cos
     else:
         sin, cos = np.sin, np.cos
-    numerator = speed * sin(gamma + beta - alpha) + params.l_r * gamma_rate * cos(alpha)
+    cos_alpha = cos(alpha)
+    numerator = _numerator(sin(gamma + beta - alpha), cos_alpha, speed, gamma_rate, params)
     if denominator is None:
-        denominator = _denominator(cos, gamma, alpha, params)
+        denominator = _denominator(cos(gamma - alpha), cos_alpha, params)
     return numerator / denominator
 
 

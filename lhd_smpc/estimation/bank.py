@@ -141,6 +141,7 @@ class HypothesisBank:
 
     def __init__(self, capacity=16):
         self._allocate(capacity)
+        self._noise_cache = None
 
     def _allocate(self, capacity):
         self.starts = np.zeros(capacity + 1)
@@ -248,19 +249,20 @@ class HypothesisBank:
         return row
 
     def weights(self):
-        """Posterior weights of [no change, hypothesis 1, ...]."""
+        """Posterior weights of [no change, hypothesis 1, ...], a list of Python floats."""
         # On Python floats (a few rows: cheaper than numpy's calls).
         log_odds = self.log_odds[self.rows()].tolist()
         top = max(log_odds, default=0.0)
         top = max(top, 0.0)
         weights = [math.exp(-top)] + [math.exp(value - top) for value in log_odds]
-        return np.array(weights) / math.fsum(weights)
+        total = math.fsum(weights)
+        return [weight / total for weight in weights]
 
     def mixture(self, weights, state, covariance, mean_weights=None):
         """Return the :func:`mixture` of [the main filter's ``state``, ``covariance``, rows]."""
         rows = self.with_main(state, covariance)
-        return _mixture(weights, self.states[rows].copy(), self.covariances[rows],
-                        mean_weights)
+        return _mixture(np.array(weights), self.states[rows].copy(), self.covariances[rows],
+                        None if mean_weights is None else np.array(mean_weights))
 
     def fuse(self, rows, duration, z, states, jacobians, density, noise, gate, tied):
         """
@@ -289,7 +291,7 @@ class HypothesisBank:
             innovation (without the constant, the innovation capped at the gate), its
             normalised square, and whether it passed the gate
         """
-        noise_dt = (0.5 * duration) * density
+        noise_dt = self._noise_dt(duration, density)
         covariances = jacobians @ (self.covariances[rows] + noise_dt) @ \
             jacobians.transpose(0, 2, 1)
         covariances += noise_dt
@@ -306,7 +308,7 @@ class HypothesisBank:
         log_likelihoods = -0.5 * (np.minimum(nis, gate)
                                   + np.log(np.linalg.det(innovation_covariances)))
         accepted = nis <= gate
-        passed = int(np.count_nonzero(accepted))
+        passed = sum(value <= gate for value in nis.tolist())
         if passed:
             gains = transposed_gains.transpose(0, 2, 1)
             updated = covariances - gains @ projected                     # A = (I - K H) P
@@ -327,9 +329,16 @@ class HypothesisBank:
         target *= 0.5
         return log_likelihoods, nis, accepted
 
+    def _noise_dt(self, duration, density):
+        """Return ``Q_c dt / 2``, kept while the measurement interval and the density repeat."""
+        cached = self._noise_cache
+        if cached is None or cached[0] != duration or cached[1] is not density:
+            cached = self._noise_cache = (duration, density, (0.5 * duration) * density)
+        return cached[2]
+
     def new_change(self, weights):
         """Return the posterior probability of a new change: the weight of the fresh rows."""
-        return weights[1:] @ self.fresh[self.rows()]
+        return float(np.dot(weights[1:], self.fresh[self.rows()]))
 
     def reprice(self, old_rate, new_rate):
         """Replace the prior of ``old_rate`` in the fresh rows' odds by that of ``new_rate``."""

@@ -184,7 +184,7 @@ class SlipEKF(TriggeredBank):
             if settings.change_rate > 0.0:
                 # A bank runs only while change_rate > 0: the previous rate was > 0 too.
                 bank.reprice(previous.change_rate, settings.change_rate)
-                self._change_probability = float(bank.new_change(bank.weights()))
+                self._change_probability = bank.new_change(bank.weights())
             else:
                 self._clear_bank()
                 self._change_probability = 0.0
@@ -550,24 +550,25 @@ class SlipEKF(TriggeredBank):
         if evidence is not None:
             bank.log_odds[bank.rows()] += evidence
         weights = bank.weights()
-        fresh = bank.fresh[bank.rows()]
+        fresh = bank.fresh[bank.rows()].tolist()
         new_change = bank.new_change(weights)
         # A new change, or an alternative onset more probable than the main filter's.
         if new_change >= settings.change_probability:
-            weights = self._take_over(weights, np.flatnonzero(fresh))
+            weights = self._take_over(weights, [i for i, new in enumerate(fresh) if new])
             new_change = bank.new_change(weights)
-        elif len(bank) and not fresh.all() and (weights[1:] * ~fresh).max() > weights[0]:
-            weights = self._take_over(weights, np.flatnonzero(~fresh))
+        elif not all(fresh) and max(weight for weight, new in zip(weights[1:], fresh)
+                                    if not new) > weights[0]:
+            weights = self._take_over(weights, [i for i, new in enumerate(fresh) if not new])
             new_change = bank.new_change(weights)
-        self._change_probability = float(new_change)
+        self._change_probability = new_change
         self._newest_before = bank.newest(newest)
         log_odds = bank.start(self.stamp, self._filter.x[:, 0], self._filter.P, self._jump,
                               settings.change_rate, settings.change_interval, duration, newest)
         if log_odds is None:
             return weights
         # The weights with the newest row: its odds are against the main filter's weight.
-        added = float(weights[0]) * math.exp(log_odds)
-        return np.append(weights, added) / (1.0 + added)
+        added = weights[0] * math.exp(log_odds)
+        return [weight / (1.0 + added) for weight in weights + [added]]
 
     def _take_over(self, weights, candidates):
         """
@@ -585,7 +586,7 @@ class SlipEKF(TriggeredBank):
         :return: the weights of [new main filter, remaining hypotheses]
         """
         bank = self._bank
-        offset = candidates[int(np.argmax(weights[1:][candidates]))]
+        offset = max(candidates, key=weights[1:].__getitem__)   # the first of the heaviest
         main = (self._onset, self._filter.x[:, 0].copy(), self._filter.P.copy())
         self._onset, state, covariance, log_odds, new_change = bank.take(offset)
         self._filter.x = state.reshape(-1, 1)
@@ -668,7 +669,7 @@ class SlipEKF(TriggeredBank):
             if weights is None:
                 weights = self._bank.weights()
             # On Python floats (a few rows: cheaper than numpy's calls).
-            main, *rows = weights.tolist()
+            main, *rows = weights
             fresh = self._bank.fresh[self._bank.rows()].tolist()
             new_change = math.fsum(weight for weight, new in zip(rows, fresh) if new)
             if new_change >= 0.5:
@@ -678,7 +679,6 @@ class SlipEKF(TriggeredBank):
                 rest = 1.0 - new_change
                 decided = [main / rest] + [0.0 if new else weight / rest
                                            for weight, new in zip(rows, fresh)]
-            decided = np.array(decided)
             state, covariance = self._bank.mixture(weights, self._filter.x[:, 0],
                                                    self._filter.P, decided)
         else:

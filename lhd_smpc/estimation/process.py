@@ -14,7 +14,7 @@ The yaw rate of eq. 14 and its partial derivatives are :func:`lhd_smpc.vehicle.y
 import functools
 import math
 
-from lhd_smpc.vehicle import hinge_denominator, state_derivative, yaw_rate
+from lhd_smpc.vehicle import state_derivative, yaw_rate_parts
 import numpy as np
 
 STATE_SIZE = 6
@@ -32,13 +32,32 @@ IDENTITY.setflags(write=False)
 _TWO_PI = 2.0 * math.pi
 
 
+def _angle_trig(gamma, alpha, beta):
+    """
+    Return the cosines and the sines of ``gamma - alpha``, ``alpha``, ``gamma + beta - alpha``.
+
+    With ``math`` on Python floats; on arrays the three angles stacked, two numpy calls.
+    """
+    if type(gamma) is float and type(alpha) is float and type(beta) is float:
+        hinge, turn = gamma - alpha, gamma + beta - alpha
+        return ((math.cos(hinge), math.cos(alpha), math.cos(turn)),
+                (math.sin(hinge), math.sin(alpha), math.sin(turn)))
+    turn = gamma + beta
+    angles = np.empty((3,) + np.shape(turn))
+    np.subtract(gamma, alpha, out=angles[0])
+    angles[1] = alpha
+    np.subtract(turn, alpha, out=angles[2])
+    return np.cos(angles), np.sin(angles)
+
+
 def yaw_rate_gradient(gamma, speed, gamma_rate, alpha, beta, params, scale=1.0):
     """
     Return eq. 14's yaw rate ``omega`` and its partial derivatives by ``gamma, alpha, beta``.
 
     With ``D = l_f cos(gamma - alpha) + l_r cos(alpha)`` (:func:`~lhd_smpc.vehicle.
     hinge_denominator`) and ``N = v sin(gamma + beta - alpha) + l_r u cos(alpha)``, ``omega = N /
-    D`` (:func:`~lhd_smpc.vehicle.yaw_rate`) and ``d omega / dq = (dN/dq - omega dD/dq) / D``:
+    D`` (:func:`~lhd_smpc.vehicle.yaw_rate`, here from the sines and cosines computed once:
+    :func:`~lhd_smpc.vehicle.yaw_rate_parts`) and ``d omega / dq = (dN/dq - omega dD/dq) / D``:
     ``dD/dgamma = -l_f sin(gamma - alpha)``, ``dD/dalpha = l_f sin(gamma - alpha) - l_r
     sin(alpha)``, ``dN/dgamma = dN/dbeta = -dN/dalpha - l_r u sin(alpha) = v cos(gamma + beta -
     alpha)``. Python floats or broadcastable arrays.
@@ -46,17 +65,17 @@ def yaw_rate_gradient(gamma, speed, gamma_rate, alpha, beta, params, scale=1.0):
     :param scale: a factor on all four (the Runge-Kutta step of :func:`transition_batch`)
     :return: ``scale`` times ``(omega, d omega/d gamma, d omega/d alpha, d omega/d beta)``
     """
-    denominator = hinge_denominator(gamma, alpha, params)
-    omega = yaw_rate(gamma, speed, gamma_rate, alpha, beta, params, denominator)
-    trig = math if type(omega) is float else np
+    (cos_hinge, cos_alpha, cos_turn), (sin_hinge, sin_alpha, sin_turn) = _angle_trig(
+        gamma, alpha, beta)
+    numerator, denominator = yaw_rate_parts(sin_turn, cos_hinge, cos_alpha, speed, gamma_rate,
+                                            params)
+    omega = numerator / denominator
     inverse = scale / denominator
-    v_cos_turn = speed * trig.cos(gamma + beta - alpha)
-    l_f_sin_hinge = params.l_f * trig.sin(gamma - alpha)
-    l_r_sin_alpha = params.l_r * trig.sin(alpha)
-    omega_gamma = (v_cos_turn + omega * l_f_sin_hinge) * inverse
+    v_cos_turn = speed * cos_turn
+    omega_gamma = (v_cos_turn + omega * (params.l_f * sin_hinge)) * inverse
     # d omega / d alpha = -(v cos(gamma + beta - alpha) + omega l_f sin(gamma - alpha)) / D
     #                     - l_r sin(alpha) (u - omega) / D, its first term -d omega / d gamma
-    omega_alpha = l_r_sin_alpha * (omega - gamma_rate) * inverse - omega_gamma
+    omega_alpha = params.l_r * sin_alpha * (omega - gamma_rate) * inverse - omega_gamma
     return (omega if scale == 1.0 else scale * omega, omega_gamma, omega_alpha,
             v_cos_turn * inverse)
 
@@ -89,6 +108,7 @@ def derivative_and_jacobian(state, speed, gamma_rate, params):
     return derivative, jacobian
 
 
+@functools.lru_cache(maxsize=64)
 def _substeps(duration, max_substep):
     """Return ``(count, length)`` of the equal Runge-Kutta steps over ``duration``."""
     steps = max(1, math.ceil(duration / max_substep - 1e-9))

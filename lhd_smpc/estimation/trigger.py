@@ -185,7 +185,7 @@ class TriggeredBank:
                 self.stamp - self._started < self.settings.change_window:
             return weights
         fresh = bank.fresh[bank.rows()].tolist()
-        if any(weight > NEGLIGIBLE for weight, new in zip(weights[1:].tolist(), fresh)
+        if any(weight > NEGLIGIBLE for weight, new in zip(weights[1:], fresh)
                if not new):
             return weights
         self._dormant_newest = bank.newest()
