@@ -308,7 +308,7 @@ class HypothesisBank:
         log_likelihoods = -0.5 * (np.minimum(nis, gate)
                                   + np.log(np.linalg.det(innovation_covariances)))
         accepted = nis <= gate
-        passed = sum(value <= gate for value in nis.tolist())
+        passed = np.count_nonzero(accepted)
         if passed:
             gains = transposed_gains.transpose(0, 2, 1)
             updated = covariances - gains @ projected                     # A = (I - K H) P
