@@ -27,9 +27,14 @@ one precomputed matrix gives them all in one product, written into an array allo
 build (:meth:`CondensedQp.evaluate`): a step allocates nothing for its QP. The differences of
 the preview (the curvature jumps) and of the steady articulations (the input set-points) are
 columns of that matrix too, so a step writes the preview and ``gamma*`` as they are.
+
+So are the minimiser of the cost with the slacks at zero, ``u* = -H_uu^-1 q_u``, the margins of
+every finite bound there and the predicted states of the plan ``u*``: where every margin is
+``>= 0``, ``[u*, 0]`` is the QP's optimum exactly (:meth:`CondensedQp.unconstrained`), and the
+step needs neither ``q``, ``l``, ``u`` nor a solver.
 """
 
-from lhd_smpc import prediction, vehicle
+from lhd_smpc import prediction, qp_solvers, vehicle
 import numpy as np
 
 #: The bound OSQP and DAQP take as "none".
@@ -78,24 +83,27 @@ class CondensedQp:
                      'gamma': slice(n_z, n_z + n_p),
                      'upper': slice(n_z + n_p, n_z + (1 + n_y) * n_p),
                      'lower': slice(n_z + (1 + n_y) * n_p, m)}
-        self._step_map(f, q_bar, diff, mapping, outputs, gammas, n_z, m)
-        self.reach = s.control_period * params.gamma_rate_max * np.arange(1, n_p + 1)
-        self.first_reach = float(self.reach[0])
         self.f = f
         self.g = g
         self.mapping = mapping
         self.hessian = p
         self.constraints = a
-        #: The general constraints (all rows after the simple bounds), as DAQP takes them.
-        self.general = np.ascontiguousarray(a[n_z:])
         # The predicted states x_0..x_Np of a plan: x_0 and the free response plus this.
         self.plan_states = np.vstack((np.zeros((n_x, n_c)), cond.gamma))
-        # The buffers of one step: theta in, [q, l, u, x_0..x_Np free] out (views of it).
+        self._step_map(f, q_bar, diff, mapping, outputs, gammas, n_z, m)
+        self.reach = s.control_period * params.gamma_rate_max * np.arange(1, n_p + 1)
+        self.first_reach = float(self.reach[0])
+        #: The general constraints (all rows after the simple bounds), as DAQP takes them.
+        self.general = np.ascontiguousarray(a[n_z:])
+        # The buffers of one step: theta in; [q, l, u, x_0..x_Np free] and [u*, margins] out
+        # (views of them).
         self.theta = np.zeros(self.theta_size)
         self.theta[-1] = 1.0
         self.values = np.empty(self.step.shape[0])
         self.q, self.lower, self.upper, self.states = (self.values[part]
                                                        for part in self.slices)
+        self.check = np.empty(0 if self._check_map is None else self._check_map.shape[0])
+        self.optimum, self.margins = self.check[:n_c], self.check[n_c:]
         self.gamma_free = self.states[n_x + prediction.GAMMA::n_x]
         self._varied = False  # the last step wrote a preview and steady articulations
 
@@ -103,8 +111,8 @@ class CondensedQp:
         """
         Build the matrix that maps the step's data ``theta`` to ``[q, l, u, x_0..x_Np]``.
 
-        ``theta = [x_0, kappa_0..kappa_{Np-1}, v beta_hat, beta_hat, gamma*_0..gamma*_{Np-1},
-        u_prev, 1]`` (``x_0`` of 4 states, 5 with a lag) with the curvature preview and its
+        ``theta = [x_0, kappa_0..kappa_{Np-1}, gamma*_0..gamma*_{Np-1}, u_prev, v beta_hat,
+        beta_hat, 1]`` (``x_0`` of 4 states, 5 with a lag) with the curvature preview and its
         steady articulations; their columns are those of the curvature jumps
         ``kappa_k+1 - kappa_k`` and of the set-points ``s_k = (gamma*_k+1 - gamma*_k) / T_s``
         (eq. 22) times the difference matrix. The drift, the preview and the steady
@@ -115,10 +123,11 @@ class CondensedQp:
         cond = model.condensed
         n_p, n_c = s.prediction_horizon, s.control_horizon
         n_x, n_y = self.n_x, prediction.OUTPUT_SIZE
+        # The preview, gamma* and u_prev side by side: a step writes them at once.
         preview = slice(n_x, n_x + n_p)
-        drift, ref = n_x + n_p, n_x + n_p + 1
-        steady = slice(n_x + n_p + 2, n_x + 2 * n_p + 2)
-        u_prev, one = n_x + 2 * n_p + 2, n_x + 2 * n_p + 3
+        steady = slice(n_x + n_p, n_x + 2 * n_p)
+        u_prev = n_x + 2 * n_p
+        drift, ref, one = u_prev + 1, u_prev + 2, u_prev + 3
         n_theta = one + 1
         # The differences x_k+1 - x_k, k = 0..N_p - 2, of N_p values.
         difference = np.eye(n_p - 1, n_p, k=1) - np.eye(n_p - 1, n_p)
@@ -172,12 +181,46 @@ class CondensedQp:
         self.theta_size = n_theta
         self.slices = (slice(0, n_z), slice(n_z, n_z + m), slice(n_z + m, n_z + 2 * m),
                        slice(n_z + 2 * m, None))
+        self._check_map = self._states_map = None
+        optimum = self._optimum_rows(q, lower, upper)
+        if optimum is not None:
+            # [u*, margins] into a buffer; x_0..x_Np of the plan u* into a new array.
+            self._check_map = optimum
+            self._states_map = states + self.plan_states @ optimum[:n_c]
         self._preview, self._drift, self._ref = preview, drift, ref
         self._steady, self._u_prev = steady, u_prev
+        self._varying = slice(n_x, u_prev + 1)  # the preview, gamma* and u_prev
         self.slip_aware = slip_aware
         # The drift and r columns are zero but for the body heading error (error_definition
         # 'paper'): a step then need not write them.
         self._drift_used = slip_aware and s.error_definition == 'paper'
+
+    def _optimum_rows(self, q, lower, upper):
+        """
+        Return the rows that map ``theta`` to the unconstrained optimum and its margins.
+
+        With every slack at its bound 0 and no other constraint active, the optimum of the QP is
+        the minimiser of its cost over the rates, ``u* = -H_uu^-1 q_u`` (``H_uu`` the rates'
+        block of the Hessian, which has no term coupling rates and slacks), linear in
+        ``theta`` as ``q_u`` is; the multipliers of ``eps >= 0`` are then ``rho_1 >= 0``
+        (the slacks' cost gradient at 0), so ``u*`` is the optimum of the QP exactly when it
+        satisfies every constraint. The margins are ``u_i - a_i z*`` and ``a_i z* - l_i`` of
+        every finite bound (the rate, articulation and error rows; ``eps = 0`` meets its own
+        bounds), linear in ``theta`` too. ``None`` where the Hessian's block is not positive
+        definite or ill conditioned (:func:`lhd_smpc.qp_solvers.unconstrained_minimiser_map`).
+
+        :return: ``(N_c + margins, n_theta)``: ``u*``, then the margins
+        """
+        n_c = self.settings.control_horizon
+        minimiser = qp_solvers.unconstrained_minimiser_map(self.hessian[:n_c, :n_c], q[:n_c])
+        if minimiser is None:
+            return None
+        rows = self.rows
+        rates = self.constraints[:, :n_c]
+        finite_upper = np.r_[rows['rate'], rows['gamma'], rows['upper']]
+        finite_lower = np.r_[rows['rate'], rows['gamma'], rows['lower']]
+        return np.vstack((minimiser, upper[finite_upper] - rates[finite_upper] @ minimiser,
+                          rates[finite_lower] @ minimiser - lower[finite_lower]))
 
     def at_rest(self):
         """Return copies of ``(q, l, u)`` of the zero step data, to set a solver up with."""
@@ -199,6 +242,51 @@ class CondensedQp:
         :param curvature_preview: the ``N_p`` curvatures (an array)
         :return: views of the build's buffer, valid until its next step
         """
+        gamma = self._load(errors, gamma, x0, speed, curvature_preview, alpha_hat, beta_hat,
+                           u_prev)
+        self.step.dot(self.theta, self.values)
+        self._reach_bound(gamma)
+        return self.q, self.lower, self.upper, self.states
+
+    def unconstrained(self, errors, gamma, x0, speed, curvature_preview, alpha_hat, beta_hat,
+                      u_prev):
+        """
+        Return ``(u*, x_0..x_Np)`` of one step if ``[u*, 0]`` is the QP's optimum, else ``None``.
+
+        ``u*`` (:meth:`_optimum_rows`: the rates ``u_0..u_{Nc-1}``, as a list; the slacks are
+        0) and the predicted states of the plan ``u*``, a new (N_p + 1) n_x array, when every
+        margin is ``>= 0`` (none at all violated: a point that violates a bound within the
+        solver's tolerance is the solver's to judge) and the articulation bound is the build's
+        (within reach). Otherwise ``None``, and the build's :attr:`q`, :attr:`lower`,
+        :attr:`upper` and :attr:`states` hold the step's QP, as :meth:`evaluate` returns them.
+        The arguments are those of :meth:`evaluate`.
+        """
+        gamma = self._load(errors, gamma, x0, speed, curvature_preview, alpha_hat, beta_hat,
+                           u_prev)
+        theta = self.theta
+        if self._check_map is not None and self._bound_reached(gamma):
+            self._check_map.dot(theta, self.check)
+            margins = self.margins
+            if margins.item(margins.argmin()) >= 0.0:  # False on a NaN (argmin finds it)
+                return self.optimum.tolist(), self._states_map.dot(theta)
+        self.step.dot(theta, self.values)
+        self._reach_bound(gamma)
+        return None
+
+    def _bound_reached(self, gamma):
+        """Return whether the articulation bound is within reach of ``gamma`` (not moved)."""
+        params, reach = self.params, self.first_reach
+        return params.gamma_min - reach < gamma < params.gamma_max + reach
+
+    def _reach_bound(self, gamma):
+        """Move the hard articulation bound to the nearest reachable value if out of reach."""
+        if not self._bound_reached(gamma):
+            params, rows = self.params, self.rows['gamma']
+            self.lower[rows] = np.minimum(params.gamma_min, gamma + self.reach) - self.gamma_free
+            self.upper[rows] = np.maximum(params.gamma_max, gamma - self.reach) - self.gamma_free
+
+    def _load(self, errors, gamma, x0, speed, curvature_preview, alpha_hat, beta_hat, u_prev):
+        """Write the step's data into :attr:`theta`; return the ``gamma`` the bounds act on."""
         theta = self.theta
         if x0 is None:
             theta[:prediction.OUTPUT_SIZE] = errors
@@ -211,32 +299,26 @@ class CondensedQp:
         if self.slip_aware:
             values = curvature_preview.tolist()
             # Not every value equal to the first (on Python floats: faster for a few values).
-            varies = values.count(values[0]) < len(values)
-            if varies:
-                theta[self._preview] = curvature_preview
+            if values.count(values[0]) < len(values):
                 # gamma* on Python floats: for the dozen curvatures of a preview several times
                 # faster than numpy, the same values.
                 gamma_star = vehicle.steady_articulations(values, alpha_hat, beta_hat,
                                                           self.params)
                 if gamma_star is None:  # a curvature out of reach: the sharpest turn there
                     gamma_star = vehicle.steady_articulation_closed_form(
-                        curvature_preview, alpha_hat, beta_hat, self.params)
-                theta[self._steady] = gamma_star
-            elif self._varied:
-                theta[self._preview] = 0.0
-                theta[self._steady] = 0.0
-            self._varied = varies
+                        curvature_preview, alpha_hat, beta_hat, self.params).tolist()
+                values += gamma_star
+                values.append(u_prev)
+                theta[self._varying] = values
+                self._varied = True
+            else:
+                if self._varied:
+                    theta[self._varying] = 0.0
+                    self._varied = False
+                theta[self._u_prev] = u_prev
             if self._drift_used:
                 theta[self._drift] = speed * beta_hat
                 theta[self._ref] = beta_hat
-        theta[self._u_prev] = u_prev
-        np.dot(self.step, theta, out=self.values)
-        lower, upper = self.lower, self.upper
-        # The hard articulation bound, moved to the nearest reachable value when out of reach.
-        params = self.params
-        reach = self.first_reach
-        if not params.gamma_min - reach < gamma < params.gamma_max + reach:
-            rows = self.rows['gamma']
-            lower[rows] = np.minimum(params.gamma_min, gamma + self.reach) - self.gamma_free
-            upper[rows] = np.maximum(params.gamma_max, gamma - self.reach) - self.gamma_free
-        return self.q, lower, upper, self.states
+        else:
+            theta[self._u_prev] = u_prev
+        return gamma

@@ -207,7 +207,9 @@ def step_inputs(errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_
     :raises ValueError: naming the argument
     """
     # The checks on Python floats: faster than numpy's on a few values. All at once first (a
-    # NaN fails every comparison); only a failure goes through the checks that name it.
+    # NaN fails every comparison; in the preview, where min and max may pass over one, the
+    # sum is NaN, and it is finite otherwise, every value being within the bounds); only a
+    # failure goes through the checks that name it.
     errors = np.asarray(errors, dtype=float)
     preview = np.asarray(curvature_preview, dtype=float)
     if errors.shape == (3,) and preview.shape == (prediction_horizon,):
@@ -219,7 +221,8 @@ def step_inputs(errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_
                 and abs(scalars[0]) <= MAX_ARTICULATION and abs(scalars[1]) <= MAX_SPEED
                 and abs(scalars[2]) <= MAX_SLIP_ESTIMATE
                 and abs(scalars[3]) <= MAX_SLIP_ESTIMATE and abs(scalars[4]) < math.inf
-                and all(map(math.isfinite, values)) and max(map(abs, values)) <= MAX_CURVATURE):
+                and -MAX_CURVATURE <= min(values) and max(values) <= MAX_CURVATURE
+                and math.isfinite(sum(values))):
             return (errors,) + scalars[:2] + (preview,) + scalars[2:]
     if errors.shape != (3,):
         raise ValueError(f'errors: expected 3 values [e_d, e_h, e_c], got shape {errors.shape}')
@@ -255,11 +258,18 @@ class Mpc:
         Python overhead): OSQP's extension object, DAQP's C functions
         (:class:`lhd_smpc.qp_solvers.DaqpSolver`); ``False`` uses only the public
         ``osqp.OSQP`` and ``daqp.Model`` methods
+    :param unconstrained_first: with DAQP, take the QP's unconstrained optimum when it
+        satisfies every constraint, which makes it the optimum exactly, and call DAQP only
+        otherwise (:meth:`lhd_smpc.condensed_qp.CondensedQp.unconstrained`; such a step
+        reports 0 iterations); ``False``: DAQP solves every step. OSQP (ADMM, to its
+        tolerance) always solves every step
     :raises ValueError: ``solver='daqp'`` while the daqp package is not installed
     """
 
-    def __init__(self, settings=None, params=None, alpha=0.0, beta=0.0, fast=True):
+    def __init__(self, settings=None, params=None, alpha=0.0, beta=0.0, fast=True,
+                 unconstrained_first=True):
         self._fast = fast
+        self._unconstrained_first = bool(unconstrained_first)
         self.settings = settings if settings is not None else MpcSettings()
         self.params = params if params is not None else vehicle.VehicleParams()
         self.alpha = float(alpha)
@@ -407,32 +417,50 @@ class Mpc:
         condensed = self._condensed
         if x0 is not None:
             gamma = float(x0[prediction.GAMMA])
-        q, lower, upper, states = condensed.evaluate(errors, gamma, x0, speed,
-                                                     curvature_preview, alpha_hat, beta_hat,
-                                                     u_prev)
         daqp = self._daqp
-        if daqp is not None:
-            status, status_val, iterations, z, accepted = daqp.solve(q, lower, upper)
+        n_c = settings.control_horizon
+        u_max = self.params.gamma_rate_max
+        optimum = None
+        if daqp is not None and self._unconstrained_first:
+            optimum = condensed.unconstrained(errors, gamma, x0, speed, curvature_preview,
+                                              alpha_hat, beta_hat, u_prev)
+        else:
+            condensed.evaluate(errors, gamma, x0, speed, curvature_preview, alpha_hat,
+                               beta_hat, u_prev)
+        predicted = None
+        if optimum is not None:
+            # The QP's optimum, exactly (the slacks 0, no constraint active): DAQP not called.
+            values, predicted = optimum
+            status, status_val, iterations, z, accepted = 'solved', 1, 0, None, True
+        elif daqp is not None:
+            status, status_val, iterations, z, accepted = daqp.solve(
+                condensed.q, condensed.lower, condensed.upper)
             if status_val != 1:
                 self._daqp_failed()
         else:
             status, status_val, iterations, z, accepted, dual = solve_osqp(
-                self._solver, self._raw, q, lower, upper, self._z, self._dual,
-                settings.inaccurate_tolerance)
+                self._solver, self._raw, condensed.q, condensed.lower, condensed.upper,
+                self._z, self._dual, settings.inaccurate_tolerance)
             self._dual = None
             if self._raw is None:
                 self._public_dual = dual
-        n_c = settings.control_horizon
-        values = z.tolist() if accepted and z is not None else None
-        u_max = self.params.gamma_rate_max
+        if z is not None and accepted:
+            values = z.tolist()
+        elif optimum is None:
+            values = None
         if values is not None and all(map(math.isfinite, values)):
-            plan = [value if -u_max <= value <= u_max else math.copysign(u_max, value)
-                    for value in values[:n_c]]
-            # DAQP returns a new z each solve, so its slack can be a view of it; OSQP's is
-            # its own buffer, copied.
-            slack = z[n_c:]
-            if daqp is None or min(values[n_c:]) < 0.0:
-                slack = np.maximum(slack, 0.0)
+            plan = values[:n_c]
+            if min(plan) < -u_max or max(plan) > u_max:
+                plan = [value if -u_max <= value <= u_max else math.copysign(u_max, value)
+                        for value in plan]
+            if z is None:
+                slack = np.zeros(prediction.OUTPUT_SIZE)
+            else:
+                # DAQP returns a new z each solve, so its slack can be a view of it; OSQP's
+                # is its own buffer, copied.
+                slack = z[n_c:]
+                if daqp is None or min(values[n_c:]) < 0.0:
+                    slack = np.maximum(slack, 0.0)
             fallback = ''
             self._failures = 0
             if daqp is None:
@@ -442,18 +470,23 @@ class Mpc:
             plan = plan.tolist()
             slack = np.zeros(prediction.OUTPUT_SIZE)
             self._z = None
+            predicted = None
         u = vehicle.saturate_rate(gamma, plan[0], settings.control_period, self.params)
         if not math.isfinite(u):
             u, plan, fallback = 0.0, [0.0] * n_c, 'zero'
         plan[0] = u
+        if predicted is not None and plan != values:  # not the plan u* predicted
+            predicted += condensed.plan_states.dot(np.subtract(plan, values))
         plan = np.array(plan)
         self._plan = plan
-        # The predicted states x_0..x_Np, one row each: the errors and gamma are views of it.
-        predicted = condensed.plan_states.dot(plan)  # dot: less overhead than @ here
-        predicted += states
-        predicted = predicted.reshape(-1, condensed.n_x)
+        if predicted is None:
+            # The predicted states x_0..x_Np: the free response plus the plan's.
+            predicted = condensed.plan_states.dot(plan)  # dot: less overhead than @ here
+            predicted += condensed.states
+        # One row each: the errors and gamma are views of it.
+        predicted.shape = (-1, condensed.n_x)
         predicted_gamma = predicted[:, prediction.GAMMA]
-        next_gamma = float(predicted_gamma[1])
+        next_gamma = predicted_gamma.item(1)
         tol = 1e-4
         params = self.params
         saturated = (abs(u) >= u_max - tol

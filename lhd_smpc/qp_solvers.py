@@ -8,6 +8,11 @@ dual active-set solver) starts from the active set of its last solve; in the hot
 called through the C functions of its extension (:class:`DaqpSolver`). Both take the QP of
 :class:`lhd_smpc.condensed_qp.CondensedQp` in OSQP's form ``min z' P z / 2 + q' z`` subject to
 ``l <= A z <= u``, and return ``(status, status value, iterations, z, accepted)``.
+
+Before DAQP, a step with DAQP tries the QP's unconstrained optimum
+(:func:`unconstrained_minimiser_map`, :meth:`lhd_smpc.condensed_qp.CondensedQp.unconstrained`):
+on a strictly convex QP a minimiser of the cost that satisfies every constraint is the optimum,
+exactly, so DAQP is called only when one would be violated.
 """
 
 import ctypes
@@ -32,6 +37,9 @@ _DAQP_UPDATE_COST_AND_BOUNDS = 4 | 8
 _MODEL_WORK, _MODEL_PROBLEM = 16, 24
 _PROBLEM_F, _PROBLEM_BUPPER, _PROBLEM_BLOWER = 24, 40, 48
 _PROBLEM_END = 80
+# The largest condition number of a Hessian whose unconstrained minimiser is used: beyond it the
+# map's rounding (condition number x 1e-16) could reach the 1e-9 the shortcut keeps to DAQP.
+MAX_CONDITION = 1e6
 
 
 class _DaqpResult(ctypes.Structure):
@@ -62,6 +70,28 @@ def _daqp_c_functions(daqp):
             solve.restype = None
             _daqp_functions.append((update, solve))
     return _daqp_functions[0]
+
+
+def unconstrained_minimiser_map(hessian, linear):
+    """
+    Return ``-H^-1 L``: the map of the step data to the minimiser of ``z' H z / 2 + (L t)' z``.
+
+    By the Cholesky factor of ``H``, so only for a positive definite ``H``; ``None`` (then every
+    step goes to the solver) when ``H`` is not, is worse conditioned than
+    :data:`MAX_CONDITION`, or the map is not finite.
+
+    :param hessian: (n, n) symmetric
+    :param linear: (n, k): the linear cost is ``linear @ theta``
+    """
+    try:
+        factor = np.linalg.cholesky(hessian)
+    except np.linalg.LinAlgError:
+        return None
+    eigenvalues = np.linalg.eigvalsh(hessian)
+    if not eigenvalues[0] > 0.0 or eigenvalues[-1] > MAX_CONDITION * eigenvalues[0]:
+        return None
+    minimiser = -np.linalg.solve(factor.T, np.linalg.solve(factor, linear))
+    return minimiser if np.all(np.isfinite(minimiser)) else None
 
 
 def setup_osqp(qp, settings, fast=True):

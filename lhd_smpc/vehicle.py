@@ -137,10 +137,18 @@ def saturate_rate(gamma, gamma_rate, dt, params):
     Because ``dgamma/dt = u`` is held over the step, the clipped rate keeps ``gamma`` inside
     ``[gamma_min, gamma_max]`` exactly, with no clamping of the state afterwards.
     """
-    rate = min(max(gamma_rate, -params.gamma_rate_max), params.gamma_rate_max)
+    # min(max(gamma_rate, -limit), limit), then min(max(rate, min(low, 0)), max(high, 0)),
+    # each min and max written as the comparison it makes (the same result, NaN included:
+    # ``max(a, b)`` is ``b if b > a else a``), about twice as fast: this runs every step.
+    limit = params.gamma_rate_max
+    rate = -limit if -limit > gamma_rate else gamma_rate
+    rate = limit if limit < rate else rate
     low = (params.gamma_min - gamma) / dt
     high = (params.gamma_max - gamma) / dt
-    return min(max(rate, min(low, 0.0)), max(high, 0.0))
+    low = 0.0 if 0.0 < low else low
+    high = 0.0 if 0.0 > high else high
+    rate = low if low > rate else rate
+    return high if high < rate else rate
 
 
 def rk4_step(state, speed, gamma_rate, alpha, beta, dt, params):

@@ -410,8 +410,10 @@ def _assert_same_solutions(first, second):
 
 
 def test_the_daqp_c_path_and_the_public_daqp_api_give_the_same_solutions():
-    fast, public = (Mpc(MpcSettings(solver='daqp'), PARAMS),
-                    Mpc(MpcSettings(solver='daqp'), PARAMS, fast=False))
+    # DAQP on every step (not the unconstrained optimum first): the two paths meet each one.
+    fast, public = (Mpc(MpcSettings(solver='daqp'), PARAMS, unconstrained_first=False),
+                    Mpc(MpcSettings(solver='daqp'), PARAMS, fast=False,
+                        unconstrained_first=False))
     _assert_same_solutions(_daqp_steps(fast), _daqp_steps(public))
     assert fast._daqp._c is not None and public._daqp._c is None
     # Other arrays than the build's go through daqp.Model, which then reads them: the next
@@ -428,10 +430,69 @@ def test_the_daqp_c_path_and_the_public_daqp_api_give_the_same_solutions():
 def test_daqp_fields_not_where_its_source_puts_them_leave_the_public_api(monkeypatch):
     from lhd_smpc import qp_solvers
     monkeypatch.setattr(qp_solvers, '_PROBLEM_F', qp_solvers._PROBLEM_BUPPER)
-    moved = Mpc(MpcSettings(solver='daqp'), PARAMS)
-    public = Mpc(MpcSettings(solver='daqp'), PARAMS, fast=False)
+    moved = Mpc(MpcSettings(solver='daqp'), PARAMS, unconstrained_first=False)
+    public = Mpc(MpcSettings(solver='daqp'), PARAMS, fast=False, unconstrained_first=False)
     _assert_same_solutions(_daqp_steps(moved), _daqp_steps(public))
     assert moved._daqp._c is None and moved._daqp._functions is None
+
+
+@pytest.mark.parametrize('actuator_time_constant', [0.0, 0.3])
+@pytest.mark.parametrize('model', prediction.MODELS)
+def test_the_unconstrained_optimum_taken_first_is_daqps_solution_to_1e_9(model,
+                                                                         actuator_time_constant):
+    """
+    Where the minimiser of the cost meets every constraint it is the optimum, without DAQP.
+
+    Steps near the path (the minimiser feasible: 0 iterations), far from it (a bound active),
+    and with the articulation beyond the reach of its bound (the bound moved; with the ideal
+    actuator, whose reach the moved bound is): the same solutions as DAQP solving every step,
+    whose active sets differ.
+    """
+    settings = MpcSettings(model=model, solver='daqp',
+                           actuator_time_constant=actuator_time_constant)
+    first = Mpc(settings, PARAMS, 0.03, 0.03)
+    every = Mpc(settings, PARAMS, 0.03, 0.03, unconstrained_first=False)
+    rng = np.random.default_rng(11)
+    u_first = u_every = 0.0
+    taken = 0
+    for k in range(90):
+        scale = (0.02, 0.5, 0.05)[k % 3]
+        beyond = k % 9 == 8 and actuator_time_constant == 0.0
+        gamma = rng.uniform(0.9, 1.0) * (-1) ** k if beyond else rng.uniform(-0.7, 0.7)
+        args = (rng.normal(size=3) * scale * np.array([1.0, 0.5, 0.2]), gamma, 2.0,
+                0.05 + 0.05 * rng.uniform(-1.0, 1.0, size=10), 0.02, rng.uniform(0.0, 0.06))
+        a, b = first.solve(*args, u_first), every.solve(*args, u_every)
+        assert a.status == b.status == 'solved' and a.fallback == b.fallback == ''
+        assert b.iterations >= 1
+        taken += a.iterations == 0
+        for name in ('u', 'plan', 'predicted', 'predicted_gamma', 'slack'):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0.0, atol=1e-9,
+                                       err_msg=name)
+        assert a.saturated == b.saturated
+        u_first, u_every = a.u, b.u
+    assert 20 <= taken <= 70, taken
+
+
+def test_the_unconstrained_minimiser_map_needs_a_well_conditioned_positive_hessian():
+    from lhd_smpc.qp_solvers import MAX_CONDITION, unconstrained_minimiser_map
+    rng = np.random.default_rng(2)
+    root = rng.normal(size=(5, 5))
+    hessian = root @ root.T + np.eye(5)
+    linear = rng.normal(size=(5, 7))
+    np.testing.assert_allclose(hessian @ unconstrained_minimiser_map(hessian, linear), -linear,
+                               atol=1e-12)
+    assert unconstrained_minimiser_map(-hessian, linear) is None
+    assert unconstrained_minimiser_map(np.diag([1.0, 1.0, 1.0, 1.0, 0.0]), linear) is None
+    assert unconstrained_minimiser_map(np.diag([1.0, 1.0, 1.0, 1.0, 0.1 / MAX_CONDITION]),
+                                       linear) is None
+
+
+def test_without_the_unconstrained_map_every_step_goes_to_daqp(monkeypatch):
+    from lhd_smpc import qp_solvers
+    monkeypatch.setattr(qp_solvers, 'unconstrained_minimiser_map', lambda hessian, linear: None)
+    mpc = Mpc(MpcSettings(solver='daqp'), PARAMS)
+    solution = mpc.solve(np.array([0.01, 0.0, 0.0]), 0.0, 2.0, np.full(10, 0.05), 0.0, 0.0, 0.0)
+    assert solution.status == 'solved' and solution.iterations >= 1
 
 
 @pytest.mark.parametrize('solver', SOLVERS)

@@ -131,19 +131,28 @@ def _circle_errors(state, radius, alpha, beta, definition):
     return np.array([e_d, e_h, e_c])
 
 
-def _circle_run(model, slip, steps, radius=10.0, solver='osqp'):
-    """Close the loop on the circle with vehicle.integrate; the slip is known exactly."""
+def _circle_run(model, slip, steps, radius=10.0, solver='osqp', ripple=0.0,
+                unconstrained_first=True, **settings):
+    """
+    Close the loop on the circle with vehicle.integrate; the slip is known exactly.
+
+    :param ripple: relative ripple of the curvature preview, varying from step to step
+    :param unconstrained_first: :class:`lhd_smpc.mpc.Mpc`'s, for every mode
+    :param settings: more :class:`lhd_smpc.mpc.MpcSettings` fields
+    """
     definition = 'slip_aware' if model == 'slip_aware' else 'paper'
     controller = SwitchingController(MpcSettings(model=model, error_definition=definition,
-                                                 solver=solver),
+                                                 solver=solver, **settings),
                                      SwitchingSettings(), PARAMS)
+    for mpc in controller.controllers:
+        mpc._unconstrained_first = unconstrained_first
     state = np.zeros(4)
     lateral, modes = [], []
     for k in range(steps):
         alpha, beta = slip(k * 0.2)
         errors = _circle_errors(state, radius, alpha, beta, definition)
-        result = controller.step(errors, state[3], 2.0, np.full(10, 1.0 / radius), alpha,
-                                 beta)
+        preview = (1.0 + ripple * np.sin(k + np.arange(10))) / radius
+        result = controller.step(errors, state[3], 2.0, preview, alpha, beta)
         assert np.isfinite(result.u) and result.status == 'solved'
         state, _ = vehicle.integrate(state, 2.0, result.u, alpha, beta, 0.2, PARAMS)
         lateral.append(errors[0])
@@ -182,6 +191,23 @@ def test_slip_steps_rms_lateral_error_slip_aware_under_1cm_paper_over_5cm(solver
         assert set(modes) == {1, 2, 3}
     assert rms['slip_aware'] < 0.01, f'slip-aware RMS e_d {rms["slip_aware"]:.4f} m'
     assert rms['paper'] > 0.05, f'paper RMS e_d {rms["paper"]:.4f} m'
+
+
+@pytest.mark.parametrize('settings', [{}, {'actuator_delay': 0.1}])
+@pytest.mark.parametrize('model', ('slip_aware', 'paper'))
+def test_the_unconstrained_optimum_first_closes_the_loop_as_daqp_on_every_step(model,
+                                                                               settings):
+    """The slip steps through the three modes, the preview varying: the same loop to 1e-9."""
+    levels = [0.01, 0.03, 0.05, 0.07, 0.03, 0.01]
+
+    def slip(t):
+        beta = levels[min(int(t // 10.0), len(levels) - 1)]
+        return beta, beta
+
+    runs = [_circle_run(model, slip, 300, solver='daqp', ripple=0.01, unconstrained_first=first,
+                        **settings) for first in (True, False)]
+    np.testing.assert_allclose(runs[0][0], runs[1][0], rtol=0.0, atol=1e-9)
+    assert runs[0][1] == runs[1][1]
 
 
 def test_dead_time_prediction_moves_the_preview_and_keeps_e_c_relative_to_it():
