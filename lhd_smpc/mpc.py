@@ -215,15 +215,16 @@ def step_inputs(errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_
     if errors.shape == (3,) and preview.shape == (prediction_horizon,):
         e_d, e_h, e_c = errors.tolist()
         values = preview.tolist()
-        scalars = (float(gamma), float(speed), float(alpha_hat), float(beta_hat),
-                   float(u_prev))
-        if (abs(e_d) <= MAX_LATERAL_ERROR and abs(e_h) <= _WRAPPED and abs(e_c) <= MAX_CURVATURE
-                and abs(scalars[0]) <= MAX_ARTICULATION and abs(scalars[1]) <= MAX_SPEED
-                and abs(scalars[2]) <= MAX_SLIP_ESTIMATE
-                and abs(scalars[3]) <= MAX_SLIP_ESTIMATE and abs(scalars[4]) < math.inf
+        g, v, alpha, beta, u = (float(gamma), float(speed), float(alpha_hat), float(beta_hat),
+                                float(u_prev))
+        if (-MAX_LATERAL_ERROR <= e_d <= MAX_LATERAL_ERROR and -_WRAPPED <= e_h <= _WRAPPED
+                and -MAX_CURVATURE <= e_c <= MAX_CURVATURE
+                and -MAX_ARTICULATION <= g <= MAX_ARTICULATION and -MAX_SPEED <= v <= MAX_SPEED
+                and -MAX_SLIP_ESTIMATE <= alpha <= MAX_SLIP_ESTIMATE
+                and -MAX_SLIP_ESTIMATE <= beta <= MAX_SLIP_ESTIMATE and -math.inf < u < math.inf
                 and -MAX_CURVATURE <= min(values) and max(values) <= MAX_CURVATURE
                 and math.isfinite(sum(values))):
-            return (errors,) + scalars[:2] + (preview,) + scalars[2:]
+            return errors, g, v, preview, alpha, beta, u
     if errors.shape != (3,):
         raise ValueError(f'errors: expected 3 values [e_d, e_h, e_c], got shape {errors.shape}')
     try:
@@ -448,7 +449,8 @@ class Mpc:
             values = z.tolist()
         elif optimum is None:
             values = None
-        if values is not None and all(map(math.isfinite, values)):
+        # Finite: their sum is (a few values, none near the float range's end).
+        if values is not None and math.isfinite(sum(values)):
             plan = values[:n_c]
             if min(plan) < -u_max or max(plan) > u_max:
                 plan = [value if -u_max <= value <= u_max else math.copysign(u_max, value)

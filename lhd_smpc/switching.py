@@ -272,11 +272,9 @@ class SwitchingController:
         self.identification.command(now, u)
         self.u_prev = u
         self.steps += 1
-        return ControlResult(
-            u=u, mode=index + 1, switched=switched, plan=plan, predicted=predicted,
-            predicted_gamma=predicted_gamma, status=status, iterations=iterations,
-            solve_time=solve_time, slack=slack, saturated=saturated, beyond_last_set=beyond,
-            fallback=fallback)
+        # The fields in their order: a call by position takes half the time of one by name.
+        return ControlResult(u, index + 1, switched, plan, predicted, predicted_gamma, status,
+                             iterations, solve_time, slack, saturated, beyond, fallback)
 
     def prepare(self):
         """Set up every mode's QPs within ``speed_range`` (:meth:`lhd_smpc.mpc.Mpc.prepare`)."""

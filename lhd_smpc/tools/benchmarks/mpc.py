@@ -6,8 +6,11 @@ under the paper's "harsh switching" slip (steps between 0.01, 0.03 and 0.07 ever
 to the controller), plant :func:`lhd_smpc.vehicle.integrate`. One row per model, solver
 (``solver: osqp`` and ``daqp``, run one after the other) and mode: the latency of the whole
 :meth:`lhd_smpc.switching.SwitchingController.step` (input checks, mode selection, the step
-map, the warm-started solve, extraction), p50 / p99 / max in microseconds, and the solver's
-iterations. Target: p50 <= 30 us and p99 <= 100 us. The circle's curvature preview is
+map, the warm-started solve or the unconstrained optimum, extraction), p50 / p99 / max in
+microseconds, the solver's iterations (0 where the step took the QP's unconstrained optimum,
+which met every constraint, and called no solver), and the largest difference of the step's plan
+and slack from the raw DAQP solution of the same QP (below). Target: p50 <= 30 us and p99 <= 100
+us. The circle's curvature preview is
 constant; one more case gives the slip-aware model a preview that varies a little from step to
 step, as the node's does (``CASES``), so that the step computes the curvature jumps and the
 steady articulation set-points as it does in a deployed loop.
@@ -60,11 +63,12 @@ def closed_loop(model, solver='osqp', ripple=0.0):
     """
     Run the scenario; return per-step records, the raw DAQP times and the sampled QPs.
 
-    Each record is ``(mode, step time, iterations, e_d, solved, step CPU time)``, the CPU time
-    that of this thread (:func:`time.thread_time`: without the time other processes held the
-    core). After every step, outside its
-    time, the same step's QP is solved raw by DAQP (``None`` without daqp); every
-    ``SAMPLE``-th step's ``(mpc, args, u_prev, QP)`` is kept for the other references.
+    Each record is ``(mode, step time, iterations, e_d, solved, step CPU time, difference)``,
+    the CPU time that of this thread (:func:`time.thread_time`: without the time other
+    processes held the core). After every step, outside its time, the same step's QP is solved
+    raw by DAQP (its time ``None`` without daqp); ``difference`` is the largest of the step's
+    plan and slack less that solution's (``nan`` without daqp). Every ``SAMPLE``-th step's
+    ``(mpc, args, u_prev, QP)`` is kept for the other references.
 
     :param ripple: relative ripple of the curvature preview: 0 gives the circle's constant
         preview; a ripple makes it vary from step to step, as the preview the switching_mpc
@@ -94,11 +98,18 @@ def closed_loop(model, solver='osqp', ripple=0.0):
         # The QP this step solved (its mode's MPC, the same data), solved raw right after it.
         mpc = controller.controllers[result.mode - 1]
         problem = mpc.qp(*args, u_prev)
-        raw.append(_optional(_daqp, problem))
+        solved_raw = _optional(_daqp, problem)
+        raw.append(None if solved_raw is None else solved_raw[0])
+        difference = math.nan
+        if solved_raw is not None:
+            z = solved_raw[1]
+            n_c = result.plan.size
+            difference = max(float(np.abs(result.plan - z[:n_c]).max()),
+                             float(np.abs(result.slack - z[n_c:]).max()))
         if k % SAMPLE == 0:
             problems.append((mpc, args, u_prev, problem))
         records.append((result.mode, elapsed, result.iterations, errors[0],
-                        result.status == 'solved', cpu))
+                        result.status == 'solved', cpu, difference))
         state, _ = integrate(state, SPEED, result.u, alpha, beta, PERIOD, params)
     return records, raw, problems
 
@@ -118,8 +129,8 @@ def _daqp(problem):
     p, q, a, lower, upper = problem
     finite = np.maximum(lower, -1e30), np.minimum(upper, 1e30)
     start = time.perf_counter()
-    daqp.solve(p, q, a, finite[1], finite[0])
-    return time.perf_counter() - start
+    z = daqp.solve(p, q, a, finite[1], finite[0])[0]
+    return time.perf_counter() - start, z
 
 
 def _cvxpy(mpc, args, u_prev):
@@ -206,8 +217,9 @@ def main():
           f'{", ".join(f"{v:.2f}" for v in os.getloadavg())} at the start). Target for the '
           f'whole step: p50 <= {TARGET_P50 * 1e6:.0f} us, p99 <= {TARGET_P99 * 1e6:.0f} us.\n')
     print('| model | solver | mode | steps | p50 [us] | p99 [us] | max [us] '
-          '| iterations p50 / p99 | solved | RMS e_d [m] |')
-    print('|---|---|---|---|---|---|---|---|---|---|')
+          '| iterations p50 / p99 | solved | RMS e_d [m] | steps without a solver call '
+          '| plan less the raw DAQP solution, largest |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|---|')
     comparisons = {}
     for model, ripple in CASES:
         steps, raw, cpu = {}, {}, {}
@@ -220,6 +232,7 @@ def main():
             iterations = np.array([r[2] for r in records])
             lateral = np.array([r[3] for r in records])
             solved = np.array([r[4] for r in records])
+            difference = np.array([r[6] for r in records])
             rms = math.sqrt(np.mean(lateral[25:] ** 2))
             for mode in sorted(set(modes)) + ['all']:
                 pick = modes == mode if mode != 'all' else np.ones(len(modes), bool)
@@ -228,7 +241,9 @@ def main():
                       f'{np.percentile(iterations[pick], 50):.0f} / '
                       f'{np.percentile(iterations[pick], 99):.0f} | '
                       f'{solved[pick].sum()}/{pick.sum()} | '
-                      f'{rms if mode == "all" else "":{".4f" if mode == "all" else ""}} |')
+                      f'{rms if mode == "all" else "":{".4f" if mode == "all" else ""}} | '
+                      f'{np.count_nonzero(iterations[pick] == 0)}/{pick.sum()} | '
+                      f'{difference[pick].max():.1e} |')
             steps[solver] = times
             cpu[solver] = np.array([r[5] for r in records])
         cold = [_osqp_cold(problem) for _, _, _, problem in problems]
