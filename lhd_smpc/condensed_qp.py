@@ -182,7 +182,8 @@ class CondensedQp:
         self.slices = (slice(0, n_z), slice(n_z, n_z + m), slice(n_z + m, n_z + 2 * m),
                        slice(n_z + 2 * m, None))
         self._check_map = self._states_map = None
-        optimum = self._optimum_rows(q, lower, upper)
+        # The unconstrained optimum first is the DAQP step's (OSQP solves every step).
+        optimum = self._optimum_rows(q, lower, upper) if s.solver == 'daqp' else None
         if optimum is not None:
             # [u*, margins] into a buffer; x_0..x_Np of the plan u* into a new array.
             self._check_map = optimum
