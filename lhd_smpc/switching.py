@@ -28,6 +28,7 @@ every ``IDENTIFICATION_PERIOD`` and uses the identified lag and dead time (every
 warm-started from its plan, when they move by more than ``RETUNE_SHARE`` or ``RETUNE_DELAY``).
 """
 
+import bisect
 from dataclasses import dataclass, field, replace
 import math
 import time
@@ -98,12 +99,12 @@ def slip_set(beta_abs, bounds):
     """
     Return ``(index, beyond)``: the 0-based set holding ``|beta|`` and whether it is past all.
 
-    Set ``i`` is ``(b_{i-1}, b_i]``; past the last bound the last set is returned.
+    Set ``i`` is ``(b_{i-1}, b_i]``; past the last bound (or NaN) the last set is returned.
     """
-    for index, bound in enumerate(bounds):
-        if beta_abs <= bound:
-            return index, False
-    return len(bounds) - 1, True
+    if not beta_abs <= bounds[-1]:
+        return len(bounds) - 1, True
+    # The first bound >= |beta| (bounds strictly increasing).
+    return bisect.bisect_left(bounds, beta_abs), False
 
 
 class ModeSelector:
