@@ -26,6 +26,9 @@ valve did. The equations of the intervals it ends or starts are left out of the 
 switching MPC and pure pursuit: it takes the commands sent and the measured rates, fits every
 :data:`IDENTIFICATION_PERIOD` and hands over the identified actuator when it moved from the one
 in use by more than :data:`RETUNE_SHARE` (or :data:`RETUNE_LAG`) or :data:`RETUNE_DELAY`.
+:class:`IdentifiesActuator` is the controllers' side of it: the fit is no part of a control
+step; the loop (or node) calls :meth:`IdentifiesActuator.after_step` once the step's command is
+out, and an identified actuator acts from the next step on.
 """
 
 import bisect
@@ -225,16 +228,22 @@ def step_coefficient(a):
     return np.where(inside, 1.0 + (1.0 - safe) / np.log(safe), np.where(a <= 0.0, 1.0, 0.0))
 
 
-#: Points of the grid on which :func:`lag_coefficient` brackets the least cost, and the
-#: golden-section iterations that narrow the bracket (two grid steps) to ``0.618^24`` of it.
-LAG_GRID, LAG_ITERATIONS = 256, 24
+#: Points of the grid on which :func:`lag_coefficient` brackets the least cost; points and
+#: levels of the finer grids (in ``g = tau / h``) that narrow the bracket, two grid steps each,
+#: to ``2 / 64^2`` of it.
+LAG_GRID, LAG_POINTS, LAG_LEVELS = 256, 65, 2
+#: The smallest ``a`` above 0 resolved, as a share of the first grid step: the middle of the
+#: last bracket of 24 golden sections from 0 (the search that narrowed the brackets before).
+LAG_RESOLUTION = 0.5 * (0.5 * (math.sqrt(5.0) - 1.0)) ** 24
+_FRACTIONS = np.linspace(0.0, 1.0, LAG_POINTS)
 
 
 @functools.lru_cache(maxsize=8)
 def _lag_grid(slowest):
-    """Return the grid ``a`` of ``[0, slowest]`` and its ``b(a)`` (:func:`step_coefficient`)."""
+    """Return the grid ``a`` of ``[0, slowest]``, its ``b(a)`` and its ``g = -1 / ln a``."""
     a = np.linspace(0.0, slowest, LAG_GRID)
-    return a, step_coefficient(a)
+    g = -1.0 / np.log(np.maximum(a, LAG_RESOLUTION * a[1]))
+    return a, step_coefficient(a), g
 
 
 def lag_coefficient(x1, x2, y, slowest):
@@ -242,40 +251,52 @@ def lag_coefficient(x1, x2, y, slowest):
     Return per row the ``a`` in ``[0, slowest]`` of least ``sum (y - a x1 - b(a) x2)^2``.
 
     Every row (dead time) at once, on the sums of the products (``b``: :func:`step_coefficient`):
-    the least cost on a grid of :data:`LAG_GRID` points of ``a`` brackets it, a golden-section
-    search narrows the bracket (one evaluation of the cost an iteration: the other inner point
-    is the last one's). The least cost at ``a = 0`` is no lag the samples resolve (0), at the
-    upper end a lag longer than the limit (no fit: nan).
+    the least cost on a grid of :data:`LAG_GRID` points of ``a`` brackets it (its two
+    neighbours); :data:`LAG_LEVELS` grids of :data:`LAG_POINTS` points across the bracket narrow
+    it the same way, in ``g = tau / h = -1 / ln a`` (``a = e^(-1/g)``, ``b = 1 - g (1 - a)``,
+    smooth down to ``a = 0``, where ``b`` climbs to 1 steeper than a grid in ``a`` follows; a
+    bracket from 0 starts at the ``a`` of :data:`LAG_RESOLUTION` of it), and the vertex of the
+    parabola through the finest grid's least cost and its neighbours gives the least (where it
+    costs less). The least cost at ``a = 0`` is no lag the samples resolve (0), at the upper
+    end a lag longer than the limit (no fit: nan).
     """
     s11, s12, s22 = (x1 * x1).sum(1), (x1 * x2).sum(1), (x2 * x2).sum(1)
     r1, r2 = (x1 * y).sum(1), (x2 * y).sum(1)
+    columns = [s[:, None] for s in (s11, s12, s22, r1, r2)]
 
-    def cost(a, b=None):
-        b = step_coefficient(a) if b is None else b
+    def cost(g):
+        a = np.exp(-1.0 / g)
+        b = 1.0 - g * (1.0 - a)  # step_coefficient(a), in g
+        s11, s12, s22, r1, r2 = columns if g.ndim == 2 else (c[:, 0] for c in columns)
         return a * a * s11 + 2.0 * a * b * s12 + b * b * s22 - 2.0 * a * r1 - 2.0 * b * r2
 
-    grid, steps = _lag_grid(float(slowest))
+    grid, steps, lags = _lag_grid(float(slowest))
     costs = (np.outer(s11, grid * grid) + np.outer(2.0 * s12, grid * steps)
              + np.outer(s22, steps * steps) - np.outer(2.0 * r1, grid) - np.outer(2.0 * r2, steps))
     least = np.argmin(costs, axis=1)
-    ratio = 0.5 * (math.sqrt(5.0) - 1.0)
-    low, high = grid[np.maximum(least - 1, 0)], grid[np.minimum(least + 1, LAG_GRID - 1)]
-    inner_low, inner_high = high - ratio * (high - low), low + ratio * (high - low)
-    cost_low, cost_high = cost(inner_low), cost(inner_high)
-    for _ in range(LAG_ITERATIONS):
-        left = cost_low < cost_high  # the least cost lies in [low, inner_high]
-        high = np.where(left, inner_high, high)
-        low = np.where(left, low, inner_low)
-        kept = np.where(left, inner_low, inner_high)
-        kept_cost = np.where(left, cost_low, cost_high)
-        new = np.where(left, high - ratio * (high - low), low + ratio * (high - low))
-        new_cost = cost(new)
-        inner_low, cost_low = np.where(left, new, kept), np.where(left, new_cost, kept_cost)
-        inner_high, cost_high = np.where(left, kept, new), np.where(left, kept_cost, new_cost)
-    best = 0.5 * (low + high)
-    best = np.where(costs[:, 0] <= cost(best), 0.0, best)
-    # The upper end never left the bracket: the least cost lies at the limit or beyond.
-    return np.where((least == LAG_GRID - 1) & (high >= grid[-1]), np.nan, best)
+    low, high = lags[np.maximum(least - 1, 0)], lags[np.minimum(least + 1, LAG_GRID - 1)]
+    rows = np.arange(least.size)
+    for _ in range(LAG_LEVELS):
+        points = low[:, None] + (high - low)[:, None] * _FRACTIONS
+        values = cost(points)
+        index = np.argmin(values, axis=1)
+        low = points[rows, np.maximum(index - 1, 0)]
+        high = points[rows, np.minimum(index + 1, LAG_POINTS - 1)]
+    found, least_cost = points[rows, index], values[rows, index]
+    # The vertex of the parabola through the least cost and its two neighbours.
+    middle = np.clip(index, 1, LAG_POINTS - 2)
+    left, centre, right = (values[rows, middle - 1], values[rows, middle],
+                           values[rows, middle + 1])
+    curvature = left - 2.0 * centre + right
+    bent = (index == middle) & (curvature > 0.0)
+    shift = 0.25 * (left - right) / np.where(bent, curvature, 1.0)  # of high - low
+    vertex = np.where(bent, found + np.clip(shift, -0.5, 0.5) * (high - low), found)
+    vertex_cost = cost(vertex)
+    better = vertex_cost < least_cost
+    best, best_cost = np.where(better, vertex, found), np.where(better, vertex_cost, least_cost)
+    best_a = np.where(costs[:, 0] <= best_cost, 0.0, np.exp(-1.0 / best))
+    # The least cost lies at the upper end at every resolution: at the limit or beyond.
+    return np.where((least == LAG_GRID - 1) & (best >= lags[-1]), np.nan, best_a)
 
 
 class OnlineIdentification:
@@ -331,3 +352,41 @@ class OnlineIdentification:
         """Forget the streams and the estimate."""
         self.identifier = ActuatorIdentifier(self.identifier.settings)
         self._next_fit = -math.inf
+
+
+class IdentifiesActuator:
+    """
+    The online identification of a controller (the switching MPC's, pure pursuit's).
+
+    The controller keeps ``identification`` (:class:`OnlineIdentification`, which its step gives
+    every command sent) and ``compensation`` (the
+    :class:`~lhd_smpc.actuator.DelayCompensation` of the actuator in use), and defines
+    ``identifying`` (it uses the identified actuator: ``actuator_identification``) and
+    ``use_actuator``.
+    """
+
+    @property
+    def identifier(self):
+        """Return the :class:`ActuatorIdentifier` of the commands (its ``estimate``)."""
+        return self.identification.identifier
+
+    def observe_rate(self, stamp, rate, gamma=None):
+        """Take the measured articulation rate at ``stamp`` (:class:`OnlineIdentification`)."""
+        self.identification.observe_rate(stamp, rate, gamma)
+
+    def after_step(self, now):
+        """
+        Fit if a fit is due at ``now``, the instant of the step whose command is out.
+
+        Called once that command is sent (no step waits for a fit); with ``identifying`` an
+        identified actuator that moved past the retune thresholds is used from the next step
+        on. Without, the fit still runs at its cadence, for the diagnostics
+        (``identifier.estimate``).
+
+        :return: whether the actuator in use changed
+        """
+        identified = self.identification.retune(now, self.compensation.params)
+        if identified is None or not self.identifying:
+            return False
+        self.use_actuator(identified)
+        return True

@@ -29,9 +29,11 @@ the command itself, so the lag drops out of the loop.
 
 Told nothing, pure pursuit identifies the actuator online as the switching MPC does (the same
 :class:`lhd_smpc.identification.OnlineIdentification`, ``actuator_identification``, on by
-default): it keeps its commands and the measured rates (:meth:`PurePursuit.observe_rate`), fits
-every ``IDENTIFICATION_PERIOD`` and uses the identified lag and dead time for the prediction
-and the lead ``tau r`` above.
+default): it keeps its commands and the measured rates
+(:meth:`~lhd_smpc.identification.IdentifiesActuator.observe_rate`), fits every
+``IDENTIFICATION_PERIOD`` once a step's command is out
+(:meth:`~lhd_smpc.identification.IdentifiesActuator.after_step`) and uses the identified lag and
+dead time for the prediction and the lead ``tau r`` above from the next step on.
 """
 
 from dataclasses import dataclass
@@ -40,7 +42,7 @@ import math
 from lhd_smpc import vehicle
 from lhd_smpc.actuator import ActuatorParams, DelayCompensation, lag_response
 from lhd_smpc.geometry import wrap_angle
-from lhd_smpc.identification import OnlineIdentification
+from lhd_smpc.identification import IdentifiesActuator, OnlineIdentification
 from lhd_smpc.validation import finite_number, MAX_SLIP_ESTIMATE, plausible
 import numpy as np
 
@@ -125,7 +127,7 @@ def lookahead_point(position, reference_xy, distance):
     return points[-1].copy()
 
 
-class PurePursuit:
+class PurePursuit(IdentifiesActuator):
     """
     The pure-pursuit baseline.
 
@@ -148,13 +150,13 @@ class PurePursuit:
         self.steps = 0
 
     @property
-    def identifier(self):
-        """Return the :class:`lhd_smpc.identification.ActuatorIdentifier` of the commands."""
-        return self.identification.identifier
+    def identifying(self):
+        """Return whether the identified actuator is used (``actuator_identification``)."""
+        return self.settings.actuator_identification
 
-    def observe_rate(self, stamp, rate, gamma=None):
-        """Take the measured articulation rate at ``stamp`` (``OnlineIdentification``)."""
-        self.identification.observe_rate(stamp, rate, gamma)
+    def use_actuator(self, actuator):
+        """Use the identified ``actuator`` (:class:`~lhd_smpc.actuator.ActuatorParams`)."""
+        self.compensation.set_params(actuator)
 
     def step(self, pose, gamma, reference_xy, alpha_hat=0.0, beta_hat=0.0, speed=None,
              now=None, measured_at=None):
@@ -180,10 +182,6 @@ class PurePursuit:
             now = self.steps * s.control_period
         stamp = now if measured_at is None else measured_at
         speed = p.speed if speed is None else float(speed)
-        if s.actuator_identification:
-            identified = self.identification.retune(now, self.compensation.params)
-            if identified is not None:
-                self.compensation.set_params(identified)
         lead = 0.0  # tau r: how far the lag will still move the articulation
         if self.compensation.needed or stamp < now:
             x, y, theta, gamma, lead = self._predict((x, y, theta, float(gamma)), speed,

@@ -12,7 +12,9 @@ One control period ``T_s`` per step, as the lockstep loop over ROS does it:
    articulation;
 4. the controller answers (``switching_mpc``: switching MPC or pure pursuit, which steers
    from the same pose as step 3), or commands 0
-   once the vehicle is past the end of an open path (``goal_reached``);
+   once the vehicle is past the end of an open path (``goal_reached``); once the command is
+   out, the controller that answered fits its actuator identification if a fit is due
+   (:meth:`lhd_smpc.identification.IdentifiesActuator.after_step`), for the next steps;
 5. the simulator advances ``T_s`` with that articulation rate held (``kinematic_sim``); with
    ``measurements_per_command`` N > 1 it does so in N equal pieces, and the EKF fuses the
    measurement at the end of each piece but the last (which is step 1 of the next period).
@@ -204,11 +206,13 @@ def run(parameters, duration=None, measurement_transform=None, poses=None):
             elif use_pursuit:
                 u = pursuit.step((x, y, theta), gamma, xy, alpha_hat, beta_hat, sim.speed,
                                  now=stamp, measured_at=measured_at).u
+                pursuit.after_step(stamp)
             else:
                 result = controller.step(errors.as_array(), gamma, sim.speed,
                                          heading_curvature(xy, heading), alpha_hat, beta_hat,
                                          now=stamp, measured_at=measured_at)
                 u, mode = result.u, result.mode
+                controller.after_step(stamp)
         else:
             beta_hat = alpha_hat = math.nan
         segments.append(route.index)

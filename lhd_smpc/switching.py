@@ -21,11 +21,13 @@ stamp to the instant the new command takes effect, through the commands already 
 that time. The ideal actuator with a measurement of age 0 solves on the measured state itself.
 
 The controller keeps its own commands and the measured articulation rate
-(:meth:`SwitchingController.observe_rate`) for the identification of the actuator
-(:class:`lhd_smpc.identification.OnlineIdentification`, its ``identification``, whose
-``identifier`` the node fits for its diagnostics); with ``actuator_identification`` it fits
-every ``IDENTIFICATION_PERIOD`` and uses the identified lag and dead time (every mode rebuilt,
-warm-started from its plan, when they move by more than ``RETUNE_SHARE`` or ``RETUNE_DELAY``).
+(:meth:`~lhd_smpc.identification.IdentifiesActuator.observe_rate`) for the identification of
+the actuator (:class:`lhd_smpc.identification.OnlineIdentification`, its ``identification``);
+the fit runs every ``IDENTIFICATION_PERIOD`` in
+:meth:`~lhd_smpc.identification.IdentifiesActuator.after_step`, which the loop calls once the
+step's command is out, and with ``actuator_identification`` the identified lag and dead time are
+used from the next step on (every mode rebuilt, warm-started from its plan, when they move by
+more than ``RETUNE_SHARE`` or ``RETUNE_DELAY``).
 """
 
 from dataclasses import dataclass, field, replace
@@ -35,7 +37,7 @@ from typing import Optional, Tuple
 
 from lhd_smpc import prediction, vehicle
 from lhd_smpc.actuator import ActuatorParams, DelayCompensation
-from lhd_smpc.identification import OnlineIdentification
+from lhd_smpc.identification import IdentifiesActuator, OnlineIdentification
 from lhd_smpc.mpc import Mpc, MpcSettings, step_inputs
 from lhd_smpc.validation import finite_number
 import numpy as np
@@ -186,7 +188,7 @@ class ControlResult:
     fallback: str = ''
 
 
-class SwitchingController:
+class SwitchingController(IdentifiesActuator):
     """
     The switching MPC: a bank of :class:`lhd_smpc.mpc.Mpc`, one per slip set.
 
@@ -213,9 +215,9 @@ class SwitchingController:
         self.identification = OnlineIdentification(self.params)
 
     @property
-    def identifier(self):
-        """Return the :class:`lhd_smpc.identification.ActuatorIdentifier` of the commands."""
-        return self.identification.identifier
+    def identifying(self):
+        """Return whether the identified actuator is used (``actuator_identification``)."""
+        return self.mpc_settings.actuator_identification
 
     @property
     def mode(self):
@@ -251,11 +253,6 @@ class SwitchingController:
         controller = self.controllers[index]
         if switched and previous is not None:
             controller.warm_start_from(self.controllers[previous].plan)
-        if self.mpc_settings.actuator_identification:
-            identified = self.identification.retune(now, self.compensation.params)
-            if identified is not None:
-                self._retune(identified)
-                controller = self.controllers[index]
         x0 = None
         stamp = now if measured_at is None else measured_at
         if self.compensation.needed or stamp < now:
@@ -282,11 +279,7 @@ class SwitchingController:
         """Set up every mode's QPs within ``speed_range`` (:meth:`lhd_smpc.mpc.Mpc.prepare`)."""
         return sum(controller.prepare() for controller in self.controllers)
 
-    def observe_rate(self, stamp, rate, gamma=None):
-        """Take the measured articulation rate at ``stamp`` (``OnlineIdentification``)."""
-        self.identification.observe_rate(stamp, rate, gamma)
-
-    def _retune(self, actuator):
+    def use_actuator(self, actuator):
         """Use the identified ``actuator`` (:class:`~lhd_smpc.actuator.ActuatorParams`)."""
         self.mpc_settings = replace(self.mpc_settings,
                                     actuator_time_constant=actuator.time_constant,

@@ -4,11 +4,16 @@ import math
 
 from lhd_smpc.actuator import (ActuatorParams, CommandBuffer, lag_response, LagState)
 from lhd_smpc.identification import (ActuatorIdentifier, BOUND_MARGIN,
-                                     IDENTIFICATION_PERIOD, OnlineIdentification)
+                                     IDENTIFICATION_PERIOD, lag_coefficient, LAG_GRID,
+                                     LAG_RESOLUTION, OnlineIdentification, step_coefficient)
 from lhd_smpc.localization import Localization, LocalizationSettings
+from lhd_smpc.mpc import MpcSettings
+from lhd_smpc.pure_pursuit import PurePursuit, PurePursuitSettings
+from lhd_smpc.switching import SwitchingController
 from lhd_smpc.vehicle import GAMMA, Simulator, VehicleParams
 import numpy as np
 import pytest
+from scipy.optimize import minimize_scalar
 
 
 def step_gamma(t, rate, tau, delay):
@@ -248,3 +253,112 @@ def test_online_identification_hands_over_an_actuator_only_when_it_moved():
     # fit is due again before IDENTIFICATION_PERIOD.
     assert online.retune(sim.time + IDENTIFICATION_PERIOD, ActuatorParams(0.31, 0.105)) is None
     assert online.retune(sim.time + IDENTIFICATION_PERIOD + 0.5, ActuatorParams()) is None
+
+
+def _least_cost(x1, x2, y, a):
+    b = step_coefficient(a)
+    return float(((y - a * x1 - b * x2) ** 2).sum())
+
+
+def test_lag_coefficient_finds_the_least_cost_of_a_dense_search():
+    # 500 random rows of the lag's equation (lags from a few per cent of the sample interval,
+    # where b climbs to 1 steeper than any grid in a follows, to beyond the limit; noise from
+    # none to much): the least cost over a in {0} and [a_min, slowest] (a_min: the smallest a
+    # above 0 resolved), found by a dense search and a bounded Brent search around it, to
+    # TIE of the rates' energy.
+    rng = np.random.default_rng(7)
+    slowest = math.exp(-0.2 / 2.0)
+    a_min = LAG_RESOLUTION * slowest / (LAG_GRID - 1)
+    lags = np.concatenate((rng.uniform(0.002, 0.1, 200), rng.uniform(0.1, 3.0, 300)))
+    x1, x2 = rng.standard_normal((500, 40)), rng.standard_normal((500, 40))
+    a = np.exp(-1.0 / lags)
+    noise = rng.choice([0.0, 1e-6, 1e-3, 1e-1], 500)[:, None] * rng.standard_normal((500, 40))
+    y = a[:, None] * x1 + step_coefficient(a)[:, None] * x2 + noise
+    found = lag_coefficient(x1, x2, y, slowest)
+    g = np.concatenate((np.geomspace(-1.0 / math.log(a_min), 1.0, 4000),
+                        np.linspace(1.0, -1.0 / math.log(slowest), 20000)))
+    dense = np.concatenate(([0.0], np.exp(-1.0 / g)))
+    steps = step_coefficient(dense)
+    for row in range(500):
+        costs = ((y[row] - np.outer(dense, x1[row]) - np.outer(steps, x2[row])) ** 2).sum(1)
+        best = int(np.argmin(costs))
+        if best == dense.size - 1:  # the least at the limit: no fit
+            assert math.isnan(found[row]), row
+            continue
+        if best > 0:
+            low, high = dense[max(best - 1, 1)], dense[best + 1]
+            refined = minimize_scalar(lambda v: _least_cost(x1[row], x2[row], y[row], v),
+                                      bounds=(low, high), method='bounded',
+                                      options={'xatol': 1e-13}).x
+            best_cost = min(costs[best], _least_cost(x1[row], x2[row], y[row], refined))
+        else:
+            best_cost = costs[0]
+        assert math.isfinite(found[row]), row
+        cost = _least_cost(x1[row], x2[row], y[row], found[row])
+        # Equal to the identifier's TIE of the rates' energy.
+        assert cost <= best_cost + 1e-12 * float(y[row] @ y[row]), (row, lags[row], found[row])
+
+
+def _hydraulic_loop(controllers, steps=40, seed=6):
+    """
+    Drive each controller on a hydraulic plant of its own (tau 0.3 s, d 0.1 s).
+
+    :return: the commands per step and controller, and per controller the first step after
+        which its actuator in use changed (or None)
+    """
+    rng = np.random.default_rng(seed)
+    plants = [Simulator(actuator=ActuatorParams(0.3, 0.1)) for _ in controllers]
+    commands, retuned = [], [None] * len(controllers)
+    for k in range(steps):
+        now = 0.2 * k
+        errors = (0.1 * rng.standard_normal(), 0.05 * rng.standard_normal(), 0.0)
+        row = []
+        for index, (controller, plant) in enumerate(zip(controllers, plants)):
+            if isinstance(controller, PurePursuit):
+                line = np.column_stack((np.arange(0.0, 4.1, 0.4), np.zeros(11)))
+                u = controller.step((0.0, errors[0], errors[1]), plant.state[3], line,
+                                    now=now).u
+            else:
+                u = controller.step(np.array(errors), plant.state[3], 2.0, np.zeros(10), 0.0,
+                                    0.0, now=now).u
+            row.append(u)
+            if controller.after_step(now) and retuned[index] is None:
+                retuned[index] = k
+            for _ in range(4):
+                rate = plant.advance(u, 0.05)
+                controller.observe_rate(plant.time, rate, plant.state[3])
+        commands.append(row)
+    return np.array(commands), retuned
+
+
+@pytest.mark.parametrize('kind', ['mpc', 'pure_pursuit'])
+def test_the_step_makes_no_fit_and_a_retune_acts_from_the_next_step(kind, monkeypatch):
+    # Identifying and not, the same controller gives the same commands up to the step whose
+    # fit retuned it (that step's command is out before its fit) and differs from the next on.
+    def build(identifying):
+        if kind == 'mpc':
+            return SwitchingController(MpcSettings(actuator_identification=identifying))
+        return PurePursuit(PurePursuitSettings(actuator_identification=identifying))
+    identifying, fixed = build(True), build(False)
+    # The step records its command and nothing else: no fit, whatever is due.
+    fits = []
+    real_fit = identifying.identifier.fit
+    monkeypatch.setattr(identifying.identifier, 'fit', lambda: fits.append(1) or real_fit())
+    if kind == 'mpc':
+        identifying.step(np.zeros(3), 0.0, 2.0, np.zeros(10), 0.0, 0.0, now=0.0)
+    else:
+        identifying.step((0.0, 0.0, 0.0), 0.0, np.zeros((11, 2)), now=0.0)
+    assert not fits, 'a step must not fit'
+    identifying.after_step(0.0)
+    assert fits == [1]
+    identifying = build(True)
+    commands, (retuned, never) = _hydraulic_loop([identifying, fixed])
+    assert never is None and retuned is not None and retuned < 30
+    np.testing.assert_array_equal(commands[:retuned + 1, 0], commands[:retuned + 1, 1])
+    assert commands[retuned + 1, 0] != commands[retuned + 1, 1]
+    used = identifying.compensation.params
+    assert used.time_constant == pytest.approx(0.3, abs=0.03)
+    assert used.delay == pytest.approx(0.1, abs=0.015)
+    # Not identifying, the fit still runs at its cadence, for the diagnostics.
+    assert fixed.identifier.estimate is not None
+    assert fixed.compensation.params == ActuatorParams()

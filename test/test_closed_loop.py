@@ -152,14 +152,16 @@ def test_a_localisation_glitch_hardly_moves_the_vehicle_with_the_filtered_pose(p
     assert min(added['raw']) > 0.2, added
 
 
-def test_over_ros_pure_pursuit_told_nothing_identifies_the_hydraulic_actuator():
+@pytest.mark.parametrize('controller', ['pure_pursuit', 'mpc'])
+def test_over_ros_the_controller_told_nothing_identifies_the_hydraulic_actuator(controller):
     # tau 0.3 s + 0.1 s dead time, 20 Hz joint_states, switching_mpc told nothing: the node
-    # gives pure pursuit the joint_states velocity, it identifies the actuator and predicts
-    # through it (with the ideal model it diverges, test_actuator_loop.py), as the core does.
+    # gives the controller the joint_states velocity, it identifies the actuator and predicts
+    # through it (with the ideal model pure pursuit diverges, test_actuator_loop.py), as the
+    # core does: both fit after the step's command is out and retune from the next step on.
     duration = 30.0
     overrides = {'kinematic_sim': {'actuator_time_constant': 0.3, 'actuator_delay': 0.1,
                                    'measurements_per_command': 4},
-                 'switching_mpc': {'controller': 'pure_pursuit'}}
+                 'switching_mpc': {'controller': controller}}
     ros = _ros_trace(_merge(overrides, NO_RESEND), duration)
     core = run(_parameters(overrides), duration=duration).trace
     metrics = summarize(ros, settle_time=8.0)

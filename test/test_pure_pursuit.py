@@ -124,6 +124,8 @@ def test_pure_pursuit_told_nothing_uses_the_actuator_it_identifies():
         now = 0.2 * k
         pursuit.step((0.0, 0.05 * rng.standard_normal(), 0.0), 0.0, line, now=now)
         fixed.step((0.0, 0.0, 0.0), 0.0, line, now=now)
+        pursuit.after_step(now)  # the fits, once the commands are out
+        fixed.after_step(now)
         u = pursuit.compensation.buffer.value_at(now)
         for _ in range(4):
             rate = sim.advance(u, 0.05)

@@ -494,3 +494,29 @@ def test_the_input_trigger_answers_a_state_that_falls_a_rounding_short_of_the_co
     finally:
         driver.destroy(executor)
         node.destroy_node()
+
+
+@pytest.mark.parametrize('identifying', [True, False])
+def test_the_identification_fits_after_the_command_is_out_and_the_status_only_reports(
+        context, executor, spin_until, monkeypatch, identifying):
+    # The first step has a fit due: its command is published first, the fit follows in the same
+    # callback (identifying or not: without, for the diagnostics); the status timer only
+    # reports the last fit.
+    node = _start(context, executor, trigger='input', sync_tolerance=0.0,
+                  actuator_identification=identifying)
+    driver, (commands, *_) = _driver(context, executor)
+    events = []
+    publish, fit = node._command_pub.publish, node.controller.identifier.fit
+    monkeypatch.setattr(node._command_pub, 'publish',
+                        lambda msg: events.append('command') or publish(msg))
+    monkeypatch.setattr(node.controller.identifier, 'fit', lambda: events.append('fit') or fit())
+    try:
+        driver.send_mpc_inputs(1.0)
+        assert spin_until(lambda: commands)
+        assert events == ['command', 'fit']
+        node._on_status_timer()
+        assert events == ['command', 'fit'], 'the status timer must not fit'
+        assert 'identified_time_constant_s' not in node.diagnostics.values  # nothing fitted
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)

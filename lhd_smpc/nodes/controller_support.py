@@ -2,9 +2,10 @@
 The switching_mpc node's actuator identification streams and report, and its step timing.
 
 The identification itself is :class:`lhd_smpc.identification.OnlineIdentification`, kept by the
-controller in use (the switching MPC or pure pursuit, ``controller``): :func:`observe_rate`
-gives it the ``joint_states`` velocity, :func:`identification_values` shows its estimate in
-the diagnostics. :class:`StepTiming` keeps the measured timer periods and the compute latency
+controller in use (the switching MPC or pure pursuit, ``controller``), which fits once a step's
+command is out (``IdentifiesActuator.after_step``): :func:`observe_rate` gives it the
+``joint_states`` velocity, :func:`identification_values` shows its last fit in the
+diagnostics. :class:`StepTiming` keeps the measured timer periods and the compute latency
 of the last ``TIMING_WINDOW`` steps.
 """
 
@@ -26,17 +27,14 @@ def observe_rate(controller, msg, stamp, joint_name):
     controller.observe_rate(stamp, rate, gamma)
 
 
-def identification_values(controller, identifying):
+def identification_values(controller):
     """
-    Return the diagnostics of ``controller``'s identification: ``{key: text}``, or ``{}``.
+    Return the last fit of ``controller``'s identification: ``{key: text}``, or ``{}``.
 
-    :param identifying: ``actuator_identification``: the controller fits by itself; else the
-        fit is made here, for the report alone
+    The fit is made at the identification's own cadence after the steps (with
+    ``actuator_identification`` false too), never here: the status timer only reports it.
     """
-    identifier = controller.identifier
-    if not identifying:
-        identifier.fit()
-    estimate = identifier.estimate
+    estimate = controller.identifier.estimate
     if estimate is None:
         return {}
     return {'identified_time_constant_s': f'{estimate.time_constant:.3f}',

@@ -58,8 +58,9 @@ the instant the new command acts (``now + actuator_delay``) through the commands
 (``compensated_s`` in diagnostics), now being the node clock with ``trigger: timer``, and the
 input's stamp in lockstep (the simulator waits for the answer: the age is 0). Pure pursuit does
 the same. The controller in use identifies the lag and the dead time online from its commands
-and the ``joint_states`` velocity (``actuator_identification``: it then uses them; the estimate
-is in the diagnostics either way, :mod:`lhd_smpc.nodes.controller_support`).
+and the ``joint_states`` velocity, a fit a second, made in the step's callback once its command
+is published (``actuator_identification``: used from the next step on; the last fit is in the
+diagnostics either way, :mod:`lhd_smpc.nodes.controller_support`).
 
 Timing: the measured timer periods (node clock) and the compute latency of every step (from the
 trigger to the published command, wall clock) are kept for the last ``TIMING_WINDOW`` steps
@@ -161,9 +162,8 @@ PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
               'identification gets every rate of a burst', low=1, high=1000, read_only=True),
     ParamSpec('actuator_identification', True, 'use the lag and dead time identified online '
               'from the commands and the joint_states velocity, the MPC and pure pursuit alike '
-              '(always reported in diagnostics: identified_time_constant_s, '
-              'identified_delay_s) instead of '
-              'actuator_time_constant and actuator_delay, once identified'),
+              '(always reported in diagnostics: identified_time_constant_s, identified_delay_s) '
+              'instead of actuator_time_constant and actuator_delay, once identified'),
     ParamSpec('lookahead', 2.0, 'pure pursuit: lookahead distance', 'm', low=1e-3),
     ParamSpec('pursuit_gain', 2.0, 'pure pursuit: u = gain (gamma* - gamma)', '1/s',
               low=1e-6),
@@ -574,6 +574,7 @@ class SwitchingMpc(ManagedNode):
                 if result.fallback:
                     self.get_logger().warn(f'solver {result.status}: {result.fallback} used',
                                            throttle_duration_sec=5.0)
+            self._active().after_step(now)  # the identification's fit, the command out
         except (ValueError, ArithmeticError, osqp.OSQPException) as error:
             self._refusal = f'{type(error).__name__}: {error}'
             self.diagnostics.reject('control', self._refusal)
@@ -635,8 +636,7 @@ class SwitchingMpc(ManagedNode):
     # ----------------------------------------------------------------------------------- status
     def _on_status_timer(self):
         self.diagnostics.values.update(self.timing.summary())
-        self.diagnostics.values.update(identification_values(
-            self._active(), self._params['actuator_identification']))
+        self.diagnostics.values.update(identification_values(self._active()))
         if self._params['trigger'] == 'input':
             self.diagnostics.values['skipped_stamps'] = self.skipped
         self._update_status()
