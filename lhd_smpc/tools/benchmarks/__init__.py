@@ -9,7 +9,7 @@ import importlib
 import inspect
 
 NAMES = ('vehicle', 'projection', 'mpc', 'speed_change', 'drive', 'ekf', 'ekf_seeds',
-         'ekf_limit', 'loop', 'latency', 'flood', 'glitch', 'robustness')
+         'ekf_limit', 'loop', 'latency', 'flood', 'glitch', 'robustness', 'identification')
 
 
 def run(names=NAMES, options=()):
