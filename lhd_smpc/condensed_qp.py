@@ -34,6 +34,8 @@ every finite bound there and the predicted states of the plan ``u*``: where ever
 step needs neither ``q``, ``l``, ``u`` nor a solver.
 """
 
+import struct
+
 from lhd_smpc import prediction, qp_solvers, vehicle
 import numpy as np
 
@@ -95,16 +97,19 @@ class CondensedQp:
         self.first_reach = float(self.reach[0])
         #: The general constraints (all rows after the simple bounds), as DAQP takes them.
         self.general = np.ascontiguousarray(a[n_z:])
-        # The buffers of one step: theta in; [q, l, u, x_0..x_Np free] and [u*, margins] out
-        # (views of them).
+        # The buffers of one step: theta in; [q, l, u, x_0..x_Np free] out (views of it).
         self.theta = np.zeros(self.theta_size)
         self.theta[-1] = 1.0
         self.values = np.empty(self.step.shape[0])
         self.q, self.lower, self.upper, self.states = (self.values[part]
                                                        for part in self.slices)
-        self.check = np.empty(0 if self._check_map is None else self._check_map.shape[0])
-        self.optimum, self.margins = self.check[:n_c], self.check[n_c:]
         self.gamma_free = self.states[n_x + prediction.GAMMA::n_x]
+        # theta's doubles, for Python floats to be written into (:meth:`_load`): x_0's errors
+        # and gamma, the preview, gamma* and u_prev by struct, single values by index.
+        self._theta_bytes = memoryview(self.theta)
+        self._pack_state = struct.Struct(f'{prediction.STATE_SIZE}d').pack_into
+        self._pack_varying = struct.Struct(f'{n_p * 2 + 1}d').pack_into
+        self._varying_offset = self._varying.start * self.theta.itemsize
         self._varied = False  # the last step wrote a preview and steady articulations
 
     def _step_map(self, f, q_bar, diff, mapping, outputs, gammas, n_z, m):
@@ -181,13 +186,18 @@ class CondensedQp:
         self.theta_size = n_theta
         self.slices = (slice(0, n_z), slice(n_z, n_z + m), slice(n_z + m, n_z + 2 * m),
                        slice(n_z + 2 * m, None))
-        self._check_map = self._states_map = None
+        self._optimum_map = self.optimum_parts = None
         # The unconstrained optimum first is the DAQP step's (OSQP solves every step).
         optimum = self._optimum_rows(q, lower, upper) if s.solver == 'daqp' else None
         if optimum is not None:
-            # [u*, margins] into a buffer; x_0..x_Np of the plan u* into a new array.
-            self._check_map = optimum
-            self._states_map = states + self.plan_states @ optimum[:n_c]
+            # One product gives [u*, the slacks (zero rows), x_0..x_Np of the plan u*, the
+            # margins] into a new array, whose parts the step's result holds as views.
+            plan_states = states + self.plan_states @ optimum[:n_c]
+            self._optimum_map = np.vstack((optimum[:n_c], np.zeros((n_y, n_theta)),
+                                           plan_states, optimum[n_c:]))
+            self.optimum_parts = (slice(0, n_c), slice(n_c, n_z),
+                                  slice(n_z, n_z + plan_states.shape[0]))
+            self._margins = slice(n_z + plan_states.shape[0], None)
         self._preview, self._drift, self._ref = preview, drift, ref
         self._steady, self._u_prev = steady, u_prev
         self._varying = slice(n_x, u_prev + 1)  # the preview, gamma* and u_prev
@@ -235,12 +245,13 @@ class CondensedQp:
         """
         Return ``(q, l, u, x_0..x_Np free)`` of one step's checked data.
 
-        :param errors: ``[e_d, e_h, e_c]`` (an array)
+        :param errors: ``[e_d, e_h, e_c]`` (a list of Python floats, or an array)
         :param gamma: the measured articulation
         :param x0: the initial state when it is not ``[errors, gamma]`` (a lag's rate, or a
             state predicted through the dead time; its ``gamma`` is the one the bounds act on),
             else ``None``
-        :param curvature_preview: the ``N_p`` curvatures (an array)
+        :param curvature_preview: the ``N_p`` curvatures (a list of Python floats, or an
+            array)
         :return: views of the build's buffer, valid until its next step
         """
         gamma = self._load(errors, gamma, x0, speed, curvature_preview, alpha_hat, beta_hat,
@@ -252,24 +263,25 @@ class CondensedQp:
     def unconstrained(self, errors, gamma, x0, speed, curvature_preview, alpha_hat, beta_hat,
                       u_prev):
         """
-        Return ``(u*, x_0..x_Np)`` of one step if ``[u*, 0]`` is the QP's optimum, else ``None``.
+        Return a new array holding ``[u*, 0]`` if it is the QP's optimum, else ``None``.
 
-        ``u*`` (:meth:`_optimum_rows`: the rates ``u_0..u_{Nc-1}``, as a list; the slacks are
-        0) and the predicted states of the plan ``u*``, a new (N_p + 1) n_x array, when every
-        margin is ``>= 0`` (none at all violated: a point that violates a bound within the
-        solver's tolerance is the solver's to judge) and the articulation bound is the build's
-        (within reach). Otherwise ``None``, and the build's :attr:`q`, :attr:`lower`,
-        :attr:`upper` and :attr:`states` hold the step's QP, as :meth:`evaluate` returns them.
-        The arguments are those of :meth:`evaluate`.
+        The array's parts (:attr:`optimum_parts`, slices): ``u*`` (:meth:`_optimum_rows`: the
+        rates ``u_0..u_{Nc-1}``), the slacks (0) and the predicted states ``x_0..x_Np`` of the
+        plan ``u*``, (N_p + 1) n_x values; then the margins. Returned when every margin is
+        ``>= 0`` (none at all violated: a point that violates a bound within the solver's
+        tolerance is the solver's to judge) and the articulation bound is the build's (within
+        reach). Otherwise ``None``, and the build's :attr:`q`, :attr:`lower`, :attr:`upper` and
+        :attr:`states` hold the step's QP, as :meth:`evaluate` returns them. The arguments are
+        those of :meth:`evaluate`.
         """
         gamma = self._load(errors, gamma, x0, speed, curvature_preview, alpha_hat, beta_hat,
                            u_prev)
         theta = self.theta
-        if self._check_map is not None and self._bound_reached(gamma):
-            self._check_map.dot(theta, self.check)
-            margins = self.margins
+        if self._optimum_map is not None and self._bound_reached(gamma):
+            optimum = self._optimum_map.dot(theta)
+            margins = optimum[self._margins]
             if margins.item(margins.argmin()) >= 0.0:  # False on a NaN (argmin finds it)
-                return self.optimum.tolist(), self._states_map.dot(theta)
+                return optimum
         self.step.dot(theta, self.values)
         self._reach_bound(gamma)
         return None
@@ -287,39 +299,41 @@ class CondensedQp:
             self.upper[rows] = np.maximum(params.gamma_max, gamma - self.reach) - self.gamma_free
 
     def _load(self, errors, gamma, x0, speed, curvature_preview, alpha_hat, beta_hat, u_prev):
-        """Write the step's data into :attr:`theta`; return the ``gamma`` the bounds act on."""
-        theta = self.theta
+        """
+        Write the step's data into :attr:`theta`; return the ``gamma`` the bounds act on.
+
+        ``errors`` and ``curvature_preview`` as :func:`lhd_smpc.mpc.step_inputs` returns them
+        (lists of Python floats) or as arrays. The values go through a memoryview of theta
+        (Python floats straight into its doubles, no numpy call for a few of them).
+        """
+        view = self._theta_bytes
         if x0 is None:
-            theta[:prediction.OUTPUT_SIZE] = errors
-            theta[prediction.GAMMA] = gamma
+            self._pack_state(view, 0, *errors, gamma)
             if self.n_x > prediction.STATE_SIZE:
-                theta[prediction.RATE] = 0.0
+                view[prediction.RATE] = 0.0
         else:
-            theta[:self.n_x] = x0
+            self.theta[:self.n_x] = x0
             gamma = float(x0[prediction.GAMMA])
         if self.slip_aware:
-            values = curvature_preview.tolist()
+            values = curvature_preview
+            if type(values) is not list:
+                values = values.tolist()
             # Not every value equal to the first (on Python floats: faster for a few values).
             if values.count(values[0]) < len(values):
                 # gamma* on Python floats: for the dozen curvatures of a preview several times
-                # faster than numpy, the same values.
+                # faster than numpy.
                 gamma_star = vehicle.steady_articulations(values, alpha_hat, beta_hat,
                                                           self.params)
-                if gamma_star is None:  # a curvature out of reach: the sharpest turn there
-                    gamma_star = vehicle.steady_articulation_closed_form(
-                        curvature_preview, alpha_hat, beta_hat, self.params).tolist()
-                values += gamma_star
-                values.append(u_prev)
-                theta[self._varying] = values
+                self._pack_varying(view, self._varying_offset, *values, *gamma_star, u_prev)
                 self._varied = True
             else:
                 if self._varied:
-                    theta[self._varying] = 0.0
+                    self.theta[self._varying] = 0.0
                     self._varied = False
-                theta[self._u_prev] = u_prev
+                view[self._u_prev] = u_prev
             if self._drift_used:
-                theta[self._drift] = speed * beta_hat
-                theta[self._ref] = beta_hat
+                view[self._drift] = speed * beta_hat
+                view[self._ref] = beta_hat
         else:
-            theta[self._u_prev] = u_prev
+            view[self._u_prev] = u_prev
         return gamma

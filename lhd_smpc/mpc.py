@@ -41,6 +41,8 @@ SOLVERS = ('osqp', 'daqp')
 SPEED_BUILDS = 128
 # A heading error as tracking_error publishes it: wrapped to (-pi, pi].
 _WRAPPED = math.pi + 1e-9
+# The dtype np.asarray(..., dtype=float) gives (a singleton, so compared by identity).
+_DOUBLE = np.dtype(float)
 
 
 @dataclass(frozen=True)
@@ -198,20 +200,26 @@ class MpcSolution:
 def step_inputs(errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_prev,
                 prediction_horizon):
     """
-    Check the inputs of one MPC step and return them as numbers and arrays.
+    Check the inputs of one MPC step and return them as Python floats.
 
-    The result is ``(errors (3,), gamma, speed, preview (N_p,), alpha_hat, beta_hat,
-    u_prev)``. Each must be finite and plausible (:mod:`lhd_smpc.validation`): a finite but
-    absurd value would make OSQP refuse the data or run out of iterations.
+    The result is ``(errors (a list of 3), gamma, speed, preview (a list of N_p), alpha_hat,
+    beta_hat, u_prev)``, the form the step writes into its data
+    (:meth:`lhd_smpc.condensed_qp.CondensedQp.evaluate`). Each must be finite and plausible
+    (:mod:`lhd_smpc.validation`): a finite but absurd value would make OSQP refuse the data or
+    run out of iterations.
 
     :raises ValueError: naming the argument
     """
     # The checks on Python floats: faster than numpy's on a few values. All at once first (a
     # NaN fails every comparison; in the preview, where min and max may pass over one, the
     # sum is NaN, and it is finite otherwise, every value being within the bounds); only a
-    # failure goes through the checks that name it.
-    errors = np.asarray(errors, dtype=float)
-    preview = np.asarray(curvature_preview, dtype=float)
+    # failure goes through the checks that name it. Arrays of doubles, as the callers pass
+    # them, are taken as they are (np.asarray would return them, at a larger cost).
+    if type(errors) is not np.ndarray or errors.dtype is not _DOUBLE:
+        errors = np.asarray(errors, dtype=float)
+    preview = curvature_preview
+    if type(preview) is not np.ndarray or preview.dtype is not _DOUBLE:
+        preview = np.asarray(preview, dtype=float)
     if errors.shape == (3,) and preview.shape == (prediction_horizon,):
         e_d, e_h, e_c = errors.tolist()
         values = preview.tolist()
@@ -224,7 +232,7 @@ def step_inputs(errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_
                 and -MAX_SLIP_ESTIMATE <= beta <= MAX_SLIP_ESTIMATE and -math.inf < u < math.inf
                 and -MAX_CURVATURE <= min(values) and max(values) <= MAX_CURVATURE
                 and math.isfinite(sum(values))):
-            return errors, g, v, preview, alpha, beta, u
+            return [e_d, e_h, e_c], g, v, values, alpha, beta, u
     if errors.shape != (3,):
         raise ValueError(f'errors: expected 3 values [e_d, e_h, e_c], got shape {errors.shape}')
     try:
@@ -240,8 +248,8 @@ def step_inputs(errors, gamma, speed, curvature_preview, alpha_hat, beta_hat, u_
     if not all(map(math.isfinite, values)) or max(map(abs, values)) > MAX_CURVATURE:
         raise ValueError(f'curvature_preview: expected finite values within +-{MAX_CURVATURE:g} '
                          f'1/m, got {values}')
-    return (errors, plausible('gamma', gamma, MAX_ARTICULATION),
-            plausible('speed', speed, MAX_SPEED), preview,
+    return (errors.tolist(), plausible('gamma', gamma, MAX_ARTICULATION),
+            plausible('speed', speed, MAX_SPEED), values,
             plausible('alpha_hat', alpha_hat, MAX_SLIP_ESTIMATE),
             plausible('beta_hat', beta_hat, MAX_SLIP_ESTIMATE),
             plausible('u_prev', u_prev, math.inf))
@@ -431,7 +439,10 @@ class Mpc:
         predicted = None
         if optimum is not None:
             # The QP's optimum, exactly (the slacks 0, no constraint active): DAQP not called.
-            values, predicted = optimum
+            # The plan, the slacks and the predicted states are views of the one new array.
+            rates, slacks, states = condensed.optimum_parts
+            rates = optimum[rates]
+            values, predicted = rates.tolist(), optimum[states]
             status, status_val, iterations, z, accepted = 'solved', 1, 0, None, True
         elif daqp is not None:
             status, status_val, iterations, z, accepted = daqp.solve(
@@ -456,7 +467,7 @@ class Mpc:
                 plan = [value if -u_max <= value <= u_max else math.copysign(u_max, value)
                         for value in plan]
             if z is None:
-                slack = np.zeros(prediction.OUTPUT_SIZE)
+                slack = optimum[slacks]
             else:
                 # DAQP returns a new z each solve, so its slack can be a view of it; OSQP's
                 # is its own buffer, copied.
@@ -477,9 +488,13 @@ class Mpc:
         if not math.isfinite(u):
             u, plan, fallback = 0.0, [0.0] * n_c, 'zero'
         plan[0] = u
-        if predicted is not None and plan != values:  # not the plan u* predicted
+        if predicted is None:
+            plan = np.array(plan)
+        elif plan == values:  # the plan u*: its view
+            plan = rates
+        else:  # not the plan u* predicted
             predicted += condensed.plan_states.dot(np.subtract(plan, values))
-        plan = np.array(plan)
+            plan = np.array(plan)
         self._plan = plan
         if predicted is None:
             # The predicted states x_0..x_Np: the free response plus the plan's.

@@ -312,13 +312,13 @@ class SwitchingController:
         x0 = model.propagate(x0, compensation.segments(start, now), speed, beta_hat, preview)
         self.compensated = end - start
         shift = self.compensated / self.mpc_settings.control_period
-        if shift > 0.0 and preview.size > 1:
-            index = np.arange(preview.size, dtype=float)
+        if shift > 0.0 and len(preview) > 1:
+            index = np.arange(len(preview), dtype=float)
             shifted = np.interp(index + shift, index, preview)
             if model.model == 'slip_aware':
                 # e_c relative to the shifted preview's first curvature, not to the one of the
                 # interval it ends in (propagate applied the jumps up to there).
-                reached = min(int(math.floor(shift + 1e-9)), preview.size - 1)
+                reached = min(int(math.floor(shift + 1e-9)), len(preview) - 1)
                 x0[prediction.E_C] -= shifted[0] - preview[reached]
             preview = shifted
         # The hinge stops at its bounds, which the linear model does not know.

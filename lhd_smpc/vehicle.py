@@ -312,98 +312,81 @@ def steady_articulation(curvature, alpha, beta, params, iterations=4):
     """
     Articulation ``gamma*`` whose steady turn has the given curvature: ``kappa_ss = kappa``.
 
-    Newton's method from ``(l_f + l_r) kappa - (beta - alpha)``; accepts arrays. Where no
-    articulation reaches the curvature (beyond about 1.9 1/m for the paper's vehicle) it returns
-    the articulation of the sharpest steady turn of that sign, as
-    :func:`steady_articulation_closed_form` does, which gives the same root to rounding, faster.
-    The result is not clipped to the articulation bounds.
+    Newton's method from ``(l_f + l_r) kappa - (beta - alpha)``; accepts arrays. Where it has
+    not converged (beyond about 1.9 1/m for the paper's vehicle no articulation reaches the
+    curvature) it returns :func:`steady_articulation_closed_form`, the same root to rounding
+    where there is one, else the articulation of the sharpest steady turn of that sign. The
+    result is not clipped to the articulation bounds.
     """
     curvature = np.asarray(curvature, dtype=float)
     gamma = params.wheelbase * curvature - (beta - alpha)
     for _ in range(iterations):
         residual = steady_state_curvature(gamma, alpha, beta, params) - curvature
         gamma = gamma - residual / curvature_sensitivity(gamma, alpha, beta, params)
-    if np.all(abs(residual) < 1e-6):
-        return gamma  # converged (quadratically: the last step is far smaller still)
-    closed_form, reachable = _closed_form(curvature, alpha, beta, params)
-    return np.where(reachable, gamma, closed_form)
+    converged = abs(residual) < 1e-6
+    if np.all(converged):
+        return gamma  # quadratically: the last step is far smaller still
+    return np.where(converged, gamma,
+                    steady_articulation_closed_form(curvature, alpha, beta, params))
 
 
 def steady_articulation_closed_form(curvature, alpha, beta, params):
     """
     :func:`steady_articulation` in closed form (the same root; they agree to rounding).
 
+    Accepts arrays (of curvature, and of the slips, broadcast); not clipped to the articulation
+    bounds. The values are those of :func:`steady_articulations`, which evaluates the closed
+    form on their Python floats.
+    """
+    kappa = np.asarray(curvature, dtype=float)
+    if np.ndim(alpha) == 0 and np.ndim(beta) == 0:
+        gamma = steady_articulations(kappa.ravel().tolist(), float(alpha), float(beta), params)
+        return np.reshape(gamma, kappa.shape)
+    kappa, alpha, beta = np.broadcast_arrays(kappa, np.asarray(alpha, dtype=float),
+                                             np.asarray(beta, dtype=float))
+    gamma = [steady_articulations([k], a, b, params)[0]
+             for k, a, b in zip(kappa.ravel().tolist(), alpha.ravel().tolist(),
+                                beta.ravel().tolist())]
+    return np.reshape(gamma, kappa.shape)
+
+
+def steady_articulations(curvatures, alpha, beta, params):
+    """
+    Return the closed-form ``gamma*`` of a list of curvatures, on Python floats.
+
     With ``phi = gamma + beta - alpha``, ``kappa_ss = kappa`` (eq. 14 with ``u = 0``) reads
     ``A sin(phi) - B cos(phi) = C`` with ``A = 1 - kappa l_f sin(beta)``, ``B = kappa l_f
     cos(beta)``, ``C = kappa l_r cos(alpha)``, so ``phi = atan2(B, A) + asin(C / hypot(A, B))``,
     the branch through ``gamma = alpha - beta`` at ``kappa = 0``. Where no articulation reaches
     the curvature (``|C| > hypot(A, B)``) it returns the articulation of the sharpest steady turn
-    of that sign, the nearest curvature it can reach. Accepts arrays; not clipped to the
-    articulation bounds. :func:`steady_articulations` is the same on a list of Python floats.
-    """
-    return _closed_form(curvature, alpha, beta, params)[0]
-
-
-def steady_articulations(curvatures, alpha, beta, params):
-    """
-    :func:`steady_articulation_closed_form` of a list of curvatures, on Python floats.
-
-    For the dozen curvatures of an MPC preview several times faster than numpy, with the same
-    operations (so the same values).
+    of that sign, the nearest curvature it can reach: ``d kappa_ss / d phi`` has the numerator
+    ``l_f cos(beta) + l_r cos(alpha) cos(phi)``, zero at ``cos(phi) = -l_f cos(beta) / (l_r
+    cos(alpha))``. This is the one place the closed form is written
+    (:func:`steady_articulation_closed_form` takes it for arrays): for the dozen curvatures of
+    an MPC preview several times faster than numpy.
 
     :param curvatures: a list of Python floats [1/m]
     :param alpha: rear slip, a Python float [rad]
     :param beta: front slip, a Python float [rad]
-    :return: the list of ``gamma*`` [rad], or ``None`` when a curvature is out of reach (then
-        :func:`steady_articulation_closed_form` gives the sharpest turn there)
+    :return: the list of ``gamma*`` [rad]
     """
     sin_beta, cos_beta = math.sin(beta), math.cos(beta)
-    l_r_cos_alpha = params.l_r * math.cos(alpha)
+    l_f, l_r_cos_alpha = params.l_f, params.l_r * math.cos(alpha)
     offset = beta - alpha
+    atan2, hypot, asin = math.atan2, math.hypot, math.asin
     articulations = []
     for kappa in curvatures:
-        angle, ratio = _turn(kappa, sin_beta, cos_beta, l_r_cos_alpha, params, math)
-        if not abs(ratio) <= 1.0:
-            return None
-        articulations.append(angle + math.asin(ratio) - offset)
+        reach = kappa * l_f
+        a = 1.0 - reach * sin_beta
+        b = reach * cos_beta
+        ratio = kappa * l_r_cos_alpha / hypot(a, b)
+        if -1.0 <= ratio <= 1.0:
+            articulations.append(atan2(b, a) + asin(ratio) - offset)
+        else:  # out of reach (NaN: NaN)
+            sharpest = math.acos(min(max(-l_f * cos_beta / l_r_cos_alpha, -1.0), 1.0))
+            sign = 1.0 if kappa > 0.0 else -1.0 if kappa < 0.0 else kappa
+            articulations.append(sign * sharpest - offset)
     return articulations
-
-
-def _turn(kappa, sin_beta, cos_beta, l_r_cos_alpha, params, trig):
-    """
-    Return ``(atan2(B, A), C / hypot(A, B))`` of :func:`steady_articulation_closed_form`.
-
-    ``kappa`` is a Python float with ``trig = math``, or an array with ``trig = numpy``;
-    ``phi = atan2(B, A) + asin(C / hypot(A, B))`` where ``|C / hypot(A, B)| <= 1``.
-    """
-    reach = kappa * params.l_f
-    a = 1.0 - reach * sin_beta
-    b = reach * cos_beta
-    return trig.atan2(b, a), kappa * l_r_cos_alpha / trig.hypot(a, b)
-
-
-def _closed_form(curvature, alpha, beta, params):
-    """
-    Return ``(gamma*, reachable)``: the closed-form articulation and where ``|C| <= hypot(A, B)``.
-
-    Where the curvature is not reachable, gamma* is the articulation of the sharpest steady turn
-    of its sign: ``d kappa_ss / d phi`` has the numerator ``l_f cos(beta) + l_r cos(alpha)
-    cos(phi)``, zero at ``cos(phi) = -l_f cos(beta) / (l_r cos(alpha))``.
-    """
-    kappa = np.asarray(curvature, dtype=float)
-    trig = math if type(alpha) is float and type(beta) is float else np
-    angle, ratio = _turn(kappa, trig.sin(beta), trig.cos(beta), params.l_r * trig.cos(alpha),
-                         params, np)
-    reachable = np.abs(ratio) <= 1.0
-    everywhere = reachable.all()
-    if not everywhere:
-        ratio = np.clip(ratio, -1.0, 1.0)
-    gamma = angle + np.arcsin(ratio) - (beta - alpha)
-    if everywhere:
-        return gamma, reachable
-    sharpest = np.sign(kappa) * np.arccos(np.clip(
-        -params.l_f * np.cos(beta) / (params.l_r * np.cos(alpha)), -1.0, 1.0))
-    return np.where(reachable, gamma, sharpest - (beta - alpha)), reachable
 
 
 def _zero_slip(t, x, y, distance):

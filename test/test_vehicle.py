@@ -329,12 +329,19 @@ def test_an_unreachable_curvature_gives_the_sharpest_steady_turn(alpha, beta):
 
 
 @pytest.mark.parametrize('alpha, beta', [(0.0, 0.0), (0.01, 0.02), (0.065, -0.03)])
-def test_steady_articulations_of_a_list_are_the_closed_form_or_none_out_of_reach(alpha, beta):
+def test_steady_articulations_of_a_list_are_the_closed_form_out_of_reach_too(alpha, beta):
     params = VehicleParams()
-    curvatures = np.linspace(-1.5, 1.5, 31)
+    curvatures = np.concatenate((np.linspace(-1.5, 1.5, 31), [5.0, -5.0, 1e6]))
     listed = steady_articulations(curvatures.tolist(), alpha, beta, params)
-    assert isinstance(listed, list)
-    np.testing.assert_allclose(listed, steady_articulation_closed_form(curvatures, alpha, beta,
-                                                                       params), rtol=0.0,
-                               atol=1e-15)
-    assert steady_articulations([0.1, 5.0], alpha, beta, params) is None
+    assert isinstance(listed, list) and all(type(value) is float for value in listed)
+    assert listed == steady_articulation_closed_form(curvatures, alpha, beta, params).tolist()
+    # The root where there is one; out of reach the sharpest steady turn of that sign (its
+    # value: test_an_unreachable_curvature_gives_the_sharpest_steady_turn).
+    turns = steady_state_curvature(np.array(listed), alpha, beta, params)
+    np.testing.assert_allclose(turns[:31], curvatures[:31], rtol=0.0, atol=1e-12)
+    assert listed[31] == listed[33] == pytest.approx(-listed[32] - 2.0 * (beta - alpha),
+                                                     abs=1e-15)
+    assert math.isnan(steady_articulations([math.nan], alpha, beta, params)[0])
+    # Slips given as arrays are broadcast with the curvatures.
+    broadcast = steady_articulation_closed_form(curvatures[:3], np.full(3, alpha), beta, params)
+    assert broadcast.tolist() == listed[:3]
