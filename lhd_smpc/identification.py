@@ -374,14 +374,32 @@ class IdentifiesActuator:
         """Take the measured articulation rate at ``stamp`` (:class:`OnlineIdentification`)."""
         self.identification.observe_rate(stamp, rate, gamma)
 
+    def first_fit(self, now):
+        """
+        Fit in the step, before its command, while identifying and no fit gave an estimate.
+
+        The controller starts on what it was told (told nothing: the ideal actuator), which a
+        slow valve with dead time does not forgive for long: pure pursuit on tau 0.5 s with
+        0.2 s dead time diverged when its first estimate acted one step later than its fit. So
+        the first estimate acts at once, on the command of the step whose fit gives it (the few
+        fits before it find too few samples and cost next to nothing); every later fit refines
+        an estimate and waits until the command is out (:meth:`after_step`). The controller's
+        step calls this before it predicts.
+
+        :return: whether the actuator in use changed
+        """
+        if not self.identifying or self.identifier.estimate is not None:
+            return False
+        return self.after_step(now)
+
     def after_step(self, now):
         """
         Fit if a fit is due at ``now``, the instant of the step whose command is out.
 
-        Called once that command is sent (no step waits for a fit); with ``identifying`` an
-        identified actuator that moved past the retune thresholds is used from the next step
-        on. Without, the fit still runs at its cadence, for the diagnostics
-        (``identifier.estimate``).
+        Called once that command is sent (no step waits for a fit, but for the first estimate:
+        :meth:`first_fit`); with ``identifying`` an identified actuator that moved past the
+        retune thresholds is used from the next step on. Without, the fit still runs at its
+        cadence, for the diagnostics (``identifier.estimate``).
 
         :return: whether the actuator in use changed
         """

@@ -33,7 +33,9 @@ default): it keeps its commands and the measured rates
 (:meth:`~lhd_smpc.identification.IdentifiesActuator.observe_rate`), fits every
 ``IDENTIFICATION_PERIOD`` once a step's command is out
 (:meth:`~lhd_smpc.identification.IdentifiesActuator.after_step`) and uses the identified lag and
-dead time for the prediction and the lead ``tau r`` above from the next step on.
+dead time for the prediction and the lead ``tau r`` above from the next step on; the first
+estimate at once, its fit made in the step
+(:meth:`~lhd_smpc.identification.IdentifiesActuator.first_fit`).
 """
 
 from dataclasses import dataclass
@@ -182,6 +184,7 @@ class PurePursuit(IdentifiesActuator):
             now = self.steps * s.control_period
         stamp = now if measured_at is None else measured_at
         speed = p.speed if speed is None else float(speed)
+        self.first_fit(now)
         lead = 0.0  # tau r: how far the lag will still move the articulation
         if self.compensation.needed or stamp < now:
             x, y, theta, gamma, lead = self._predict((x, y, theta, float(gamma)), speed,

@@ -27,7 +27,8 @@ the fit runs every ``IDENTIFICATION_PERIOD`` in
 :meth:`~lhd_smpc.identification.IdentifiesActuator.after_step`, which the loop calls once the
 step's command is out, and with ``actuator_identification`` the identified lag and dead time are
 used from the next step on (every mode rebuilt, warm-started from its plan, when they move by
-more than ``RETUNE_SHARE`` or ``RETUNE_DELAY``).
+more than ``RETUNE_SHARE`` or ``RETUNE_DELAY``); the first estimate acts at once, its fit made
+in the step (:meth:`~lhd_smpc.identification.IdentifiesActuator.first_fit`).
 """
 
 import bisect
@@ -254,6 +255,8 @@ class SwitchingController(IdentifiesActuator):
         controller = self.controllers[index]
         if switched and previous is not None:
             controller.warm_start_from(self.controllers[previous].plan)
+        if self.first_fit(now):
+            controller = self.controllers[index]  # every mode rebuilt for the actuator
         x0 = None
         stamp = now if measured_at is None else measured_at
         if self.compensation.needed or stamp < now:

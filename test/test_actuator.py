@@ -3,7 +3,7 @@
 import math
 
 from lhd_smpc.actuator import (ActuatorParams, CommandBuffer, lag_response, LagState)
-from lhd_smpc.identification import (ActuatorIdentifier, BOUND_MARGIN,
+from lhd_smpc.identification import (ActuatorEstimate, ActuatorIdentifier, BOUND_MARGIN,
                                      IDENTIFICATION_PERIOD, lag_coefficient, LAG_GRID,
                                      LAG_RESOLUTION, OnlineIdentification, step_coefficient)
 from lhd_smpc.localization import Localization, LocalizationSettings
@@ -303,17 +303,20 @@ def _hydraulic_loop(controllers, steps=40, seed=6):
     """
     Drive each controller on a hydraulic plant of its own (tau 0.3 s, d 0.1 s).
 
-    :return: the commands per step and controller, and per controller the first step after
-        which its actuator in use changed (or None)
+    :return: the commands per step and controller, and per controller the first step whose
+        command came from a changed actuator and the first after which its ``after_step``
+        changed it (each None if none)
     """
     rng = np.random.default_rng(seed)
     plants = [Simulator(actuator=ActuatorParams(0.3, 0.1)) for _ in controllers]
-    commands, retuned = [], [None] * len(controllers)
+    commands = []
+    in_step, after = [None] * len(controllers), [None] * len(controllers)
     for k in range(steps):
         now = 0.2 * k
         errors = (0.1 * rng.standard_normal(), 0.05 * rng.standard_normal(), 0.0)
         row = []
         for index, (controller, plant) in enumerate(zip(controllers, plants)):
+            used = controller.compensation.params
             if isinstance(controller, PurePursuit):
                 line = np.column_stack((np.arange(0.0, 4.1, 0.4), np.zeros(11)))
                 u = controller.step((0.0, errors[0], errors[1]), plant.state[3], line,
@@ -322,43 +325,86 @@ def _hydraulic_loop(controllers, steps=40, seed=6):
                 u = controller.step(np.array(errors), plant.state[3], 2.0, np.zeros(10), 0.0,
                                     0.0, now=now).u
             row.append(u)
-            if controller.after_step(now) and retuned[index] is None:
-                retuned[index] = k
+            if controller.compensation.params != used and in_step[index] is None:
+                in_step[index] = k
+            if controller.after_step(now) and after[index] is None:
+                after[index] = k
             for _ in range(4):
                 rate = plant.advance(u, 0.05)
                 controller.observe_rate(plant.time, rate, plant.state[3])
         commands.append(row)
-    return np.array(commands), retuned
+    return np.array(commands), in_step, after
 
 
-@pytest.mark.parametrize('kind', ['mpc', 'pure_pursuit'])
-def test_the_step_makes_no_fit_and_a_retune_acts_from_the_next_step(kind, monkeypatch):
-    # Identifying and not, the same controller gives the same commands up to the step whose
-    # fit retuned it (that step's command is out before its fit) and differs from the next on.
+def _identifying_and_not(kind):
     def build(identifying):
         if kind == 'mpc':
             return SwitchingController(MpcSettings(actuator_identification=identifying))
         return PurePursuit(PurePursuitSettings(actuator_identification=identifying))
-    identifying, fixed = build(True), build(False)
-    # The step records its command and nothing else: no fit, whatever is due.
+    return build(True), build(False)
+
+
+def _count_fits(controller, monkeypatch):
     fits = []
-    real_fit = identifying.identifier.fit
-    monkeypatch.setattr(identifying.identifier, 'fit', lambda: fits.append(1) or real_fit())
+    real_fit = controller.identifier.fit
+    monkeypatch.setattr(controller.identifier, 'fit', lambda: fits.append(1) or real_fit())
+    return fits
+
+
+def _first_step(controller, kind):
     if kind == 'mpc':
-        identifying.step(np.zeros(3), 0.0, 2.0, np.zeros(10), 0.0, 0.0, now=0.0)
+        controller.step(np.zeros(3), 0.0, 2.0, np.zeros(10), 0.0, 0.0, now=0.0)
     else:
-        identifying.step((0.0, 0.0, 0.0), 0.0, np.zeros((11, 2)), now=0.0)
-    assert not fits, 'a step must not fit'
+        controller.step((0.0, 0.0, 0.0), 0.0, np.zeros((11, 2)), now=0.0)
+
+
+@pytest.mark.parametrize('kind', ['mpc', 'pure_pursuit'])
+def test_the_first_estimate_is_fitted_in_the_step_and_acts_on_its_command(kind, monkeypatch):
+    # Told nothing, the controller must not wait a step longer on the ideal actuator: until a
+    # fit gave an estimate, a due fit runs in the step, and the estimate acts on that step's
+    # command; not identifying, the step never fits.
+    identifying, fixed = _identifying_and_not(kind)
+    fits, fixed_fits = _count_fits(identifying, monkeypatch), _count_fits(fixed, monkeypatch)
+    _first_step(identifying, kind)
+    _first_step(fixed, kind)
+    assert fits == [1] and not fixed_fits
     identifying.after_step(0.0)
-    assert fits == [1]
-    identifying = build(True)
-    commands, (retuned, never) = _hydraulic_loop([identifying, fixed])
-    assert never is None and retuned is not None and retuned < 30
-    np.testing.assert_array_equal(commands[:retuned + 1, 0], commands[:retuned + 1, 1])
-    assert commands[retuned + 1, 0] != commands[retuned + 1, 1]
+    fixed.after_step(0.0)
+    assert fits == [1] and fixed_fits == [1], 'one fit a period, for the diagnostics without'
+    identifying, fixed = _identifying_and_not(kind)
+    commands, (first, never), _ = _hydraulic_loop([identifying, fixed])
+    assert never is None and first is not None and first < 30
+    np.testing.assert_array_equal(commands[:first, 0], commands[:first, 1])
+    assert commands[first, 0] != commands[first, 1]
     used = identifying.compensation.params
     assert used.time_constant == pytest.approx(0.3, abs=0.03)
     assert used.delay == pytest.approx(0.1, abs=0.015)
     # Not identifying, the fit still runs at its cadence, for the diagnostics.
     assert fixed.identifier.estimate is not None
     assert fixed.compensation.params == ActuatorParams()
+
+
+@pytest.mark.parametrize('kind', ['mpc', 'pure_pursuit'])
+def test_once_a_fit_gave_an_estimate_the_step_makes_no_fit_and_a_retune_acts_next_step(
+        kind, monkeypatch):
+    # An earlier fit found the ideal actuator (a window of straight driving, say): every later
+    # fit runs once the step's command is out, and its retune acts from the next step on.
+    identifying, fixed = _identifying_and_not(kind)
+    ideal = ActuatorEstimate(time_constant=0.0, delay=0.0, residual=0.0, samples=20,
+                             stamp=0.0)
+    identifying.identifier.estimate = ideal
+    fits = _count_fits(identifying, monkeypatch)
+    _first_step(identifying, kind)
+    assert not fits, 'a step must not fit once a fit gave an estimate'
+    identifying.after_step(0.0)
+    assert fits == [1]
+    identifying, _ = _identifying_and_not(kind)
+    identifying.identifier.estimate = ideal
+    commands, (in_step, never), (retuned, _) = _hydraulic_loop([identifying, fixed])
+    assert in_step is None and never is None
+    assert retuned is not None and retuned < 30
+    np.testing.assert_array_equal(commands[:retuned + 1, 0], commands[:retuned + 1, 1])
+    assert commands[retuned + 1, 0] != commands[retuned + 1, 1]
+    used = identifying.compensation.params
+    assert used.time_constant == pytest.approx(0.3, abs=0.03)
+    assert used.delay == pytest.approx(0.1, abs=0.015)

@@ -2,6 +2,7 @@
 
 import math
 
+from lhd_smpc.identification import ActuatorEstimate
 from lhd_smpc.nodes import switching_mpc
 from lhd_smpc.nodes.conversions import msg_to_path, seconds_to_stamp, stamp_to_seconds
 from lhd_smpc.nodes.parameters import ParameterError
@@ -496,27 +497,33 @@ def test_the_input_trigger_answers_a_state_that_falls_a_rounding_short_of_the_co
         node.destroy_node()
 
 
-@pytest.mark.parametrize('identifying', [True, False])
+@pytest.mark.parametrize('identifying, estimated',
+                         [(True, True), (False, False), (True, False)])
 def test_the_identification_fits_after_the_command_is_out_and_the_status_only_reports(
-        context, executor, spin_until, monkeypatch, identifying):
-    # The first step has a fit due: its command is published first, the fit follows in the same
-    # callback (identifying or not: without, for the diagnostics); the status timer only
-    # reports the last fit.
+        context, executor, spin_until, monkeypatch, identifying, estimated):
+    # The first step has a fit due. Once a fit gave an estimate (or not identifying: the fit is
+    # for the diagnostics), its command is published first and the fit follows in the same
+    # callback; until then, identifying, the fit comes first, so that the first estimate acts
+    # on that command. The status timer only reports the last fit.
     node = _start(context, executor, trigger='input', sync_tolerance=0.0,
                   actuator_identification=identifying)
     driver, (commands, *_) = _driver(context, executor)
+    if estimated:
+        node.controller.identifier.estimate = ActuatorEstimate(
+            time_constant=0.0, delay=0.0, residual=0.0, samples=20, stamp=0.0)
     events = []
     publish, fit = node._command_pub.publish, node.controller.identifier.fit
     monkeypatch.setattr(node._command_pub, 'publish',
                         lambda msg: events.append('command') or publish(msg))
     monkeypatch.setattr(node.controller.identifier, 'fit', lambda: events.append('fit') or fit())
+    expected = ['fit', 'command'] if identifying and not estimated else ['command', 'fit']
     try:
         driver.send_mpc_inputs(1.0)
         assert spin_until(lambda: commands)
-        assert events == ['command', 'fit']
+        assert events == expected
         node._on_status_timer()
-        assert events == ['command', 'fit'], 'the status timer must not fit'
-        assert 'identified_time_constant_s' not in node.diagnostics.values  # nothing fitted
+        assert events == expected, 'the status timer must not fit'
+        assert ('identified_time_constant_s' in node.diagnostics.values) == estimated
     finally:
         driver.destroy(executor)
         _stop(executor, node)
