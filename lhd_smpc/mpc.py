@@ -537,6 +537,16 @@ class Mpc:
     # -- bumpless transfer ---------------------------------------------------------------------
 
     @property
+    def fast(self):
+        """Return the ``fast`` option the MPC was built with."""
+        return self._fast
+
+    @property
+    def unconstrained_first(self):
+        """Return the ``unconstrained_first`` option the MPC was built with."""
+        return self._unconstrained_first
+
+    @property
     def plan(self):
         """Return the last plan ``u_0..u_{Nc-1}`` (``None`` before the first step)."""
         return None if self._plan is None else self._plan.copy()

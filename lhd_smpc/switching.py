@@ -197,14 +197,17 @@ class SwitchingController(IdentifiesActuator):
     :param mpc_settings: :class:`lhd_smpc.mpc.MpcSettings` shared by all modes
     :param switching: :class:`SwitchingSettings`
     :param params: :class:`lhd_smpc.vehicle.VehicleParams`
+    :param fast: :class:`lhd_smpc.mpc.Mpc`'s, for every mode
+    :param unconstrained_first: :class:`lhd_smpc.mpc.Mpc`'s, for every mode
     """
 
-    def __init__(self, mpc_settings=None, switching=None, params=None):
+    def __init__(self, mpc_settings=None, switching=None, params=None, fast=True,
+                 unconstrained_first=True):
         self.mpc_settings = mpc_settings if mpc_settings is not None else MpcSettings()
         self.switching = switching if switching is not None else SwitchingSettings()
         self.params = params if params is not None else vehicle.VehicleParams()
         self.controllers = [
-            Mpc(self.mpc_settings, self.params, alpha, beta)
+            Mpc(self.mpc_settings, self.params, alpha, beta, fast, unconstrained_first)
             for alpha, beta in list(zip(self.switching.mode_alpha,
                                         self.switching.mode_beta))[:self.switching.modes]]
         self.selector = ModeSelector(self.switching)
@@ -282,14 +285,20 @@ class SwitchingController(IdentifiesActuator):
         return sum(controller.prepare() for controller in self.controllers)
 
     def use_actuator(self, actuator):
-        """Use the identified ``actuator`` (:class:`~lhd_smpc.actuator.ActuatorParams`)."""
-        self.mpc_settings = replace(self.mpc_settings,
-                                    actuator_time_constant=actuator.time_constant,
-                                    actuator_delay=actuator.delay)
+        """
+        Use the identified ``actuator`` (:class:`~lhd_smpc.actuator.ActuatorParams`).
+
+        Every mode is rebuilt with its own ``fast`` and ``unconstrained_first`` and
+        warm-started from its plan; the settings change only once all modes are built.
+        """
+        settings = replace(self.mpc_settings, actuator_time_constant=actuator.time_constant,
+                           actuator_delay=actuator.delay)
         old = self.controllers
-        self.controllers = [Mpc(self.mpc_settings, self.params, mpc.alpha, mpc.beta)
-                            for mpc in old]
-        for new, previous in zip(self.controllers, old):
+        controllers = [Mpc(settings, self.params, mpc.alpha, mpc.beta, mpc.fast,
+                           mpc.unconstrained_first) for mpc in old]
+        self.mpc_settings = settings
+        self.controllers = controllers
+        for new, previous in zip(controllers, old):
             new.warm_start_from(previous.plan)
         self.compensation.set_params(actuator)
 

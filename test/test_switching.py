@@ -2,9 +2,10 @@
 
 import math
 
-from lhd_smpc import vehicle
+from lhd_smpc import switching, vehicle
+from lhd_smpc.actuator import ActuatorParams
 from lhd_smpc.geometry import wrap_angle
-from lhd_smpc.mpc import MpcSettings, SOLVERS
+from lhd_smpc.mpc import Mpc, MpcSettings, SOLVERS
 from lhd_smpc.switching import (ModeSelector, slip_set, SwitchingController,
                                 SwitchingSettings)
 import numpy as np
@@ -136,6 +137,9 @@ def _circle_run(model, slip, steps, radius=10.0, solver='osqp', ripple=0.0,
     """
     Close the loop on the circle with vehicle.integrate; the slip is known exactly.
 
+    :return: ``(lateral, modes, iterations)``: ``e_d``, the mode and the solver's iterations
+        of every step
+
     :param ripple: relative ripple of the curvature preview, varying from step to step
     :param unconstrained_first: :class:`lhd_smpc.mpc.Mpc`'s, for every mode
     :param settings: more :class:`lhd_smpc.mpc.MpcSettings` fields
@@ -143,11 +147,10 @@ def _circle_run(model, slip, steps, radius=10.0, solver='osqp', ripple=0.0,
     definition = 'slip_aware' if model == 'slip_aware' else 'paper'
     controller = SwitchingController(MpcSettings(model=model, error_definition=definition,
                                                  solver=solver, **settings),
-                                     SwitchingSettings(), PARAMS)
-    for mpc in controller.controllers:
-        mpc._unconstrained_first = unconstrained_first
+                                     SwitchingSettings(), PARAMS,
+                                     unconstrained_first=unconstrained_first)
     state = np.zeros(4)
-    lateral, modes = [], []
+    lateral, modes, iterations = [], [], []
     for k in range(steps):
         alpha, beta = slip(k * 0.2)
         errors = _circle_errors(state, radius, alpha, beta, definition)
@@ -157,7 +160,8 @@ def _circle_run(model, slip, steps, radius=10.0, solver='osqp', ripple=0.0,
         state, _ = vehicle.integrate(state, 2.0, result.u, alpha, beta, 0.2, PARAMS)
         lateral.append(errors[0])
         modes.append(result.mode)
-    return np.array(lateral), modes
+        iterations.append(result.iterations)
+    return np.array(lateral), modes, np.array(iterations)
 
 
 @pytest.mark.parametrize('solver', SOLVERS)
@@ -165,7 +169,7 @@ def test_slip_aware_has_no_steady_offset_on_a_circle_paper_keeps_13cm(solver):
     """Constant known slip beta 0.06, alpha 0.03 on the paper circle (R 10 m, v 2 m/s)."""
     offsets = {}
     for model in ('slip_aware', 'paper'):
-        lateral, modes = _circle_run(model, lambda t: (0.03, 0.06), 250, solver=solver)
+        lateral, modes, _ = _circle_run(model, lambda t: (0.03, 0.06), 250, solver=solver)
         offsets[model] = abs(lateral[-50:].mean())
         assert np.ptp(lateral[-50:]) < 1e-3, f'{model}: not settled'
         assert modes[-1] == 3
@@ -186,7 +190,7 @@ def test_slip_steps_rms_lateral_error_slip_aware_under_1cm_paper_over_5cm(solver
 
     rms = {}
     for model in ('slip_aware', 'paper'):
-        lateral, modes = _circle_run(model, slip, 300, solver=solver)
+        lateral, modes, _ = _circle_run(model, slip, 300, solver=solver)
         rms[model] = math.sqrt(np.mean(lateral[25:] ** 2))
         assert set(modes) == {1, 2, 3}
     assert rms['slip_aware'] < 0.01, f'slip-aware RMS e_d {rms["slip_aware"]:.4f} m'
@@ -208,6 +212,35 @@ def test_the_unconstrained_optimum_first_closes_the_loop_as_daqp_on_every_step(m
                         **settings) for first in (True, False)]
     np.testing.assert_allclose(runs[0][0], runs[1][0], rtol=0.0, atol=1e-9)
     assert runs[0][1] == runs[1][1]
+    # The shortcut was taken (0 iterations) on some steps, and only with it.
+    assert (runs[0][2] == 0).any() and (runs[1][2] > 0).all()
+
+
+def test_a_retune_keeps_every_modes_options_and_changes_the_settings_with_the_modes(
+        monkeypatch):
+    controller = SwitchingController(MpcSettings(solver='daqp'), SwitchingSettings(), PARAMS,
+                                     fast=False, unconstrained_first=False)
+    old = controller.controllers
+    controller.use_actuator(ActuatorParams(0.3, 0.1))
+    assert controller.mpc_settings.actuator_time_constant == 0.3
+    assert controller.mpc_settings.actuator_delay == 0.1
+    for mpc, previous in zip(controller.controllers, old):
+        assert mpc is not previous and mpc.settings is controller.mpc_settings
+        assert not mpc.fast and not mpc.unconstrained_first
+    # A mode that cannot be built leaves the settings and the modes as they were.
+    built = []
+
+    def failing(*args):
+        built.append(args)
+        if len(built) == 2:
+            raise RuntimeError('solver setup failed')
+        return Mpc(*args)
+
+    before, modes = controller.mpc_settings, controller.controllers
+    monkeypatch.setattr(switching, 'Mpc', failing)
+    with pytest.raises(RuntimeError):
+        controller.use_actuator(ActuatorParams(0.5, 0.2))
+    assert controller.mpc_settings is before and controller.controllers is modes
 
 
 def test_dead_time_prediction_moves_the_preview_and_keeps_e_c_relative_to_it():
