@@ -6,7 +6,8 @@ from pathlib import Path
 from lhd_smpc.estimation.ekf import SlipEKF
 from lhd_smpc.estimation.estimate import filtered_pose, gated_pose
 from lhd_smpc.estimation.process import (ALPHA, BETA, derivative_and_jacobian, residual, SLIP,
-                                         THETA, transition, transition_batch)
+                                         THETA, transition, transition_batch,
+                                         yaw_rate_gradient)
 from lhd_smpc.estimation.settings import EkfSettings
 from lhd_smpc.estimation.trigger import ChangeTrigger, DRIFT
 from lhd_smpc.geometry import wrap_angle
@@ -116,6 +117,23 @@ def test_analytic_jacobian_matches_finite_differences():
                              - derivative_and_jacobian(state - delta, speed, rate, PARAMS)[0]
                              ) / (2.0 * step)
         np.testing.assert_allclose(jacobian, numeric, atol=1e-7)
+
+
+def test_the_yaw_rate_gradient_takes_numpy_scalars_and_floats_mixed_with_arrays():
+    on_floats = yaw_rate_gradient(0.1, 2.0, 0.0, 0.01, 0.02, PARAMS)
+    scalar = yaw_rate_gradient(np.float64(0.1), 2.0, 0.0, 0.01, 0.02, PARAMS)
+    np.testing.assert_array_equal(scalar, on_floats)
+    alphas = np.array([0.01, -0.03, 0.05])
+    mixed = yaw_rate_gradient(0.1, 2.0, 0.0, alphas, 0.02, PARAMS)
+    for index, alpha in enumerate(alphas):
+        expected = yaw_rate_gradient(0.1, 2.0, 0.0, float(alpha), 0.02, PARAMS)
+        np.testing.assert_allclose([part[index] for part in mixed], expected, rtol=1e-15,
+                                   atol=1e-15)
+    gammas = np.array([[0.1], [-0.2]])
+    grid = yaw_rate_gradient(gammas, 2.0, 0.1, alphas, np.float64(0.02), PARAMS)
+    assert all(np.shape(part) == (2, 3) for part in grid)
+    np.testing.assert_allclose(
+        grid[1][1, 2], yaw_rate_gradient(-0.2, 2.0, 0.1, 0.05, 0.02, PARAMS)[1], rtol=1e-15)
 
 
 def test_transition_follows_the_simulator_and_its_jacobian_matches_finite_differences():

@@ -36,17 +36,18 @@ def _angle_trig(gamma, alpha, beta):
     """
     Return the cosines and the sines of ``gamma - alpha``, ``alpha``, ``gamma + beta - alpha``.
 
-    With ``math`` on Python floats; on arrays the three angles stacked, two numpy calls.
+    With ``math`` on Python floats; otherwise (numpy scalars, arrays, floats mixed with arrays)
+    the three angles stacked in the shape all three broadcast to, two numpy calls.
     """
     if type(gamma) is float and type(alpha) is float and type(beta) is float:
         hinge, turn = gamma - alpha, gamma + beta - alpha
         return ((math.cos(hinge), math.cos(alpha), math.cos(turn)),
                 (math.sin(hinge), math.sin(alpha), math.sin(turn)))
-    turn = gamma + beta
+    turn = gamma + beta - alpha
     angles = np.empty((3,) + np.shape(turn))
-    np.subtract(gamma, alpha, out=angles[0])
+    angles[0] = gamma - alpha
     angles[1] = alpha
-    np.subtract(turn, alpha, out=angles[2])
+    angles[2] = turn
     return np.cos(angles), np.sin(angles)
 
 
