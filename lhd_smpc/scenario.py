@@ -12,8 +12,11 @@ One control period ``T_s`` per step, as the lockstep loop over ROS does it:
    articulation;
 4. the controller answers (``switching_mpc``: switching MPC or pure pursuit, which steers
    from the same pose as step 3), or commands 0
-   once the vehicle is past the end of an open path (``goal_reached``); once the command is
-   out, the controller that answered fits its actuator identification if a fit is due
+   once the vehicle is past the end of an open path (``goal_reached``); the first estimate of
+   the actuator identification (with ``actuator_identification``) is fitted inside the step,
+   before its command, and acts at once
+   (:meth:`lhd_smpc.identification.IdentifiesActuator.first_fit`); every later fit runs once
+   the command is out, if one is due
    (:meth:`lhd_smpc.identification.IdentifiesActuator.after_step`), for the next steps;
 5. the simulator advances ``T_s`` with that articulation rate held (``kinematic_sim``); with
    ``measurements_per_command`` N > 1 it does so in N equal pieces, and the EKF fuses the

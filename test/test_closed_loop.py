@@ -157,7 +157,9 @@ def test_over_ros_the_controller_told_nothing_identifies_the_hydraulic_actuator(
     # tau 0.3 s + 0.1 s dead time, 20 Hz joint_states, switching_mpc told nothing: the node
     # gives the controller the joint_states velocity, it identifies the actuator and predicts
     # through it (with the ideal model pure pursuit diverges, test_actuator_loop.py), as the
-    # core does: both fit after the step's command is out and retune from the next step on.
+    # core does: both fit the first estimate inside the step, before its command, and use it
+    # at once; every later fit runs after the step's command is out and retunes from the next
+    # step on.
     duration = 30.0
     overrides = {'kinematic_sim': {'actuator_time_constant': 0.3, 'actuator_delay': 0.1,
                                    'measurements_per_command': 4},

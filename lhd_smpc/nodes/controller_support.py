@@ -2,8 +2,10 @@
 The switching_mpc node's actuator identification streams and report, and its step timing.
 
 The identification itself is :class:`lhd_smpc.identification.OnlineIdentification`, kept by the
-controller in use (the switching MPC or pure pursuit, ``controller``), which fits once a step's
-command is out (``IdentifiesActuator.after_step``): :func:`observe_rate` gives it the
+controller in use (the switching MPC or pure pursuit, ``controller``), which fits its first
+estimate inside a step, before the command (``IdentifiesActuator.first_fit``, with
+``actuator_identification``), and every later one once a step's command is out
+(``IdentifiesActuator.after_step``): :func:`observe_rate` gives it the
 ``joint_states`` velocity, :func:`identification_values` shows its last fit in the
 diagnostics. :class:`StepTiming` keeps the measured timer periods and the compute latency
 of the last ``TIMING_WINDOW`` steps.
@@ -31,8 +33,9 @@ def identification_values(controller):
     """
     Return the last fit of ``controller``'s identification: ``{key: text}``, or ``{}``.
 
-    The fit is made at the identification's own cadence after the steps (with
-    ``actuator_identification`` false too), never here: the status timer only reports it.
+    The fit is made at the identification's own cadence by the controller (the first estimate
+    inside a step with ``actuator_identification``, every other fit after a step's command,
+    with ``actuator_identification`` false too), never here: the status timer only reports it.
     """
     estimate = controller.identifier.estimate
     if estimate is None:
