@@ -13,10 +13,8 @@ with ``c_k`` the mean of the delayed command over interval ``k`` (exact where th
 constant over the interval; it changes only every control period). For each dead time on a grid
 the two coefficients come from linear least squares over a sliding window; the dead time of the
 smallest residual wins, and ``tau = -h / ln(a)`` with ``h`` the median interval. ``a <= 0`` is a
-lag faster than the samples resolve (``tau = 0``); so is a window where the rates follow the
-delayed commands to rounding (``m_{k-1} - c_{k-1}`` without energy against ``c_k - c_{k-1}``:
-:data:`UNRESOLVED`), where ``a`` would be fitted to the rounding: there ``a = 0`` and ``b`` is
-fitted alone. Dead times that fit equally well (to :data:`TIE`) give the shortest of them.
+lag faster than the samples resolve (``tau = 0``). Dead times that fit equally well (to
+:data:`TIE`) give the shortest of them.
 A lag beyond ``max_time_constant`` (``a >= 1`` included) or too little excitation in the
 commands gives no estimate. A sample taken with the hinge on an articulation bound
 (``constrained``) says nothing of the lag: the hinge stopped because of the bound, whatever the
@@ -26,9 +24,11 @@ valve did. The equations of the intervals it ends or starts are left out of the 
 switching MPC and pure pursuit: it takes the commands sent and the measured rates, fits every
 :data:`IDENTIFICATION_PERIOD` and hands over the identified actuator when it moved from the one
 in use by more than :data:`RETUNE_SHARE` (or :data:`RETUNE_LAG`) or :data:`RETUNE_DELAY`.
-:class:`IdentifiesActuator` is the controllers' side of it: the fit is no part of a control
-step; the loop (or node) calls :meth:`IdentifiesActuator.after_step` once the step's command is
-out, and an identified actuator acts from the next step on.
+:class:`IdentifiesActuator` is the controllers' side of it: with the identified actuator in use
+(``actuator_identification``) and no estimate yet, a due fit runs in the control step, before
+its command (:meth:`IdentifiesActuator.first_fit`), so that the first estimate acts at once;
+every other fit runs in :meth:`IdentifiesActuator.after_step`, which the loop (or node) calls
+once the step's command is out, and what it identifies acts from the next step on.
 """
 
 import bisect
@@ -42,9 +42,6 @@ from lhd_smpc.validation import finite_number
 import numpy as np
 
 
-#: Energy of the lag regressor ``m_{k-1} - c_{k-1}`` relative to the command's change below
-#: which the window resolves no lag (``tau = 0``).
-UNRESOLVED = 1e-6
 #: Residual energy, relative to the rates', within which two dead times fit equally well.
 TIE = 1e-12
 #: Time between two fits of the online identification [s].
@@ -225,15 +222,23 @@ def step_coefficient(a):
     a = np.asarray(a, dtype=float)
     inside = (a > 0.0) & (a < 1.0)
     safe = np.where(inside, a, 0.5)
-    return np.where(inside, 1.0 + (1.0 - safe) / np.log(safe), np.where(a <= 0.0, 1.0, 0.0))
+    return np.where(inside, _step_in_g(-1.0 / np.log(safe), safe),
+                    np.where(a <= 0.0, 1.0, 0.0))
+
+
+def _step_in_g(g, a):
+    """Return :func:`step_coefficient`'s ``b = 1 - g (1 - a)`` from ``g = -1 / ln a`` and ``a``."""
+    return 1.0 - g * (1.0 - a)
 
 
 #: Points of the grid on which :func:`lag_coefficient` brackets the least cost; points and
-#: levels of the finer grids (in ``g = tau / h``) that narrow the bracket, two grid steps each,
-#: to ``2 / 64^2`` of it.
+#: levels of the finer grids (in ``g = tau / h``) across the bracket, each narrowing it to two
+#: of its 64 steps: the last grid's step is ``2 / 64^2`` of the first bracket, the final
+#: bracket ``4 / 64^2`` of it.
 LAG_GRID, LAG_POINTS, LAG_LEVELS = 256, 65, 2
-#: The smallest ``a`` above 0 resolved, as a share of the first grid step: the middle of the
-#: last bracket of 24 golden sections from 0 (the search that narrowed the brackets before).
+#: The ``a`` that stands for ``a = 0`` in ``g = -1 / ln a`` (where ``g(0) = 0`` has no
+#: logarithm), as a share of the first grid step: about ``4.8e-6`` (half the 24th power of the
+#: golden ratio's inverse), the smallest lag coefficient above 0 the fit resolves.
 LAG_RESOLUTION = 0.5 * (0.5 * (math.sqrt(5.0) - 1.0)) ** 24
 _FRACTIONS = np.linspace(0.0, 1.0, LAG_POINTS)
 
@@ -265,10 +270,11 @@ def lag_coefficient(x1, x2, y, slowest):
     columns = [s[:, None] for s in (s11, s12, s22, r1, r2)]
 
     def cost(g):
-        a = np.exp(-1.0 / g)
-        b = 1.0 - g * (1.0 - a)  # step_coefficient(a), in g
-        s11, s12, s22, r1, r2 = columns if g.ndim == 2 else (c[:, 0] for c in columns)
-        return a * a * s11 + 2.0 * a * b * s12 + b * b * s22 - 2.0 * a * r1 - 2.0 * b * r2
+        lag = np.exp(-1.0 / g)
+        step = _step_in_g(g, lag)
+        q11, q12, q22, p1, p2 = columns if g.ndim == 2 else (c[:, 0] for c in columns)
+        return (lag * lag * q11 + 2.0 * lag * step * q12 + step * step * q22
+                - 2.0 * lag * p1 - 2.0 * step * p2)
 
     grid, steps, lags = _lag_grid(float(slowest))
     costs = (np.outer(s11, grid * grid) + np.outer(2.0 * s12, grid * steps)
