@@ -38,7 +38,8 @@ _MODEL_WORK, _MODEL_PROBLEM = 16, 24
 _PROBLEM_F, _PROBLEM_BUPPER, _PROBLEM_BLOWER = 24, 40, 48
 _PROBLEM_END = 80
 # The largest condition number of a Hessian whose unconstrained minimiser is used: beyond it the
-# map's rounding (condition number x 1e-16) could reach the 1e-9 the shortcut keeps to DAQP.
+# map's rounding (condition number x 1e-16) could reach the 1e-9 to which the shortcut's step
+# gives DAQP's optimum of the same QP.
 MAX_CONDITION = 1e6
 
 
