@@ -328,13 +328,30 @@ def test_an_unreachable_curvature_gives_the_sharpest_steady_turn(alpha, beta):
             pytest.approx(reachable, abs=1e-12)
 
 
+def _closed_form_in_numpy(kappa, alpha, beta, params):
+    """Return the closed form of steady_articulations, written out in numpy for the check."""
+    kappa, alpha, beta = np.broadcast_arrays(np.asarray(kappa, dtype=float),
+                                             np.asarray(alpha, dtype=float),
+                                             np.asarray(beta, dtype=float))
+    a = 1.0 - kappa * params.l_f * np.sin(beta)
+    b = kappa * params.l_f * np.cos(beta)
+    ratio = kappa * params.l_r * np.cos(alpha) / np.hypot(a, b)
+    root = np.arctan2(b, a) + np.arcsin(np.clip(ratio, -1.0, 1.0))
+    sharpest = np.arccos(np.clip(-params.l_f * np.cos(beta) / (params.l_r * np.cos(alpha)),
+                                 -1.0, 1.0))
+    return np.where(np.abs(ratio) <= 1.0, root, np.sign(kappa) * sharpest) - (beta - alpha)
+
+
 @pytest.mark.parametrize('alpha, beta', [(0.0, 0.0), (0.01, 0.02), (0.065, -0.03)])
 def test_steady_articulations_of_a_list_are_the_closed_form_out_of_reach_too(alpha, beta):
     params = VehicleParams()
     curvatures = np.concatenate((np.linspace(-1.5, 1.5, 31), [5.0, -5.0, 1e6]))
     listed = steady_articulations(curvatures.tolist(), alpha, beta, params)
     assert isinstance(listed, list) and all(type(value) is float for value in listed)
-    assert listed == steady_articulation_closed_form(curvatures, alpha, beta, params).tolist()
+    expected = _closed_form_in_numpy(curvatures, alpha, beta, params)
+    np.testing.assert_allclose(listed, expected, rtol=0.0, atol=1e-15)
+    np.testing.assert_allclose(listed[:31], steady_articulation(curvatures[:31], alpha, beta,
+                                                                params), rtol=0.0, atol=1e-12)
     # The root where there is one; out of reach the sharpest steady turn of that sign (its
     # value: test_an_unreachable_curvature_gives_the_sharpest_steady_turn).
     turns = steady_state_curvature(np.array(listed), alpha, beta, params)
@@ -343,5 +360,8 @@ def test_steady_articulations_of_a_list_are_the_closed_form_out_of_reach_too(alp
                                                      abs=1e-15)
     assert math.isnan(steady_articulations([math.nan], alpha, beta, params)[0])
     # Slips given as arrays are broadcast with the curvatures.
-    broadcast = steady_articulation_closed_form(curvatures[:3], np.full(3, alpha), beta, params)
-    assert broadcast.tolist() == listed[:3]
+    alphas = alpha + np.array([0.0, 0.01, -0.02])
+    broadcast = steady_articulation_closed_form(curvatures[[0, 15, 32]], alphas, beta, params)
+    np.testing.assert_allclose(
+        broadcast, _closed_form_in_numpy(curvatures[[0, 15, 32]], alphas, beta, params),
+        rtol=0.0, atol=1e-15)
