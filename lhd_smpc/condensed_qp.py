@@ -22,7 +22,7 @@ Both solvers get the same QP, the soft error bounds as the explicit slacks above
 
 Everything that depends only on the build (speed, settings, vehicle, the mode's slip) is
 computed once here. ``q``, ``l``, ``u`` and the free response are linear in the step's data
-``theta`` (``x_0``, the curvature preview, the drift, the steady articulations, ``u_prev``), so
+``theta`` (``x_0``, the curvature preview, the steady articulations, ``u_prev``, the drift), so
 one precomputed matrix gives them all in one product, written into an array allocated with the
 build (:meth:`CondensedQp.evaluate`): a step allocates nothing for its QP. The differences of
 the preview (the curvature jumps) and of the steady articulations (the input set-points) are
@@ -198,8 +198,7 @@ class CondensedQp:
             self.optimum_parts = (slice(0, n_c), slice(n_c, n_z),
                                   slice(n_z, n_z + plan_states.shape[0]))
             self._margins = slice(n_z + plan_states.shape[0], None)
-        self._preview, self._drift, self._ref = preview, drift, ref
-        self._steady, self._u_prev = steady, u_prev
+        self._drift, self._ref, self._u_prev = drift, ref, u_prev
         self._varying = slice(n_x, u_prev + 1)  # the preview, gamma* and u_prev
         self.slip_aware = slip_aware
         # The drift and r columns are zero but for the body heading error (error_definition
