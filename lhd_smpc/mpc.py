@@ -436,13 +436,13 @@ class Mpc:
         else:
             condensed.evaluate(errors, gamma, x0, speed, curvature_preview, alpha_hat,
                                beta_hat, u_prev)
-        predicted = None
+        predicted = rates = slacks = None
         if optimum is not None:
             # The QP's optimum, exactly (the slacks 0, no constraint active): DAQP not called.
             # The plan, the slacks and the predicted states are views of the one new array.
-            rates, slacks, states = condensed.optimum_parts
-            rates = optimum[rates]
-            values, predicted = rates.tolist(), optimum[states]
+            rate_rows, slacks, state_rows = condensed.optimum_parts
+            rates = optimum[rate_rows]
+            values, predicted = rates.tolist(), optimum[state_rows]
             status, status_val, iterations, z, accepted = 'solved', 1, 0, None, True
         elif daqp is not None:
             status, status_val, iterations, z, accepted = daqp.solve(
@@ -460,30 +460,8 @@ class Mpc:
             values = z.tolist()
         elif optimum is None:
             values = None
-        # Finite: their sum is (a few values, none near the float range's end).
-        if values is not None and math.isfinite(sum(values)):
-            plan = values[:n_c]
-            if min(plan) < -u_max or max(plan) > u_max:
-                plan = [value if -u_max <= value <= u_max else math.copysign(u_max, value)
-                        for value in plan]
-            if z is None:
-                slack = optimum[slacks]
-            else:
-                # DAQP returns a new z each solve, so its slack can be a view of it; OSQP's
-                # is its own buffer, copied.
-                slack = z[n_c:]
-                if daqp is None or min(values[n_c:]) < 0.0:
-                    slack = np.maximum(slack, 0.0)
-            fallback = ''
-            self._failures = 0
-            if daqp is None:
-                self._z = self._shift(z)
-        else:
-            plan, fallback = self._fallback_plan()
-            plan = plan.tolist()
-            slack = np.zeros(prediction.OUTPUT_SIZE)
-            self._z = None
-            predicted = None
+        plan, slack, predicted, fallback = self._extract(values, z, optimum, slacks, predicted,
+                                                         daqp is None)
         u = vehicle.saturate_rate(gamma, plan[0], settings.control_period, self.params)
         if not math.isfinite(u):
             u, plan, fallback = 0.0, [0.0] * n_c, 'zero'
@@ -511,6 +489,41 @@ class Mpc:
                      or next_gamma <= params.gamma_min + tol)
         return (u, plan, predicted[:, :prediction.OUTPUT_SIZE], predicted_gamma, status,
                 int(status_val), int(iterations), slack, saturated, fallback)
+
+    def _extract(self, values, z, optimum, slacks, predicted, osqp):
+        """
+        Return ``(plan, slack, predicted, fallback)`` of a solve, the plan a list in the bounds.
+
+        :param values: the solution ``z`` as a list, or ``None`` (no accepted solution)
+        :param z: the solver's solution, ``None`` for the unconstrained optimum
+        :param optimum: the unconstrained optimum's array (its ``slacks`` rows), or ``None``
+        :param predicted: the predicted states of the optimum's plan, or ``None``
+        :param osqp: the solve was OSQP's (its slack is its own buffer, its z shifted to start
+            the next solve from)
+        """
+        n_c = self.settings.control_horizon
+        # Finite: their sum is (a few values, none near the float range's end).
+        if values is not None and math.isfinite(sum(values)):
+            u_max = self.params.gamma_rate_max
+            plan = values[:n_c]
+            if min(plan) < -u_max or max(plan) > u_max:
+                plan = [value if -u_max <= value <= u_max else math.copysign(u_max, value)
+                        for value in plan]
+            if z is None:
+                slack = optimum[slacks]
+            else:
+                # DAQP returns a new z each solve, so its slack can be a view of it; OSQP's
+                # is its own buffer, copied.
+                slack = z[n_c:]
+                if osqp or min(values[n_c:]) < 0.0:
+                    slack = np.maximum(slack, 0.0)
+            self._failures = 0
+            if osqp:
+                self._z = self._shift(z)
+            return plan, slack, predicted, ''
+        plan, fallback = self._fallback_plan()
+        self._z = None
+        return plan.tolist(), np.zeros(prediction.OUTPUT_SIZE), None, fallback
 
     def _daqp_failed(self):
         """Set DAQP up anew after a failed solve, so a bad active set does not carry over."""
