@@ -1,5 +1,5 @@
-# switching_mpc defaults (deployed, real time: trigger timer). The lockstep simulation configs
-# set trigger: input, wait_for_slip: true and sync_tolerance: 0.0.
+# switching_mpc defaults (real time: trigger timer; realtime.yaml deploys trigger event). The
+# lockstep simulation configs set trigger: input, wait_for_slip: true and sync_tolerance: 0.0.
 # The quantities the nodes share (l_f, l_r, gamma_*, speed, control_period, prediction_horizon,
 # pose_source) are not here: a scenario writes them once in its /** block (config/paper_circle.yaml).
 switching_mpc:
@@ -8,7 +8,8 @@ switching_mpc:
     controller: mpc              # mpc | pure_pursuit (geometric baseline)
     model: slip_aware            # slip_aware | paper (eqs. 20-21 as printed)
     error_definition: slip_aware # heading error of tracking_error: slip_aware (course) | paper (body)
-    trigger: timer               # timer (every control_period) | input (per tracking_error stamp)
+    trigger: timer               # timer (every control_period) | input (lockstep) | event
+    watchdog_margin: 0.05        # [s] event: a step as the timer's after control_period + this
     control_horizon: 5           # N_c [steps], <= N_p
     q_weights: [10.0, 10.0, 1.0] # Q on [e_d, e_h, e_c] [1/m^2, 1/rad^2, m^2]
     r_weight: 1.0                # R on du [s^2/rad^2]

@@ -396,9 +396,9 @@ def test_slip_estimator_rejects_non_finite_read_fields_and_ignores_the_rest(
 
 
 # -------------------------------------------------------------------- switching_mpc, per field
-def _mpc(context, executor, spin_until):
+def _mpc(context, executor, spin_until, trigger='input'):
     node = SwitchingMpc(context=context, parameter_overrides=[
-        Parameter('trigger', value='input'), Parameter('wait_for_slip', value=True),
+        Parameter('trigger', value=trigger), Parameter('wait_for_slip', value=True),
         Parameter('sync_tolerance', value=0.0)])
     harness = Harness(context, executor, node, ('tracking_error', 'tracking_reference',
                                                 'joint_states', 'odom', 'slip_estimate'))
@@ -422,10 +422,11 @@ def _send_mpc_set(harness, stamp, x, garbage=None):
         harness.pub[topic].publish(messages[topic])
 
 
+@pytest.mark.parametrize('trigger', ['input', 'event'])
 @pytest.mark.parametrize('topic', MPC_ORDER)
 def test_switching_mpc_rejects_non_finite_read_fields_and_ignores_the_rest(
-        context, executor, spin_until, topic):
-    node, harness = _mpc(context, executor, spin_until)
+        context, executor, spin_until, topic, trigger):
+    node, harness = _mpc(context, executor, spin_until, trigger)
     step = Step()
     garbage_stamps = []
     try:
@@ -755,8 +756,9 @@ def test_slip_estimator_drops_stamps_going_backwards(context, executor, spin_unt
         harness.destroy()
 
 
-def test_switching_mpc_drops_stamps_going_backwards(context, executor, spin_until):
-    node, harness = _mpc(context, executor, spin_until)
+@pytest.mark.parametrize('trigger', ['input', 'event'])
+def test_switching_mpc_drops_stamps_going_backwards(context, executor, spin_until, trigger):
+    node, harness = _mpc(context, executor, spin_until, trigger)
     try:
         _send_mpc_set(harness, 3.0, 4.0)
         assert spin_until(lambda: harness.answered('predicted_path', 3.0))

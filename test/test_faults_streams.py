@@ -1,13 +1,13 @@
 """
 Faults, stopped streams: every input of every consumer stops, and comes back.
 
-Real time (timer) mode, where timeouts apply: a driver node publishes the inputs on a timer,
-stamped with its clock, and stops one stream. The consumer must notice within its timeout (and
-keep working while the stream flows: the commands before the first zero steer), command
-gamma_dot = 0 (switching_mpc) or hold it (kinematic_sim), report ERROR naming the stream, and
-recover by itself when the stream returns. In lockstep time only advances with commands: a
-silent controller freezes the simulated vehicle, which re-publishes the same state. The
-reference path is latched: its publisher going away leaves the last path in force.
+Real time (the timer and event triggers), where timeouts apply: a driver node publishes the
+inputs on a timer, stamped with its clock, and stops one stream. The consumer must notice within
+its timeout (and keep working while the stream flows: the commands before the first zero steer),
+command gamma_dot = 0 (switching_mpc) or hold it (kinematic_sim), report ERROR naming the
+stream, and recover by itself when the stream returns. In lockstep time only advances with
+commands: a silent controller freezes the simulated vehicle, which re-publishes the same state.
+The reference path is latched: its publisher going away leaves the last path in force.
 
 The lower bound (nothing before the timeout) holds by construction (age > timeout) and is not
 asserted against the test's clock: one executor runs the driver and the node, and under CPU load
@@ -157,11 +157,12 @@ def _destroy(executor, *nodes):
 MPC_STREAMS = ('slip_estimate', 'joint_states', 'odom', 'tracking_reference', 'tracking_error')
 
 
+@pytest.mark.parametrize('trigger', ['timer', 'event'])
 @pytest.mark.parametrize('stream', MPC_STREAMS)
 def test_switching_mpc_commands_zero_while_a_stream_is_stopped_and_recovers(
-        context, executor, spin_until, stream):
+        context, executor, spin_until, stream, trigger):
     node = SwitchingMpc(context=context, parameter_overrides=[
-        Parameter('trigger', value='timer'), Parameter('control_period', value=MPC_PERIOD),
+        Parameter('trigger', value=trigger), Parameter('control_period', value=MPC_PERIOD),
         Parameter('input_timeout', value=TIMEOUT), Parameter('slip_timeout', value=TIMEOUT),
         Parameter('dwell_time', value=0.0)])
     executor.add_node(node)

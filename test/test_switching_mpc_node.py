@@ -1,6 +1,7 @@
 """In-process tests of the switching_mpc node: command, mode, watchdog, rejects, parameters."""
 
 import math
+import time
 
 from lhd_smpc.nodes import switching_mpc
 from lhd_smpc.nodes.conversions import msg_to_path, seconds_to_stamp, stamp_to_seconds
@@ -82,12 +83,12 @@ def test_input_trigger_answers_the_control_instants_only(context, executor, spin
         # Faster odometry: the measurements between two control instants are not answered.
         for count, stamp in enumerate((1.05, 1.1, 1.15), start=1):
             driver.send_mpc_inputs(stamp)
-            assert spin_until(lambda: node.skipped == count), stamp
+            assert spin_until(lambda: node.instants.skipped == count), stamp
         assert len(commands) == 1
         driver.send_mpc_inputs(1.2)
         assert spin_until(lambda: len(commands) == 2)
         driver.send_mpc_inputs(1.25)
-        assert spin_until(lambda: node.skipped == 4)
+        assert spin_until(lambda: node.instants.skipped == 4)
         driver.send_mpc_inputs(1.4)
         assert spin_until(lambda: len(commands) == 3)
         assert spin_until(lambda: node.diagnostics.values.get('skipped_stamps') == 4)
@@ -136,7 +137,7 @@ def test_a_tracking_error_of_an_answered_stamp_is_answered_again_only_as_a_locks
             driver.send_error(1.0, (0.3, 0.0, 0.0))     # other errors of the answered stamp
             assert spin_until(lambda: node.diagnostics.rejected['repeated_stamp'] == 2 - resent)
             driver.send_mpc_inputs(1.1)                  # skipped: between control instants
-            assert spin_until(lambda: node.skipped == 1)
+            assert spin_until(lambda: node.instants.skipped == 1)
             driver.send_error(1.1, (0.2, 0.0, 0.0))
             assert spin_until(lambda: node.diagnostics.rejected['repeated_stamp'] == 3 - resent)
             driver.send_mpc_inputs(1.2)
@@ -160,7 +161,7 @@ def test_a_skipped_state_the_simulator_waits_on_is_answered_and_the_periods_name
         driver.send_mpc_inputs(1.0)
         assert spin_until(lambda: commands)
         driver.send_mpc_inputs(1.1)
-        assert spin_until(lambda: node.skipped == 1)
+        assert spin_until(lambda: node.instants.skipped == 1)
         driver.send_mpc_inputs(1.1)
         assert spin_until(lambda: len(commands) == 2 and len(stamped) == 2)
         assert node.period_mismatches == 1 and math.isfinite(commands[-1])
@@ -490,7 +491,7 @@ def test_the_input_trigger_answers_a_state_that_falls_a_rounding_short_of_the_co
             if node._last_command_msg is not None:
                 answered.add(_answered(node))
         assert sorted(answered) == [1.0, 1.19999, 1.4]
-        assert node.skipped == 18
+        assert node.instants.skipped == 18
     finally:
         driver.destroy(executor)
         node.destroy_node()
@@ -520,3 +521,119 @@ def test_the_identification_fits_after_the_command_is_out_and_the_status_only_re
     finally:
         driver.destroy(executor)
         _stop(executor, node)
+
+
+def _wall():
+    return time.time()  # the node clock (system time, no use_sim_time)
+
+
+def test_the_event_trigger_answers_each_control_instant_once_with_the_age_on_the_node_clock(
+        context, executor, spin_until, monkeypatch):
+    # Real time: 50 Hz states stamped on the wall clock, T_s 0.2 s, a dead time of 0.1 s. As
+    # the input trigger, one step per control instant on the arrival of its inputs; unlike it,
+    # now is the node clock, so the state is predicted over the measurement's age too.
+    node, driver, _ = _direct(context, executor, spin_until, monkeypatch, trigger='event',
+                              dwell_time=0.0, sync_tolerance=0.05, actuator_delay=0.1,
+                              actuator_identification=False)
+    try:
+        base = round(_wall() - 0.6, 3)
+        answered = []
+        for k in range(25):
+            stamp = round(base + 0.02 * k, 9)
+            sent = _wall()
+            _state_without_reference(driver, stamp, (0.1, 0.0, 0.0))
+            driver.send_reference(stamp)
+            if node.commands > len(answered):
+                answered.append(_answered(node))
+                assert node.controller.compensated >= sent - stamp + 0.1 - 1e-6
+                assert math.isfinite(node.last_command) and node.last_command < -0.01
+        assert answered == [base, round(base + 0.2, 9), round(base + 0.4, 9)]
+        assert node.commands == 3 and node.instants.skipped == 22
+    finally:
+        driver.destroy(executor)
+        node.destroy_node()
+
+
+def test_the_event_trigger_pairs_the_errors_with_the_odometry_of_their_stamp_when_lagging(
+        context, executor, spin_until, monkeypatch):
+    # The chain lags 0.1 s behind the odometry, more than sync_tolerance: the newest odometry
+    # is too new for the errors, the one of their stamp is kept and paired.
+    node, driver, _ = _direct(context, executor, spin_until, monkeypatch, trigger='event',
+                              dwell_time=0.0, sync_tolerance=0.05)
+    gammas = []
+    step = node.controller.step
+    monkeypatch.setattr(node.controller, 'step',
+                        lambda errors, gamma, *args, **kw: gammas.append(gamma)
+                        or step(errors, gamma, *args, **kw))
+    try:
+        base = round(_wall() - 0.5, 3)
+        for k in range(6):
+            driver.send_pose(round(base + 0.02 * k, 9), 0.0, 0.1, 0.0, gamma=0.01 * k)
+        driver.send_slip(base, 0.01, 0.01)
+        driver.send_reference(base)
+        driver.send_error(base, (0.1, 0.0, 0.0))
+        assert node.commands == 1 and _answered(node) == base and gammas == [0.0]
+    finally:
+        driver.destroy(executor)
+        node.destroy_node()
+
+
+def test_the_event_watchdog_steps_on_the_newest_inputs_then_commands_zero_and_recovers(
+        context, executor, spin_until):
+    # Inputs stop: after control_period + watchdog_margin without a control instant the node
+    # steps as the timer trigger does, on the newest inputs, then after input_timeout commands
+    # 0.0 with an ERROR; fresh inputs are answered on their arrival again.
+    node = _start(context, executor, trigger='event', control_period=0.05, watchdog_margin=0.02,
+                  input_timeout=1.5, slip_timeout=1.5, dwell_time=0.0, sync_tolerance=0.05)
+    driver, (commands, stamped, modes, paths) = _driver(context, executor, spacing=0.05)
+    try:
+        stamp = _wall()
+        driver.send_mpc_inputs(stamp)
+        assert spin_until(lambda: commands and commands[-1] < -0.01)
+        assert spin_until(lambda: len(stamped) >= 1)
+        assert stamp_to_seconds(stamped[0].header.stamp) == pytest.approx(stamp, abs=1e-6)
+        # Silence: the watchdog steers on the newest inputs before the timeout...
+        assert spin_until(lambda: len(commands) >= 3 and not node.stale)
+        assert all(u < -0.01 for u in commands[:3])
+        # ... and commands 0.0 with an ERROR after it.
+        assert spin_until(lambda: commands[-1] == 0.0 and node.stale, 6.0)
+        assert spin_until(lambda: node.diagnostics.level == 'ERROR')
+        assert 'commanding 0.0' in node.diagnostics.message
+        assert all(math.isfinite(u) for u in commands)
+        count = len(stamped)
+        fresh = _wall()
+        driver.send_mpc_inputs(fresh)
+        assert spin_until(lambda: any(
+            stamp_to_seconds(m.header.stamp) == pytest.approx(fresh, abs=1e-6)
+            for m in stamped[count:]))
+        assert commands[-1] < -0.01
+        assert spin_until(lambda: node.diagnostics.level != 'ERROR')
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
+def test_the_event_trigger_starts_over_when_time_goes_back_for_longer_than_input_timeout(
+        context, executor, spin_until, monkeypatch):
+    # A source restarted with an older timeline: its first stamps are refused as out of order,
+    # and once they kept coming for input_timeout the node starts over and answers them.
+    node, driver, _ = _direct(context, executor, spin_until, monkeypatch, trigger='event',
+                              dwell_time=0.0, sync_tolerance=0.05, input_timeout=0.1)
+    try:
+        base = round(_wall(), 3)
+        _state_without_reference(driver, base, (0.1, 0.0, 0.0))
+        driver.send_reference(base)
+        assert node.commands == 1 and _answered(node) == base
+        stamp = base - 5.0
+        deadline = time.monotonic() + 5.0
+        while _answered(node) >= base and time.monotonic() < deadline:
+            stamp = round(stamp + 0.02, 9)
+            _state_without_reference(driver, stamp, (0.1, 0.0, 0.0))
+            driver.send_reference(stamp)
+            executor.spin_once(timeout_sec=0.02)
+        assert _answered(node) < base, 'the new timeline was never answered'
+        assert node.diagnostics.rejected['tracking_error'] > 0
+        assert node.commands == 2 and math.isfinite(node.last_command)
+    finally:
+        driver.destroy(executor)
+        node.destroy_node()

@@ -114,3 +114,19 @@ def test_stamp_pairs_give_the_newest_stamp_every_input_came_for():
     assert pairs.newest() is None  # 1.2 left the error's history of three
     pairs.reset()
     assert pairs.newest() is None
+
+
+def test_with_nearest_a_primary_later_than_the_tolerance_pairs_the_partner_of_its_stamp():
+    # Real time, a chain lagging 0.1 s: the newest partner is 0.1 s newer than the primary.
+    for nearest, expected in ((8, [(1.0, 'o1.0', 'j1.0')]), (1, [])):
+        sync, fired = _sync(tolerance=0.05, nearest=nearest)
+        for k in range(6):
+            stamp = round(1.0 + 0.02 * k, 9)
+            sync.update('joints', stamp, f'j{stamp}')
+        sync.update('odom', 1.0, 'o1.0')
+        assert fired == expected, nearest
+    # Nothing within the tolerance: not fired.
+    sync, fired = _sync(tolerance=0.05, nearest=8)
+    sync.update('joints', 1.2, 'j1.2')
+    sync.update('odom', 1.0, 'o1.0')
+    assert fired == []

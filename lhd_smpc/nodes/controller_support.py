@@ -1,11 +1,12 @@
 """
-The switching_mpc node's actuator identification streams and report, and its step timing.
+The switching_mpc node's actuator identification streams and report, saturation and step timing.
 
 The identification itself is :class:`lhd_smpc.identification.OnlineIdentification`, kept by the
 controller in use (the switching MPC or pure pursuit, ``controller``), which fits once a step's
 command is out (``IdentifiesActuator.after_step``): :func:`observe_rate` gives it the
 ``joint_states`` velocity, :func:`identification_values` shows its last fit in the
-diagnostics. :class:`StepTiming` keeps the measured timer periods and the compute latency
+diagnostics; :func:`saturation_kinds` names the bounds a saturated step sits on.
+:class:`StepTiming` keeps the measured timer periods and the compute latency
 of the last ``TIMING_WINDOW`` steps.
 """
 
@@ -16,6 +17,8 @@ import numpy as np
 
 #: Steps whose period and latency are kept for the statistics.
 TIMING_WINDOW = 600
+#: Distance to a bound that counts as on it [rad/s, rad].
+SATURATION_TOLERANCE = 1e-4
 
 
 def observe_rate(controller, msg, stamp, joint_name):
@@ -40,6 +43,25 @@ def identification_values(controller):
     return {'identified_time_constant_s': f'{estimate.time_constant:.3f}',
             'identified_delay_s': f'{estimate.delay:.3f}',
             'identification_residual_rad_s': f'{estimate.residual:.2g}'}
+
+
+def saturation_kinds(result, gamma, params):
+    """
+    Return the bounds a saturated step sits on: ``['rate']``, ``['articulation']``, both or none.
+
+    :param result: the step's result (``saturated``, ``u``)
+    :param gamma: the articulation the step leads to (MPC: the predicted next one; pure
+        pursuit: its target)
+    :param params: the node's ``gamma_rate_max``, ``gamma_min`` and ``gamma_max``
+    """
+    kinds = []
+    if result.saturated:
+        if abs(result.u) >= params['gamma_rate_max'] - SATURATION_TOLERANCE:
+            kinds.append('rate')
+        if gamma >= params['gamma_max'] - SATURATION_TOLERANCE or \
+                gamma <= params['gamma_min'] + SATURATION_TOLERANCE:
+            kinds.append('articulation')
+    return kinds
 
 
 class StepTiming:

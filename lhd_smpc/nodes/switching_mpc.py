@@ -20,19 +20,18 @@ rate, for drivers that take one), ``switching_mode`` (1-based), ``predicted_path
 predicted errors laid along the reference preview, in its frame, its poses stamped
 ``control_period`` apart) and ``/diagnostics``.
 
-``trigger: input`` (lockstep) fires once per new ``tracking_error`` stamp when the
-``tracking_reference`` of that very stamp and the ``joint_states`` and ``odom`` of that stamp
-(within ``sync_tolerance``) are there (pure pursuit: and the pose), and the ``slip_estimate``
-too when ``wait_for_slip``; a stamp less than ``control_period`` after the last one answered is a
-measurement between two control instants (the simulator's ``measurements_per_command``) and is
-skipped, so the loop gets one command per period whatever the odometry rate. ``trigger:
-timer`` (real time) runs every ``control_period`` on the node clock with the newest inputs (the
-``tracking_error`` and ``tracking_reference`` of the newest stamp both came for); any
-input older than its timeout gives the command 0.0 and an ERROR diagnostic until fresh data
-returns. While ``goal_reached`` (std_msgs/Bool from tracking_error, transient local) is true,
-the vehicle is past the end of its open path: every step commands 0.0 and the diagnostics say "goal
-reached". No slip estimate yet: zero slip, mode 1 and a WARN. A non-finite command is never
-published.
+``trigger`` (:mod:`lhd_smpc.nodes.triggers`): ``input`` (lockstep) fires once per control
+instant, a new ``tracking_error`` stamp at least ``control_period`` after the last answered,
+when the ``tracking_reference`` of that very stamp and the ``joint_states`` and ``odom`` of
+that stamp (within ``sync_tolerance``) are there (pure pursuit: and the pose), and the
+``slip_estimate`` too when ``wait_for_slip``; ``event`` (real time) fires on the same inputs with
+the node clock as now, and a watchdog steps as the timer does when no control instant came for
+``control_period + watchdog_margin``; ``timer`` runs every ``control_period`` on the node clock
+with the newest inputs. With ``timer`` and ``event`` any input older than its timeout gives the
+command 0.0 and an ERROR diagnostic until fresh data returns. While ``goal_reached``
+(std_msgs/Bool from tracking_error, transient local) is true, the vehicle is past the end of its
+open path: every step commands 0.0 and the diagnostics say "goal reached". No slip estimate
+yet: zero slip, mode 1 and a WARN. A non-finite command is never published.
 
 Lockstep repeats (``trigger: input``), by stamp: the simulator re-publishes a state nobody
 answered every ``resend_period``, and every node that answered that stamp already sends its
@@ -55,12 +54,13 @@ returns when the path becomes feasible again.
 Actuator and measurement age: with ``actuator_time_constant`` the lag is a state of the
 prediction model; before each step the state is predicted from the ``tracking_error`` stamp to
 the instant the new command acts (``now + actuator_delay``) through the commands already sent
-(``compensated_s`` in diagnostics), now being the node clock with ``trigger: timer``, and the
-input's stamp in lockstep (the simulator waits for the answer: the age is 0). Pure pursuit does
-the same. The controller in use identifies the lag and the dead time online from its commands
-and the ``joint_states`` velocity, a fit a second, made in the step's callback once its command
-is published (``actuator_identification``: used from the next step on; the last fit is in the
-diagnostics either way, :mod:`lhd_smpc.nodes.controller_support`).
+(``compensated_s`` in diagnostics), now being the node clock with ``trigger: timer`` and
+``event`` (a stamp after it counts as now), and the input's stamp in lockstep (the simulator
+waits for the answer: the age is 0). Pure pursuit does the same. The controller in use
+identifies the lag and the dead time online from its commands and the ``joint_states``
+velocity, a fit a second, made in the step's callback once its command is published
+(``actuator_identification``: used from the next step on; the last fit is in the diagnostics
+either way, :mod:`lhd_smpc.nodes.controller_support`).
 
 Timing: the measured timer periods (node clock) and the compute latency of every step (from the
 trigger to the published command, wall clock) are kept for the last ``TIMING_WINDOW`` steps
@@ -76,7 +76,7 @@ from geometry_msgs.msg import TwistWithCovarianceStamped, Vector3Stamped
 from lhd_smpc.direction import heading_curvature
 from lhd_smpc.mpc import SOLVERS
 from lhd_smpc.nodes.controller_support import (identification_values, observe_rate,
-                                               StepTiming)
+                                               saturation_kinds, StepTiming)
 from lhd_smpc.nodes.conversions import (articulation_command, joint_state_of, msg_to_path,
                                         odometry_planar, path_to_msg, pose_spacing,
                                         seconds_to_stamp, slip_of, stamp_to_seconds)
@@ -87,6 +87,8 @@ from lhd_smpc.nodes.parameters import (LIFECYCLE_PARAMETERS, NodeParameters, Par
 from lhd_smpc.nodes.qos import LATCHED_QOS, LATEST_QOS, sensor_qos, SENSOR_QOS_OVERRIDES
 from lhd_smpc.nodes.runner import run_node
 from lhd_smpc.nodes.sync import conflict_reason, StampOrder, StampPairs, StampSync
+from lhd_smpc.nodes.triggers import (ControlInstants, STAMP_TOLERANCE, SYNC_HISTORY, SYNCED,
+                                     timer_period, TRIGGERS)
 from lhd_smpc.prediction import ERROR_DEFINITIONS, MODELS, predicted_poses
 from lhd_smpc.settings import controllers
 from nav_msgs.msg import Odometry, Path
@@ -96,14 +98,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64, UInt8
 
 CONTROLLERS = ('mpc', 'pure_pursuit')
-TRIGGERS = ('timer', 'input')
 REQUIRED = ('tracking_error', 'tracking_reference', 'joint_states', 'odom')
 # The outputs tracking_error publishes for one stamp: a step takes both of one stamp.
 PAIRED = ('tracking_error', 'tracking_reference')
-# Stamps and spacings equal within this [s]: integer nanoseconds (the least margin of _on_sync).
-STAMP_TOLERANCE = 1e-6
-# Distance to a bound that counts as on it [rad/s, rad].
-SATURATION_TOLERANCE = 1e-4
 
 PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
     'control_period', 'prediction_horizon', 'l_f', 'l_r', 'gamma_min', 'gamma_max',
@@ -116,9 +113,14 @@ PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
               '(course theta_f + beta_hat - theta_p) or paper (body); as tracking_error '
               'definition', choices=ERROR_DEFINITIONS),
     ParamSpec('trigger', 'timer', 'timer (every control_period on the node clock, newest '
-              'inputs) or input (once per new tracking_error stamp at least control_period '
-              'after the last answered: lockstep)',
-              choices=TRIGGERS),
+              'inputs), input (once per new tracking_error stamp at least control_period '
+              'after the last answered, its stamp as now: lockstep) or event (as input, the '
+              'node clock as now, and a watchdog of control_period + watchdog_margin that '
+              'steps as the timer does: real time)', choices=TRIGGERS),
+    ParamSpec('watchdog_margin', 0.05, 'event trigger: no control instant answered for '
+              'control_period + watchdog_margin on the node clock: a step on the newest inputs '
+              '(0.0 and ERROR on stale ones), again each such interval until one comes', 's',
+              low=1e-3, high=10.0),
     ParamSpec('control_horizon', 5, 'N_c: free moves, held to N_p; <= N_p', low=1, high=200),
     ParamSpec('q_weights', [10.0, 10.0, 1.0], 'Q of eq. 22 on [e_d, e_h, e_c]',
               '1/m^2, 1/rad^2, m^2', low=0.0),
@@ -167,10 +169,11 @@ PARAMETERS = LIFECYCLE_PARAMETERS + shared_parameters(
     ParamSpec('lookahead', 2.0, 'pure pursuit: lookahead distance', 'm', low=1e-3),
     ParamSpec('pursuit_gain', 2.0, 'pure pursuit: u = gain (gamma* - gamma)', '1/s',
               low=1e-6),
-    ParamSpec('wait_for_slip', False, 'input trigger: also wait for the slip_estimate of the '
-              'tracking_error stamp'),
-    ParamSpec('sync_tolerance', 0.05, 'largest stamp difference of the synchronised inputs',
-              's', low=0.0),
+    ParamSpec('wait_for_slip', False, 'input and event triggers: also wait for the '
+              'slip_estimate of the tracking_error stamp'),
+    ParamSpec('sync_tolerance', 0.05, 'largest stamp difference of the synchronised inputs '
+              '(> 0: of each, the stamp nearest the tracking_error one is paired)', 's',
+              low=0.0),
     ParamSpec('input_timeout', 1.0, 'tracking_error, tracking_reference, joint_states or '
               'odom older than this: command 0.0 and ERROR', 's', low=1e-3),
     ParamSpec('slip_timeout', 1.0, 'slip_estimate older than this (once received): command '
@@ -207,21 +210,19 @@ class SwitchingMpc(ManagedNode):
         self.saturation = ''       # 'rate', 'articulation', 'rate, articulation' or ''
         self.resent = 0            # lockstep: commands sent again for a repeated state
         self.period_mismatches = 0  # lockstep: skipped states the simulator waited on
-        self.skipped = 0           # input trigger: stamps between two control instants
+        self.instants = ControlInstants()  # input and event triggers: the control instants
         self._waited = None        # stamp of the last period mismatch, until a regular step
         self._last_command_msg = None  # the last stamped command (re-sent on a repeat)
         self._refusal = None       # why the last step commanded 0.0, until a step succeeds
         self._mismatch = None      # a tracking_reference not at the prediction instants
-        self._answered = -math.inf  # input trigger: stamp of the last state answered
-        self._skipped = None       # input trigger: stamp of the last state skipped
-        self._last_sync, self._spacing = None, 0.0  # input trigger: last state, its spacing
         self.goal_reached = False  # tracking_error: the vehicle is past the end of the path
         self.pose_topic = POSE_TOPICS[values['pose_source']]  # pure pursuit's pose
         self._pose_subscription = None  # to pose_topic, while pure pursuit runs
         # tracking_error and tracking_reference of one state: paired by their stamp, always.
         self._sync = StampSync('tracking_error', self._sync_inputs(values), self._on_sync,
                                float(values['sync_tolerance']), repeat=self._on_repeat,
-                               conflict=self._on_conflict, exact=('tracking_reference',))
+                               conflict=self._on_conflict, exact=('tracking_reference',),
+                               nearest=SYNC_HISTORY)
         self._pairs = StampPairs(PAIRED)
         self._command_pub = self.create_lifecycle_publisher(JointState, 'cmd_articulation',
                                                             LATEST_QOS)
@@ -307,7 +308,7 @@ class SwitchingMpc(ManagedNode):
         self.controller, self.pursuit = controller, pursuit
         self._sync.required = set(self._sync_inputs(values))
         self._sync.tolerance = float(values['sync_tolerance'])
-        if changed & {'trigger', 'control_period'}:
+        if changed & {'trigger', 'control_period', 'watchdog_margin'}:
             self._configure_timer(values)
         if 'controller' in changed and self.active:
             self._subscribe_pose(values)
@@ -318,12 +319,13 @@ class SwitchingMpc(ManagedNode):
         if self._timer is not None:
             self.destroy_managed(self._timer)
             self._timer = None
-        if values['trigger'] == 'timer' and self.active:
-            self._timer = self.managed_timer(float(values['control_period']), self._on_timer)
+        period = timer_period(values)  # event: the watchdog
+        if period is not None and self.active:
+            self._timer = self.managed_timer(period, self._on_timer)
 
     # ---------------------------------------------------------------------------------- inputs
     def _store(self, kind, stamp, value):
-        if self._params['trigger'] == 'input' and self._sync.conflicts(kind, stamp, value):
+        if self._params['trigger'] in SYNCED and self._sync.conflicts(kind, stamp, value):
             self._on_conflict(stamp)  # before it replaces the state answered
             return
         last = self._order.last.get(kind)
@@ -338,13 +340,13 @@ class SwitchingMpc(ManagedNode):
             self.latest.clear()
             self._sync.reset()
             self._pairs.reset()
-            self._answered, self._skipped, self._last_sync = -math.inf, None, None
+            self.instants.reset()
         self._received[kind] = self._now()
         self.received[kind] += 1
         self.latest[kind] = (stamp, value)
         if kind in PAIRED:
             self._pairs.update(kind, stamp, value)
-        if self._params['trigger'] == 'input':
+        if self._params['trigger'] in SYNCED:
             self._sync.update(kind, stamp, value)
 
     def _now(self):
@@ -441,20 +443,20 @@ class SwitchingMpc(ManagedNode):
 
     # ---------------------------------------------------------------------------------- control
     def _on_sync(self, stamp, values):
-        # The next control instant less half the states' spacing (50 Hz: 0.19999 s is 0.2 s).
-        period = self._params['control_period']
-        if self._last_sync is not None and stamp > self._last_sync:
-            self._spacing = stamp - self._last_sync
-        self._last_sync = stamp
-        tolerance = max(STAMP_TOLERANCE, 0.5 * min(self._spacing, period))
-        if stamp < self._answered + period - tolerance:
-            self.skipped += 1
-            self._skipped = stamp
+        if not self.instants.take(stamp, self._params['control_period']):
             return  # a measurement between two control instants: consumed, not answered
-        self._answered = stamp
         self._waited = None
-        self._control(values, values['tracking_error'][1], stamp, time.perf_counter(),
-                      measured_at=stamp)
+        start = time.perf_counter()
+        now = stamp
+        if self._params['trigger'] == 'event':
+            now = self._now()  # the node clock: the measurement's age counts
+            if self._timer is not None:
+                self._timer.reset()  # the watchdog: a control instant answered
+            self.timing.start(now)
+            self.stale = self._stale_inputs()  # a slip_estimate not waited for, say
+            if self.stale:
+                return self._command_zero(values['tracking_error'][1], start)
+        self._control(values, values['tracking_error'][1], now, start, measured_at=stamp)
 
     def _on_repeat(self, stamp):
         """
@@ -464,7 +466,7 @@ class SwitchingMpc(ManagedNode):
         simulator waits on it, so its control_period is shorter than ours; answered and
         reported.
         """
-        if stamp == self._answered and self._last_command_msg is not None and \
+        if stamp == self.instants.answered and self._last_command_msg is not None and \
                 stamp_to_seconds(self._last_command_msg.header.stamp) == stamp:
             self._command_pub.publish(self._last_command_msg)
             if self._rate_pub is not None:
@@ -472,11 +474,11 @@ class SwitchingMpc(ManagedNode):
             self.resent += 1
             self.diagnostics.values['resent_commands'] = self.resent
             return
-        if stamp != self._skipped:
+        if stamp != self.instants.last_skipped:
             return
         self.period_mismatches += 1
         self.diagnostics.values['period_mismatches'] = self.period_mismatches
-        self._answered = stamp
+        self.instants.answered = stamp
         self._waited = stamp
         self.get_logger().warn(
             f'lockstep: state {stamp:.3f} s, skipped as less than control_period = '
@@ -497,16 +499,19 @@ class SwitchingMpc(ManagedNode):
         self.timing.start(now)
         self.stale = self._stale_inputs()
         if self.stale or any(kind not in self.latest for kind in self._required()):
-            self._publish_command(0.0, seconds_to_stamp(now))  # answers no state: stamped now
-            self.timing.latencies.append(time.perf_counter() - start)
-            self._update_status()
-            return
+            return self._command_zero(seconds_to_stamp(now), start)  # answers no state: now
         values = {kind: value for kind, (_, value) in self.latest.items()}
         # The errors and the reference of one stamp, the newest both came for (the newest of
         # each where no stamp has both: a reference source of other stamps).
         measured_at, paired = self._pairs.newest() or (None, {})
         values.update(paired)
         self._control(values, seconds_to_stamp(now), now, start, measured_at=measured_at)
+
+    def _command_zero(self, stamp, start):
+        """Command 0.0 stamped ``stamp`` (an input stale or missing), from ``start``."""
+        self._publish_command(0.0, stamp)
+        self.timing.latencies.append(time.perf_counter() - start)
+        self._update_status()
 
     def _stale_inputs(self):
         now = self._now()
@@ -589,14 +594,7 @@ class SwitchingMpc(ManagedNode):
         :param gamma: the articulation the step leads to (MPC: the predicted next one; pure
             pursuit: its target)
         """
-        params = self._params
-        kinds = []
-        if result.saturated:
-            if abs(result.u) >= params['gamma_rate_max'] - SATURATION_TOLERANCE:
-                kinds.append('rate')
-            if gamma >= params['gamma_max'] - SATURATION_TOLERANCE or \
-                    gamma <= params['gamma_min'] + SATURATION_TOLERANCE:
-                kinds.append('articulation')
+        kinds = saturation_kinds(result, gamma, self._params)
         self.saturation = ', '.join(kinds)
         values = self.diagnostics.values
         values['saturated'] = bool(kinds)
@@ -637,8 +635,8 @@ class SwitchingMpc(ManagedNode):
     def _on_status_timer(self):
         self.diagnostics.values.update(self.timing.summary())
         self.diagnostics.values.update(identification_values(self._active()))
-        if self._params['trigger'] == 'input':
-            self.diagnostics.values['skipped_stamps'] = self.skipped
+        if self._params['trigger'] in SYNCED:
+            self.diagnostics.values['skipped_stamps'] = self.instants.skipped
         self._update_status()
 
     def _update_status(self):
@@ -651,7 +649,7 @@ class SwitchingMpc(ManagedNode):
         stale = self._stale_inputs()
         diagnostics = self.diagnostics
         if stale:
-            zero = self._params['trigger'] == 'timer'
+            zero = self._params['trigger'] != 'input'
             diagnostics.set_status('ERROR', 'stale input: ' + ', '.join(stale)
                                    + ('; commanding 0.0' if zero else '; waiting'))
             return

@@ -43,8 +43,9 @@ class StampSync:
     """
 
     def __init__(self, primary, others, fire, tolerance=0.0, history=1, repeat=None,
-                 conflict=None, exact=()):
+                 conflict=None, exact=(), nearest=1):
         self.primary = primary
+        self.nearest = int(nearest)
         self.required = set(others)
         self.exact = set(exact)
         self.tolerance = tolerance
@@ -55,6 +56,7 @@ class StampSync:
         self._fired_value = None  # the primary's value last fired
         self.latest = {}
         self._recent = {}  # key -> {stamp: value}, insertion ordered, at most history
+        self._near = {}    # partner -> {stamp: value}, insertion ordered, at most nearest
         self.last_fired = -math.inf
         self.passed = 0    # primary stamps dropped unfired because a later one fired
 
@@ -73,6 +75,12 @@ class StampSync:
             recent[stamp] = value
             if len(recent) > self.history:
                 del recent[next(iter(recent))]
+        if self.nearest > 1 and key != self.primary and key not in self.exact:
+            near = self._near.setdefault(key, {})
+            near.pop(stamp, None)
+            near[stamp] = value
+            if len(near) > self.nearest:
+                del near[next(iter(near))]
         self.try_fire()
 
     def conflicts(self, key, stamp, value):
@@ -89,11 +97,19 @@ class StampSync:
         stamp, _ = self.latest[self.primary]
         if stamp <= self.last_fired:
             return False
+        values = {key: value for key, (_, value) in self.latest.items()}
         for key in self.required:
             tolerance = 0.0 if key in self.exact else self.tolerance
-            if key not in self.latest or abs(self.latest[key][0] - stamp) > tolerance:
+            if key not in self.latest:
                 return False
-        values = {key: value for key, (_, value) in self.latest.items()}
+            if key in self._near and self.tolerance > 0.0:
+                near = self._near[key]
+                partner = min(near, key=lambda kept: abs(kept - stamp))
+                values[key] = near[partner]
+            else:
+                partner = self.latest[key][0]
+            if abs(partner - stamp) > tolerance:
+                return False
         if self._fire(stamp, values) is False:
             return False
         self.last_fired = stamp
@@ -122,6 +138,7 @@ class StampSync:
         """Forget everything (after a restart of an upstream node, or a reset)."""
         self.latest.clear()
         self._recent.clear()
+        self._near.clear()
         self.last_fired = -math.inf
         self._fired_value = None
 

@@ -20,14 +20,18 @@ runs is the floor of one hop. The processes end in the reverse order of their st
 simulator first: stopped last, it would report its controller's silence as a watchdog ERROR.
 With:
 
-- ``trigger: timer`` (realtime.yaml as deployed): the MPC runs every T_s on the newest inputs,
-  so the age of the odometry it takes is part of the latency (up to one odometry period,
-  20 ms at 50 Hz, by the phase of the timer against the samples);
-- ``trigger: input`` (``switching_mpc`` answers each new ``tracking_error`` stamp at least T_s
-  after the last): the pipeline alone (simulator publication, slip_estimator, tracking_error,
-  switching_mpc and every DDS hop). Set by one more parameter file after realtime.yaml: a
-  ``-p trigger:=input`` on the command line loses against realtime.yaml's node block (an
-  earlier version of this benchmark measured the timer twice that way).
+- ``trigger: timer``: the MPC runs every T_s on the newest inputs, so the age of the odometry
+  it takes is part of the latency (up to one odometry period, 20 ms at 50 Hz, by the phase of
+  the timer against the samples);
+- ``trigger: input`` (lockstep: ``switching_mpc`` answers each new ``tracking_error`` stamp at
+  least T_s after the last, that stamp as now): the pipeline alone (simulator publication,
+  slip_estimator, tracking_error, switching_mpc and every DDS hop);
+- ``trigger: event`` (realtime.yaml as deployed): fired as ``input`` is, the node clock as now,
+  with the watchdog of :mod:`lhd_smpc.nodes.triggers`.
+
+Each trigger is set by one more parameter file after realtime.yaml: a ``-p trigger:=input`` on
+the command line loses against realtime.yaml's node block (an earlier version of this
+benchmark measured the timer twice that way).
 
 Each trigger runs with the EventsExecutor and with rclpy's SingleThreadedExecutor as the
 reference (``LHD_SMPC_EXECUTOR``), one after the other. A run takes a domain only when the
@@ -58,7 +62,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 NODES = ('path_planner', 'slip_estimator', 'tracking_error', 'switching_mpc', 'kinematic_sim')
-TRIGGERS = ('timer', 'input')
+TRIGGERS = ('timer', 'input', 'event')
 WARMUP = 5.0     # [s] of commands left out (discovery, the first path)
 MEASURE = 20.0   # [s] of commands measured
 TARGET_P99 = 5e-3
