@@ -547,7 +547,7 @@ def test_the_event_trigger_answers_each_control_instant_once_with_the_age_on_the
                 answered.append(_answered(node))
                 assert node.controller.compensated >= sent - stamp + 0.1 - 1e-6
                 assert math.isfinite(node.last_command) and node.last_command < -0.01
-        assert answered == [base, round(base + 0.2, 9), round(base + 0.4, 9)]
+        assert answered == pytest.approx([base, base + 0.2, base + 0.4], abs=1e-6)
         assert node.commands == 3 and node.instants.skipped == 22
     finally:
         driver.destroy(executor)
@@ -572,7 +572,8 @@ def test_the_event_trigger_pairs_the_errors_with_the_odometry_of_their_stamp_whe
         driver.send_slip(base, 0.01, 0.01)
         driver.send_reference(base)
         driver.send_error(base, (0.1, 0.0, 0.0))
-        assert node.commands == 1 and _answered(node) == base and gammas == [0.0]
+        assert node.commands == 1 and gammas == [0.0]
+        assert _answered(node) == pytest.approx(base, abs=1e-6)
     finally:
         driver.destroy(executor)
         node.destroy_node()
@@ -594,7 +595,7 @@ def test_the_event_watchdog_steps_on_the_newest_inputs_then_commands_zero_and_re
         assert stamp_to_seconds(stamped[0].header.stamp) == pytest.approx(stamp, abs=1e-6)
         # Silence: the watchdog steers on the newest inputs before the timeout...
         assert spin_until(lambda: len(commands) >= 3 and not node.stale)
-        assert all(u < -0.01 for u in commands[:3])
+        assert all(u < -0.01 for u in commands[:3]) and node.watchdog_steps >= 2
         # ... and commands 0.0 with an ERROR after it.
         assert spin_until(lambda: commands[-1] == 0.0 and node.stale, 6.0)
         assert spin_until(lambda: node.diagnostics.level == 'ERROR')
@@ -623,15 +624,15 @@ def test_the_event_trigger_starts_over_when_time_goes_back_for_longer_than_input
         base = round(_wall(), 3)
         _state_without_reference(driver, base, (0.1, 0.0, 0.0))
         driver.send_reference(base)
-        assert node.commands == 1 and _answered(node) == base
+        assert node.commands == 1 and _answered(node) == pytest.approx(base, abs=1e-6)
         stamp = base - 5.0
         deadline = time.monotonic() + 5.0
-        while _answered(node) >= base and time.monotonic() < deadline:
+        while _answered(node) > base - 1.0 and time.monotonic() < deadline:
             stamp = round(stamp + 0.02, 9)
             _state_without_reference(driver, stamp, (0.1, 0.0, 0.0))
             driver.send_reference(stamp)
             executor.spin_once(timeout_sec=0.02)
-        assert _answered(node) < base, 'the new timeline was never answered'
+        assert _answered(node) < base - 1.0, 'the new timeline was never answered'
         assert node.diagnostics.rejected['tracking_error'] > 0
         assert node.commands == 2 and math.isfinite(node.last_command)
     finally:

@@ -210,6 +210,7 @@ class SwitchingMpc(ManagedNode):
         self.saturation = ''       # 'rate', 'articulation', 'rate, articulation' or ''
         self.resent = 0            # lockstep: commands sent again for a repeated state
         self.period_mismatches = 0  # lockstep: skipped states the simulator waited on
+        self.watchdog_steps = 0    # event trigger: no control instant for the watchdog's period
         self.instants = ControlInstants()  # input and event triggers: the control instants
         self._waited = None        # stamp of the last period mismatch, until a regular step
         self._last_command_msg = None  # the last stamped command (re-sent on a repeat)
@@ -459,13 +460,7 @@ class SwitchingMpc(ManagedNode):
         self._control(values, values['tracking_error'][1], now, start, measured_at=stamp)
 
     def _on_repeat(self, stamp):
-        """
-        Answer a ``tracking_error`` that came again with the stamp last fired (lockstep).
-
-        Answered already: the same command again. Skipped as between two control instants: the
-        simulator waits on it, so its control_period is shorter than ours; answered and
-        reported.
-        """
+        """Answer a lockstep repeat: the same command again, or a skipped state waited on."""
         if stamp == self.instants.answered and self._last_command_msg is not None and \
                 stamp_to_seconds(self._last_command_msg.header.stamp) == stamp:
             self._command_pub.publish(self._last_command_msg)
@@ -497,6 +492,9 @@ class SwitchingMpc(ManagedNode):
         start = time.perf_counter()
         now = self._now()
         self.timing.start(now)
+        if self._params['trigger'] == 'event':
+            self.watchdog_steps += 1
+            self.diagnostics.values['watchdog_steps'] = self.watchdog_steps
         self.stale = self._stale_inputs()
         if self.stale or any(kind not in self.latest for kind in self._required()):
             return self._command_zero(seconds_to_stamp(now), start)  # answers no state: now
