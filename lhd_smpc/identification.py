@@ -37,7 +37,7 @@ import functools
 import math
 from typing import Optional
 
-from lhd_smpc.actuator import ActuatorParams, CommandBuffer
+from lhd_smpc.actuator import ActuatorParams, CommandBuffer, MAX_DELAY, MAX_TIME_CONSTANT
 from lhd_smpc.validation import finite_number
 import numpy as np
 
@@ -84,6 +84,13 @@ class IdentificationSettings:
             finite_number(name, getattr(self, name), 0.0, strict=True)
         for name in ('max_delay', 'min_excitation'):
             finite_number(name, getattr(self, name), 0.0)
+        # A fit the controller cannot use would fail its retune, after the command was sent.
+        if self.max_time_constant > MAX_TIME_CONSTANT:
+            raise ValueError(f'max_time_constant: must be <= {MAX_TIME_CONSTANT} s (the '
+                             f"actuator model's), got {self.max_time_constant!r}")
+        if self.max_delay > MAX_DELAY:
+            raise ValueError(f"max_delay: must be <= {MAX_DELAY} s (the actuator model's), got "
+                             f'{self.max_delay!r}')
         if isinstance(self.min_samples, bool) or not isinstance(self.min_samples, int) \
                 or self.min_samples < 3:
             raise ValueError(f'min_samples: expected an integer >= 3, got {self.min_samples!r}')

@@ -2,9 +2,11 @@
 
 import math
 
-from lhd_smpc.actuator import (ActuatorParams, CommandBuffer, lag_response, LagState)
+from lhd_smpc.actuator import (ActuatorParams, CommandBuffer, lag_response, LagState, MAX_DELAY,
+                               MAX_TIME_CONSTANT)
 from lhd_smpc.identification import (ActuatorEstimate, ActuatorIdentifier, BOUND_MARGIN,
-                                     IDENTIFICATION_PERIOD, lag_coefficient, LAG_GRID,
+                                     IDENTIFICATION_PERIOD, IdentificationSettings,
+                                     lag_coefficient, LAG_GRID,
                                      LAG_RESOLUTION, OnlineIdentification, step_coefficient)
 from lhd_smpc.localization import Localization, LocalizationSettings
 from lhd_smpc.mpc import MpcSettings
@@ -71,6 +73,15 @@ def test_actuator_params_refuse_negative_values():
         ActuatorParams(time_constant=-0.1)
     with pytest.raises(ValueError, match='delay'):
         ActuatorParams(delay=math.nan)
+
+
+def test_identification_settings_refuse_a_search_beyond_the_actuator_model():
+    # A lag or dead time the actuator model refuses would fail the retune of a fit.
+    with pytest.raises(ValueError, match='max_time_constant'):
+        IdentificationSettings(max_time_constant=MAX_TIME_CONSTANT + 1.0)
+    with pytest.raises(ValueError, match='max_delay'):
+        IdentificationSettings(max_delay=MAX_DELAY + 0.1)
+    IdentificationSettings(max_time_constant=MAX_TIME_CONSTANT, max_delay=MAX_DELAY)
 
 
 def test_command_buffer_segments_cover_the_interval_through_the_dead_time():

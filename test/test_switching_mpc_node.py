@@ -530,6 +530,33 @@ def test_the_identification_fits_after_the_command_is_out_and_the_status_only_re
         _stop(executor, node)
 
 
+def test_a_failing_identification_fit_is_reported_and_sends_no_second_command(
+        context, executor, spin_until, monkeypatch):
+    # Once a fit gave an estimate, the fit runs once the command is out: its failure must
+    # neither send a 0.0 for the same stamp nor count as a refused step.
+    node = _start(context, executor, trigger='input', sync_tolerance=0.0)
+    driver, (commands, *_) = _driver(context, executor)
+    node.controller.identifier.estimate = ActuatorEstimate(
+        time_constant=0.0, delay=0.0, residual=0.0, samples=20, stamp=0.0)
+
+    def fail(now):
+        raise ValueError('the fitted lag is beyond the model')
+    monkeypatch.setattr(node.controller, 'after_step', fail)
+    sent, publish = [], node._command_pub.publish
+    monkeypatch.setattr(node._command_pub, 'publish',
+                        lambda msg: sent.append(msg.velocity[0]) or publish(msg))
+    try:
+        driver.send_mpc_inputs(1.0)
+        assert spin_until(lambda: node.diagnostics.rejected['identification'] == 1)
+        assert len(sent) == 1 and sent[0] != 0.0, sent
+        assert spin_until(lambda: commands) and commands[0] == sent[0]
+        assert node.diagnostics.rejected['control'] == 0
+        assert 'beyond the model' in node.diagnostics.reasons['identification']
+    finally:
+        driver.destroy(executor)
+        _stop(executor, node)
+
+
 def _wall():
     return time.time()  # the node clock (system time, no use_sim_time)
 

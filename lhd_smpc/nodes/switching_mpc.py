@@ -58,9 +58,9 @@ the instant the new command acts (``now + actuator_delay``) through the commands
 ``event`` (a stamp after it counts as now), and the input's stamp in lockstep (the simulator
 waits for the answer: the age is 0). Pure pursuit does the same. The controller in use
 identifies the lag and the dead time online from its commands and the ``joint_states``
-velocity, a fit a second, made in the step's callback once its command is published
-(``actuator_identification``: used from the next step on; the last fit is in the diagnostics
-either way, :mod:`lhd_smpc.nodes.controller_support`).
+velocity, a fit a second in the step's callback: the first estimate's before the command, which
+it steers, every later one once the command is out, used from the next step on (with
+``actuator_identification``; the last fit is in the diagnostics either way).
 
 Timing: the measured timer periods (node clock) and the compute latency of every step (from the
 trigger to the published command, wall clock) are kept for the last ``TIMING_WINDOW`` steps
@@ -577,12 +577,16 @@ class SwitchingMpc(ManagedNode):
                 if result.fallback:
                     self.get_logger().warn(f'solver {result.status}: {result.fallback} used',
                                            throttle_duration_sec=5.0)
-            self._active().after_step(now)  # the identification's fit, the command out
         except (ValueError, ArithmeticError, osqp.OSQPException) as error:
             self._refusal = f'{type(error).__name__}: {error}'
             self.diagnostics.reject('control', self._refusal)
             self._publish_command(0.0, answered)
             self.saturation = ''
+        else:
+            try:  # the identification's fit, the command out: a failure is reported, not sent
+                self._active().after_step(now)
+            except (ValueError, ArithmeticError, osqp.OSQPException) as error:
+                self.diagnostics.reject('identification', f'{type(error).__name__}: {error}')
         self._update_status()
 
     def _saturation(self, result, gamma):
