@@ -184,26 +184,7 @@ def deployed_run(trigger, executor, domain):
     traces = tempfile.TemporaryDirectory(prefix='latency_trace_')
     context = probe = spinner = None
     try:
-        for attempt in range(DOMAIN_TRIES):
-            context = rclpy.Context()
-            rclpy.init(context=context, domain_id=domain)
-            probe = Probe(context=context)
-            spinner = SingleThreadedExecutor(context=context)
-            spinner.add_node(probe)
-            others = foreign_nodes(probe, spinner, DISCOVERY)
-            if not others:
-                break
-            # Another chain or test on this domain would publish the same topics: its messages
-            # would reach these nodes (a second source of every stamp) and the probe.
-            print(f'latency: domain {domain} is in use ({", ".join(others[:5])}); trying '
-                  f'{domain % 100 + 1}', file=sys.stderr)
-            spinner.shutdown()
-            probe.destroy_node()
-            rclpy.try_shutdown(context=context)
-            context = probe = spinner = None
-            domain = domain % 100 + 1
-        else:
-            raise RuntimeError(f'latency: no free ROS domain in {DOMAIN_TRIES} tries')
+        context, probe, spinner, domain = free_domain(Probe, domain)
         environ['ROS_DOMAIN_ID'] = str(domain)
         for name in NODES:
             processes.append(start_process(
@@ -251,21 +232,7 @@ def bare_hop(executor, domain):
     environ[EXECUTOR_VARIABLE] = executor
     process = context = ping = spinner = None
     try:
-        for _ in range(DOMAIN_TRIES):
-            context = rclpy.Context()
-            rclpy.init(context=context, domain_id=domain)
-            ping = Ping(context=context)
-            spinner = SingleThreadedExecutor(context=context)
-            spinner.add_node(ping)
-            if not foreign_nodes(ping, spinner, DISCOVERY):
-                break
-            spinner.shutdown()
-            ping.destroy_node()
-            rclpy.try_shutdown(context=context)
-            context = ping = spinner = None
-            domain = domain % 100 + 1
-        else:
-            raise RuntimeError(f'latency: no free ROS domain in {DOMAIN_TRIES} tries')
+        context, ping, spinner, domain = free_domain(Ping, domain)
         environ['ROS_DOMAIN_ID'] = str(domain)
         process = start_process([sys.executable, '-m', 'lhd_smpc.tools.benchmarks.tracing',
                                  'pong'], env=environ, stdout=subprocess.DEVNULL)
@@ -279,6 +246,34 @@ def bare_hop(executor, domain):
             ping.destroy_node()
         if context is not None:
             rclpy.try_shutdown(context=context)
+
+
+def free_domain(node_type, domain):
+    """
+    Start a ``node_type`` on the first ROS domain from ``domain`` on which no other node is heard.
+
+    Another chain or test on the domain would publish the same topics: its messages would reach
+    the nodes of this run (a second source of every stamp) and the probe.
+
+    :return: ``(context, node, spinner, domain)``
+    :raises RuntimeError: when ``DOMAIN_TRIES`` domains in turn are in use
+    """
+    for _ in range(DOMAIN_TRIES):
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain)
+        node = node_type(context=context)
+        spinner = SingleThreadedExecutor(context=context)
+        spinner.add_node(node)
+        others = foreign_nodes(node, spinner, DISCOVERY)
+        if not others:
+            return context, node, spinner, domain
+        print(f'latency: domain {domain} is in use ({", ".join(others[:5])}); trying '
+              f'{domain % 100 + 1}', file=sys.stderr)
+        spinner.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        domain = domain % 100 + 1
+    raise RuntimeError(f'latency: no free ROS domain in {DOMAIN_TRIES} tries')
 
 
 def foreign_nodes(probe, spinner, seconds):
